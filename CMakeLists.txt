@@ -1,0 +1,51 @@
+cmake_minimum_required(VERSION 3.18)
+project(gcnet LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
+
+# Third-party headers come from system packages, never from this repository.
+find_package(Eigen3 3.3 NO_MODULE QUIET)
+if(NOT TARGET Eigen3::Eigen)
+  message(FATAL_ERROR
+    "gcnet needs Eigen 3.3 or newer. Install it with `apt-get install libeigen3-dev` "
+    "(Debian/Ubuntu) or `pip install cmeel-eigen` and set CMAKE_PREFIX_PATH accordingly.")
+endif()
+find_package(nanoflann REQUIRED)   # cmake/Findnanoflann.cmake explains how to install it
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+# The C++ core: no Python, usable on its own.
+add_library(gcnet_core STATIC
+  csrc/gcnet/threads.cpp
+  csrc/gcnet/stacked_cloud.cpp
+  csrc/gcnet/radix_sort.cpp
+  csrc/gcnet/grid.cpp
+  csrc/gcnet/neighbors.cpp
+  csrc/gcnet/normals.cpp
+  csrc/gcnet/pyramid.cpp
+)
+target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
+target_link_libraries(gcnet_core PUBLIC Eigen3::Eigen nanoflann::nanoflann OpenMP::OpenMP_CXX)
+target_compile_options(gcnet_core PRIVATE
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -Wall -Wextra -fno-math-errno>)
+
+option(GCNET_BUILD_PYTHON "Build the Python extension gcnet._native" ON)
+if(GCNET_BUILD_PYTHON)
+  find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+  find_package(pybind11 CONFIG REQUIRED)
+  pybind11_add_module(_native
+    src/module.cpp
+    src/bind_threads.cpp
+    src/bind_grid.cpp
+    src/bind_neighbors.cpp
+    src/bind_normals.cpp
+    src/bind_pyramid.cpp
+  )
+  target_link_libraries(_native PRIVATE gcnet_core)
+  install(TARGETS _native DESTINATION gcnet)
+endif()

@@ -1,0 +1,67 @@
+#include "gcnet/pyramid.hpp"
+
+#include <cmath>
+
+#include "gcnet/errors.hpp"
+#include "gcnet/grid.hpp"
+
+namespace gcnet {
+namespace {
+std::vector<int64_t> prefix_sums(const std::vector<int64_t>& lengths) {
+  std::vector<int64_t> offsets{0};
+  for (int64_t n : lengths) offsets.push_back(offsets.back() + n);
+  return offsets;
+}
+}  // namespace
+
+template <class T>
+std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int64_t>& offsets,
+                                         const PyramidParams& params, int num_threads) {
+  require(std::isfinite(params.first_voxel) && params.first_voxel > 0, "first_voxel must be a positive finite number");
+  require(std::isfinite(params.conv_radius) && params.conv_radius > 0, "conv_radius must be a positive finite number");
+  require(params.num_levels >= 1, "num_levels must be >= 1");
+  require(params.neighbor_limits.size() == params.num_levels,
+          "neighbor_limits must have one entry per level (" + std::to_string(params.num_levels) + "), got " +
+              std::to_string(params.neighbor_limits.size()));
+  require(params.upsample_neighbors >= 1, "upsample_neighbors must be >= 1");
+
+  const size_t levels = params.num_levels;
+  std::vector<PyramidLevel> pyramid(levels);
+  std::vector<StackedCloud> clouds;
+  clouds.reserve(levels);
+  std::vector<Forest> forests;
+  forests.reserve(levels);
+
+  for (size_t l = 0; l < levels; ++l) {
+    const double voxel = std::ldexp(params.first_voxel, static_cast<int>(l));
+    GridResult grid = l == 0 ? grid_subsample(points, offsets, voxel, nullptr, 0, num_threads)
+                             : grid_subsample(pyramid[l - 1].points.data(), prefix_sums(pyramid[l - 1].lengths), voxel,
+                                              nullptr, 0, num_threads);
+    pyramid[l].points = std::move(grid.points);
+    pyramid[l].lengths = std::move(grid.lengths);
+    // Every level shares level 0's centres, so searches across levels compare like with like.
+    clouds.push_back(make_stacked_cloud(pyramid[l].points.data(), prefix_sums(pyramid[l].lengths), "points",
+                                        num_threads, l == 0 ? nullptr : &clouds[0].centres));
+    forests.push_back(build_forest(clouds[l], num_threads));
+  }
+
+  for (size_t l = 0; l < levels; ++l) {
+    const double radius = std::ldexp(params.first_voxel * params.conv_radius, static_cast<int>(l));
+    const int64_t limit = params.neighbor_limits[l];
+    pyramid[l].neighbors = radius_neighbors(clouds[l], clouds[l], forests[l], radius, limit, false, num_threads);
+    if (l + 1 < levels) {
+      pyramid[l].subsampling =
+          radius_neighbors(clouds[l + 1], clouds[l], forests[l], radius, limit, false, num_threads);
+      pyramid[l].upsampling = radius_neighbors(clouds[l], clouds[l + 1], forests[l + 1], 2 * radius,
+                                               params.upsample_neighbors, false, num_threads);
+    }
+  }
+  return pyramid;
+}
+
+template std::vector<PyramidLevel> kpconv_pyramid<float>(const float*, const std::vector<int64_t>&,
+                                                         const PyramidParams&, int);
+template std::vector<PyramidLevel> kpconv_pyramid<double>(const double*, const std::vector<int64_t>&,
+                                                          const PyramidParams&, int);
+
+}  // namespace gcnet

@@ -1,0 +1,34 @@
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "gcnet/neighbors.hpp"
+
+namespace gcnet {
+
+// One resolution of the KPConv input pyramid (SPEC section 2).
+struct PyramidLevel {
+  std::vector<double> points;     // 3 * N_l, caller's frame
+  std::vector<int64_t> lengths;   // points per cloud
+  NeighborLists neighbors;        // level l -> level l within conv radius r_l
+  NeighborLists subsampling;      // level l+1 -> level l within r_l (empty at the last level)
+  NeighborLists upsampling;       // level l -> level l+1 within 2 r_l, nearest first (empty at the last level)
+};
+
+struct PyramidParams {
+  double first_voxel = 0.025;          // grid of level 0; level l uses first_voxel * 2^l
+  size_t num_levels = 4;
+  double conv_radius = 2.5;            // r_l = first_voxel * conv_radius * 2^l
+  std::vector<int64_t> neighbor_limits;  // one per level, <= 0 for unbounded
+  int64_t upsample_neighbors = 1;
+};
+
+// The whole pyramid in one call: level 0 is the input subsampled at first_voxel, each further
+// level subsamples the previous one at twice its voxel, and one k-d tree per level and cloud
+// serves every search against that level.
+template <class T>
+std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int64_t>& offsets,
+                                         const PyramidParams& params, int num_threads);
+
+}  // namespace gcnet

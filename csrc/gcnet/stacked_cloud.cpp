@@ -1,0 +1,100 @@
+#include "gcnet/stacked_cloud.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "gcnet/errors.hpp"
+
+namespace gcnet {
+
+std::vector<int64_t> offsets_from_lengths(const int64_t* lengths, size_t num_lengths, size_t n,
+                                          const std::string& name) {
+  std::vector<int64_t> offsets{0};
+  if (num_lengths == 0) {
+    offsets.push_back(static_cast<int64_t>(n));
+    return offsets;
+  }
+  offsets.reserve(num_lengths + 1);
+  for (size_t b = 0; b < num_lengths; ++b) {
+    require(lengths[b] >= 0, name + " must be non-negative, got " + std::to_string(lengths[b]) +
+                                 " at position " + std::to_string(b));
+    offsets.push_back(offsets.back() + lengths[b]);
+  }
+  require(offsets.back() == static_cast<int64_t>(n),
+          name + " must sum to the number of points (" + std::to_string(n) + "), but sums to " +
+              std::to_string(offsets.back()));
+  return offsets;
+}
+
+template <class T>
+StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
+                                int num_threads, const std::vector<Eigen::Vector3d>* centres) {
+  StackedCloud cloud;
+  cloud.offsets = std::move(offsets);
+  const size_t num_clouds = cloud.offsets.size() - 1;
+  const size_t n = cloud.size();
+  cloud.xyz.resize(3 * n);
+  if (centres) {
+    require(centres->size() == num_clouds, name + ": batch size does not match the supports' batch size");
+    cloud.centres = *centres;
+  } else {
+    cloud.centres.assign(num_clouds, Eigen::Vector3d::Zero());
+  }
+
+  bool all_finite = true;
+  for (size_t b = 0; b < num_clouds; ++b) {
+    const int64_t begin = cloud.offsets[b], end = cloud.offsets[b + 1];
+    if (begin == end) continue;
+    if (!centres) {
+      double lo[3], hi[3];
+      for (int d = 0; d < 3; ++d) {
+        lo[d] = std::numeric_limits<double>::infinity();
+        hi[d] = -std::numeric_limits<double>::infinity();
+      }
+#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) schedule(static)
+      for (int64_t i = begin; i < end; ++i)
+        for (int d = 0; d < 3; ++d) {
+          const double v = static_cast<double>(points[3 * i + d]);
+          lo[d] = std::min(lo[d], v);
+          hi[d] = std::max(hi[d], v);
+        }
+      // NaN never wins a min/max, so check finiteness of the bounds and of every value below.
+      for (int d = 0; d < 3; ++d) {
+        if (!std::isfinite(lo[d]) || !std::isfinite(hi[d])) all_finite = false;
+        else cloud.centres[b][d] = 0.5 * (lo[d] + hi[d]);
+      }
+    }
+    const Eigen::Vector3d c = cloud.centres[b];
+    float* out = cloud.xyz.data();
+    bool finite_here = true;
+#pragma omp parallel for num_threads(num_threads) reduction(&& : finite_here) schedule(static)
+    for (int64_t i = begin; i < end; ++i)
+      for (int d = 0; d < 3; ++d) {
+        const double v = static_cast<double>(points[3 * i + d]);
+        finite_here = finite_here && std::isfinite(v);
+        out[3 * i + d] = static_cast<float>(v - c[d]);
+      }
+    all_finite = all_finite && finite_here;
+  }
+  require(all_finite, name + " contains NaN or infinite coordinates");
+  return cloud;
+}
+
+template StackedCloud make_stacked_cloud<float>(const float*, std::vector<int64_t>, const std::string&, int,
+                                                const std::vector<Eigen::Vector3d>*);
+template StackedCloud make_stacked_cloud<double>(const double*, std::vector<int64_t>, const std::string&, int,
+                                                 const std::vector<Eigen::Vector3d>*);
+
+std::vector<double> absolute_coordinates(const StackedCloud& cloud, int num_threads) {
+  std::vector<double> out(cloud.xyz.size());
+  for (size_t b = 0; b < cloud.num_clouds(); ++b) {
+    const Eigen::Vector3d c = cloud.centres[b];
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+    for (int64_t i = cloud.offsets[b]; i < cloud.offsets[b + 1]; ++i)
+      for (int d = 0; d < 3; ++d) out[3 * i + d] = static_cast<double>(cloud.xyz[3 * i + d]) + c[d];
+  }
+  return out;
+}
+
+}  // namespace gcnet

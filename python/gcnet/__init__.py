@@ -1,0 +1,34 @@
+"""gcnet: point cloud registration with GCNet (CVPR 2023) on a native C++ core.
+
+``import gcnet`` is cheap: submodules load on first use, and torch and Open3D are imported
+only by the parts that need them. Lazy loading also lets ``gcnet --version`` report a broken
+native extension instead of failing to start.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from ._version import __version__
+
+_LAZY = {
+    "geometry": ("gcnet.geometry", None),
+    "set_num_threads": ("gcnet.threads", "set_num_threads"),
+    "get_num_threads": ("gcnet.threads", "get_num_threads"),
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'gcnet' has no attribute {name!r}")
+    module_name, attribute = _LAZY[name]
+    module = importlib.import_module(module_name)
+    value = module if attribute is None else getattr(module, attribute)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

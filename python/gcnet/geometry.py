@@ -1,0 +1,259 @@
+"""Geometry kernels: validated numpy wrappers over gcnet's native C++ core.
+
+Conventions shared by every function here:
+
+* Points are (N, 3) float32 or float64 arrays in any layout; C-contiguous arrays cross into C++
+  without a copy. Results that are points come back in the input's dtype and frame.
+* Work happens in float32 on coordinates re-centred per cloud (kilometre offsets keep their
+  millimetres), with OpenMP threads: ``num_threads=None`` uses :func:`gcnet.set_num_threads`'s
+  default (all cores). The GIL is released while a kernel runs.
+* Batches are stacked clouds described by a ``lengths`` vector (KPConv style): the points of
+  cloud ``b`` are rows ``sum(lengths[:b]) : sum(lengths[:b + 1])`` and only ever meet points of
+  cloud ``b``. ``lengths=None`` means a single cloud.
+* Neighbour lists are int32 (N, K), nearest first (ties broken by index), indices into the
+  stacked supports, padded with ``len(supports)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from . import _native
+from ._validation import as_lengths, as_points, positive_float, positive_int, thread_count
+
+__all__ = [
+    "GridSubsampleResult",
+    "KPConvPyramid",
+    "grid_subsample",
+    "radius_neighbors",
+    "knn",
+    "estimate_normals",
+    "kpconv_pyramid",
+]
+
+
+class GridSubsampleResult(NamedTuple):
+    points: np.ndarray  # (M, 3), the input's dtype
+    lengths: np.ndarray  # (B,) int64, voxels per cloud
+    features: np.ndarray | None  # (M, F) voxel means, the features' dtype; None without features
+
+
+def grid_subsample(points, voxel_size: float, lengths=None, features=None, *, num_threads=None) -> GridSubsampleResult:
+    """Replace the points of every occupied voxel by their barycentre.
+
+    Voxels are the cells ``floor(p / voxel_size)`` of a grid anchored at the origin, so the
+    same point always falls in the same voxel whatever the rest of the cloud is. Output rows
+    are sorted by voxel index (z, then y, then x) within each cloud and are identical for any
+    thread count.
+
+    Args:
+        points: (N, 3) float32/float64.
+        voxel_size: edge of a voxel, > 0, in the points' unit.
+        lengths: (B,) integer point counts of a stacked batch, or None.
+        features: (N, F) or (N,) float32/float64 per-point features, averaged per voxel.
+        num_threads: OpenMP threads, None for the default.
+
+    Returns:
+        ``GridSubsampleResult(points (M, 3), lengths (B,) int64, features (M, F) or None)``.
+
+    Raises:
+        ValueError: non-finite coordinates, voxel_size <= 0, lengths that do not sum to N, or
+            a voxel_size so small that the grid overflows a 64-bit voxel key.
+    """
+    pts = as_points(points)
+    voxel = positive_float(voxel_size, "voxel_size")
+    lens = as_lengths(lengths, len(pts))
+    feats = None
+    if features is not None:
+        feats = np.asarray(features)
+        if feats.dtype not in (np.float32, np.float64):
+            raise TypeError(f"features must be a float32 or float64 array, got dtype {feats.dtype}")
+        if feats.ndim not in (1, 2) or feats.shape[0] != len(pts):
+            raise ValueError(f"features must have shape (N,) or (N, F) with N = {len(pts)}, got {feats.shape}")
+        feats_in = np.ascontiguousarray(feats.reshape(len(pts), -1), dtype=np.float64)
+        if not np.isfinite(feats_in).all():
+            raise ValueError("features contains NaN or infinite values")
+    else:
+        feats_in = None
+    out_points, out_lengths, out_features = _native.grid_subsample(pts, lens, voxel, feats_in, thread_count(num_threads))
+    if feats is not None:
+        out_features = out_features.astype(feats.dtype, copy=False)
+        if feats.ndim == 1:
+            out_features = out_features[:, 0]
+    return GridSubsampleResult(out_points.astype(pts.dtype, copy=False), out_lengths, out_features)
+
+
+def _search_inputs(queries, supports, query_lengths, support_lengths):
+    q = as_points(queries, "queries")
+    s = as_points(supports, "supports")
+    ql = as_lengths(query_lengths, len(q), "query_lengths")
+    sl = as_lengths(support_lengths, len(s), "support_lengths")
+    if (ql is None) != (sl is None):
+        raise ValueError("query_lengths and support_lengths must be given together")
+    if ql is not None and len(ql) != len(sl):
+        raise ValueError(
+            f"query_lengths and support_lengths must describe the same number of clouds ({len(ql)} vs {len(sl)})"
+        )
+    return q, s, ql, sl
+
+
+def radius_neighbors(
+    queries,
+    supports,
+    radius: float,
+    max_neighbors: int | None = None,
+    query_lengths=None,
+    support_lengths=None,
+    *,
+    return_distances: bool = False,
+    num_threads=None,
+):
+    """Supports within ``radius`` (inclusive) of each query, nearest first.
+
+    Args:
+        queries: (Nq, 3) float32/float64.
+        supports: (Ns, 3) float32/float64, in the same frame as the queries.
+        radius: search radius, > 0.
+        max_neighbors: keep only the nearest ``max_neighbors`` (K = max_neighbors); None keeps
+            all, with K = the largest count.
+        query_lengths, support_lengths: (B,) point counts of stacked batches, given together.
+        return_distances: also return the Euclidean distances.
+
+    Returns:
+        int32 (Nq, K) indices into ``supports``, padded with ``Ns``; with
+        ``return_distances=True`` a tuple ``(indices, distances)`` where distances is float32
+        (Nq, K), padded with +inf.
+    """
+    q, s, ql, sl = _search_inputs(queries, supports, query_lengths, support_lengths)
+    r = positive_float(radius, "radius")
+    limit = 0 if max_neighbors is None else positive_int(max_neighbors, "max_neighbors")
+    indices, distances = _native.radius_neighbors(q, s, r, limit, ql, sl, bool(return_distances), thread_count(num_threads))
+    return (indices, distances) if return_distances else indices
+
+
+def knn(queries, supports, k: int, query_lengths=None, support_lengths=None, *, num_threads=None):
+    """The exact ``k`` nearest supports of each query, nearest first.
+
+    Args:
+        queries: (Nq, 3) float32/float64.
+        supports: (Ns, 3) float32/float64.
+        k: neighbours per query, 1 <= k <= the support count of every cloud that has queries.
+        query_lengths, support_lengths: (B,) point counts of stacked batches, given together.
+
+    Returns:
+        ``(indices, distances)``: int32 (Nq, k) indices into ``supports`` and float32 (Nq, k)
+        Euclidean distances.
+    """
+    q, s, ql, sl = _search_inputs(queries, supports, query_lengths, support_lengths)
+    k = positive_int(k, "k")
+    return _native.knn(q, s, k, ql, sl, thread_count(num_threads))
+
+
+def estimate_normals(points, k: int = 30, radius: float | None = None, orient_towards=None, lengths=None, *, num_threads=None):
+    """Unit normals by PCA of each point's neighbourhood.
+
+    The neighbourhood is the ``k`` nearest points (the point itself included), limited to
+    ``radius`` when given: Open3D's hybrid search. Neighbourhoods with fewer than 3 points get
+    (0, 0, 1), as in Open3D.
+
+    Args:
+        points: (N, 3) float32/float64.
+        k: the most neighbours per point, >= 1.
+        radius: optional search radius, > 0.
+        orient_towards: optional viewpoint (3,) in the points' frame (e.g. the sensor origin);
+            every normal is flipped to face it. Without it the sign is arbitrary.
+        lengths: (B,) point counts of a stacked batch.
+
+    Returns:
+        (N, 3) unit normals in the input's dtype.
+    """
+    pts = as_points(points)
+    k = positive_int(k, "k")
+    r = 0.0 if radius is None else positive_float(radius, "radius")
+    view = None
+    if orient_towards is not None:
+        view = np.asarray(orient_towards, dtype=np.float64).reshape(-1)
+        if view.shape != (3,) or not np.isfinite(view).all():
+            raise ValueError(f"orient_towards must be a finite 3-vector, got {orient_towards!r}")
+        view = view.tolist()
+    lens = as_lengths(lengths, len(pts))
+    normals = _native.estimate_normals(pts, lens, k, r, view, thread_count(num_threads))
+    return normals.astype(pts.dtype, copy=False)
+
+
+@dataclass
+class KPConvPyramid:
+    """The KPConv input pyramid of a stacked batch (SPEC section 2).
+
+    For level ``l`` (0 = finest): ``points[l]`` (N_l, 3) and ``lengths[l]`` (B,);
+    ``neighbors[l]`` (N_l, K) level-l neighbours within ``radii[l]``. For ``l < L - 1``:
+    ``subsampling[l]`` (N_{l+1}, K) level-l neighbours of each level-(l+1) point within
+    ``radii[l]`` (pooling), and ``upsampling[l]`` (N_l, K') level-(l+1) neighbours of each
+    level-l point within ``2 radii[l]``, nearest first (column 0 is the nearest coarse point).
+    Padding is the support count, as everywhere.
+    """
+
+    points: list[np.ndarray]
+    lengths: list[np.ndarray]
+    neighbors: list[np.ndarray]
+    subsampling: list[np.ndarray]
+    upsampling: list[np.ndarray]
+    voxel_sizes: list[float]
+    radii: list[float]
+
+    @property
+    def num_levels(self) -> int:
+        return len(self.points)
+
+
+def kpconv_pyramid(
+    points,
+    lengths,
+    first_voxel: float,
+    num_levels: int,
+    conv_radius: float,
+    neighbor_limits: Sequence[int | None] | None = None,
+    *,
+    upsample_neighbors: int = 1,
+    num_threads=None,
+) -> KPConvPyramid:
+    """Build the whole KPConv input pyramid in one native call.
+
+    Level 0 is ``points`` grid-subsampled at ``first_voxel`` (idempotent for a cloud already
+    subsampled on that grid); level ``l`` subsamples level ``l - 1`` at ``first_voxel * 2^l``.
+    Conv radius of level ``l``: ``first_voxel * conv_radius * 2^l``.
+
+    Args:
+        points: (N, 3) float32/float64 stacked clouds.
+        lengths: (B,) point counts, or None for one cloud.
+        first_voxel: voxel of level 0, > 0.
+        num_levels: number of levels, >= 1.
+        conv_radius: conv radius in voxels (2.5 for 3DMatch).
+        neighbor_limits: per level, the most conv/pooling neighbours kept (None or 0 = all).
+        upsample_neighbors: columns of the upsampling lists (1 = nearest coarse point only).
+    """
+    pts = as_points(points)
+    lens = as_lengths(lengths, len(pts))
+    dl = positive_float(first_voxel, "first_voxel")
+    levels = positive_int(num_levels, "num_levels")
+    radius = positive_float(conv_radius, "conv_radius")
+    if neighbor_limits is None:
+        neighbor_limits = [None] * levels
+    neighbor_limits = list(neighbor_limits)
+    if len(neighbor_limits) != levels:
+        raise ValueError(f"neighbor_limits must have one entry per level ({levels}), got {len(neighbor_limits)}")
+    limits = [0 if v is None or v == 0 else positive_int(v, "neighbor_limits") for v in neighbor_limits]
+    up = positive_int(upsample_neighbors, "upsample_neighbors")
+    out = _native.kpconv_pyramid(pts, lens, dl, levels, radius, limits, up, thread_count(num_threads))
+    return KPConvPyramid(
+        points=[p.astype(pts.dtype, copy=False) for p in out["points"]],
+        lengths=list(out["lengths"]),
+        neighbors=list(out["neighbors"]),
+        subsampling=list(out["subsampling"]),
+        upsampling=list(out["upsampling"]),
+        voxel_sizes=[dl * 2**level for level in range(levels)],
+        radii=[dl * radius * 2**level for level in range(levels)],
+    )

@@ -1,0 +1,42 @@
+#include "conversions.hpp"
+#include "gcnet/grid.hpp"
+#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/threads.hpp"
+
+namespace py = pybind11;
+using namespace gcnet_py;
+
+namespace {
+
+py::tuple grid_subsample(const py::array& points, const py::object& lengths, double voxel_size,
+                         const py::object& features, int num_threads) {
+  const int threads = gcnet::resolve_num_threads(num_threads);
+  py::array_t<double, py::array::c_style> feats;
+  size_t num_features = 0;
+  if (!features.is_none()) {
+    feats = py::array_t<double, py::array::c_style>::ensure(features);
+    if (!feats || feats.ndim() != 2 || feats.shape(0) != points.shape(0))
+      throw std::invalid_argument("features must be a C-contiguous float64 (N, F) array");
+    num_features = static_cast<size_t>(feats.shape(1));
+  }
+  const std::vector<int64_t> lens = to_int64_vector(lengths);
+  gcnet::GridResult result = with_points(points, "points", [&](const auto* data, size_t n) {
+    const auto offsets = gcnet::offsets_from_lengths(lens.data(), lens.size(), n, "lengths");
+    py::gil_scoped_release release;
+    return gcnet::grid_subsample(data, offsets, voxel_size, num_features ? feats.data() : nullptr, num_features,
+                                 threads);
+  });
+  const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
+  const auto b = static_cast<py::ssize_t>(result.lengths.size());
+  py::object out_features = py::none();
+  if (num_features) out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
+  return py::make_tuple(to_numpy(std::move(result.points), {m, 3}), to_numpy(std::move(result.lengths), {b}),
+                        out_features);
+}
+
+}  // namespace
+
+void bind_grid(py::module_& m) {
+  m.def("grid_subsample", &grid_subsample, py::arg("points"), py::arg("lengths"), py::arg("voxel_size"),
+        py::arg("features"), py::arg("num_threads"));
+}

@@ -1,0 +1,81 @@
+#include "conversions.hpp"
+#include "gcnet/neighbors.hpp"
+#include "gcnet/threads.hpp"
+
+namespace py = pybind11;
+using namespace gcnet_py;
+
+namespace {
+
+// Queries and supports re-centred on the supports' centres, plus the supports' trees.
+struct SearchInputs {
+  gcnet::StackedCloud queries, supports;
+  gcnet::Forest forest;
+};
+
+SearchInputs prepare(const py::array& queries, const py::array& supports, const py::object& query_lengths,
+                     const py::object& support_lengths, int threads) {
+  const std::vector<int64_t> qlen = to_int64_vector(query_lengths), slen = to_int64_vector(support_lengths);
+  if (qlen.empty() != slen.empty())
+    throw std::invalid_argument("query_lengths and support_lengths must be given together");
+  SearchInputs in;
+  in.supports = with_points(supports, "supports", [&](const auto* data, size_t n) {
+    auto offsets = gcnet::offsets_from_lengths(slen.data(), slen.size(), n, "support_lengths");
+    py::gil_scoped_release release;
+    return gcnet::make_stacked_cloud(data, std::move(offsets), "supports", threads);
+  });
+  in.queries = with_points(queries, "queries", [&](const auto* data, size_t n) {
+    auto offsets = gcnet::offsets_from_lengths(qlen.data(), qlen.size(), n, "query_lengths");
+    if (offsets.size() != in.supports.offsets.size())
+      throw std::invalid_argument("query_lengths and support_lengths must describe the same number of clouds");
+    py::gil_scoped_release release;
+    return gcnet::make_stacked_cloud(data, std::move(offsets), "queries", threads, &in.supports.centres);
+  });
+  py::gil_scoped_release release;
+  in.forest = gcnet::build_forest(in.supports, threads);
+  return in;
+}
+
+py::tuple lists_to_numpy(gcnet::NeighborLists&& lists, size_t num_queries, bool with_distances) {
+  const auto nq = static_cast<py::ssize_t>(num_queries), k = static_cast<py::ssize_t>(lists.k);
+  py::object distances = py::none();
+  if (with_distances) distances = to_numpy(std::move(lists.distances), {nq, k});
+  return py::make_tuple(neighbor_indices_to_numpy(std::move(lists), nq), distances);
+}
+
+py::tuple radius_neighbors(const py::array& queries, const py::array& supports, double radius, int64_t max_neighbors,
+                           const py::object& query_lengths, const py::object& support_lengths,
+                           bool return_distances, int num_threads) {
+  const int threads = gcnet::resolve_num_threads(num_threads);
+  SearchInputs in = prepare(queries, supports, query_lengths, support_lengths, threads);
+  gcnet::NeighborLists lists;
+  {
+    py::gil_scoped_release release;
+    lists = gcnet::radius_neighbors(in.queries, in.supports, in.forest, radius, max_neighbors, return_distances,
+                                    threads);
+  }
+  return lists_to_numpy(std::move(lists), in.queries.size(), return_distances);
+}
+
+py::tuple knn(const py::array& queries, const py::array& supports, int64_t k, const py::object& query_lengths,
+              const py::object& support_lengths, int num_threads) {
+  if (k < 1) throw std::invalid_argument("k must be >= 1, got " + std::to_string(k));
+  const int threads = gcnet::resolve_num_threads(num_threads);
+  SearchInputs in = prepare(queries, supports, query_lengths, support_lengths, threads);
+  gcnet::NeighborLists lists;
+  {
+    py::gil_scoped_release release;
+    lists = gcnet::knn(in.queries, in.supports, in.forest, static_cast<size_t>(k), threads);
+  }
+  return lists_to_numpy(std::move(lists), in.queries.size(), true);
+}
+
+}  // namespace
+
+void bind_neighbors(py::module_& m) {
+  m.def("radius_neighbors", &radius_neighbors, py::arg("queries"), py::arg("supports"), py::arg("radius"),
+        py::arg("max_neighbors"), py::arg("query_lengths"), py::arg("support_lengths"), py::arg("return_distances"),
+        py::arg("num_threads"));
+  m.def("knn", &knn, py::arg("queries"), py::arg("supports"), py::arg("k"), py::arg("query_lengths"),
+        py::arg("support_lengths"), py::arg("num_threads"));
+}

@@ -1,0 +1,18 @@
+#include <pybind11/pybind11.h>
+
+namespace py = pybind11;
+
+void bind_threads(py::module_& m);
+void bind_grid(py::module_& m);
+void bind_neighbors(py::module_& m);
+void bind_normals(py::module_& m);
+void bind_pyramid(py::module_& m);
+
+PYBIND11_MODULE(_native, m) {
+  m.doc() = "gcnet's native core (private: use gcnet.geometry)";
+  bind_threads(m);
+  bind_grid(m);
+  bind_neighbors(m);
+  bind_normals(m);
+  bind_pyramid(m);
+}
