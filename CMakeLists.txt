@@ -24,6 +24,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/threads.cpp
   csrc/gcnet/stacked_cloud.cpp
   csrc/gcnet/radix_sort.cpp
+  csrc/gcnet/cell_grid.cpp
   csrc/gcnet/grid.cpp
   csrc/gcnet/neighbors.cpp
   csrc/gcnet/normals.cpp

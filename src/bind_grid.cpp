@@ -13,15 +13,16 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
   const int threads = gcnet::resolve_num_threads(num_threads);
   py::array_t<double, py::array::c_style> feats;
   size_t num_features = 0;
-  if (!features.is_none()) {
+  const bool with_features = !features.is_none();
+  if (with_features) {
     feats = py::array_t<double, py::array::c_style>::ensure(features);
     if (!feats || feats.ndim() != 2 || feats.shape(0) != points.shape(0))
       throw std::invalid_argument("features must be a C-contiguous float64 (N, F) array");
     num_features = static_cast<size_t>(feats.shape(1));
   }
-  const std::vector<int64_t> lens = to_int64_vector(lengths);
+  const auto lens = to_lengths(lengths);
   gcnet::GridResult result = with_points(points, "points", [&](const auto* data, size_t n) {
-    const auto offsets = gcnet::offsets_from_lengths(lens.data(), lens.size(), n, "lengths");
+    const auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
     py::gil_scoped_release release;
     return gcnet::grid_subsample(data, offsets, voxel_size, num_features ? feats.data() : nullptr, num_features,
                                  threads);
@@ -29,7 +30,7 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
   const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
   const auto b = static_cast<py::ssize_t>(result.lengths.size());
   py::object out_features = py::none();
-  if (num_features) out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
+  if (with_features) out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
   return py::make_tuple(to_numpy(std::move(result.points), {m, 3}), to_numpy(std::move(result.lengths), {b}),
                         out_features);
 }

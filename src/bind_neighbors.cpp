@@ -7,32 +7,29 @@ using namespace gcnet_py;
 
 namespace {
 
-// Queries and supports re-centred on the supports' centres, plus the supports' trees.
+// Queries and supports re-centred on the supports' centres.
 struct SearchInputs {
   gcnet::StackedCloud queries, supports;
-  gcnet::Forest forest;
 };
 
 SearchInputs prepare(const py::array& queries, const py::array& supports, const py::object& query_lengths,
                      const py::object& support_lengths, int threads) {
-  const std::vector<int64_t> qlen = to_int64_vector(query_lengths), slen = to_int64_vector(support_lengths);
-  if (qlen.empty() != slen.empty())
+  const auto qlen = to_lengths(query_lengths), slen = to_lengths(support_lengths);
+  if (qlen.has_value() != slen.has_value())
     throw std::invalid_argument("query_lengths and support_lengths must be given together");
   SearchInputs in;
   in.supports = with_points(supports, "supports", [&](const auto* data, size_t n) {
-    auto offsets = gcnet::offsets_from_lengths(slen.data(), slen.size(), n, "support_lengths");
+    auto offsets = gcnet::offsets_from_lengths(slen, n, "support_lengths");
     py::gil_scoped_release release;
     return gcnet::make_stacked_cloud(data, std::move(offsets), "supports", threads);
   });
   in.queries = with_points(queries, "queries", [&](const auto* data, size_t n) {
-    auto offsets = gcnet::offsets_from_lengths(qlen.data(), qlen.size(), n, "query_lengths");
+    auto offsets = gcnet::offsets_from_lengths(qlen, n, "query_lengths");
     if (offsets.size() != in.supports.offsets.size())
       throw std::invalid_argument("query_lengths and support_lengths must describe the same number of clouds");
     py::gil_scoped_release release;
     return gcnet::make_stacked_cloud(data, std::move(offsets), "queries", threads, &in.supports.centres);
   });
-  py::gil_scoped_release release;
-  in.forest = gcnet::build_forest(in.supports, threads);
   return in;
 }
 
@@ -51,8 +48,9 @@ py::tuple radius_neighbors(const py::array& queries, const py::array& supports, 
   gcnet::NeighborLists lists;
   {
     py::gil_scoped_release release;
-    lists = gcnet::radius_neighbors(in.queries, in.supports, in.forest, radius, max_neighbors, return_distances,
-                                    threads);
+    const gcnet::SearchIndex index = gcnet::build_radius_index(
+        in.supports, radius, max_neighbors > 0 ? static_cast<size_t>(max_neighbors) : 0, threads);
+    lists = gcnet::radius_neighbors(in.queries, in.supports, index, radius, max_neighbors, return_distances, threads);
   }
   return lists_to_numpy(std::move(lists), in.queries.size(), return_distances);
 }
@@ -65,7 +63,8 @@ py::tuple knn(const py::array& queries, const py::array& supports, int64_t k, co
   gcnet::NeighborLists lists;
   {
     py::gil_scoped_release release;
-    lists = gcnet::knn(in.queries, in.supports, in.forest, static_cast<size_t>(k), threads);
+    const gcnet::SearchIndex index = gcnet::build_knn_index(in.supports, static_cast<size_t>(k), threads);
+    lists = gcnet::knn(in.queries, in.supports, index, static_cast<size_t>(k), threads);
   }
   return lists_to_numpy(std::move(lists), in.queries.size(), true);
 }

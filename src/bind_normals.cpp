@@ -13,7 +13,7 @@ py::array_t<float> estimate_normals(const py::array& points, const py::object& l
                                     const py::object& orient_towards, int num_threads) {
   if (k < 1) throw std::invalid_argument("k must be >= 1, got " + std::to_string(k));
   const int threads = gcnet::resolve_num_threads(num_threads);
-  const std::vector<int64_t> lens = to_int64_vector(lengths);
+  const auto lens = to_lengths(lengths);
   Eigen::Vector3d viewpoint;
   const bool oriented = !orient_towards.is_none();
   if (oriented) {
@@ -22,12 +22,10 @@ py::array_t<float> estimate_normals(const py::array& points, const py::object& l
     viewpoint = Eigen::Vector3d(v[0], v[1], v[2]);
   }
   std::vector<float> normals = with_points(points, "points", [&](const auto* data, size_t n) {
-    auto offsets = gcnet::offsets_from_lengths(lens.data(), lens.size(), n, "lengths");
+    auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
     py::gil_scoped_release release;
     const gcnet::StackedCloud cloud = gcnet::make_stacked_cloud(data, std::move(offsets), "points", threads);
-    const gcnet::Forest forest = gcnet::build_forest(cloud, threads);
-    return gcnet::estimate_normals(cloud, forest, static_cast<size_t>(k), radius, oriented ? &viewpoint : nullptr,
-                                   threads);
+    return gcnet::estimate_normals(cloud, static_cast<size_t>(k), radius, oriented ? &viewpoint : nullptr, threads);
   });
   const auto n = static_cast<py::ssize_t>(normals.size() / 3);
   return to_numpy(std::move(normals), {n, 3});

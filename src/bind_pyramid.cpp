@@ -14,7 +14,7 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
                         int num_threads) {
   if (num_levels < 1) throw std::invalid_argument("num_levels must be >= 1, got " + std::to_string(num_levels));
   const int threads = gcnet::resolve_num_threads(num_threads);
-  const std::vector<int64_t> lens = to_int64_vector(lengths);
+  const auto lens = to_lengths(lengths);
   gcnet::PyramidParams params;
   params.first_voxel = first_voxel;
   params.num_levels = static_cast<size_t>(num_levels);
@@ -22,7 +22,7 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
   params.neighbor_limits = neighbor_limits;
   params.upsample_neighbors = upsample_neighbors;
   std::vector<gcnet::PyramidLevel> levels = with_points(points, "points", [&](const auto* data, size_t n) {
-    const auto offsets = gcnet::offsets_from_lengths(lens.data(), lens.size(), n, "lengths");
+    const auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
     py::gil_scoped_release release;
     return gcnet::kpconv_pyramid(data, offsets, params, threads);
   });

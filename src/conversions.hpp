@@ -3,6 +3,7 @@
 // already validated and laid out the arrays; these checks only guard the private API.
 
 #include <cstdint>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -28,8 +29,9 @@ auto with_points(const py::array& array, const std::string& name, F&& f) {
   throw py::type_error(name + " must be float32 or float64");
 }
 
-inline std::vector<int64_t> to_int64_vector(const py::object& obj) {
-  if (obj.is_none()) return {};
+// None (one cloud) or the per-cloud point counts of a stacked batch.
+inline std::optional<std::vector<int64_t>> to_lengths(const py::object& obj) {
+  if (obj.is_none()) return std::nullopt;
   auto array = py::array_t<int64_t, py::array::c_style | py::array::forcecast>::ensure(obj);
   if (!array || array.ndim() != 1) throw std::invalid_argument("lengths must be a 1-D integer array");
   return std::vector<int64_t>(array.data(), array.data() + array.size());

@@ -1,8 +1,11 @@
 #pragma once
-// nanoflann k-d tree over one cloud of a StackedCloud, plus the result sets our searches need.
+// nanoflann k-d tree over one cloud of a StackedCloud, plus the result sets every search uses
+// (the cell grid offers its candidates to the same result sets).
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 #include <memory>
 #include <vector>
@@ -18,6 +21,17 @@ using SearchParams = nanoflann::SearchParameters;
 #else
 using SearchParams = nanoflann::SearchParams;
 #endif
+
+// The next float above a non-negative v (std::nextafter is an out-of-line libm call, and
+// result sets need this on every accepted point).
+inline float next_float_up(float v) {
+  if (!(v < std::numeric_limits<float>::infinity())) return v;
+  uint32_t bits;
+  std::memcpy(&bits, &v, sizeof bits);
+  bits = v == 0.0f ? 1u : bits + 1u;
+  std::memcpy(&v, &bits, sizeof bits);
+  return v;
+}
 
 // Presents a contiguous float xyz array to nanoflann.
 struct CloudSlice {
@@ -88,48 +102,64 @@ class CloudTree {
   std::unique_ptr<KDTree> tree_;
 };
 
-// One tree per cloud of a batch, built in parallel across clouds.
-using Forest = std::vector<std::unique_ptr<CloudTree>>;
-Forest build_forest(const StackedCloud& cloud, int num_threads);
+using Forest = std::vector<std::unique_ptr<CloudTree>>;  // one tree per cloud of a batch
 
-// The `capacity` nearest points within squared radius `max_sq` (inclusive), kept sorted by
-// (squared distance, index) so ties resolve the same way whatever order the tree visits them.
-// nanoflann only offers a point when its distance is strictly below worstDist(), so worstDist()
-// returns the next float above the bound to let equal distances through for the tie-break.
+// The `capacity` nearest points within squared radius `max_sq` (inclusive), ordered by
+// (squared distance, index) so ties resolve the same way whatever order points are offered in.
+// Each candidate is packed into one 64-bit key (the bits of a non-negative float sort like the
+// float) and insertion-sorted into a short list: one integer compare rejects most candidates.
+// worstDist() is the bound a candidate must beat; nanoflann offers points strictly below it,
+// so it is the next float above ours. Reusable: reset() before each query.
 class NearestWithinResultSet {
  public:
   using DistanceType = float;
   using IndexType = uint32_t;
 
-  NearestWithinResultSet(uint32_t* indices, float* sq_dists, size_t capacity, float max_sq)
-      : indices_(indices), dists_(sq_dists), capacity_(capacity), max_sq_(max_sq) {}
+  NearestWithinResultSet(size_t capacity, float max_sq) : capacity_(capacity), max_sq_(max_sq), keys_(capacity) {
+    reset();
+  }
 
+  void reset() {
+    count_ = 0;
+    bound_ = pack(max_sq_, std::numeric_limits<uint32_t>::max());
+    worst_ = next_float_up(max_sq_);
+  }
   size_t size() const { return count_; }
   bool full() const { return count_ == capacity_; }
-  float worstDist() const {
-    const float bound = full() ? dists_[capacity_ - 1] : max_sq_;
-    return std::nextafter(bound, std::numeric_limits<float>::infinity());
-  }
+  float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t index) {
-    if (d > max_sq_ || capacity_ == 0) return true;
-    if (full() && !before(d, index, dists_[capacity_ - 1], indices_[capacity_ - 1])) return true;
+    const uint64_t key = pack(d, index);
+    if (key > bound_ || capacity_ == 0) return true;
     size_t i = full() ? capacity_ - 1 : count_++;
-    for (; i > 0 && before(d, index, dists_[i - 1], indices_[i - 1]); --i) {
-      dists_[i] = dists_[i - 1];
-      indices_[i] = indices_[i - 1];
+    for (; i > 0 && keys_[i - 1] > key; --i) keys_[i] = keys_[i - 1];
+    keys_[i] = key;
+    if (full()) {
+      bound_ = keys_[capacity_ - 1];
+      worst_ = next_float_up(distance_of(bound_));
     }
-    dists_[i] = d;
-    indices_[i] = index;
     return true;
   }
+  uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
+  float sq_distance(size_t j) const { return distance_of(keys_[j]); }
 
  private:
-  static bool before(float d, uint32_t i, float d2, uint32_t i2) { return d < d2 || (d == d2 && i < i2); }
-  uint32_t* indices_;
-  float* dists_;
+  static uint64_t pack(float d, uint32_t index) {
+    uint32_t bits;
+    std::memcpy(&bits, &d, sizeof bits);
+    return (static_cast<uint64_t>(bits) << 32) | index;
+  }
+  static float distance_of(uint64_t key) {
+    const uint32_t bits = static_cast<uint32_t>(key >> 32);
+    float d;
+    std::memcpy(&d, &bits, sizeof d);
+    return d;
+  }
   size_t capacity_;
-  size_t count_ = 0;
   float max_sq_;
+  std::vector<uint64_t> keys_;
+  size_t count_ = 0;
+  uint64_t bound_ = 0;
+  float worst_ = 0;
 };
 
 // Counts the points within squared radius `max_sq` (inclusive).
@@ -137,10 +167,10 @@ class CountWithinResultSet {
  public:
   using DistanceType = float;
   using IndexType = uint32_t;
-  explicit CountWithinResultSet(float max_sq) : max_sq_(max_sq) {}
+  explicit CountWithinResultSet(float max_sq) : max_sq_(max_sq), worst_(next_float_up(max_sq)) {}
   size_t size() const { return count_; }
   bool full() const { return true; }
-  float worstDist() const { return std::nextafter(max_sq_, std::numeric_limits<float>::infinity()); }
+  float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t) {
     if (d <= max_sq_) ++count_;
     return true;
@@ -148,6 +178,7 @@ class CountWithinResultSet {
 
  private:
   float max_sq_;
+  float worst_;
   size_t count_ = 0;
 };
 

@@ -8,99 +8,123 @@
 
 namespace gcnet {
 
-Forest build_forest(const StackedCloud& cloud, int num_threads) {
-  const int64_t num_clouds = static_cast<int64_t>(cloud.num_clouds());
-  Forest forest(num_clouds);
-#pragma omp parallel for num_threads(std::max(1, std::min<int>(num_threads, static_cast<int>(num_clouds)))) \
-    schedule(dynamic, 1)
-  for (int64_t b = 0; b < num_clouds; ++b) forest[b] = std::make_unique<CloudTree>(cloud, static_cast<size_t>(b));
-  return forest;
+namespace {
+// Grids where they fit, trees for the rest.
+template <class BuildGrid>
+SearchIndex build_index(const StackedCloud& supports, BuildGrid&& build_grid) {
+  SearchIndex index;
+  const size_t num_clouds = supports.num_clouds();
+  index.grids.resize(num_clouds);
+  index.trees.resize(num_clouds);
+  for (size_t b = 0; b < num_clouds; ++b) {
+    index.grids[b] = build_grid(b);
+    if (!index.grids[b] && supports.length(b) > 0) index.trees[b] = std::make_unique<CloudTree>(supports, b);
+  }
+  return index;
+}
+}  // namespace
+
+SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads) {
+  return build_index(supports, [&](size_t b) {
+    // Unbounded: cells of one radius settle every query in one 3 x 3 x 3 block. Bounded: the
+    // k-th neighbour may be much nearer than the radius, and smaller cells find it sooner.
+    return max_neighbors == 0 ? CellGrid::build(supports, b, radius, num_threads)
+                              : CellGrid::build_for_knn(supports, b, max_neighbors, num_threads, radius);
+  });
+}
+
+SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads) {
+  return build_index(supports, [&](size_t b) { return CellGrid::build_for_knn(supports, b, k, num_threads); });
 }
 
 namespace {
 
-void check_batches(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest) {
+void check_batches(const StackedCloud& queries, const StackedCloud& supports, size_t num_indexed) {
   require(queries.num_clouds() == supports.num_clouds(),
           "query_lengths and support_lengths must describe the same number of clouds (" +
               std::to_string(queries.num_clouds()) + " vs " + std::to_string(supports.num_clouds()) + ")");
-  require(forest.size() == supports.num_clouds(), "internal error: one tree per support cloud expected");
+  require(num_indexed == supports.num_clouds(), "internal error: one search index per support cloud expected");
+  require(supports.size() < static_cast<size_t>(std::numeric_limits<int32_t>::max()),
+          "supports: at most 2^31 - 2 points (int32 neighbour indices)");
 }
 
-// Runs `capacity`-bounded searches for every query and writes dense rows.
-NeighborLists search_all(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest,
-                         size_t capacity, float max_sq, bool with_distances, int num_threads) {
+NeighborLists empty_lists(size_t num_queries, size_t capacity, int32_t pad, bool with_distances) {
   NeighborLists out;
   out.k = capacity;
-  const size_t nq = queries.size();
-  const int32_t pad = static_cast<int32_t>(supports.size());
-  out.indices.assign(nq * capacity, pad);
-  if (with_distances) out.distances.assign(nq * capacity, std::numeric_limits<float>::infinity());
-  if (capacity == 0) return out;
+  out.indices.assign(num_queries * capacity, pad);
+  if (with_distances) out.distances.assign(num_queries * capacity, std::numeric_limits<float>::infinity());
+  return out;
+}
 
-  for (size_t b = 0; b < queries.num_clouds(); ++b) {
-    const CloudTree& tree = *forest[b];
-    if (tree.size() == 0) continue;
-    const int64_t begin = queries.offsets[b], end = queries.offsets[b + 1];
-#pragma omp parallel num_threads(num_threads)
-    {
-      std::vector<uint32_t> idx(capacity);
-      std::vector<float> sq(capacity);
-#pragma omp for schedule(dynamic, 512)
-      for (int64_t i = begin; i < end; ++i) {
-        NearestWithinResultSet result(idx.data(), sq.data(), capacity, max_sq);
-        tree.search(result, queries.point(static_cast<size_t>(i)));
-        int32_t* row = out.indices.data() + static_cast<size_t>(i) * capacity;
-        for (size_t j = 0; j < result.size(); ++j) row[j] = static_cast<int32_t>(idx[j] + tree.offset());
-        if (with_distances) {
-          float* drow = out.distances.data() + static_cast<size_t>(i) * capacity;
-          for (size_t j = 0; j < result.size(); ++j) drow[j] = std::sqrt(sq[j]);
-        }
-      }
+// Writes one query's results into its dense row.
+struct RowWriter {
+  NeighborLists& out;
+  bool with_distances;
+  int64_t offset;
+  void operator()(int64_t i, const uint32_t* idx, const float* sq, size_t count) const {
+    int32_t* row = out.indices.data() + static_cast<size_t>(i) * out.k;
+    for (size_t j = 0; j < count; ++j) row[j] = static_cast<int32_t>(idx[j] + offset);
+    if (with_distances) {
+      float* drow = out.distances.data() + static_cast<size_t>(i) * out.k;
+      for (size_t j = 0; j < count; ++j) drow[j] = std::sqrt(sq[j]);
     }
   }
-  return out;
+};
+
+// Counts points within the radius, for the unbounded case's row width.
+template <class Index>
+size_t widest_neighborhood(const StackedCloud& queries, size_t b, const Index& index, float max_sq, int num_threads) {
+  size_t widest = 0;
+#pragma omp parallel for num_threads(num_threads) schedule(dynamic, 512) reduction(max : widest)
+  for (int64_t i = queries.offsets[b]; i < queries.offsets[b + 1]; ++i) {
+    CountWithinResultSet counter(max_sq);
+    index.search(counter, queries.point(static_cast<size_t>(i)));
+    widest = std::max(widest, counter.size());
+  }
+  return widest;
 }
 
 }  // namespace
 
-NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest,
+NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index,
                                double radius, int64_t max_neighbors, bool with_distances, int num_threads) {
   require(std::isfinite(radius) && radius > 0, "radius must be a positive finite number");
-  check_batches(queries, supports, forest);
-  require(supports.size() < static_cast<size_t>(std::numeric_limits<int32_t>::max()),
-          "supports: at most 2^31 - 2 points (int32 neighbour indices)");
+  check_batches(queries, supports, index.grids.size());
   const float max_sq = static_cast<float>(radius * radius);
 
   size_t capacity = max_neighbors > 0 ? static_cast<size_t>(max_neighbors) : 0;
-  if (max_neighbors <= 0) {
-    // Unbounded: a counting pass fixes the row width, then the bounded search fills the rows.
-    size_t widest = 0;
-    for (size_t b = 0; b < queries.num_clouds(); ++b) {
-      const CloudTree& tree = *forest[b];
-      if (tree.size() == 0) continue;
-#pragma omp parallel for num_threads(num_threads) schedule(dynamic, 512) reduction(max : widest)
-      for (int64_t i = queries.offsets[b]; i < queries.offsets[b + 1]; ++i) {
-        CountWithinResultSet counter(max_sq);
-        tree.search(counter, queries.point(static_cast<size_t>(i)));
-        widest = std::max(widest, counter.size());
-      }
-    }
-    capacity = widest;
-  }
-  return search_all(queries, supports, forest, capacity, max_sq, with_distances, num_threads);
+  if (max_neighbors <= 0)
+    for (size_t b = 0; b < queries.num_clouds(); ++b)
+      index.with_cloud(b, [&](const auto& cloud_index) {
+        capacity = std::max(capacity, widest_neighborhood(queries, b, cloud_index, max_sq, num_threads));
+      });
+  NeighborLists out = empty_lists(queries.size(), capacity, static_cast<int32_t>(supports.size()), with_distances);
+  if (capacity == 0) return out;
+  for (size_t b = 0; b < queries.num_clouds(); ++b)
+    index.with_cloud(b, [&](const auto& cloud_index) {
+      const RowWriter write{out, with_distances, cloud_index.offset()};
+      detail::search_cloud(queries, b, cloud_index, query_order(cloud_index, queries, b, num_threads), capacity,
+                           max_sq, num_threads, write);
+    });
+  return out;
 }
 
-NeighborLists knn(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest, size_t k,
+NeighborLists knn(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index, size_t k,
                   int num_threads) {
-  check_batches(queries, supports, forest);
-  require(supports.size() < static_cast<size_t>(std::numeric_limits<int32_t>::max()),
-          "supports: at most 2^31 - 2 points (int32 neighbour indices)");
+  check_batches(queries, supports, index.grids.size());
   for (size_t b = 0; b < queries.num_clouds(); ++b)
     if (queries.length(b) > 0)
       require(static_cast<size_t>(supports.length(b)) >= k,
               "k=" + std::to_string(k) + " is larger than the number of supports (" +
                   std::to_string(supports.length(b)) + ") in cloud " + std::to_string(b));
-  return search_all(queries, supports, forest, k, std::numeric_limits<float>::max(), true, num_threads);
+  NeighborLists out = empty_lists(queries.size(), k, static_cast<int32_t>(supports.size()), true);
+  for (size_t b = 0; b < queries.num_clouds(); ++b)
+    index.with_cloud(b, [&](const auto& cloud_index) {
+      const RowWriter write{out, true, cloud_index.offset()};
+      detail::search_cloud(queries, b, cloud_index, query_order(cloud_index, queries, b, num_threads), k,
+                           std::numeric_limits<float>::max(), num_threads, write);
+    });
+  return out;
 }
 
 }  // namespace gcnet

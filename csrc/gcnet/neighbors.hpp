@@ -1,8 +1,10 @@
 #pragma once
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
+#include "gcnet/cell_grid.hpp"
 #include "gcnet/kdtree.hpp"
 #include "gcnet/stacked_cloud.hpp"
 
@@ -17,15 +19,52 @@ struct NeighborLists {
   size_t k = 0;
 };
 
+// What answers neighbour queries on a batch of supports, cloud by cloud: a cell grid where the
+// cloud is dense enough for one, a k-d tree elsewhere. Any index answers any query exactly;
+// how it was built only tunes the speed.
+struct SearchIndex {
+  std::vector<std::unique_ptr<CellGrid>> grids;   // null where a tree is used
+  Forest trees;                                    // null where a grid is used
+
+  // Calls f(grid_or_tree) for cloud b; nothing for an empty cloud.
+  template <class F>
+  void with_cloud(size_t b, F&& f) const {
+    if (grids[b]) f(*grids[b]);
+    else if (trees[b]) f(*trees[b]);
+  }
+};
+// Tuned for searches within `radius`, keeping at most max_neighbors (0 = all).
+SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads);
+// Tuned for k-nearest searches.
+SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads);
+
 // Supports within `radius` (inclusive) of each query, searched only in the query's own cloud.
 // max_neighbors > 0 keeps the nearest max_neighbors; otherwise k is the largest count.
 // The queries must share the supports' centres (make_stacked_cloud with `centres`).
-NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest,
+NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index,
                                double radius, int64_t max_neighbors, bool with_distances, int num_threads);
 
 // The exact k nearest supports of each query within its own cloud; every cloud that has
 // queries must have at least k supports.
-NeighborLists knn(const StackedCloud& queries, const StackedCloud& supports, const Forest& forest, size_t k,
+NeighborLists knn(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index, size_t k,
                   int num_threads);
 
+// The order in which to run the queries of cloud b against an index: spatially coherent, so
+// consecutive queries touch the same memory.
+inline std::vector<uint32_t> query_order(const CellGrid& grid, const StackedCloud& queries, size_t b, int threads) {
+  return cell_order(grid, queries, b, threads);
+}
+inline std::vector<uint32_t> query_order(const CloudTree&, const StackedCloud& queries, size_t b, int threads) {
+  return coherent_order(queries, b, threads);
+}
+
+// The `max_neighbors` nearest supports within `radius` of every point of `cloud`, as local
+// indices per row (for kernels that consume neighbourhoods, like normals): calls
+// visit(cloud, i, local_indices, count) for each point i, from several threads.
+template <class Visit>
+void for_each_neighborhood(const StackedCloud& cloud, size_t max_neighbors, double radius, int num_threads,
+                           Visit&& visit);
+
 }  // namespace gcnet
+
+#include "gcnet/neighbors_impl.hpp"

@@ -4,7 +4,7 @@
 
 #include <Eigen/Core>
 
-#include "gcnet/kdtree.hpp"
+#include "gcnet/neighbors.hpp"
 #include "gcnet/stacked_cloud.hpp"
 
 namespace gcnet {
@@ -14,7 +14,7 @@ namespace gcnet {
 // search). A neighbourhood of fewer than 3 points, or one with no spread, gets (0, 0, 1), as
 // in Open3D. With a viewpoint (caller's frame) each normal is flipped to face it; otherwise
 // the sign is whatever the eigen solver returns.
-std::vector<float> estimate_normals(const StackedCloud& cloud, const Forest& forest, size_t max_neighbors,
-                                    double radius, const Eigen::Vector3d* viewpoint, int num_threads);
+std::vector<float> estimate_normals(const StackedCloud& cloud, size_t max_neighbors, double radius,
+                                    const Eigen::Vector3d* viewpoint, int num_threads);
 
 }  // namespace gcnet

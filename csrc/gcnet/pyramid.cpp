@@ -26,11 +26,12 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
   require(params.upsample_neighbors >= 1, "upsample_neighbors must be >= 1");
 
   const size_t levels = params.num_levels;
+  auto radius_of = [&](size_t l) { return std::ldexp(params.first_voxel * params.conv_radius, static_cast<int>(l)); };
   std::vector<PyramidLevel> pyramid(levels);
   std::vector<StackedCloud> clouds;
   clouds.reserve(levels);
-  std::vector<Forest> forests;
-  forests.reserve(levels);
+  std::vector<SearchIndex> indices;
+  indices.reserve(levels);
 
   for (size_t l = 0; l < levels; ++l) {
     const double voxel = std::ldexp(params.first_voxel, static_cast<int>(l));
@@ -42,17 +43,21 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
     // Every level shares level 0's centres, so searches across levels compare like with like.
     clouds.push_back(make_stacked_cloud(pyramid[l].points.data(), prefix_sums(pyramid[l].lengths), "points",
                                         num_threads, l == 0 ? nullptr : &clouds[0].centres));
-    forests.push_back(build_forest(clouds[l], num_threads));
+    // Conv and pooling searches on level l use r_l, and upsampling onto level l uses
+    // 2 r_{l-1} = r_l: one index per level serves them all.
+    const int64_t limit = params.neighbor_limits[l];
+    indices.push_back(build_radius_index(clouds[l], radius_of(l), limit > 0 ? static_cast<size_t>(limit) : 0,
+                                         num_threads));
   }
 
   for (size_t l = 0; l < levels; ++l) {
-    const double radius = std::ldexp(params.first_voxel * params.conv_radius, static_cast<int>(l));
+    const double radius = radius_of(l);
     const int64_t limit = params.neighbor_limits[l];
-    pyramid[l].neighbors = radius_neighbors(clouds[l], clouds[l], forests[l], radius, limit, false, num_threads);
+    pyramid[l].neighbors = radius_neighbors(clouds[l], clouds[l], indices[l], radius, limit, false, num_threads);
     if (l + 1 < levels) {
       pyramid[l].subsampling =
-          radius_neighbors(clouds[l + 1], clouds[l], forests[l], radius, limit, false, num_threads);
-      pyramid[l].upsampling = radius_neighbors(clouds[l], clouds[l + 1], forests[l + 1], 2 * radius,
+          radius_neighbors(clouds[l + 1], clouds[l], indices[l], radius, limit, false, num_threads);
+      pyramid[l].upsampling = radius_neighbors(clouds[l], clouds[l + 1], indices[l + 1], 2 * radius,
                                                params.upsample_neighbors, false, num_threads);
     }
   }

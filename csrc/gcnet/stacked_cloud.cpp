@@ -8,18 +8,19 @@
 
 namespace gcnet {
 
-std::vector<int64_t> offsets_from_lengths(const int64_t* lengths, size_t num_lengths, size_t n,
+std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_t>>& lengths, size_t n,
                                           const std::string& name) {
   std::vector<int64_t> offsets{0};
-  if (num_lengths == 0) {
+  if (!lengths) {
     offsets.push_back(static_cast<int64_t>(n));
     return offsets;
   }
-  offsets.reserve(num_lengths + 1);
-  for (size_t b = 0; b < num_lengths; ++b) {
-    require(lengths[b] >= 0, name + " must be non-negative, got " + std::to_string(lengths[b]) +
-                                 " at position " + std::to_string(b));
-    offsets.push_back(offsets.back() + lengths[b]);
+  offsets.reserve(lengths->size() + 1);
+  for (size_t b = 0; b < lengths->size(); ++b) {
+    const int64_t length = (*lengths)[b];
+    require(length >= 0, name + " must be non-negative, got " + std::to_string(length) + " at position " +
+                             std::to_string(b));
+    offsets.push_back(offsets.back() + length);
   }
   require(offsets.back() == static_cast<int64_t>(n),
           name + " must sum to the number of points (" + std::to_string(n) + "), but sums to " +

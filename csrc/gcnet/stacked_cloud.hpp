@@ -6,6 +6,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -24,9 +25,10 @@ struct StackedCloud {
   const float* point(size_t i) const { return xyz.data() + 3 * i; }
 };
 
-// Prefix sums of `lengths`, checked against the number of points. An empty `lengths` means
-// one cloud holding all n points. `name` is the argument name used in error messages.
-std::vector<int64_t> offsets_from_lengths(const int64_t* lengths, size_t num_lengths, size_t n,
+// Prefix sums of `lengths`, checked against the number of points. No lengths means one cloud
+// holding all n points; an empty vector means a batch of no clouds. `name` is the argument
+// name used in error messages.
+std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_t>>& lengths, size_t n,
                                           const std::string& name);
 
 // Re-centres each cloud on the middle of its bounding box and checks that every coordinate is

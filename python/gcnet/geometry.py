@@ -73,7 +73,7 @@ def grid_subsample(points, voxel_size: float, lengths=None, features=None, *, nu
             raise TypeError(f"features must be a float32 or float64 array, got dtype {feats.dtype}")
         if feats.ndim not in (1, 2) or feats.shape[0] != len(pts):
             raise ValueError(f"features must have shape (N,) or (N, F) with N = {len(pts)}, got {feats.shape}")
-        feats_in = np.ascontiguousarray(feats.reshape(len(pts), -1), dtype=np.float64)
+        feats_in = np.ascontiguousarray(feats[:, None] if feats.ndim == 1 else feats, dtype=np.float64)
         if not np.isfinite(feats_in).all():
             raise ValueError("features contains NaN or infinite values")
     else:
@@ -175,7 +175,10 @@ def estimate_normals(points, k: int = 30, radius: float | None = None, orient_to
     r = 0.0 if radius is None else positive_float(radius, "radius")
     view = None
     if orient_towards is not None:
-        view = np.asarray(orient_towards, dtype=np.float64).reshape(-1)
+        try:
+            view = np.asarray(orient_towards, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"orient_towards must be a finite 3-vector of numbers, got {orient_towards!r}") from exc
         if view.shape != (3,) or not np.isfinite(view).all():
             raise ValueError(f"orient_towards must be a finite 3-vector, got {orient_towards!r}")
         view = view.tolist()

@@ -1,0 +1,150 @@
+#pragma once
+// Neighbour search on a uniform grid of cubic cells. Clouds that registration works on are
+// voxel-subsampled, so their points are evenly spread: binning them is one radix sort (fast
+// and parallel, unlike a k-d tree build), and a query scans the 3 x 3 x 3 block of cells
+// around it as 9 contiguous runs of cell-sorted points. When that block cannot prove the
+// answer complete (a k-nearest search whose k-th point lies farther than the block's faces),
+// the search grows the block one shell of cells at a time. The cell table is dense, so a grid
+// is only built when it stays small; callers fall back to a k-d tree for sparse clouds.
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <memory>
+#include <vector>
+
+#include "gcnet/stacked_cloud.hpp"
+
+namespace gcnet {
+
+class CellGrid {
+ public:
+  // Bins cloud b into cells of edge `cell_edge`. Returns null when the cloud is empty or the
+  // dense cell table would exceed max(16 n, 2^21) entries (a sparse cloud: use a k-d tree).
+  static std::unique_ptr<CellGrid> build(const StackedCloud& cloud, size_t b, double cell_edge, int num_threads);
+
+  // A grid for k-nearest searches: the cell edge is chosen so that the 3 x 3 x 3 block around
+  // a query usually holds its k nearest points, and is at most `max_edge` (a search radius:
+  // larger cells would only add points the radius rejects).
+  static std::unique_ptr<CellGrid> build_for_knn(const StackedCloud& cloud, size_t b, size_t k, int num_threads,
+                                                 double max_edge = std::numeric_limits<double>::infinity());
+
+  size_t size() const { return original_.size(); }
+  int64_t offset() const { return offset_; }
+  uint64_t num_cells() const { return cell_start_.size() - 1; }
+  double cell_edge() const { return cell_edge_; }
+
+  // Offers `result` (a nanoflann-style result set: worstDist() bounds what it still accepts)
+  // the points around `query` as local indices, until no unscanned point can beat its bound.
+  template <class ResultSet>
+  void search(ResultSet& result, const float* query) const;
+
+  // Cell key of a point, clamped into the grid: sorting queries by it makes consecutive
+  // queries touch the same cells.
+  uint64_t clamped_key(const float* p) const;
+
+ private:
+  CellGrid() = default;
+  template <class ResultSet>
+  void scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const;
+
+  float origin_[3];
+  float cell_;
+  float inv_cell_;
+  double cell_edge_;
+  int64_t dims_[3];
+  int64_t offset_ = 0;
+  std::vector<uint32_t> cell_start_;  // dims product + 1: first sorted point of each cell
+  std::vector<float> xyz_;            // points sorted by cell
+  std::vector<uint32_t> original_;    // local index of each sorted point
+};
+
+// The order in which to process the queries of cloud b: sorted by their cell in `grid`
+// (stable, so independent of the thread count).
+std::vector<uint32_t> cell_order(const CellGrid& grid, const StackedCloud& queries, size_t b, int num_threads);
+
+// A spatially coherent order for the points of cloud b when no grid is at hand: sorted by the
+// cell of a coarse grid holding a few points per cell.
+std::vector<uint32_t> coherent_order(const StackedCloud& points, size_t b, int num_threads);
+
+template <class ResultSet>
+void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const {
+  const uint32_t end = cell_start_[row + x_hi + 1];
+  for (uint32_t j = cell_start_[row + x_lo]; j < end; ++j) {
+    const float* p = xyz_.data() + 3 * j;
+    const float dx = p[0] - query[0], dy = p[1] - query[1], dz = p[2] - query[2];
+    const float sq = dx * dx + dy * dy + dz * dz;
+    if (sq < result.worstDist()) result.addPoint(sq, original_[j]);
+  }
+}
+
+template <class ResultSet>
+void CellGrid::search(ResultSet& result, const float* query) const {
+  int64_t c[3];
+  int64_t first_ring = 0;  // a query outside the grid starts with the first block reaching it
+  float rel[3];            // the query relative to the grid origin
+  for (int d = 0; d < 3; ++d) {
+    rel[d] = query[d] - origin_[d];
+    const float f = std::floor(rel[d] * inv_cell_);
+    c[d] = static_cast<int64_t>(std::max(std::min(f, 4e18f), -4e18f));
+    const int64_t outside = c[d] < 0 ? -c[d] - 1 : (c[d] >= dims_[d] ? c[d] - dims_[d] : 0);
+    first_ring = std::max(first_ring, outside);
+  }
+  // A lower bound on the distance along axis d from the query to any point of cell i; the
+  // slack absorbs float rounding in which cell a point was binned.
+  const float slack = 1e-5f * cell_;
+  auto gap = [&](int d, int64_t i) {
+    const float below = static_cast<float>(i) * cell_ - rel[d], above = rel[d] - static_cast<float>(i + 1) * cell_;
+    return std::max(0.0f, std::max(below, above) - slack);
+  };
+  for (int64_t ring = first_ring;; ++ring) {
+    // The block of cells within `ring + 1` of the query's cell, clamped to the grid.
+    int64_t lo[3], hi[3];
+    bool whole_grid = true;
+    for (int d = 0; d < 3; ++d) {
+      lo[d] = std::max<int64_t>(c[d] - ring - 1, 0);
+      hi[d] = std::min<int64_t>(c[d] + ring + 1, dims_[d] - 1);
+      whole_grid = whole_grid && lo[d] == 0 && hi[d] == dims_[d] - 1;
+    }
+    if (lo[0] <= hi[0] && lo[1] <= hi[1] && lo[2] <= hi[2]) {
+      const bool full_block = ring == first_ring;
+      for (int64_t z = lo[2]; z <= hi[2]; ++z) {
+        const float gz = gap(2, z);
+        for (int64_t y = lo[1]; y <= hi[1]; ++y) {
+          // Skip rows entirely beyond the current bound, and trim the rest to the cells the
+          // bound can still reach along x.
+          const float gy = gap(1, y);
+          const float room = result.worstDist() - gz * gz - gy * gy;
+          if (room < 0) continue;
+          const float reach = std::sqrt(room) + slack;  // may be +inf: clamp before converting
+          const int64_t x_lo = static_cast<int64_t>(
+              std::max(static_cast<float>(lo[0]), std::floor((rel[0] - reach) * inv_cell_)));
+          const int64_t x_hi = static_cast<int64_t>(
+              std::min(static_cast<float>(hi[0]), std::floor((rel[0] + reach) * inv_cell_)));
+          if (x_lo > x_hi) continue;
+          const int64_t row = dims_[0] * (y + dims_[1] * z);
+          const bool shell_row = full_block || std::abs(z - c[2]) == ring + 1 || std::abs(y - c[1]) == ring + 1;
+          if (shell_row) {
+            scan_run(result, query, row, x_lo, x_hi);
+          } else {  // inner rows: only the two new cells at the ends
+            if (c[0] - ring - 1 >= 0 && x_lo == c[0] - ring - 1) scan_run(result, query, row, x_lo, x_lo);
+            if (c[0] + ring + 1 <= dims_[0] - 1 && x_hi == c[0] + ring + 1) scan_run(result, query, row, x_hi, x_hi);
+          }
+        }
+      }
+    }
+    if (whole_grid) return;
+    // Every unscanned point lies beyond the nearest face of the block that has cells behind it.
+    float covered = std::numeric_limits<float>::infinity();
+    for (int d = 0; d < 3; ++d) {
+      if (c[d] - ring - 1 > 0) covered = std::min(covered, rel[d] - static_cast<float>(c[d] - ring - 1) * cell_);
+      if (c[d] + ring + 1 < dims_[d] - 1)
+        covered = std::min(covered, static_cast<float>(c[d] + ring + 2) * cell_ - rel[d]);
+    }
+    covered -= slack;
+    if (covered > 0 && covered * covered >= result.worstDist()) return;
+  }
+}
+
+}  // namespace gcnet

@@ -1,0 +1,229 @@
+"""grid_subsample against a numpy float64 oracle (tests/oracles.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import oracles
+from gcnet import geometry
+from strategies import POW2_VOXELS, batches, clouds
+
+
+def assert_matches_oracle(result, points, voxel, lengths=None, features=None):
+    exp_points, exp_lengths, exp_features = oracles.grid_subsample_batch(points, voxel, lengths, features)
+    assert result.points.dtype == points.dtype
+    assert result.points.shape == exp_points.shape, (result.points.shape, exp_points.shape)
+    assert result.lengths.dtype == np.int64
+    np.testing.assert_array_equal(result.lengths, exp_lengths)
+    tol = oracles.value_tolerance(points, points.dtype)
+    np.testing.assert_allclose(result.points.astype(np.float64), exp_points, rtol=0, atol=tol)
+    if features is None:
+        assert result.features is None
+    else:
+        assert result.features.dtype == np.asarray(features).dtype
+        expected = exp_features if np.ndim(features) == 2 else exp_features[:, 0]
+        assert result.features.shape == expected.shape
+        ftol = oracles.value_tolerance(features, np.asarray(features).dtype)
+        np.testing.assert_allclose(result.features.astype(np.float64), expected, rtol=0, atol=ftol)
+
+
+@given(points=clouds(exact=True, max_points=60), voxel=st.sampled_from(POW2_VOXELS))
+def test_exact_grid_matches_oracle(points, voxel):
+    """Power-of-two voxels on float32-exact coordinates: voxel membership is unambiguous."""
+    result = geometry.grid_subsample(points, voxel)
+    assert_matches_oracle(result, points, voxel)
+
+
+@given(points=clouds(max_points=60), voxel=st.floats(0.05, 20.0))
+def test_generic_grid_matches_oracle(points, voxel):
+    assume(not oracles.near_voxel_boundary(points, voxel).any())
+    result = geometry.grid_subsample(points, voxel)
+    assert_matches_oracle(result, points, voxel)
+
+
+@given(points=clouds(exact=True, min_points=1, max_points=50), voxel=st.sampled_from(POW2_VOXELS))
+def test_output_sorted_by_zyx_and_one_row_per_voxel(points, voxel):
+    result = geometry.grid_subsample(points, voxel)
+    # Each barycentre lies in the convex hull of its voxel's points, so inside the voxel
+    # (closed box: it may sit on the face it shares with nothing below it).
+    keys = oracles.voxel_keys(points, voxel)
+    occupied = {tuple(k) for k in keys}
+    assert len(result.points) == len(occupied)
+    expected_keys = sorted(occupied, key=lambda k: (k[2], k[1], k[0]))
+    lo = np.asarray(expected_keys, dtype=np.float64) * voxel
+    tol = oracles.value_tolerance(points, points.dtype)
+    got = result.points.astype(np.float64)
+    assert (got >= lo - tol).all() and (got <= lo + voxel + tol).all()
+
+
+def test_known_answer_small():
+    points = np.array(
+        [
+            [0.1, 0.1, 0.1],
+            [0.3, 0.3, 0.3],  # same voxel (0, 0, 0) as the first
+            [1.5, 0.2, 0.2],  # voxel (1, 0, 0)
+            [-0.5, 0.5, 0.5],  # voxel (-1, 0, 0)
+            [0.5, 0.5, 1.5],  # voxel (0, 0, 1): highest z, comes last
+            [0.5, 1.5, 0.5],  # voxel (0, 1, 0)
+        ]
+    )
+    result = geometry.grid_subsample(points, 1.0, features=np.arange(6.0))
+    expected = np.array(
+        [
+            [-0.5, 0.5, 0.5],
+            [0.2, 0.2, 0.2],
+            [1.5, 0.2, 0.2],
+            [0.5, 1.5, 0.5],
+            [0.5, 0.5, 1.5],
+        ]
+    )
+    np.testing.assert_allclose(result.points, expected, atol=1e-12)
+    np.testing.assert_allclose(result.features, [3.0, 0.5, 2.0, 5.0, 4.0])
+    np.testing.assert_array_equal(result.lengths, [5])
+
+
+def test_grid_is_anchored_at_origin():
+    """The same point lands in the same voxel whatever else is in the cloud."""
+    a = np.array([[0.9, 0.9, 0.9], [1.1, 1.1, 1.1]])
+    alone = geometry.grid_subsample(a, 1.0)
+    assert len(alone.points) == 2  # 0.9 and 1.1 straddle the face at 1.0
+    shifted = geometry.grid_subsample(a + 0.2, 1.0)
+    assert len(shifted.points) == 1  # 1.1 and 1.3 share voxel 1
+
+
+@given(points=clouds(exact=True, min_points=1, max_points=50), voxel=st.sampled_from(POW2_VOXELS), data=st.data())
+def test_features_are_voxel_means(points, voxel, data):
+    n = len(points)
+    fdtype = data.draw(st.sampled_from([np.float32, np.float64]))
+    ndim = data.draw(st.sampled_from([1, 2]))
+    shape = (n,) if ndim == 1 else (n, data.draw(st.integers(1, 5)))
+    feats = data.draw(hnp.arrays(fdtype, shape, elements=st.floats(-100, 100, width=32)))
+    result = geometry.grid_subsample(points, voxel, features=feats)
+    assert_matches_oracle(result, points, voxel, features=feats)
+
+
+@given(batch=batches(exact=True, max_points=30), voxel=st.sampled_from(POW2_VOXELS))
+def test_batch_equals_per_cloud_results(batch, voxel):
+    points, lengths = batch
+    # (features on a wholly empty batch are covered by test_empty_cloud_with_features)
+    feats = np.arange(len(points) * 2, dtype=np.float64).reshape(-1, 2) if len(points) else None
+    stacked = geometry.grid_subsample(points, voxel, lengths=lengths, features=feats)
+    assert_matches_oracle(stacked, points, voxel, lengths=lengths, features=feats)
+    assert stacked.lengths.shape == lengths.shape
+    assert stacked.lengths.sum() == len(stacked.points)
+    pieces = oracles.split(points, lengths)
+    fpieces = oracles.split(feats, lengths) if feats is not None else [None] * len(pieces)
+    parts = [geometry.grid_subsample(p, voxel, features=f) if len(p) else None for p, f in zip(pieces, fpieces)]
+    np.testing.assert_array_equal(stacked.lengths, [0 if r is None else len(r.points) for r in parts])
+    done = [r for r in parts if r is not None]
+    if done:
+        np.testing.assert_array_equal(stacked.points, np.concatenate([r.points for r in done]))
+        if feats is not None:
+            np.testing.assert_array_equal(stacked.features, np.concatenate([r.features for r in done]))
+
+
+def test_batch_clouds_never_merge():
+    """Two clouds with points in the very same voxel keep one barycentre each."""
+    points = np.array([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [0.3, 0.3, 0.3]])
+    result = geometry.grid_subsample(points, 1.0, lengths=[1, 2])
+    np.testing.assert_array_equal(result.lengths, [1, 1])
+    np.testing.assert_allclose(result.points, [[0.1, 0.1, 0.1], [0.25, 0.25, 0.25]], atol=1e-12)
+
+
+def test_empty_batch_members():
+    rng = np.random.default_rng(1)
+    cloud = rng.uniform(-1, 1, (50, 3))
+    result = geometry.grid_subsample(cloud, 0.5, lengths=[0, 50, 0, 0])
+    expected_points, _, _ = oracles.grid_subsample_cloud(cloud, 0.5)
+    np.testing.assert_array_equal(result.lengths, [0, len(expected_points), 0, 0])
+    np.testing.assert_allclose(result.points, expected_points, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_empty_cloud(dtype):
+    result = geometry.grid_subsample(np.zeros((0, 3), dtype=dtype), 0.1)
+    assert result.points.shape == (0, 3) and result.points.dtype == dtype
+    np.testing.assert_array_equal(result.lengths, [0])
+    assert result.features is None
+
+
+@pytest.mark.parametrize("feature_shape", [(0,), (0, 4)])
+def test_empty_cloud_with_features(feature_shape):
+    result = geometry.grid_subsample(np.zeros((0, 3)), 0.1, features=np.zeros(feature_shape, dtype=np.float32))
+    assert result.points.shape == (0, 3)
+    assert result.features.shape == feature_shape and result.features.dtype == np.float32
+
+
+def test_empty_batch_of_no_clouds():
+    """lengths=[] describes a batch of zero clouds: lengths comes back with shape (0,)."""
+    result = geometry.grid_subsample(np.zeros((0, 3)), 0.1, lengths=np.zeros(0, dtype=np.int64))
+    assert result.points.shape == (0, 3)
+    assert result.lengths.shape == (0,)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_dtype_preserved_and_offsets(dtype):
+    rng = np.random.default_rng(7)
+    points = (rng.uniform(-3, 3, (5000, 3)) + 1e5).astype(dtype)
+    voxel = 0.3
+    boundary = oracles.near_voxel_boundary(points, voxel)
+    points = points[~boundary]
+    result = geometry.grid_subsample(points, voxel)
+    assert result.points.dtype == dtype
+    assert_matches_oracle(result, points, voxel)
+
+
+def test_threads_bitwise_identical():
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(60_000, 3)) * [5, 3, 1] + [1e5, -2e5, 30]
+    lengths = [25_000, 0, 35_000]
+    feats = rng.normal(size=(60_000, 3)).astype(np.float32)
+    one = geometry.grid_subsample(points, 0.05, lengths=lengths, features=feats, num_threads=1)
+    two = geometry.grid_subsample(points, 0.05, lengths=lengths, features=feats, num_threads=2)
+    assert one.points.tobytes() == two.points.tobytes()
+    assert one.features.tobytes() == two.features.tobytes()
+    np.testing.assert_array_equal(one.lengths, two.lengths)
+    # and it is the right answer, not just a reproducible one
+    assert_matches_oracle(one, points, 0.05, lengths=lengths, features=feats)
+
+
+@pytest.mark.parametrize(
+    "points, voxel",
+    [
+        (np.array([[0.0, 0.0, 0.0], [1e6, 1e6, 1e6]]), 1e-12),
+        (np.array([[-1e6, 0.0, 0.0], [1e6, 0.0, 0.0]]), 1e-13),
+        (np.array([[1e9, 1e9, 1e9], [1e9 + 1.0, 1e9 + 1.0, 1e9 + 1.0]]), 1e-10),
+    ],
+)
+def test_grid_overflow_is_value_error(points, voxel):
+    with pytest.raises(ValueError, match="voxel_size"):
+        geometry.grid_subsample(points, voxel)
+
+
+def test_large_but_valid_grid():
+    """A fine grid on a small cloud far from the origin does not overflow."""
+    points = np.array([[1e3, 1e3, 1e3], [1e3 + 1e-3, 1e3, 1e3]])
+    result = geometry.grid_subsample(points, 1e-4)
+    assert_matches_oracle(result, points, 1e-4)
+
+
+def test_zero_width_features():
+    """(N, 0) features are a valid (N, F) array: the result has (M, 0) features."""
+    points = np.random.default_rng(2).uniform(0, 1, (5, 3))
+    result = geometry.grid_subsample(points, 0.5, features=np.zeros((5, 0)))
+    assert result.features.shape == (len(result.points), 0)
+
+
+def test_fine_grid_uses_high_key_bits():
+    """A 2e6^3-cell grid (63-bit keys) on a cloud big enough for the parallel radix sort."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0, 2, (5000, 3))
+    points = np.concatenate([points, points[:100]])  # some voxels with two points
+    points = points[~oracles.near_voxel_boundary(points, 1e-6, tol=1e-3)]
+    for threads in (1, 2):
+        result = geometry.grid_subsample(points, 1e-6, num_threads=threads)
+        assert_matches_oracle(result, points, 1e-6)

@@ -1,0 +1,214 @@
+"""kpconv_pyramid against the composition of the public kernels and the numpy/scipy oracles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import oracles
+from gcnet import geometry
+from strategies import batches
+
+
+def assert_rows_equal_where_clear(got, expected, queries, supports, radius, query_lengths, support_lengths):
+    """Exact equality except on rows that float32 re-centring may legitimately change."""
+    assert got.shape == expected.shape, (got.shape, expected.shape)
+    differ = ~(got == expected).all(axis=1)
+    if not differ.any():
+        return
+    amb = oracles.ambiguous_rows(
+        queries, supports, expected, radius, query_lengths=query_lengths, support_lengths=support_lengths
+    )
+    unexplained = np.flatnonzero(differ & ~amb)
+    assert unexplained.size == 0, (
+        f"{unexplained.size} rows differ from radius_neighbors, e.g. row {unexplained[0]}: "
+        f"{got[unexplained[0]]} vs {expected[unexplained[0]]}"
+    )
+
+
+def assert_same_pyramid(p32, p64):
+    """A float32 input and its exact float64 copy: only the dtype of the points may differ."""
+    assert p32.num_levels == p64.num_levels
+    for l in range(p32.num_levels):
+        assert p32.points[l].dtype == np.float32
+        np.testing.assert_array_equal(p32.points[l], p64.points[l].astype(np.float32))
+        np.testing.assert_array_equal(p32.lengths[l], p64.lengths[l])
+        np.testing.assert_array_equal(p32.neighbors[l], p64.neighbors[l])
+    for l in range(p32.num_levels - 1):
+        np.testing.assert_array_equal(p32.subsampling[l], p64.subsampling[l])
+        np.testing.assert_array_equal(p32.upsampling[l], p64.upsampling[l])
+    assert p32.voxel_sizes == p64.voxel_sizes and p32.radii == p64.radii
+
+
+def check_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits, upsample=1):
+    """Check every part of the pyramid; returns the pyramid of ``points`` (in its dtype).
+
+    float32 inputs: the returned float32 points are rounded (8 mm at 1e5 m), so the composition
+    is checked exactly on the float64 copy of the same values, and the float32 pyramid must be
+    that pyramid with its points rounded.
+    """
+    pyramid = geometry.kpconv_pyramid(
+        points, lengths, first_voxel, num_levels, conv_radius, limits, upsample_neighbors=upsample
+    )
+    if points.dtype == np.float32:
+        p64 = check_pyramid(points.astype(np.float64), lengths, first_voxel, num_levels, conv_radius, limits, upsample)
+        assert_same_pyramid(pyramid, p64)
+        return pyramid
+    L = num_levels
+    limits = [None] * L if limits is None else [None if v in (None, 0) else v for v in limits]
+    batch = 1 if lengths is None else len(lengths)
+    assert pyramid.num_levels == L
+    assert len(pyramid.points) == len(pyramid.lengths) == len(pyramid.neighbors) == L
+    assert len(pyramid.subsampling) == len(pyramid.upsampling) == L - 1
+    np.testing.assert_allclose(pyramid.voxel_sizes, [first_voxel * 2.0**l for l in range(L)], rtol=1e-15)
+    np.testing.assert_allclose(pyramid.radii, [first_voxel * conv_radius * 2.0**l for l in range(L)], rtol=1e-15)
+
+    for l in range(L):
+        pts, lens = pyramid.points[l], np.asarray(pyramid.lengths[l])
+        assert pts.dtype == points.dtype and pts.shape[1] == 3
+        assert lens.shape == (batch,) and lens.sum() == len(pts)
+        # level l == grid_subsample(level l - 1) (level 0: of the input)
+        source, source_lengths = (points, lengths) if l == 0 else (pyramid.points[l - 1], pyramid.lengths[l - 1])
+        voxel = first_voxel * 2**l
+        expected = geometry.grid_subsample(source, voxel, lengths=source_lengths)
+        np.testing.assert_array_equal(lens, expected.lengths)
+        np.testing.assert_array_equal(pts, expected.points)
+        # ... and the numpy oracle on the same input
+        exp_pts, exp_lens, _ = oracles.grid_subsample_batch(source, voxel, source_lengths)
+        np.testing.assert_array_equal(lens, exp_lens)
+        np.testing.assert_allclose(pts, exp_pts, rtol=0, atol=oracles.value_tolerance(source, points.dtype))
+
+    for l in range(L):
+        pts, lens, radius, limit = pyramid.points[l], pyramid.lengths[l], pyramid.radii[l], limits[l]
+        nb = pyramid.neighbors[l]
+        oracles.check_neighbor_lists(pts, pts, nb, radius, limit=limit, query_lengths=lens, support_lengths=lens)
+        public = geometry.radius_neighbors(pts, pts, radius, limit, lens, lens)
+        if l == 0:
+            np.testing.assert_array_equal(nb, public)
+        else:
+            assert_rows_equal_where_clear(nb, public, pts, pts, radius, lens, lens)
+        if l + 1 == L:
+            continue
+        coarse, coarse_lens = pyramid.points[l + 1], pyramid.lengths[l + 1]
+        # pooling: level-l neighbours of each level-(l+1) point within radii[l]
+        sub = pyramid.subsampling[l]
+        oracles.check_neighbor_lists(
+            coarse, pts, sub, radius, limit=limit, query_lengths=coarse_lens, support_lengths=lens
+        )
+        public = geometry.radius_neighbors(coarse, pts, radius, limit, coarse_lens, lens)
+        assert_rows_equal_where_clear(sub, public, coarse, pts, radius, coarse_lens, lens)
+        # upsampling: nearest level-(l+1) points of each level-l point within 2 radii[l]
+        up = pyramid.upsampling[l]
+        assert up.shape == (len(pts), upsample)
+        oracles.check_neighbor_lists(
+            pts, coarse, up, 2 * radius, limit=upsample, query_lengths=lens, support_lengths=coarse_lens
+        )
+        index, first, second = oracles.nearest_in_cloud(pts, coarse, lens, coarse_lens)
+        if conv_radius >= math.sqrt(3):
+            # a level-l point is within sqrt(3) coarse voxels of its own coarse barycentre
+            assert (up[:, 0] != len(coarse)).all(), "a point lost its coarse parent"
+        has = up[:, 0] != len(coarse)
+        eps = oracles.search_eps(pts, coarse, lens, coarse_lens)
+        got = np.linalg.norm(
+            np.asarray(coarse, np.float64)[up[has, 0]] - np.asarray(pts, np.float64)[has], axis=1
+        )
+        np.testing.assert_allclose(got, first[has], rtol=0, atol=eps)
+        clear = has & (second - first > eps)
+        np.testing.assert_array_equal(up[clear, 0], index[clear])
+    return pyramid
+
+
+def synthetic_batch(rng, sizes, offsets):
+    clouds = []
+    for n, off in zip(sizes, offsets):
+        # a wavy floor plus a wall: surfaces like a scan
+        m = n // 2
+        floor = np.c_[rng.uniform(0, 2, (m, 2)), 0.05 * np.sin(5 * rng.uniform(0, 2, m))]
+        wall = np.c_[rng.uniform(0, 2, n - m), np.zeros(n - m), rng.uniform(0, 1, n - m)]
+        clouds.append(np.concatenate([floor, wall]) + off)
+    return np.concatenate(clouds).reshape(-1, 3), np.array(sizes, dtype=np.int64)
+
+
+@pytest.mark.parametrize("limits", [[20, 18, 16], None, [None, 12, 0]])
+def test_synthetic_batch(limits):
+    rng = np.random.default_rng(10)
+    points, lengths = synthetic_batch(rng, [6000, 0, 4000], [(0, 0, 0), (0, 0, 0), (1e5, -2e5, 10.0)])
+    check_pyramid(points, lengths, 0.05, 3, 2.5, limits)
+
+
+def test_upsample_neighbors_columns():
+    rng = np.random.default_rng(11)
+    points, lengths = synthetic_batch(rng, [5000, 3000], [(0, 0, 0), (0.5, 0.5, 0)])
+    pyramid = check_pyramid(points, lengths, 0.04, 3, 2.5, [25, 25, 25], upsample=4)
+    for up in pyramid.upsampling:
+        assert up.shape[1] == 4
+
+
+def test_single_cloud_float32():
+    rng = np.random.default_rng(12)
+    points, _ = synthetic_batch(rng, [8000], [(3.0, -4.0, 1.0)])
+    check_pyramid(points.astype(np.float32), None, 0.05, 4, 2.5, [30, 30, 30, 30])
+
+
+def test_level_zero_is_idempotent_on_a_subsampled_cloud():
+    rng = np.random.default_rng(13)
+    raw = rng.uniform(0, 2, (20000, 3))
+    sub = geometry.grid_subsample(raw, 0.1).points
+    pyramid = geometry.kpconv_pyramid(sub, None, 0.1, 1, 2.5)
+    np.testing.assert_array_equal(pyramid.points[0], sub)
+
+
+@given(
+    batch=batches(max_points=60, max_clouds=3, offsets=(0.0, 1e5)),
+    first_voxel=st.sampled_from([0.25, 0.5, 1.0, 2.0]),
+    num_levels=st.integers(1, 4),
+    conv_radius=st.sampled_from([1.0, 1.5, 2.5, 3.0]),
+    data=st.data(),
+)
+def test_small_pyramids(batch, first_voxel, num_levels, conv_radius, data):
+    points, lengths = batch
+    limits = data.draw(st.lists(st.one_of(st.none(), st.integers(1, 12)), min_size=num_levels, max_size=num_levels))
+    upsample = data.draw(st.integers(1, 3))
+    check_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits, upsample)
+
+
+def test_real_pair(real_pair):
+    source, target = real_pair
+    points = np.concatenate([source, target])
+    lengths = np.array([len(source), len(target)])
+    limits = [38, 36, 35, 38]
+    assert points.dtype == np.float32
+    # (check_pyramid checks the float64 copy exactly and the float32 pyramid against it)
+    p32 = check_pyramid(points, lengths, 0.025, 4, 2.5, limits)
+    for l in range(4):
+        assert p32.neighbors[l].shape == (len(p32.points[l]), limits[l])
+    for l in range(3):
+        assert p32.subsampling[l].shape == (len(p32.points[l + 1]), limits[l])
+        assert p32.upsampling[l].shape == (len(p32.points[l]), 1)
+    # level 0 of the float32 input against the public kernel on the float32 input
+    level0 = geometry.grid_subsample(points, 0.025, lengths=lengths)
+    np.testing.assert_array_equal(p32.points[0], level0.points)
+    # sizes shrink level by level, each cloud keeps points at every level
+    sizes = [len(p) for p in p32.points]
+    assert all(a > b for a, b in zip(sizes, sizes[1:]))
+    assert all((np.asarray(lens) > 0).all() for lens in p32.lengths)
+
+
+def test_lengths_none_is_one_cloud():
+    rng = np.random.default_rng(14)
+    points, _ = synthetic_batch(rng, [3000], [(0, 0, 0)])
+    a = geometry.kpconv_pyramid(points, None, 0.05, 3, 2.5, [20, 20, 20])
+    b = geometry.kpconv_pyramid(points, [len(points)], 0.05, 3, 2.5, [20, 20, 20])
+    for x, y in zip(a.points + a.neighbors + a.subsampling + a.upsampling, b.points + b.neighbors + b.subsampling + b.upsampling):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.lengths[1], [len(a.points[1])])
+
+
+def test_empty_batch_of_no_clouds():
+    """lengths=[] on an empty cloud is a batch of zero clouds: every level's lengths is (0,)."""
+    pyramid = geometry.kpconv_pyramid(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), 0.1, 2, 2.5)
+    assert [np.asarray(lens).shape for lens in pyramid.lengths] == [(0,), (0,)]
