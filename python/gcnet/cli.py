@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from ._version import __version__
@@ -28,13 +29,17 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+# Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
+# `run` (a function of the parsed args returning an exit code) as the parser's default.
+COMMAND_MODULES = ["gcnet.demo"]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gcnet", description="Point cloud registration with GCNet.")
     parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    from .demo import add_demo_parser
-
-    add_demo_parser(sub)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).add_parser(sub)
     return parser
 
 

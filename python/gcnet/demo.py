@@ -70,7 +70,7 @@ def run_demo(num_points: int, voxel_size: float, seed: int) -> int:
     return 0 if ok else 1
 
 
-def add_demo_parser(subparsers) -> None:
+def add_parser(subparsers) -> None:
     parser = subparsers.add_parser("demo", help="run the native kernels on a synthetic room scan (no data needed)")
     parser.add_argument("--points", type=int, default=200_000, help="points in the synthetic scan")
     parser.add_argument("--voxel-size", type=float, default=0.025, help="grid subsampling voxel in metres")

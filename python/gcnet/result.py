@@ -1,0 +1,67 @@
+"""RegistrationResult: what every registration method returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class RegistrationResult:
+    """The outcome of registering a source cloud onto a target cloud.
+
+    Attributes:
+        transformation: (4, 4) float64 ``T_target_source``: ``p_target = R @ p_source + t``.
+        fitness: fraction of source points (after the method's subsampling) that land within
+            the inlier threshold of a target point under ``transformation``.
+        inlier_rmse: RMS distance of those inlier points, in the clouds' unit.
+        correspondences: (M, 2) int64 putative correspondences (source index, target index)
+            into the clouds the method matched (see ``info`` for which ones).
+        inlier_mask: (M,) bool, the correspondences consistent with ``transformation``.
+        num_iterations: RANSAC (or other solver) iterations run.
+        converged: False when the method could not produce a trustworthy estimate; the
+            transformation is then not to be used.
+        timings: seconds per stage, e.g. {"normals": 0.01, "fpfh": 0.05, ...}.
+        info: method-specific extras (voxel size used, number of points, ...).
+    """
+
+    transformation: np.ndarray
+    fitness: float = 0.0
+    inlier_rmse: float = float("inf")
+    correspondences: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    inlier_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    num_iterations: int = 0
+    converged: bool = False
+    timings: dict[str, float] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.transformation = np.asarray(self.transformation, dtype=np.float64)
+        if self.transformation.shape != (4, 4):
+            raise ValueError(f"transformation must be 4x4, got {self.transformation.shape}")
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return self.transformation[:3, :3]
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self.transformation[:3, 3]
+
+    @property
+    def total_time(self) -> float:
+        return float(sum(self.timings.values()))
+
+    def __repr__(self) -> str:
+        t = self.translation
+        angle = np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1, 1)))
+        stages = ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in self.timings.items())
+        return (
+            f"RegistrationResult(converged={self.converged}, rotation {angle:.2f} deg, "
+            f"translation [{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}], fitness {self.fitness:.3f}, "
+            f"inlier_rmse {self.inlier_rmse:.4f}, {len(self.correspondences)} correspondences "
+            f"({int(np.count_nonzero(self.inlier_mask))} inliers), {self.num_iterations} iterations"
+            + (f"; {stages}" if stages else "")
+            + ")"
+        )
