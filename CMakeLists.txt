@@ -29,6 +29,10 @@ add_library(gcnet_core STATIC
   csrc/gcnet/neighbors.cpp
   csrc/gcnet/normals.cpp
   csrc/gcnet/pyramid.cpp
+  csrc/gcnet/ransac.cpp
+  csrc/gcnet/feature_match.cpp
+  csrc/gcnet/fpfh.cpp
+  csrc/gcnet/icp.cpp
 )
 target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
 target_link_libraries(gcnet_core PUBLIC Eigen3::Eigen nanoflann::nanoflann OpenMP::OpenMP_CXX)
@@ -46,6 +50,9 @@ if(GCNET_BUILD_PYTHON)
     src/bind_neighbors.cpp
     src/bind_normals.cpp
     src/bind_pyramid.cpp
+    src/bind_features.cpp
+    src/bind_matching.cpp
+    src/bind_ransac.cpp
   )
   target_link_libraries(_native PRIVATE gcnet_core)
   install(TARGETS _native DESTINATION gcnet)

@@ -7,6 +7,9 @@ void bind_grid(py::module_& m);
 void bind_neighbors(py::module_& m);
 void bind_normals(py::module_& m);
 void bind_pyramid(py::module_& m);
+void bind_features(py::module_& m);
+void bind_matching(py::module_& m);
+void bind_ransac(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "gcnet's native core (private: use gcnet.geometry)";
@@ -15,4 +18,7 @@ PYBIND11_MODULE(_native, m) {
   bind_neighbors(m);
   bind_normals(m);
   bind_pyramid(m);
+  bind_features(m);
+  bind_matching(m);
+  bind_ransac(m);
 }

@@ -1,0 +1,110 @@
+"""Descriptor matching and consistent voting across descriptor levels (SPEC section 4)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from . import _native
+from ._validation import as_points, positive_float, thread_count
+
+
+def _features(value, name: str) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype not in (np.float32, np.float64):
+        raise TypeError(f"{name} must be a float32 or float64 array, got dtype {arr.dtype}")
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D (N, D) array, got shape {arr.shape}")
+    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+def nearest_features(queries, refs, *, num_threads=None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact nearest neighbour of each query row among the rows of ``refs`` (any dimension D).
+
+    Args:
+        queries: (N, D) float descriptors; refs: (M, D).
+
+    Returns:
+        ``(indices, distances)``: int64 (N,) row of ``refs`` nearest to each query (ties to
+        the lower index) and float32 (N,) Euclidean distances. Memory stays O((N + M) D).
+    """
+    q = _features(queries, "queries")
+    r = _features(refs, "refs")
+    if q.shape[1] != r.shape[1]:
+        raise ValueError(f"queries and refs must have the same dimension, got {q.shape[1]} and {r.shape[1]}")
+    if len(r) == 0 and len(q):
+        raise ValueError("refs is empty: there is nothing to match against")
+    indices, sq = _native.nearest_features(q, r, thread_count(num_threads))
+    return indices, np.sqrt(sq)
+
+
+def match_features(src_features, tgt_features, *, mutual: bool = False, num_threads=None) -> np.ndarray:
+    """Putative correspondences: each source descriptor with its nearest target descriptor.
+
+    With ``mutual=True`` only pairs that are each other's nearest neighbour are kept.
+
+    Returns:
+        int64 (M, 2) array of (source index, target index).
+    """
+    forward, _ = nearest_features(src_features, tgt_features, num_threads=num_threads)
+    source = np.arange(len(forward), dtype=np.int64)
+    if mutual and len(forward):
+        backward, _ = nearest_features(tgt_features, src_features, num_threads=num_threads)
+        keep = backward[forward] == source
+        source, forward = source[keep], forward[keep]
+    return np.stack([source, forward], axis=1)
+
+
+def consistent_voting(
+    src_levels: Sequence,
+    tgt_levels: Sequence,
+    src_points,
+    tgt_points,
+    distance: float,
+    *,
+    num_threads=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GCNet's consistent voting over L >= 2 descriptor levels, for any descriptors.
+
+    Each source sample is matched to its nearest target sample in every level. Scanning the
+    levels in the order given (coarsest first, as h, m, l), the first level whose match lies
+    within ``distance`` of the match of some later level fixes the correspondence; samples
+    without such agreement are dropped as outliers. For three levels this is the released
+    rule: keep_h = (h agrees with m or l), keep_m = (m agrees with l).
+
+    Args:
+        src_levels: L arrays (Ns, D_l), the source samples' descriptors per level.
+        tgt_levels: L arrays (Nt, D_l).
+        src_points: (Ns, 3) source sample positions; tgt_points: (Nt, 3) target positions.
+        distance: agreement distance in the target frame (2 x voxel size in the paper).
+
+    Returns:
+        ``(correspondences, levels)``: int64 (M, 2) (source index, target index) and int32
+        (M,) the level that fixed each correspondence.
+    """
+    if len(src_levels) != len(tgt_levels):
+        raise ValueError(f"src_levels and tgt_levels must hold the same number of levels "
+                         f"({len(src_levels)} vs {len(tgt_levels)})")
+    if len(src_levels) < 2:
+        raise ValueError(f"consistent voting needs at least 2 feature levels, got {len(src_levels)}")
+    src = [_features(f, f"src_levels[{i}]") for i, f in enumerate(src_levels)]
+    tgt = [_features(f, f"tgt_levels[{i}]") for i, f in enumerate(tgt_levels)]
+    sp = as_points(src_points, "src_points")
+    tp = as_points(tgt_points, "tgt_points")
+    for i, (s, t) in enumerate(zip(src, tgt)):
+        if len(s) != len(sp) or len(t) != len(tp):
+            raise ValueError(f"level {i}: src_levels must have one row per source point ({len(sp)}) and "
+                             f"tgt_levels one per target point ({len(tp)}), got {len(s)} and {len(t)}")
+        if s.shape[1] != t.shape[1]:
+            raise ValueError(f"level {i}: source and target descriptors differ in dimension")
+    d = positive_float(distance, "distance")
+    if len(sp) == 0 or len(tp) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int32)
+    # Agreement is a distance between target points: re-centre them for float32.
+    tp32 = np.ascontiguousarray(tp - tp.mean(axis=0), dtype=np.float32)
+    source, target, level = _native.consistent_voting(src, tgt, tp32, d, thread_count(num_threads))
+    return np.stack([source, target], axis=1), level
