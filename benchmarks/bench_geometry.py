@@ -1,0 +1,680 @@
+#!/usr/bin/env python
+"""Time gcnet's geometry kernels against their peers, in one process, on the same inputs.
+
+Run from anywhere (the package must be importable; nothing is built or installed here)::
+
+    python benchmarks/bench_geometry.py              # full run (~3-5 min on 2 cores), updates RESULTS.md
+    python benchmarks/bench_geometry.py --quick      # fewer runs and inputs (~1 min)
+    python benchmarks/bench_geometry.py --no-write   # print only, leave RESULTS.md alone
+    python benchmarks/bench_geometry.py --wait-idle 60   # on a shared machine: wait (<= 60 s) for idle CPUs
+                                                     # before timing each implementation
+
+With 2 cores and 2 threads per library, any other busy process distorts the timings (gcnet's
+OpenMP barriers suffer most): the script measures the CPU time other processes took during each
+group (``others' CPU`` column) and flags the run as disturbed when it exceeds 5 %.
+
+What is compared (every library on 2 threads: gcnet ``num_threads=2``,
+``open3d.utility.set_max_threads(2)`` since Open3D's TBB threads ignore OMP_NUM_THREADS,
+small_gicp ``num_threads=2``, scipy ``workers=2``, pykdtree through ``OMP_NUM_THREADS=2`` set
+below before anything is imported):
+
+* ``grid_subsample`` vs Open3D legacy ``PointCloud.voxel_down_sample`` and
+  ``small_gicp.voxelgrid_sampling`` (2.5 cm on the LiDAR scan and the 300k / 1M clouds, 5 cm on
+  the merged 3DMatch pairs, which are already at 2.5 cm).
+* ``radius_neighbors`` (r = 6.25 cm, at most 40) vs ``open3d.core.nns`` hybrid search and
+  ``scipy.spatial.cKDTree.query(k=40, distance_upper_bound=r)``, index build timed for all.
+* ``knn`` (k = 16) vs ``pykdtree`` and ``cKDTree``, tree build timed for all.
+* ``estimate_normals`` (k = 30, r = 10 cm) vs Open3D legacy and ``open3d.t``.
+* ``kpconv_pyramid`` (3DMatch settings) vs the same pyramid composed from ``open3d.t``
+  voxel_down_sample + NearestNeighborSearch hybrid searches.
+* For information, every kernel on a 1M-point cloud, against the target's peer only (scipy and
+  ``open3d.t`` normals take 5-15 s a call there), and kpconv_pyramid on a pair of 300k clouds.
+
+Each implementation gets its natural input, prepared outside the timed region: float32 for
+gcnet, pykdtree and ``open3d.core`` tensors; float64 for scipy and small_gicp's numpy overload;
+an Open3D legacy ``PointCloud`` (its ``Vector3dVector`` conversion is timed separately, for
+information). Each timing is the median of >= 5 runs (more for fast calls, ~1 s of runs) after
+one warm-up run. Ratios are peer / gcnet: > 1 means gcnet is faster.
+
+Inputs, read from ``<repo>/../shared/data`` (inputs that are absent are skipped):
+
+* ``pairs/3dmatch-*``: real 3DMatch fragment pairs at 2.5 cm. "merged" = the source mapped into
+  the target frame with the ground truth, stacked on the target (about 35k-43k points; the
+  searches and normals use the largest, hotel3, 42,950 points).
+* ``pairs/lidar-outdoor-small_gicp/source.npy``: a real Velodyne scan, 69,792 points.
+* ``room-300k`` / ``room-1M``: synthetic, generated here deterministically (fixed seeds): the
+  surfaces of a 7 x 5 x 2.8 m room (floor, ceiling, four walls) with five box-shaped pieces of
+  furniture and two cylinders, sampled uniformly by area, 3 mm Gaussian noise, shuffled.
+  300k points is about 2 cm spacing, 1M about 1.2 cm. The "room-300k pair" for kpconv_pyramid
+  is two such clouds (different seeds), the second under a rigid motion (25 deg about z).
+"""
+
+from __future__ import annotations
+
+import os
+
+THREADS = 2
+os.environ["OMP_NUM_THREADS"] = str(THREADS)  # pykdtree (and any other OpenMP user) reads it at load
+
+import argparse  # noqa: E402
+import importlib.metadata  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+DATA = REPO.parent / "shared" / "data"
+sys.path.insert(0, str(HERE))
+
+import timing  # noqa: E402
+
+import gcnet  # noqa: E402
+from gcnet import geometry as g  # noqa: E402
+
+import open3d as o3d  # noqa: E402
+import pykdtree.kdtree  # noqa: E402
+import scipy  # noqa: E402
+import small_gicp  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+o3c = o3d.core
+o3d.utility.set_max_threads(THREADS)
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+gcnet.set_num_threads(THREADS)
+
+# KPConv settings of GCNet / GeoTransformer on 3DMatch.
+KP_FIRST_VOXEL = 0.025
+KP_LEVELS = 4
+KP_CONV_RADIUS = 2.5
+KP_LIMITS = [38, 36, 35, 38]
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+
+
+def load_pairs() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """name -> (source, target, T_target_source) for every 3dmatch-* pair present."""
+    pairs = {}
+    root = DATA / "pairs"
+    if not root.is_dir():
+        return pairs
+    for d in sorted(root.glob("3dmatch-*")):
+        try:
+            src = np.load(d / "source.npy").astype(np.float32, copy=False)
+            tgt = np.load(d / "target.npy").astype(np.float32, copy=False)
+            T = np.loadtxt(d / "T_target_source.txt")
+        except OSError:
+            continue
+        pairs[d.name] = (np.ascontiguousarray(src), np.ascontiguousarray(tgt), T)
+    return pairs
+
+
+def merged(src: np.ndarray, tgt: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The pair as one scene: source mapped into the target frame, stacked on the target."""
+    moved = (src.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    return np.ascontiguousarray(np.concatenate([moved, tgt]))
+
+
+def load_lidar() -> np.ndarray | None:
+    p = DATA / "pairs" / "lidar-outdoor-small_gicp" / "source.npy"
+    if not p.exists():
+        return None
+    return np.ascontiguousarray(np.load(p).astype(np.float32, copy=False))
+
+
+def make_room(n: int, seed: int, yaw_deg: float = 0.0, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """A synthetic indoor scan: n points on the surfaces of a furnished room (see module doc)."""
+    rng = np.random.default_rng(seed)
+    L, W, H = 7.0, 5.0, 2.8
+    quads = [  # (corner, edge u, edge v)
+        ((0, 0, 0), (L, 0, 0), (0, W, 0)),  # floor
+        ((0, 0, H), (L, 0, 0), (0, W, 0)),  # ceiling
+        ((0, 0, 0), (L, 0, 0), (0, 0, H)),  # walls
+        ((0, W, 0), (L, 0, 0), (0, 0, H)),
+        ((0, 0, 0), (0, W, 0), (0, 0, H)),
+        ((L, 0, 0), (0, W, 0), (0, 0, H)),
+    ]
+    boxes = [  # (min corner, size): table, cabinet, sofa, crate, desk
+        ((1.0, 1.0, 0.0), (1.6, 0.9, 0.75)),
+        ((5.8, 0.2, 0.0), (0.6, 1.8, 2.0)),
+        ((3.5, 3.6, 0.0), (2.2, 0.9, 0.8)),
+        ((0.3, 3.8, 0.0), (0.8, 0.8, 1.2)),
+        ((2.2, 0.1, 0.0), (1.4, 0.7, 0.72)),
+    ]
+    for (x, y, z), (sx, sy, sz) in boxes:  # top and four sides
+        quads += [
+            ((x, y, z + sz), (sx, 0, 0), (0, sy, 0)),
+            ((x, y, z), (sx, 0, 0), (0, 0, sz)),
+            ((x, y + sy, z), (sx, 0, 0), (0, 0, sz)),
+            ((x, y, z), (0, sy, 0), (0, 0, sz)),
+            ((x + sx, y, z), (0, sy, 0), (0, 0, sz)),
+        ]
+    cylinders = [((4.8, 2.5), 0.25, 2.8), ((1.5, 4.2), 0.2, 0.6)]  # (centre, radius, height): pillar, bin
+    quads = [tuple(np.asarray(v, dtype=np.float64) for v in q) for q in quads]
+    areas = [np.linalg.norm(np.cross(u, v)) for _, u, v in quads] + [2 * np.pi * r * h for _, r, h in cylinders]
+    counts = rng.multinomial(n, np.asarray(areas) / np.sum(areas))
+    parts = []
+    for (o, u, v), c in zip(quads, counts[: len(quads)]):
+        ab = rng.random((c, 2))
+        parts.append(o + ab[:, :1] * u + ab[:, 1:] * v)
+    for ((cx, cy), r, h), c in zip(cylinders, counts[len(quads) :]):
+        th = rng.random(c) * 2 * np.pi
+        parts.append(np.stack([cx + r * np.cos(th), cy + r * np.sin(th), rng.random(c) * h], axis=1))
+    pts = np.concatenate(parts)
+    pts += rng.normal(0.0, 0.003, pts.shape)
+    pts -= (L / 2, W / 2, 0.0)
+    pts = pts[rng.permutation(len(pts))]
+    a = np.deg2rad(yaw_deg)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    pts = pts @ R.T + np.asarray(shift)
+    return np.ascontiguousarray(pts.astype(np.float32))
+
+
+# --------------------------------------------------------------------------------------------
+# Bookkeeping
+
+
+@dataclass
+class Impl:
+    name: str
+    fn: object
+    setup: object = None
+    ours: bool = False
+    note: str = ""
+
+
+@dataclass
+class Row:
+    kernel: str
+    input: str
+    n: int
+    impl: str
+    ours: bool
+    median_ms: float
+    runs: int
+    ratio: float | None  # peer / ours; None for ours
+    output: str
+    note: str = ""
+    others: float | None = None  # share of the machine's CPU used by other processes meanwhile
+
+
+@dataclass
+class Target:
+    text: str
+    kernel: str
+    input: str
+    peer: str
+    need: float  # required ratio peer/ours
+    strict: bool = False  # ratio must be > need rather than >=
+
+
+@dataclass
+class Bench:
+    cfg: dict
+    rows: list[Row] = field(default_factory=list)
+    targets: list[Target] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    waited_s: float = 0.0
+    timed_wall_s: float = 0.0  # wall time spent measuring (waits excluded)
+    others_cpu_s: float = 0.0  # CPU time other processes (and hypervisor steal) took meanwhile
+    load_known: bool = True
+
+    def others_share(self, others_cpu_s=None, wall_s=None):
+        others_cpu_s = self.others_cpu_s if others_cpu_s is None else others_cpu_s
+        wall_s = self.timed_wall_s if wall_s is None else wall_s
+        if not self.load_known or wall_s <= 0:
+            return None
+        return others_cpu_s / (wall_s * timing.core_counts()[1])
+
+    def group(self, kernel, input_name, n, impls, describe, check=None, skip=()):
+        """Time every implementation on one input; ``describe(result)`` sums up an output.
+
+        ``skip``: names of peers not to run (their sanity checks are skipped too).
+        """
+        impls = [im for im in impls if im.ours or im.name not in skip]
+        results, timings = {}, {}
+        g_others, g_wall = 0.0, 0.0
+        for im in impls:
+            self.waited_s += timing.wait_for_idle(self.cfg["wait_idle_s"])
+            mon = timing.CpuMonitor()
+            t = timing.measure(im.fn, setup=im.setup, min_runs=self.cfg["min_runs"], max_runs=self.cfg["max_runs"], budget_s=self.cfg["budget_s"])
+            rep = mon.report()
+            if rep is None:
+                self.load_known = False
+            else:
+                g_others += rep["others_cpu_s"] + rep["steal_s"]
+                g_wall += rep["wall_s"]
+            timings[im.name] = t
+            results[im.name] = t.result
+            t.result = None
+        self.others_cpu_s += g_others
+        self.timed_wall_s += g_wall
+        others = self.others_share(g_others, g_wall)
+        ours = next(im for im in impls if im.ours)
+        base = timings[ours.name].median_ms
+        for im in impls:
+            t = timings[im.name]
+            ratio = None if im.ours else t.median_ms / base
+            self.rows.append(Row(kernel, input_name, n, im.name, im.ours, t.median_ms, t.runs, ratio, describe(im.name, results[im.name]), im.note, others))
+        line = "; ".join(f"{im.name} {timing.fmt_ms(timings[im.name].median_ms)}" for im in impls)
+        busy = "" if others is None else f"  [other processes: {others:.0%} of the CPUs]"
+        print(f"  {kernel} / {input_name}: {line} (ms){busy}", flush=True)
+        if check is not None:
+            for msg in check(results):
+                self.warnings.append(f"{kernel} / {input_name}: {msg}")
+                print(f"    SANITY WARNING: {msg}", flush=True)
+        del results
+
+    def ratio_of(self, kernel, input_name, peer):
+        for r in self.rows:
+            if r.kernel == kernel and r.input == input_name and r.impl == peer:
+                return r.ratio
+        return None
+
+
+def ballpark(name_a, a, name_b, b, tol):
+    """A warning if a and b differ by more than the relative tolerance ``tol``."""
+    if a == b == 0:
+        return []
+    rel = abs(a - b) / max(abs(a), abs(b))
+    return [] if rel <= tol else [f"{name_a} = {a:.4g} vs {name_b} = {b:.4g} differ by {rel:.1%} (> {tol:.0%})"]
+
+
+# --------------------------------------------------------------------------------------------
+# Kernels
+
+
+GC_GRID = "gcnet grid_subsample"
+O3D_VOXEL = "open3d legacy voxel_down_sample"
+O3D_VOXEL_CONV = "open3d legacy, incl. Vector3dVector"
+SG_VOXEL = "small_gicp voxelgrid_sampling"
+SG_VOXEL_PC = "small_gicp, prebuilt PointCloud"
+
+
+def bench_grid(b: Bench, input_name: str, x: np.ndarray, voxel: float):
+    x64 = np.ascontiguousarray(x, dtype=np.float64)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x64))
+    sg_cloud = small_gicp.PointCloud(x64)
+    impls = [
+        Impl(GC_GRID, lambda: g.grid_subsample(x, voxel, num_threads=THREADS), ours=True, note="float32 in"),
+        Impl(O3D_VOXEL, lambda: pcd.voxel_down_sample(voxel), note="PointCloud prebuilt (conversion not timed)"),
+        Impl(O3D_VOXEL_CONV, lambda: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x64)).voxel_down_sample(voxel), note="info"),
+        Impl(SG_VOXEL, lambda: small_gicp.voxelgrid_sampling(x64, voxel, num_threads=THREADS), note="float64 numpy in"),
+        Impl(SG_VOXEL_PC, lambda: small_gicp.voxelgrid_sampling(sg_cloud, voxel, num_threads=THREADS), note="info"),
+    ]
+
+    def count(name, r):
+        if name == GC_GRID:
+            return len(r.points)
+        if name.startswith("open3d"):
+            return len(r.points)
+        return r.size()
+
+    def check(res):
+        n_ours = count(GC_GRID, res[GC_GRID])
+        out = ballpark("gcnet voxels", n_ours, "open3d voxels", count(O3D_VOXEL, res[O3D_VOXEL]), 0.15)
+        out += ballpark("gcnet voxels", n_ours, "small_gicp voxels", count(SG_VOXEL, res[SG_VOXEL]), 0.15)
+        return out
+
+    b.group("grid_subsample", input_name, len(x), impls, lambda name, r: f"{count(name, r)} pts", check)
+
+
+GC_RADIUS = "gcnet radius_neighbors"
+O3D_HYBRID = "open3d.core.nns hybrid_search"
+SCIPY = "scipy cKDTree"
+
+
+def bench_radius(b: Bench, input_name: str, x: np.ndarray, radius=0.0625, limit=40, skip=()):
+    x64 = np.ascontiguousarray(x, dtype=np.float64)
+    xt = o3c.Tensor.from_numpy(x)
+
+    def o3d_hybrid():
+        nns = o3c.nns.NearestNeighborSearch(xt)
+        nns.hybrid_index(radius)
+        return nns.hybrid_search(xt, radius, limit)
+
+    impls = [
+        Impl(GC_RADIUS, lambda: g.radius_neighbors(x, x, radius, limit, num_threads=THREADS), ours=True, note="tree built per call"),
+        Impl(O3D_HYBRID, o3d_hybrid, note="index build timed"),
+        Impl(SCIPY, lambda: cKDTree(x64).query(x64, k=limit, distance_upper_bound=radius, workers=THREADS), note="query(k, distance_upper_bound), build timed"),
+    ]
+
+    def mean_count(name, r):
+        if name == GC_RADIUS:
+            return float((r < len(x)).sum(1).mean())
+        if name == O3D_HYBRID:
+            return float(r[2].numpy().mean())
+        return float(np.isfinite(r[0]).sum(1).mean())
+
+    def check(res):
+        m = mean_count(GC_RADIUS, res[GC_RADIUS])
+        return [w for peer in (O3D_HYBRID, SCIPY) if peer in res for w in ballpark("gcnet mean count", m, f"{peer} mean count", mean_count(peer, res[peer]), 0.02)]
+
+    b.group("radius_neighbors", input_name, len(x), impls, lambda name, r: f"{mean_count(name, r):.1f} nbrs/pt", check, skip)
+
+
+GC_KNN = "gcnet knn"
+PYKD = "pykdtree KDTree"
+
+
+def bench_knn(b: Bench, input_name: str, x: np.ndarray, k=16, skip=()):
+    x64 = np.ascontiguousarray(x, dtype=np.float64)
+    impls = [
+        Impl(GC_KNN, lambda: g.knn(x, x, k, num_threads=THREADS), ours=True, note="tree built per call"),
+        Impl(PYKD, lambda: pykdtree.kdtree.KDTree(x).query(x, k=k), note="float32, build timed"),
+        Impl(SCIPY, lambda: cKDTree(x64).query(x64, k=k, workers=THREADS), note="float64, build timed"),
+    ]
+
+    def kth(name, r):
+        d = r[1] if name == GC_KNN else r[0]
+        return float(np.asarray(d, dtype=np.float64)[:, -1].mean())
+
+    def check(res):
+        m = kth(GC_KNN, res[GC_KNN])
+        return [w for peer in (PYKD, SCIPY) if peer in res for w in ballpark("gcnet mean k-th dist", m, peer, kth(peer, res[peer]), 1e-3)]
+
+    b.group("knn", input_name, len(x), impls, lambda name, r: f"k-th {kth(name, r) * 100:.2f} cm", check, skip)
+
+
+GC_NORMALS = "gcnet estimate_normals"
+O3D_NORMALS = "open3d legacy estimate_normals"
+O3DT_NORMALS = "open3d.t estimate_normals"
+
+
+def bench_normals(b: Bench, input_name: str, x: np.ndarray, k=30, radius=0.1, skip=()):
+    x64 = np.ascontiguousarray(x, dtype=np.float64)
+
+    def fresh_legacy():
+        return (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x64)),)
+
+    def legacy(pcd):
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=k))
+        return pcd
+
+    def fresh_t():
+        return (o3d.t.geometry.PointCloud(o3c.Tensor.from_numpy(x)),)
+
+    def tensor(pcd):
+        pcd.estimate_normals(max_nn=k, radius=radius)
+        return pcd
+
+    impls = [
+        Impl(GC_NORMALS, lambda: g.estimate_normals(x, k, radius, num_threads=THREADS), ours=True),
+        Impl(O3D_NORMALS, legacy, setup=fresh_legacy, note="fresh PointCloud per run, not timed"),
+        Impl(O3DT_NORMALS, tensor, setup=fresh_t, note="fresh PointCloud per run, not timed"),
+    ]
+
+    def normals(name, r):
+        if name == GC_NORMALS:
+            return np.asarray(r, dtype=np.float64)
+        if name == O3D_NORMALS:
+            return np.asarray(r.normals)
+        return r.point.normals.numpy().astype(np.float64)
+
+    def check(res):
+        ours = normals(GC_NORMALS, res[GC_NORMALS])
+        out = []
+        for peer in (p for p in (O3D_NORMALS, O3DT_NORMALS) if p in res):
+            agree = float(np.median(np.abs((ours * normals(peer, res[peer])).sum(1))))
+            if agree < 0.99:
+                out.append(f"median |cos| between gcnet and {peer} normals is {agree:.3f} (< 0.99)")
+        return out
+
+    b.group("estimate_normals", input_name, len(x), impls, lambda name, r: f"{len(normals(name, r))} normals", check, skip)
+
+
+GC_KP = "gcnet kpconv_pyramid"
+O3D_KP = "open3d.t composition"
+
+
+def o3d_pyramid(clouds, first_voxel=KP_FIRST_VOXEL, levels=KP_LEVELS, conv_radius=KP_CONV_RADIUS, limits=KP_LIMITS):
+    """The KPConv pyramid from open3d.t parts, per cloud: voxel_down_sample per level, then
+    NearestNeighborSearch hybrid searches for conv (level l in level l, r_l, limit_l), pooling
+    (level l+1 in level l, r_l, limit_l) and upsampling (level l in level l+1, 2 r_l = r_{l+1},
+    1 neighbour) lists. One index per level and cloud serves all three (the CPU index does not
+    depend on the radius). Results stay per cloud as Open3D returns them (-1 padding, local
+    indices): the stacking/offsetting that gcnet's output includes is not charged to the peer."""
+    out = []
+    for x in clouds:
+        pc = o3d.t.geometry.PointCloud(o3c.Tensor.from_numpy(x))
+        pts = []
+        for level in range(levels):
+            pc = pc.voxel_down_sample(first_voxel * 2**level)
+            pts.append(pc.point.positions)
+        conv, pool, up = [], [], []
+        for level in range(levels):
+            r = first_voxel * conv_radius * 2**level
+            nns = o3c.nns.NearestNeighborSearch(pts[level])
+            nns.hybrid_index(r)
+            conv.append(nns.hybrid_search(pts[level], r, limits[level]))
+            if level + 1 < levels:
+                pool.append(nns.hybrid_search(pts[level + 1], r, limits[level]))
+            if level > 0:
+                up.append(nns.hybrid_search(pts[level - 1], r, 1))
+        out.append((pts, conv, pool, up))
+    return out
+
+
+def bench_kpconv(b: Bench, input_name: str, clouds: list[np.ndarray]):
+    stacked = np.ascontiguousarray(np.concatenate(clouds))
+    lengths = [len(c) for c in clouds]
+    impls = [
+        Impl(GC_KP, lambda: g.kpconv_pyramid(stacked, lengths, KP_FIRST_VOXEL, KP_LEVELS, KP_CONV_RADIUS, KP_LIMITS, num_threads=THREADS), ours=True, note="one call, stacked batch"),
+        Impl(O3D_KP, lambda: o3d_pyramid(clouds), note="per cloud, voxel + hybrid_search per level"),
+    ]
+
+    def level_sizes(name, r):
+        if name == GC_KP:
+            return [len(p) for p in r.points]
+        return [sum(int(c[0][level].shape[0]) for c in r) for level in range(KP_LEVELS)]
+
+    def conv_mean(name, r, level):
+        if name == GC_KP:
+            nb = r.neighbors[level]
+            return float((nb < len(r.points[level])).sum(1).mean())
+        counts = np.concatenate([c[1][level][2].numpy() for c in r])
+        return float(counts.mean())
+
+    def check(res):
+        out = []
+        a, c = level_sizes(GC_KP, res[GC_KP]), level_sizes(O3D_KP, res[O3D_KP])
+        for level in range(KP_LEVELS):
+            out += ballpark(f"gcnet level-{level} points", a[level], "open3d", c[level], 0.2)
+        out += ballpark("gcnet level-0 conv nbrs", conv_mean(GC_KP, res[GC_KP], 0), "open3d", conv_mean(O3D_KP, res[O3D_KP], 0), 0.1)
+        return out
+
+    b.group("kpconv_pyramid", input_name, len(stacked), impls, lambda name, r: "levels " + "/".join(map(str, level_sizes(name, r))), check)
+
+
+# --------------------------------------------------------------------------------------------
+# Report
+
+
+def verdicts(b: Bench):
+    out = []
+    for t in b.targets:
+        ratio = b.ratio_of(t.kernel, t.input, t.peer)
+        if ratio is None:
+            continue
+        ok = ratio > t.need if t.strict else ratio >= t.need
+        need = f"{'>' if t.strict else '>='} {t.need:g}x"
+        out.append([t.text, t.input, f"{ratio:.2f}x", need, "PASS" if ok else "FAIL"])
+    return out
+
+
+def versions() -> dict[str, str]:
+    def v(dist, module=None):
+        try:
+            return importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            return getattr(module, "__version__", "?")
+
+    return {
+        "gcnet": f"{gcnet.__version__} (git {timing.git_revision(REPO)})",
+        "open3d": o3d.__version__,
+        "small_gicp": v("small_gicp", small_gicp),
+        "scipy": scipy.__version__,
+        "pykdtree": v("pykdtree", pykdtree),
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer runs and inputs (no 1M cloud, one 3DMatch pair)")
+    ap.add_argument("--no-write", action="store_true", help="do not update benchmarks/RESULTS.md")
+    ap.add_argument(
+        "--wait-idle", type=float, default=0.0, metavar="SECONDS",
+        help="before timing each implementation, wait up to SECONDS for other processes to leave the CPUs "
+        "(< 10%% busy); for shared machines. Default 0: do not wait",
+    )
+    args = ap.parse_args(argv)
+
+    cfg = dict(min_runs=5, max_runs=30, budget_s=1.0)
+    if args.quick:
+        cfg = dict(min_runs=3, max_runs=10, budget_s=0.3)
+    cfg["wait_idle_s"] = args.wait_idle
+    b = Bench(cfg)
+    t_start = time.perf_counter()
+
+    pairs = load_pairs()
+    if args.quick and pairs:
+        name = "3dmatch-hotel3-15-8" if "3dmatch-hotel3-15-8" in pairs else next(iter(pairs))
+        pairs = {name: pairs[name]}
+    merged_clouds = {name: merged(*p) for name, p in pairs.items()}
+    lidar = load_lidar()
+    room300 = make_room(300_000, seed=300_001)
+    room300b = make_room(300_000, seed=300_002, yaw_deg=25.0, shift=(0.3, -0.2, 0.05))
+    room1m = None if args.quick else make_room(1_000_000, seed=1_000_000)
+    search_name, search_cloud = None, None
+    if merged_clouds:
+        search_name = max(merged_clouds, key=lambda k: len(merged_clouds[k]))
+        search_cloud = merged_clouds[search_name]
+        search_name = f"{search_name.removeprefix('3dmatch-')} merged"
+
+    usable, logical = timing.core_counts()
+    print(f"gcnet geometry benchmark: {THREADS} threads each, {usable} usable cores; "
+          f"median of >= {cfg['min_runs']} runs after 1 warm-up; ratio = peer / gcnet")
+    if not pairs:
+        print(f"  (no 3DMatch pairs under {DATA / 'pairs'}: skipping those inputs)")
+    if lidar is None:
+        print("  (no LiDAR pair: skipping it)")
+
+    # grid_subsample
+    grid_inputs = []
+    if lidar is not None:
+        grid_inputs.append(("lidar source, 2.5 cm", lidar, 0.025))
+    grid_inputs.append(("room-300k, 2.5 cm", room300, 0.025))
+    if room1m is not None:
+        grid_inputs.append(("room-1M, 2.5 cm", room1m, 0.025))
+    for name, x in merged_clouds.items():
+        grid_inputs.append((f"{name.removeprefix('3dmatch-')} merged, 5 cm", x, 0.05))
+    for name, x, voxel in grid_inputs:
+        bench_grid(b, name, x, voxel)
+        b.targets.append(Target("grid_subsample >= small_gicp", "grid_subsample", name, SG_VOXEL, 1.0))
+        b.targets.append(Target("grid_subsample >= 3x open3d legacy", "grid_subsample", name, O3D_VOXEL, 3.0))
+
+    # searches and normals on the ~45k merged 3DMatch cloud
+    if search_cloud is not None:
+        bench_radius(b, search_name, search_cloud)
+        b.targets.append(Target("radius_neighbors >= 1.5x open3d hybrid", "radius_neighbors", search_name, O3D_HYBRID, 1.5))
+        bench_knn(b, search_name, search_cloud)
+        b.targets.append(Target("knn >= pykdtree", "knn", search_name, PYKD, 1.0))
+        bench_normals(b, search_name, search_cloud)
+        b.targets.append(Target("normals >= 2x open3d legacy", "estimate_normals", search_name, O3D_NORMALS, 2.0))
+        b.targets.append(Target("normals faster than open3d.t", "estimate_normals", search_name, O3DT_NORMALS, 1.0, strict=True))
+
+    # kpconv_pyramid on the 3DMatch pairs (source + target stacked), then the 300k pair (info)
+    for name, (src, tgt, _T) in pairs.items():
+        label = f"{name.removeprefix('3dmatch-')} pair"
+        bench_kpconv(b, label, [src, tgt])
+        b.targets.append(Target("kpconv_pyramid <= 0.25x open3d.t", "kpconv_pyramid", label, O3D_KP, 4.0))
+    if not args.quick:
+        bench_kpconv(b, "room-300k pair (info)", [room300, room300b])
+
+    # every kernel on the 1M cloud, for information (grid_subsample is above)
+    # (against the target's peer only: scipy and open3d.t normals take 5-15 s a call at 1M points)
+    if room1m is not None:
+        bench_radius(b, "room-1M (info)", room1m, skip={SCIPY})
+        bench_knn(b, "room-1M (info)", room1m, skip={SCIPY})
+        bench_normals(b, "room-1M (info)", room1m, skip={O3DT_NORMALS})
+        bench_kpconv(b, "room-1M (info)", [room1m])
+
+    elapsed = time.perf_counter() - t_start
+    share = b.others_share()
+    load_line = "CPU used by other processes while timing: unknown (no /proc/stat)"
+    if share is not None:
+        load_line = (
+            f"CPU used by other processes (and hypervisor steal) while timing: {b.others_cpu_s:.1f} CPU-s, "
+            f"{share:.0%} of the machine"
+            + (" -- TIMINGS DISTURBED, rerun on an idle machine (see --wait-idle)" if share > 0.05 else "")
+        )
+
+    headers = ["kernel", "input", "points", "implementation", "median ms", "runs", "peer/ours", "output", "others' CPU", "note"]
+    rows = [
+        [
+            r.kernel, r.input, f"{r.n:,}", r.impl, timing.fmt_ms(r.median_ms), str(r.runs),
+            "ours" if r.ratio is None else f"{r.ratio:.2f}x", r.output,
+            "?" if r.others is None else f"{r.others:.0%}", r.note,
+        ]
+        for r in b.rows
+    ]
+    table = timing.markdown_table(headers, rows, align="llrlrrrlrl")
+    vrows = verdicts(b)
+    vtable = timing.markdown_table(["target", "input", "peer/ours", "required", "verdict"], vrows, align="llrrl")
+    n_pass = sum(r[-1] == "PASS" for r in vrows)
+    print()
+    print(table)
+    print()
+    print(vtable)
+    print(f"\ntargets: {n_pass}/{len(vrows)} PASS; total {elapsed:.0f} s"
+          + (f" ({b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ""))
+    print(load_line)
+    if b.warnings:
+        print("\nSANITY WARNINGS (peers may not compute comparable things):")
+        for w in b.warnings:
+            print(f"  - {w}")
+
+    if not args.no_write:
+        vers = versions()
+        cmd = "python benchmarks/bench_geometry.py" + (" --quick" if args.quick else "") + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else "")
+        heading = f"{timing.today()} · bench_geometry.py{' --quick' if args.quick else ''} · {platform.machine()} · {timing.cpu_model()}"
+        body = "\n".join(
+            [
+                f"- Command: `{cmd}` ({elapsed:.0f} s in all"
+                + (f", {b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ")"),
+                f"- Machine: `{platform.machine()}`, {timing.cpu_model()}, {usable} usable cores ({logical} logical CPUs)",
+                "- Versions: " + ", ".join(f"{k} {v}" for k, v in vers.items()),
+                f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`, "
+                "small_gicp `num_threads`, scipy `workers`, pykdtree `OMP_NUM_THREADS`)",
+                f"- Timing: median of >= {cfg['min_runs']} runs (up to {cfg['max_runs']}, about {cfg['budget_s']:g} s of runs) "
+                "after one warm-up; inputs converted to each library's type outside the timed region; "
+                "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster).",
+                f"- Load: {load_line} (per group in the `others' CPU` column)",
+                "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
+                "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
+                "fixed seeds; see the script's docstring).",
+                "",
+                table,
+                "",
+                vtable,
+                "",
+                f"Targets: {n_pass}/{len(vrows)} PASS.",
+            ]
+            + (["", "Sanity warnings:", *[f"- {w}" for w in b.warnings]] if b.warnings else [])
+        )
+        path = HERE / "RESULTS.md"
+        timing.update_results(path, heading, body)
+        print(f"\nupdated {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
