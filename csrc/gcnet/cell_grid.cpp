@@ -71,9 +71,9 @@ std::unique_ptr<CellGrid> CellGrid::build(const StackedCloud& cloud, size_t b, d
     grid->origin_[d] = box.lo[d];
     // The same float expression as clamped_key(), which is monotonic in the coordinate, so the
     // farthest point lands in the last cell and no support is ever clamped.
-    const float top = std::floor((box.hi[d] - box.lo[d]) * grid->inv_cell_);
+    const float top = (box.hi[d] - box.lo[d]) * grid->inv_cell_;
     if (!(top < 1e9f)) return nullptr;
-    grid->dims_[d] = static_cast<int64_t>(top) + 1;
+    grid->dims_[d] = floor_to_int(top) + 1;
     cells *= static_cast<double>(grid->dims_[d]);
   }
   if (!(cells <= max_cells)) return nullptr;
@@ -127,9 +127,7 @@ std::unique_ptr<CellGrid> CellGrid::build_for_knn(const StackedCloud& cloud, siz
 uint64_t CellGrid::clamped_key(const float* p) const {
   int64_t c[3];
   for (int d = 0; d < 3; ++d) {
-    const float f = std::floor((p[d] - origin_[d]) * inv_cell_);
-    const float top = static_cast<float>(dims_[d] - 1);
-    c[d] = static_cast<int64_t>(std::min(std::max(f, 0.0f), top));
+    c[d] = std::min(std::max<int64_t>(floor_to_int((p[d] - origin_[d]) * inv_cell_), 0), dims_[d] - 1);
   }
   return static_cast<uint64_t>(c[0] + dims_[0] * (c[1] + dims_[1] * c[2]));
 }

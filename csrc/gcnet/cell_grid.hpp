@@ -18,6 +18,13 @@
 
 namespace gcnet {
 
+// floor() for cell coordinates: std::floor is a library call on baseline x86-64 (no SSE4.1).
+inline int64_t floor_to_int(float x) {
+  const float clamped = std::max(std::min(x, 4e18f), -4e18f);
+  const int64_t i = static_cast<int64_t>(clamped);
+  return i - (clamped < static_cast<float>(i));
+}
+
 class CellGrid {
  public:
   // Bins cloud b into cells of edge `cell_edge`. Returns null when the cloud is empty or the
@@ -86,8 +93,7 @@ void CellGrid::search(ResultSet& result, const float* query) const {
   float rel[3];            // the query relative to the grid origin
   for (int d = 0; d < 3; ++d) {
     rel[d] = query[d] - origin_[d];
-    const float f = std::floor(rel[d] * inv_cell_);
-    c[d] = static_cast<int64_t>(std::max(std::min(f, 4e18f), -4e18f));
+    c[d] = floor_to_int(rel[d] * inv_cell_);
     const int64_t outside = c[d] < 0 ? -c[d] - 1 : (c[d] >= dims_[d] ? c[d] - dims_[d] : 0);
     first_ring = std::max(first_ring, outside);
   }
@@ -118,10 +124,8 @@ void CellGrid::search(ResultSet& result, const float* query) const {
           const float room = result.worstDist() - gz * gz - gy * gy;
           if (room < 0) continue;
           const float reach = std::sqrt(room) + slack;  // may be +inf: clamp before converting
-          const int64_t x_lo = static_cast<int64_t>(
-              std::max(static_cast<float>(lo[0]), std::floor((rel[0] - reach) * inv_cell_)));
-          const int64_t x_hi = static_cast<int64_t>(
-              std::min(static_cast<float>(hi[0]), std::floor((rel[0] + reach) * inv_cell_)));
+          const int64_t x_lo = std::max(lo[0], floor_to_int((rel[0] - reach) * inv_cell_));
+          const int64_t x_hi = std::min(hi[0], floor_to_int((rel[0] + reach) * inv_cell_));
           if (x_lo > x_hi) continue;
           const int64_t row = dims_[0] * (y + dims_[1] * z);
           const bool shell_row = full_block || std::abs(z - c[2]) == ring + 1 || std::abs(y - c[1]) == ring + 1;

@@ -66,6 +66,20 @@ class NeighborhoodSearch {
   size_t cap_;
 };
 
+// atan2 to about 1e-5 rad (a bin is 0.57 rad wide), several times faster than libm's:
+// reduce to atan on [0, 1], approximate it by an odd minimax polynomial, undo the reduction.
+inline float fast_atan2(float y, float x) {
+  const float ax = std::fabs(x), ay = std::fabs(y);
+  const float hi = std::max(ax, ay), lo = std::min(ax, ay);
+  if (hi == 0) return 0.0f;
+  const float a = lo / hi, s = a * a;
+  float r = ((((-0.0117212f * s + 0.05265332f) * s - 0.11643287f) * s + 0.19354346f) * s - 0.33262347f) * s + 0.99997726f;
+  r *= a;
+  if (ay > ax) r = 1.57079637f - r;
+  if (x < 0) r = 3.14159274f - r;
+  return y < 0 ? -r : r;
+}
+
 // The three angle bins of the Darboux-frame pair feature of (p1, n1) -> (p2, n2): the frame
 // sits on whichever point's normal makes the smaller angle with the line joining them.
 void pair_feature_bins(const float* p1, const float* n1, const float* p2, const float* n2, int bins[3]) {
@@ -90,13 +104,15 @@ void pair_feature_bins(const float* p1, const float* n1, const float* p2, const 
       for (float& c : v) c /= vn;
       const float w[3] = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]};
       f[1] = v[0] * other[0] + v[1] * other[1] + v[2] * other[2];
-      f[0] = std::atan2(w[0] * other[0] + w[1] * other[1] + w[2] * other[2],
+      f[0] = fast_atan2(w[0] * other[0] + w[1] * other[1] + w[2] * other[2],
                         u[0] * other[0] + u[1] * other[1] + u[2] * other[2]);
       f[2] = phi;
     }
   }
   const float scaled[3] = {kBins * (f[0] + kPi) / (2 * kPi), kBins * (f[1] + 1) * 0.5f, kBins * (f[2] + 1) * 0.5f};
-  for (int k = 0; k < 3; ++k) bins[k] = std::min(kBins - 1, std::max(0, static_cast<int>(std::floor(scaled[k]))));
+  // The values are >= 0 up to rounding, where truncation is floor (and cheaper: SSE2 has no
+  // floor instruction); anything that rounds below zero lands in bin 0 either way.
+  for (int k = 0; k < 3; ++k) bins[k] = std::min(kBins - 1, std::max(0, static_cast<int>(scaled[k])));
 }
 
 // How many of the descending radii a neighbour at squared distance `sq` lies within.
@@ -137,14 +153,16 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   const NeighborhoodSearch search(index, largest, max_neighbors);
   const float* pts = cloud.point(0);
 
-  // Points whose SPFH some keypoint needs: the keypoints and their neighbours.
+  // Points whose SPFH some keypoint needs: the keypoints and their neighbours. When the
+  // keypoints are most of the cloud, finding out costs more than computing them all.
+  const bool most = 2 * num_keys >= n;
   std::vector<std::atomic<uint8_t>> needed(n);
-  for (auto& flag : needed) flag.store(0, std::memory_order_relaxed);
-#pragma omp parallel num_threads(num_threads)
+  for (auto& flag : needed) flag.store(most ? 1 : 0, std::memory_order_relaxed);
+#pragma omp parallel num_threads(num_threads) if (!most)
   {
     std::vector<Neighbor> nbrs;
 #pragma omp for schedule(dynamic, 256)
-    for (int64_t k = 0; k < static_cast<int64_t>(num_keys); ++k) {
+    for (int64_t k = 0; k < static_cast<int64_t>(most ? 0 : num_keys); ++k) {
       search(pts + 3 * keys[k], nbrs);
       needed[keys[k]].store(1, std::memory_order_relaxed);
       for (const Neighbor& nb : nbrs) needed[nb.index].store(1, std::memory_order_relaxed);
@@ -192,20 +210,20 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
-    std::vector<double> acc(kDims);
+    alignas(32) float acc[kDims];
 #pragma omp for schedule(dynamic, 256)
     for (int64_t k = 0; k < static_cast<int64_t>(num_keys); ++k) {
       const size_t i = static_cast<size_t>(keys[k]);
       search(pts + 3 * i, nbrs);
       for (size_t l = 0; l < L; ++l) {
-        std::fill(acc.begin(), acc.end(), 0.0);
+        std::fill(acc, acc + kDims, 0.0f);
         size_t used = 0;
         for (const Neighbor& nb : nbrs) {
           if (nb.index == i || nb.sq_distance > radii_sq[l]) continue;
           ++used;
           if (nb.sq_distance == 0) continue;
-          const float* h = spfh_of(l, nb.index);
-          const double w = 1.0 / nb.sq_distance;
+          const float* __restrict h = spfh_of(l, nb.index);
+          const float w = 1.0f / nb.sq_distance;
           for (int b = 0; b < kDims; ++b) acc[b] += w * h[b];
         }
         if (used == 0) continue;
@@ -214,7 +232,7 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
         for (int part = 0; part < 3; ++part) {
           double sum = 0;
           for (int b = 0; b < kBins; ++b) sum += acc[part * kBins + b];
-          const double scale = sum != 0 ? 100.0 / sum : 0.0;
+          const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
           for (int b = 0; b < kBins; ++b)
             dst[part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[part * kBins + b];
         }

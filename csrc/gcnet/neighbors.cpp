@@ -26,9 +26,11 @@ SearchIndex build_index(const StackedCloud& supports, BuildGrid&& build_grid) {
 
 SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads) {
   return build_index(supports, [&](size_t b) {
-    // Unbounded: cells of one radius settle every query in one 3 x 3 x 3 block. Bounded: the
-    // k-th neighbour may be much nearer than the radius, and smaller cells find it sooner.
-    return max_neighbors == 0 ? CellGrid::build(supports, b, radius, num_threads)
+    // Unbounded: cells of half the radius; the 5 x 5 x 5 block around a query covers the
+    // radius, and trimming its rows to the sphere scans far fewer points than a 3 x 3 x 3
+    // block of radius-sized cells would. Bounded: the k-th neighbour may be much nearer than
+    // the radius, and cells sized for k find it sooner.
+    return max_neighbors == 0 ? CellGrid::build(supports, b, 0.5 * radius, num_threads)
                               : CellGrid::build_for_knn(supports, b, max_neighbors, num_threads, radius);
   });
 }

@@ -12,6 +12,10 @@ import importlib
 from ._version import __version__
 
 _LAZY = {
+    "register": ("gcnet.api", "register"),
+    "RegistrationResult": ("gcnet.result", "RegistrationResult"),
+    "consistent_voting": ("gcnet.matching", "consistent_voting"),
+    "ransac": ("gcnet.estimation", "ransac"),
     "geometry": ("gcnet.geometry", None),
     "set_num_threads": ("gcnet.threads", "set_num_threads"),
     "get_num_threads": ("gcnet.threads", "get_num_threads"),

@@ -18,7 +18,10 @@ from .result import RegistrationResult
 Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
 
 # name -> "module:factory"
-_BUILTIN: dict[str, str] = {}
+_BUILTIN: dict[str, str] = {
+    "fpfh": "gcnet.classical:make_fpfh",
+    "fpfh-gc": "gcnet.classical:make_fpfh_gc",
+}
 _FACTORIES: dict[str, Callable[..., Method]] = {}
 
 
