@@ -8,8 +8,16 @@ native extension instead of failing to start.
 from __future__ import annotations
 
 import importlib
+import os
 
 from ._version import __version__
+
+# OpenMP threads that wait at a barrier spin for a long while by default; on a busy machine
+# (or beside another library's thread pool) the spinning steals the cores the work needs, and
+# kernels measured here ran 3-10x slower. A short spin before sleeping costs little when idle.
+# libgomp reads this once, when the native extension first loads it; users can override it.
+if "OMP_WAIT_POLICY" not in os.environ:
+    os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
 _LAZY = {
     "register": ("gcnet.api", "register"),
