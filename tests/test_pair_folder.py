@@ -1,0 +1,224 @@
+"""PairFolder, write_pair and measure_overlap: the real pairs in shared/data, round trips,
+errors, and overlaps checked against scipy's cKDTree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from gcnet.data import PairFolder, measure_overlap, read_pair, write_pair
+
+
+def scipy_overlap(source, target, T, radius) -> float:
+    moved = np.asarray(source, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    distances, _ = cKDTree(np.asarray(target, dtype=np.float64)).query(moved)
+    return float(np.mean(distances <= radius))
+
+
+def rigid(rng, translation_scale=1.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+    T[:3, 3] = rng.uniform(-translation_scale, translation_scale, 3)
+    return T
+
+
+@pytest.fixture
+def pair_arrays(rng):
+    source = rng.uniform(-1, 1, (500, 3)).astype(np.float32)
+    target = rng.uniform(-1, 1, (400, 3)).astype(np.float32)
+    return source, target, rigid(rng), {"kind": "test", "overlap": np.float64(0.25), "counts": np.arange(3)}
+
+
+# ------------------------------------------------------------------------------ the real pairs
+
+
+@pytest.fixture(scope="session")
+def real_pairs(data_dir):
+    root = data_dir / "pairs"
+    if not root.is_dir():
+        pytest.skip(f"no pairs folder under {data_dir}")
+    return PairFolder(root)
+
+
+def test_real_pairs_load(real_pairs):
+    folders = sorted(p.name for p in real_pairs.root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert len(real_pairs) == len(folders) and real_pairs.names == folders
+    for (source, target, T, meta), name in zip(real_pairs, folders):
+        assert meta["name"] == name
+        assert source.dtype == np.float32 and source.shape == (meta["source_points"], 3)
+        assert target.dtype == np.float32 and target.shape == (meta["target_points"], 3)
+        assert T.shape == (4, 4) and T.dtype == np.float64
+        np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-3)
+
+
+def test_real_pairs_overlap_reproduced(real_pairs):
+    for source, target, T, meta in real_pairs:
+        radius = meta["overlap_at"]
+        after = measure_overlap(source, target, T, radius)
+        identity = measure_overlap(source, target, np.eye(4), radius)
+        assert after == pytest.approx(meta["overlap_after_gt"], abs=0.01), meta["name"]
+        assert identity == pytest.approx(meta["overlap_at_identity"], abs=0.01), meta["name"]
+
+
+def test_real_pair_by_name_and_negative_index(real_pairs):
+    name = real_pairs.names[-1]
+    by_name, by_index = real_pairs[name], real_pairs[-1]
+    assert by_name.metadata["name"] == name == by_index.metadata["name"]
+    np.testing.assert_array_equal(by_name.source, by_index.source)
+
+
+# --------------------------------------------------------------------------- write / read back
+
+
+def test_write_pair_round_trip_is_exact(tmp_path, pair_arrays):
+    source, target, T, meta = pair_arrays
+    write_pair(tmp_path / "b", source, target, T, meta)
+    write_pair(tmp_path / "a", source[:10].astype(np.float64), target[:20], np.eye(4), {})
+    ds = PairFolder(tmp_path)
+    assert ds.names == ["a", "b"] and len(ds) == 2
+    s, t, T_read, m = ds[1]
+    assert s.dtype == np.float32 and t.dtype == np.float32
+    np.testing.assert_array_equal(s, source)
+    np.testing.assert_array_equal(t, target)
+    np.testing.assert_array_equal(T_read, T)  # the pose text round-trips float64 exactly
+    assert m == {"kind": "test", "overlap": 0.25, "counts": [0, 1, 2], "name": "b"}
+    first = ds["a"]
+    assert first.source.dtype == np.float32 and len(first.source) == 10
+    assert [p.metadata["name"] for p in ds] == ["a", "b"]
+
+
+def test_write_pair_rejects_bad_input(tmp_path, pair_arrays):
+    source, target, T, meta = pair_arrays
+    with pytest.raises(ValueError, match="source"):
+        write_pair(tmp_path / "p", source[:, :2], target, T, meta)
+    with pytest.raises(ValueError, match="target"):
+        write_pair(tmp_path / "p", source, np.full((3, 3), np.nan), T, meta)
+    with pytest.raises(ValueError, match="T_target_source"):
+        write_pair(tmp_path / "p", source, target, 2 * T, meta)
+    with pytest.raises(TypeError, match="meta"):
+        write_pair(tmp_path / "p", source, target, T, {"x": object()})
+    assert not (tmp_path / "p").exists()  # nothing half-written
+
+
+# ---------------------------------------------------------------------------------- errors
+
+
+def test_missing_root(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        PairFolder(tmp_path / "nowhere")
+
+
+def test_root_is_a_file(tmp_path):
+    (tmp_path / "f").write_text("")
+    with pytest.raises(NotADirectoryError):
+        PairFolder(tmp_path / "f")
+
+
+def test_empty_root(tmp_path):
+    (tmp_path / ".hidden").mkdir()
+    with pytest.raises(FileNotFoundError, match="no pair folders"):
+        PairFolder(tmp_path)
+
+
+@pytest.mark.parametrize("missing", ["source.npy", "target.npy", "T_target_source.txt", "meta.json"])
+def test_folder_missing_a_file(tmp_path, pair_arrays, missing):
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    (folder / missing).unlink()
+    with pytest.raises(FileNotFoundError, match=f"pair-0.*{missing}"):
+        PairFolder(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "1 0 0\n0 1 0\n0 0 1\n",
+        "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n0 0 0 1\n",
+        "1 0 0 0\n0 1 0 0\n0 0 x 0\n0 0 0 1\n",
+        "2 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+        "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 1 1\n",
+        "1 0 0 0\n0 1 0 0\n0 0 -1 0\n0 0 0 1\n",
+        "1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+        "",
+    ],
+)
+def test_malformed_matrix(tmp_path, pair_arrays, text):
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    (folder / "T_target_source.txt").write_text(text)
+    ds = PairFolder(tmp_path)  # the files exist: the error comes when the pair is read
+    with pytest.raises(ValueError, match="T_target_source.txt"):
+        ds[0]
+
+
+def test_bad_points_file(tmp_path, pair_arrays):
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    np.save(folder / "target.npy", np.zeros((5, 2), np.float32))
+    with pytest.raises(ValueError, match="target.npy"):
+        PairFolder(tmp_path)[0]
+    np.save(folder / "target.npy", np.zeros((5, 3), np.int32))
+    with pytest.raises(TypeError, match="target.npy"):
+        PairFolder(tmp_path)[0]
+    np.save(folder / "target.npy", np.array([{"points": 1}], dtype=object))
+    with pytest.raises(ValueError, match="target.npy"):
+        PairFolder(tmp_path)[0]
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "{not json"])
+def test_bad_meta(tmp_path, pair_arrays, text):
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    (folder / "meta.json").write_text(text)
+    with pytest.raises(ValueError, match="meta.json"):
+        read_pair(folder)
+
+
+def test_bad_index(tmp_path, pair_arrays):
+    write_pair(tmp_path / "pair-0", *pair_arrays)
+    ds = PairFolder(tmp_path)
+    with pytest.raises(IndexError):
+        ds[1]
+    with pytest.raises(IndexError):
+        ds[-2]
+    with pytest.raises(KeyError, match="pair-1"):
+        ds["pair-1"]
+    with pytest.raises(TypeError):
+        ds[0.0]
+    assert "1 pairs" in repr(ds)
+
+
+# ----------------------------------------------------------------------------- measure_overlap
+
+
+def test_overlap_closed_form(rng):
+    target = rng.uniform(-1, 1, (2000, 3))
+    T = rigid(rng)
+    source = (target - T[:3, 3]) @ T[:3, :3]  # exactly the target, expressed in another frame
+    assert measure_overlap(source, target, T, 1e-3) == 1.0
+    far = source + np.array([0.0, 0.0, 100.0]) @ T[:3, :3]  # half the source 100 m away
+    mixed = np.concatenate([source[:1000], far[1000:]])
+    assert measure_overlap(mixed, target, T, 1e-3) == 0.5
+    assert measure_overlap(target + 50.0, target, np.eye(4), 0.1) == 0.0
+
+
+def test_overlap_matches_scipy(rng):
+    for _ in range(5):
+        source = rng.normal(size=(3000, 3)).astype(np.float32)
+        target = rng.normal(size=(2500, 3)).astype(np.float32)
+        T = rigid(rng, 0.2)
+        radius = float(rng.uniform(0.02, 0.3))
+        assert measure_overlap(source, target, T, radius) == pytest.approx(scipy_overlap(source, target, T, radius), abs=1e-3)
+
+
+def test_overlap_errors(rng):
+    cloud = rng.normal(size=(10, 3))
+    with pytest.raises(ValueError, match="source"):
+        measure_overlap(np.zeros((0, 3)), cloud, np.eye(4), 0.1)
+    with pytest.raises(ValueError, match="target"):
+        measure_overlap(cloud, np.zeros((0, 3)), np.eye(4), 0.1)
+    with pytest.raises(ValueError, match="T_target_source"):
+        measure_overlap(cloud, cloud, np.eye(3), 0.1)
+    with pytest.raises(ValueError, match="radius"):
+        measure_overlap(cloud, cloud, np.eye(4), 0.0)
+    with pytest.raises(TypeError, match="source"):
+        measure_overlap(cloud.astype(int), cloud, np.eye(4), 0.1)
+
