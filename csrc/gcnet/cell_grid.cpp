@@ -124,6 +124,11 @@ std::unique_ptr<CellGrid> CellGrid::build_for_knn(const StackedCloud& cloud, siz
   return grid;
 }
 
+const CloudTree& CellGrid::far_tree() const {
+  std::call_once(far_tree_once_, [this] { far_tree_ = std::make_unique<CloudTree>(xyz_.data(), size(), offset_); });
+  return *far_tree_;
+}
+
 uint64_t CellGrid::clamped_key(const float* p) const {
   int64_t c[3];
   for (int d = 0; d < 3; ++d) {

@@ -14,9 +14,15 @@
 #include <memory>
 #include <vector>
 
+#include <mutex>
+
+#include "gcnet/kdtree.hpp"
 #include "gcnet/stacked_cloud.hpp"
 
 namespace gcnet {
+#ifdef GCNET_STATS
+extern long g_runs, g_cands, g_queries;
+#endif
 
 // floor() for cell coordinates: std::floor is a library call on baseline x86-64 (no SSE4.1).
 inline int64_t floor_to_int(float x) {
@@ -53,6 +59,22 @@ class CellGrid {
 
  private:
   CellGrid() = default;
+  // Queries far outside the grid: the nearest points may be anywhere in the cloud, and the
+  // blocks reaching them span whole planes of cells, so a k-d tree (built on first need)
+  // answers them instead.
+  static constexpr int64_t kFarCells = 8;
+  const CloudTree& far_tree() const;
+  template <class ResultSet>
+  struct ToOriginal {
+    using DistanceType = float;
+    using IndexType = uint32_t;
+    ResultSet& inner;
+    const uint32_t* original;
+    size_t size() const { return inner.size(); }
+    bool full() const { return inner.full(); }
+    float worstDist() const { return inner.worstDist(); }
+    bool addPoint(float d, uint32_t sorted_position) { return inner.addPoint(d, original[sorted_position]); }
+  };
   template <class ResultSet>
   void scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const;
 
@@ -65,6 +87,8 @@ class CellGrid {
   std::vector<uint32_t> cell_start_;  // dims product + 1: first sorted point of each cell
   std::vector<float> xyz_;            // points sorted by cell
   std::vector<uint32_t> original_;    // local index of each sorted point
+  mutable std::once_flag far_tree_once_;
+  mutable std::unique_ptr<CloudTree> far_tree_;
 };
 
 // The order in which to process the queries of cloud b: sorted by their cell in `grid`
@@ -78,6 +102,9 @@ std::vector<uint32_t> coherent_order(const StackedCloud& points, size_t b, int n
 template <class ResultSet>
 void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const {
   const uint32_t end = cell_start_[row + x_hi + 1];
+#ifdef GCNET_STATS
+  g_runs++; g_cands += end - cell_start_[row + x_lo];
+#endif
   for (uint32_t j = cell_start_[row + x_lo]; j < end; ++j) {
     const float* p = xyz_.data() + 3 * j;
     const float dx = p[0] - query[0], dy = p[1] - query[1], dz = p[2] - query[2];
@@ -88,14 +115,22 @@ void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int6
 
 template <class ResultSet>
 void CellGrid::search(ResultSet& result, const float* query) const {
+#ifdef GCNET_STATS
+  g_queries++;
+#endif
   int64_t c[3];
-  int64_t first_ring = 0;  // a query outside the grid starts with the first block reaching it
-  float rel[3];            // the query relative to the grid origin
+  int64_t ring = 0;  // a query outside the grid starts with the first block reaching it
+  float rel[3];      // the query relative to the grid origin
   for (int d = 0; d < 3; ++d) {
     rel[d] = query[d] - origin_[d];
     c[d] = floor_to_int(rel[d] * inv_cell_);
     const int64_t outside = c[d] < 0 ? -c[d] - 1 : (c[d] >= dims_[d] ? c[d] - dims_[d] : 0);
-    first_ring = std::max(first_ring, outside);
+    ring = std::max(ring, outside);
+  }
+  if (ring > kFarCells) {
+    ToOriginal<ResultSet> translated{result, original_.data()};
+    far_tree().search(translated, query);
+    return;
   }
   // A lower bound on the distance along axis d from the query to any point of cell i; the
   // slack absorbs float rounding in which cell a point was binned.
@@ -104,7 +139,8 @@ void CellGrid::search(ResultSet& result, const float* query) const {
     const float below = static_cast<float>(i) * cell_ - rel[d], above = rel[d] - static_cast<float>(i + 1) * cell_;
     return std::max(0.0f, std::max(below, above) - slack);
   };
-  for (int64_t ring = first_ring;; ++ring) {
+  int64_t prev_lo[3] = {0, 0, 0}, prev_hi[3] = {-1, -1, -1};  // the block already scanned (none yet)
+  for (;;) {
     // The block of cells within `ring + 1` of the query's cell, clamped to the grid.
     int64_t lo[3], hi[3];
     bool whole_grid = true;
@@ -114,28 +150,31 @@ void CellGrid::search(ResultSet& result, const float* query) const {
       whole_grid = whole_grid && lo[d] == 0 && hi[d] == dims_[d] - 1;
     }
     if (lo[0] <= hi[0] && lo[1] <= hi[1] && lo[2] <= hi[2]) {
-      const bool full_block = ring == first_ring;
       for (int64_t z = lo[2]; z <= hi[2]; ++z) {
         const float gz = gap(2, z);
+        const bool z_seen = z >= prev_lo[2] && z <= prev_hi[2];
         for (int64_t y = lo[1]; y <= hi[1]; ++y) {
           // Skip rows entirely beyond the current bound, and trim the rest to the cells the
           // bound can still reach along x.
           const float gy = gap(1, y);
           const float room = result.worstDist() - gz * gz - gy * gy;
           if (room < 0) continue;
-          const float reach = std::sqrt(room) + slack;  // may be +inf: clamp before converting
+          const float reach = std::sqrt(room) + slack;  // may be +inf: floor_to_int clamps
           const int64_t x_lo = std::max(lo[0], floor_to_int((rel[0] - reach) * inv_cell_));
           const int64_t x_hi = std::min(hi[0], floor_to_int((rel[0] + reach) * inv_cell_));
           if (x_lo > x_hi) continue;
           const int64_t row = dims_[0] * (y + dims_[1] * z);
-          const bool shell_row = full_block || std::abs(z - c[2]) == ring + 1 || std::abs(y - c[1]) == ring + 1;
-          if (shell_row) {
+          if (z_seen && y >= prev_lo[1] && y <= prev_hi[1]) {  // only the cells new to this block
+            if (x_lo < prev_lo[0]) scan_run(result, query, row, x_lo, std::min(x_hi, prev_lo[0] - 1));
+            if (x_hi > prev_hi[0]) scan_run(result, query, row, std::max(x_lo, prev_hi[0] + 1), x_hi);
+          } else {
             scan_run(result, query, row, x_lo, x_hi);
-          } else {  // inner rows: only the two new cells at the ends
-            if (c[0] - ring - 1 >= 0 && x_lo == c[0] - ring - 1) scan_run(result, query, row, x_lo, x_lo);
-            if (c[0] + ring + 1 <= dims_[0] - 1 && x_hi == c[0] + ring + 1) scan_run(result, query, row, x_hi, x_hi);
           }
         }
+      }
+      for (int d = 0; d < 3; ++d) {
+        prev_lo[d] = lo[d];
+        prev_hi[d] = hi[d];
       }
     }
     if (whole_grid) return;
@@ -147,7 +186,13 @@ void CellGrid::search(ResultSet& result, const float* query) const {
         covered = std::min(covered, static_cast<float>(c[d] + ring + 2) * cell_ - rel[d]);
     }
     covered -= slack;
-    if (covered > 0 && covered * covered >= result.worstDist()) return;
+    const float bound = result.worstDist();
+    if (covered > 0 && covered * covered >= bound) return;
+    // Grow straight to a block that covers the current bound (one shell at a time would crawl
+    // when the nearest points are far, e.g. a query far outside the cloud); with no bound yet,
+    // double the block.
+    const float needed = std::sqrt(bound) * inv_cell_;
+    ring = needed < 4e18f ? std::max(ring + 1, static_cast<int64_t>(needed) + 1) : 2 * ring + 1;
   }
 }
 

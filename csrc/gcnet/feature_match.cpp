@@ -22,9 +22,15 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
   const Eigen::Map<const RowMatrix> R(refs, static_cast<Eigen::Index>(m), static_cast<Eigen::Index>(dim));
   const Eigen::VectorXf ref_norms = R.rowwise().squaredNorm();
   const int64_t blocks = static_cast<int64_t>((n + kQueryBlock - 1) / kQueryBlock);
+  // The matrix product ranks candidates fast but rounds each column its own way, so equal
+  // rows can score differently. Candidates within its rounding error of the best are kept
+  // and re-scored exactly (a plain sum of squares, the same for equal rows), which makes the
+  // answer exact and ties go to the lower index.
+  auto exact = [&](Eigen::Index i, Eigen::Index j) { return (Q.row(i) - R.row(j)).squaredNorm(); };
 #pragma omp parallel num_threads(num_threads)
   {
     RowMatrix products;
+    std::vector<std::vector<std::pair<float, int64_t>>> close;
 #pragma omp for schedule(dynamic, 1)
     for (int64_t qb = 0; qb < blocks; ++qb) {
       const Eigen::Index q0 = qb * static_cast<Eigen::Index>(kQueryBlock);
@@ -32,25 +38,37 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
       const auto Qb = Q.middleRows(q0, qn);
       const Eigen::VectorXf query_norms = Qb.rowwise().squaredNorm();
       std::vector<float> best(qn, std::numeric_limits<float>::infinity());
-      std::vector<int64_t> best_index(qn, 0);
+      close.assign(qn, {});
       for (Eigen::Index r0 = 0; r0 < static_cast<Eigen::Index>(m); r0 += kRefBlock) {
         const Eigen::Index rn = std::min<Eigen::Index>(kRefBlock, static_cast<Eigen::Index>(m) - r0);
         products.noalias() = Qb * R.middleRows(r0, rn).transpose();
         for (Eigen::Index i = 0; i < qn; ++i) {
           const float* row = products.data() + i * rn;
+          const float scale = query_norms[i];
           for (Eigen::Index j = 0; j < rn; ++j) {
-            // |q - r|^2 expanded; clamped since rounding can push it below zero.
-            const float d = std::max(0.0f, query_norms[i] + ref_norms[r0 + j] - 2.0f * row[j]);
-            if (d < best[i]) {
-              best[i] = d;
-              best_index[i] = r0 + j;
+            // |q - r|^2 expanded; its rounding error is a few ulps of |q|^2 + |r|^2.
+            const float d = query_norms[i] + ref_norms[r0 + j] - 2.0f * row[j];
+            const float slack = 1e-5f * (scale + ref_norms[r0 + j]);
+            if (d <= best[i] + slack) {
+              best[i] = std::min(best[i], d);
+              close[i].emplace_back(d - slack, r0 + j);
             }
           }
         }
       }
       for (Eigen::Index i = 0; i < qn; ++i) {
-        nearest[q0 + i] = best_index[i];
-        if (sq_distance) sq_distance[q0 + i] = best[i];
+        float best_exact = std::numeric_limits<float>::infinity();
+        int64_t best_index = 0;
+        for (const auto& [lower_bound, j] : close[i]) {
+          if (lower_bound > best[i]) continue;  // clearly beaten by the final best
+          const float d = exact(q0 + i, static_cast<Eigen::Index>(j));
+          if (d < best_exact || (d == best_exact && j < best_index)) {
+            best_exact = d;
+            best_index = j;
+          }
+        }
+        nearest[q0 + i] = best_index;
+        if (sq_distance) sq_distance[q0 + i] = best_exact;
       }
     }
   }

@@ -56,6 +56,7 @@ class NeighborhoodSearch {
     }
     NearestWithinResultSet result(cap_, max_sq_);
     index_.with_cloud(0, [&](const auto& i) { i.search(result, query); });
+    result.finish();
     out.resize(result.size());
     for (size_t j = 0; j < result.size(); ++j) out[j] = {result.index(j), result.sq_distance(j)};
   }

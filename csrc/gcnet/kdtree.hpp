@@ -55,8 +55,11 @@ class CloudTree {
   CloudTree(const CloudTree&) = delete;
   CloudTree& operator=(const CloudTree&) = delete;
   CloudTree(const StackedCloud& cloud, size_t b, size_t leaf_size = 16)
-      : slice_{cloud.point(static_cast<size_t>(cloud.offsets[b])), static_cast<size_t>(cloud.length(b))},
-        offset_(cloud.offsets[b]) {
+      : CloudTree(cloud.point(static_cast<size_t>(cloud.offsets[b])), static_cast<size_t>(cloud.length(b)),
+                  cloud.offsets[b], leaf_size) {}
+  // A tree over `count` points at `xyz`; results are indices into that array.
+  CloudTree(const float* xyz, size_t count, int64_t offset, size_t leaf_size = 16)
+      : slice_{xyz, count}, offset_(offset) {
     if (slice_.count == 0) return;
     tree_ = std::make_unique<KDTree>(3, slice_, nanoflann::KDTreeSingleIndexAdaptorParams(leaf_size));
     tree_->buildIndex();
@@ -107,9 +110,11 @@ using Forest = std::vector<std::unique_ptr<CloudTree>>;  // one tree per cloud o
 // The `capacity` nearest points within squared radius `max_sq` (inclusive), ordered by
 // (squared distance, index) so ties resolve the same way whatever order points are offered in.
 // Each candidate is packed into one 64-bit key (the bits of a non-negative float sort like the
-// float) and insertion-sorted into a short list: one integer compare rejects most candidates.
-// worstDist() is the bound a candidate must beat; nanoflann offers points strictly below it,
-// so it is the next float above ours. Reusable: reset() before each query.
+// float). Until the list is full candidates are only appended (a radius search that never
+// fills it just sorts its few keys once at the end); once full it is kept sorted by insertion,
+// so one integer compare rejects most later candidates. worstDist() is the bound a candidate
+// must beat; nanoflann offers points strictly below it, so it is the next float above ours.
+// Reusable: reset() before each query, finish() before reading the results.
 class NearestWithinResultSet {
  public:
   using DistanceType = float;
@@ -130,19 +135,32 @@ class NearestWithinResultSet {
   bool addPoint(float d, uint32_t index) {
     const uint64_t key = pack(d, index);
     if (key > bound_ || capacity_ == 0) return true;
-    size_t i = full() ? capacity_ - 1 : count_++;
+    if (count_ < capacity_) {
+      keys_[count_++] = key;
+      if (count_ == capacity_) {
+        std::sort(keys_.begin(), keys_.end());
+        tighten();
+      }
+      return true;
+    }
+    size_t i = capacity_ - 1;
     for (; i > 0 && keys_[i - 1] > key; --i) keys_[i] = keys_[i - 1];
     keys_[i] = key;
-    if (full()) {
-      bound_ = keys_[capacity_ - 1];
-      worst_ = next_float_up(distance_of(bound_));
-    }
+    tighten();
     return true;
+  }
+  // Sorts what a search that never filled the list collected.
+  void finish() {
+    if (count_ < capacity_) std::sort(keys_.begin(), keys_.begin() + count_);
   }
   uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
   float sq_distance(size_t j) const { return distance_of(keys_[j]); }
 
  private:
+  void tighten() {
+    bound_ = keys_[capacity_ - 1];
+    worst_ = next_float_up(distance_of(bound_));
+  }
   static uint64_t pack(float d, uint32_t index) {
     uint32_t bits;
     std::memcpy(&bits, &d, sizeof bits);

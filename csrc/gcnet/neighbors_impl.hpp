@@ -25,6 +25,7 @@ void search_cloud(const StackedCloud& queries, size_t b, const Index& index, con
       const int64_t i = begin + order[j];
       result.reset();
       index.search(result, queries.point(static_cast<size_t>(i)));
+      result.finish();
       const size_t count = result.size();
       for (size_t m = 0; m < count; ++m) {
         idx[m] = result.index(m);

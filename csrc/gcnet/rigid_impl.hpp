@@ -33,8 +33,10 @@ bool fit_rigid(const Pairs& pairs, size_t n, Eigen::Matrix4d& T) {
   }
   const Eigen::JacobiSVD<Eigen::Matrix3d> svd(cov, Eigen::ComputeFullU | Eigen::ComputeFullV);
   const Eigen::Vector3d sv = svd.singularValues();
-  // Collinear (or coincident) pairs leave the rotation about their line undetermined.
-  if (!(spread > 0) || !(sv[1] > 1e-12 * std::max(sv[0], 1e-300))) return false;
+  // Collinear (or coincident) pairs leave the rotation about their line undetermined. Points
+  // that are collinear up to float32 rounding still show a tiny second singular value (the
+  // ratio is the squared relative spread, ~1e-13), so the bar sits at a spread of 1e-4.
+  if (!(spread > 0) || !(sv[1] > 1e-8 * std::max(sv[0], 1e-300))) return false;
   Eigen::Matrix3d fix = Eigen::Matrix3d::Identity();
   if ((svd.matrixU() * svd.matrixV().transpose()).determinant() < 0) fix(2, 2) = -1;  // no reflections
   const Eigen::Matrix3d R = svd.matrixU() * fix * svd.matrixV().transpose();
