@@ -38,11 +38,16 @@ struct View {
   Eigen::Vector3f t(size_t i) const { return Eigen::Vector3f(tgt[3 * i], tgt[3 * i + 1], tgt[3 * i + 2]); }
 };
 
-bool edges_consistent(const View& v, const uint32_t idx[3], float ratio) {
+// Edge-length consistency of a minimal set: each source edge within `ratio` of its target
+// edge (Open3D's check), or within 2 x the inlier threshold of it. Two inliers can differ by
+// up to that much (each end is off by less than the threshold), so the additive form never
+// rejects an all-inlier set, while the ratio alone rejects most of them on short edges when
+// the inliers are noisy.
+bool edges_consistent(const View& v, const uint32_t idx[3], float ratio, float slack) {
   for (int a = 0; a < 3; ++a)
     for (int b = a + 1; b < 3; ++b) {
       const float ls = (v.s(idx[a]) - v.s(idx[b])).norm(), lt = (v.t(idx[a]) - v.t(idx[b])).norm();
-      if (ls < ratio * lt || lt < ratio * ls) return false;
+      if ((ls < ratio * lt || lt < ratio * ls) && std::fabs(ls - lt) > slack) return false;
     }
   return true;
 }
@@ -56,6 +61,15 @@ struct IndexedPairs {
   double weight(size_t) const { return 1.0; }
 };
 
+// Pairs with per-pair weights, for the robust polish.
+struct WeightedPairs {
+  const View& view;
+  const std::vector<double>& weights;
+  Eigen::Vector3d source(size_t i) const { return view.s(i).cast<double>(); }
+  Eigen::Vector3d target(size_t i) const { return view.t(i).cast<double>(); }
+  double weight(size_t i) const { return weights[i]; }
+};
+
 // Pairs selected by an inlier mask, for the final refit.
 struct MaskedPairs {
   const View& view;
@@ -65,16 +79,22 @@ struct MaskedPairs {
   double weight(size_t i) const { return mask[i] ? 1.0 : 0.0; }
 };
 
-// Inliers of T among all n pairs; gives up (returning a count <= give_up_at) as soon as the
-// remaining pairs cannot lift the count above give_up_at.
-size_t count_inliers(const View& v, size_t n, const Eigen::Matrix4d& T, float threshold_sq, size_t give_up_at) {
+// Inliers of T among all n pairs, visited in `order` (a fixed random permutation, so any
+// prefix is a fair sample). Gives up, returning a count <= give_up_at, once the remaining
+// pairs cannot lift the count above give_up_at, or early on when the first block holds far
+// fewer inliers than a model beating give_up_at would show there (the preemptive test that
+// keeps hopeless minimal sets cheap at low inlier ratios).
+size_t count_inliers(const View& v, const std::vector<uint32_t>& order, const Eigen::Matrix4d& T, float threshold_sq,
+                     size_t give_up_at) {
+  const size_t n = order.size();
   const Eigen::Matrix3f R = T.topLeftCorner<3, 3>().cast<float>();
   const Eigen::Vector3f t = T.topRightCorner<3, 1>().cast<float>();
   size_t count = 0;
   constexpr size_t kBlock = 256;
   for (size_t begin = 0; begin < n; begin += kBlock) {
     const size_t end = std::min(n, begin + kBlock);
-    for (size_t i = begin; i < end; ++i) {
+    for (size_t k = begin; k < end; ++k) {
+      const size_t i = order[k];
       const float* s = v.src + 3 * i;
       const float* q = v.tgt + 3 * i;
       const float dx = R(0, 0) * s[0] + R(0, 1) * s[1] + R(0, 2) * s[2] + t[0] - q[0];
@@ -83,6 +103,11 @@ size_t count_inliers(const View& v, size_t n, const Eigen::Matrix4d& T, float th
       count += (dx * dx + dy * dy + dz * dz < threshold_sq);
     }
     if (count + (n - end) <= give_up_at) return count;
+    // A model with more than give_up_at inliers shows about give_up_at * end / n of them in
+    // the first `end` pairs; below a quarter of that (and under 2) it is almost surely not one.
+    if (begin == 0 && end < n && 4.0 * static_cast<double>(count) + 2.0 <
+                                     static_cast<double>(give_up_at) * static_cast<double>(end) / static_cast<double>(n))
+      return count;
   }
   return count;
 }
@@ -123,6 +148,14 @@ RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacPa
   if (n < 3) return result;
 
   const View view{src, tgt};
+  // The scoring order: a permutation fixed by the seed.
+  std::vector<uint32_t> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
+  uint64_t state = splitmix64(params.seed ^ 0xA5A5A5A5ull);
+  for (size_t i = n - 1; i > 0; --i) {
+    state = splitmix64(state);
+    std::swap(order[i], order[static_cast<size_t>((state >> 32) * (i + 1) >> 32)]);
+  }
   const float threshold = static_cast<float>(params.inlier_threshold);
   const float threshold_sq = threshold * threshold;
   const float ratio = static_cast<float>(params.edge_ratio);
@@ -146,7 +179,7 @@ RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacPa
       for (int64_t h = static_cast<int64_t>(drawn); h < static_cast<int64_t>(chunk_end); ++h) {
         uint32_t idx[3];
         draw_minimal_set(params.seed, static_cast<uint64_t>(h), n, idx);
-        if (ratio > 0 && !edges_consistent(view, idx, ratio)) continue;
+        if (ratio > 0 && !edges_consistent(view, idx, ratio, 2 * threshold)) continue;
         Eigen::Matrix4d T;
         if (!fit_rigid(IndexedPairs{view, idx}, 3, T)) continue;
         // The minimal set itself must fit within the threshold (Open3D's distance checker).
@@ -156,7 +189,7 @@ RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacPa
                   view.t(idx[k]))
                      .squaredNorm() < threshold_sq;
         if (!fits) continue;
-        const size_t count = count_inliers(view, n, T, threshold_sq, std::max(floor_count, local_best));
+        const size_t count = count_inliers(view, order, T, threshold_sq, std::max(floor_count, local_best));
         const uint64_t hu = static_cast<uint64_t>(h);
         if (count > local_best || (count == local_best && count > 0 && hu < local_h)) {
           local_best = count;
@@ -199,6 +232,40 @@ RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacPa
     count = refit_count;
     sum_sq = refit_sq;
     if (!gained) break;
+  }
+
+  // Polish: a hard threshold weighs a pair at 0.99 of it like one at 0, so noisy inliers pull
+  // the fit. Iteratively reweighted least squares with the Geman-McClure kernel, its scale
+  // shrinking from the threshold to half of it (graduated non-convexity, as in FGR), weighs
+  // pairs smoothly by their residual. Kept only if it keeps nearly all the inliers.
+  Eigen::Matrix4d polished = best_T;
+  std::vector<double> weights(n);
+  bool polish_ok = true;
+  for (double scale = params.inlier_threshold; polish_ok;) {
+    for (int it = 0; it < 5 && polish_ok; ++it) {
+      const Eigen::Matrix3f R = polished.topLeftCorner<3, 3>().cast<float>();
+      const Eigen::Vector3f t = polished.topRightCorner<3, 1>().cast<float>();
+      const double s2 = scale * scale;
+      for (size_t i = 0; i < n; ++i) {
+        const double r2 = (R * view.s(i) + t - view.t(i)).squaredNorm();
+        const double w = s2 / (s2 + r2);
+        weights[i] = w * w;
+      }
+      polish_ok = fit_rigid(WeightedPairs{view, weights}, n, polished);
+    }
+    if (scale <= 0.5 * params.inlier_threshold * 1.001) break;
+    scale = std::max(scale / 1.4, 0.5 * params.inlier_threshold);
+  }
+  if (polish_ok) {
+    double polished_sq = 0;
+    std::vector<uint8_t> polished_mask = inlier_mask(view, n, polished, threshold_sq, polished_sq);
+    const size_t polished_count = static_cast<size_t>(std::count(polished_mask.begin(), polished_mask.end(), 1));
+    if (10 * polished_count >= 9 * count) {
+      best_T = polished;
+      mask.swap(polished_mask);
+      count = polished_count;
+      sum_sq = polished_sq;
+    }
   }
   result.transformation = best_T;
   result.inliers = std::move(mask);
