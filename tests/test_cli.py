@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import gcnet
+import numpy as np
 from gcnet import cli
 
 
@@ -25,15 +26,17 @@ def test_version(tmp_path):
 
 
 def test_demo(tmp_path):
-    result = run_gcnet("demo", "--points", "20000", cwd=tmp_path)
+    result = run_gcnet("demo", "--seed", "1", "--out", "pair.png", cwd=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "result: OK" in result.stdout
+    png = (tmp_path / "pair.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
 def test_demo_bad_argument_is_an_error(tmp_path):
-    result = run_gcnet("demo", "--points", "many", cwd=tmp_path)
+    result = run_gcnet("demo", "--seed", "many", cwd=tmp_path)
     assert result.returncode != 0
-    assert "--points" in result.stderr
+    assert "--seed" in result.stderr
 
 
 def test_main_without_arguments_prints_help(capsys):
@@ -42,6 +45,17 @@ def test_main_without_arguments_prints_help(capsys):
     assert "usage: gcnet" in out and "demo" in out
 
 
-def test_main_demo_in_process(capsys):
-    assert cli.main(["demo", "--points", "20000", "--seed", "3"]) == 0
-    assert "result: OK" in capsys.readouterr().out
+def test_main_demo_reports_the_true_error(capsys, tmp_path):
+    # The printed errors must match an independent comparison with the ground truth.
+    from scipy.spatial.transform import Rotation
+
+    from gcnet.data.synthetic import indoor_pair
+
+    assert cli.main(["demo", "--seed", "2", "--out", str(tmp_path / "d.png")]) == 0
+    out = capsys.readouterr().out
+    printed = float(out.split("rotation error ")[1].split(" deg")[0])
+    source, target, T_gt, _ = indoor_pair(2, overlap=(0.4, 0.8))
+    T = gcnet.register(source, target, seed=2).transformation
+    angle = np.degrees(Rotation.from_matrix(T[:3, :3] @ T_gt[:3, :3].T).magnitude())
+    assert abs(printed - angle) < 0.01
+    assert angle < 15

@@ -1,7 +1,8 @@
-"""``gcnet demo``: the native kernels on a synthetic room scan, with timings and self-checks.
+"""``gcnet demo``: register a synthetic indoor scan pair, no data needed.
 
-Until the registration pipeline lands this is the project's main job: it needs no data, shows
-what each kernel does and how fast, and checks the results against what the scene implies.
+Generates a 3DMatch-like pair by ray casting a furnished room (the source under a random
+rotation), registers it with the chosen method, prints the rotation and translation errors
+against the exact ground truth and the per-stage timings, and writes a before/after PNG.
 """
 
 from __future__ import annotations
@@ -10,69 +11,40 @@ import time
 
 import numpy as np
 
-
-def synthetic_room(num_points: int = 200_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Points on the floor, walls and a box of a 4 x 3 x 2.5 m room, with 2 mm noise.
-
-    Returns ``(points (N, 3) float32, true_normals (N, 3) float32)``.
-    """
-    rng = np.random.default_rng(seed)
-    # (origin, edge u, edge v, normal) of each rectangle; the box sits on the floor.
-    faces = [
-        ((0, 0, 0), (4, 0, 0), (0, 3, 0), (0, 0, 1)),
-        ((0, 0, 0), (4, 0, 0), (0, 0, 2.5), (0, 1, 0)),
-        ((0, 0, 0), (0, 3, 0), (0, 0, 2.5), (1, 0, 0)),
-        ((4, 0, 0), (0, 3, 0), (0, 0, 2.5), (-1, 0, 0)),
-        ((1.5, 1.0, 0.8), (1.0, 0, 0), (0, 0.8, 0), (0, 0, 1)),
-        ((1.5, 1.0, 0), (1.0, 0, 0), (0, 0, 0.8), (0, -1, 0)),
-        ((1.5, 1.0, 0), (0, 0.8, 0), (0, 0, 0.8), (-1, 0, 0)),
-    ]
-    areas = np.array([np.linalg.norm(np.cross(u, v)) for _, u, v, _ in faces])
-    counts = rng.multinomial(num_points, areas / areas.sum())
-    points, normals = [], []
-    for (origin, u, v, n), count in zip(faces, counts):
-        st = rng.random((count, 2))
-        p = np.asarray(origin) + st[:, :1] * np.asarray(u) + st[:, 1:] * np.asarray(v)
-        points.append(p + rng.normal(scale=0.002, size=p.shape))
-        normals.append(np.broadcast_to(np.asarray(n, dtype=float), p.shape))
-    return np.concatenate(points).astype(np.float32), np.concatenate(normals).astype(np.float32)
+from .evaluation.metrics import relative_rotation_error, relative_translation_error
 
 
-def _timed(fn, *args, **kwargs):
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, 1000 * (time.perf_counter() - start)
+def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, threads: int | None) -> int:
+    from . import api, get_num_threads
+    from .data.synthetic import indoor_pair
+    from .viz import plot_before_after
 
-
-def run_demo(num_points: int, voxel_size: float, seed: int) -> int:
-    from . import geometry, get_num_threads
-
-    points, true_normals = synthetic_room(num_points, seed)
-    print(f"synthetic room: {len(points):,} points, {get_num_threads()} threads")
-
-    sub, ms = _timed(geometry.grid_subsample, points, voxel_size, features=true_normals)
-    print(f"grid_subsample  {ms:7.1f} ms  {len(points):,} -> {len(sub.points):,} points at {voxel_size} m voxels")
-
-    normals, ms = _timed(geometry.estimate_normals, sub.points, k=30, radius=4 * voxel_size,
-                         orient_towards=(2.0, 1.5, 1.25))
-    reference = sub.features / np.linalg.norm(sub.features, axis=1, keepdims=True)
-    agree = float(np.mean(np.abs(np.sum(normals * reference, axis=1)) > 0.95))
-    print(f"estimate_normals{ms:7.1f} ms  {100 * agree:.1f} % within 18 deg of the true surface normal")
-
-    (_, dist), ms = _timed(geometry.knn, sub.points, sub.points, 16)
-    print(f"knn k=16        {ms:7.1f} ms  median distance to the 16th neighbour {np.median(dist[:, -1]) * 100:.1f} cm")
-
-    pyramid, ms = _timed(geometry.kpconv_pyramid, sub.points, None, voxel_size, 4, 2.5, [38, 36, 35, 38])
-    sizes = " -> ".join(f"{len(p):,}" for p in pyramid.points)
-    print(f"kpconv_pyramid  {ms:7.1f} ms  4 levels: {sizes} points")
-    ok = agree > 0.9
-    print("result: OK" if ok else "result: normals disagree with the scene: something is wrong")
+    started = time.perf_counter()
+    source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)
+    print(f"synthetic indoor pair (seed {seed}): {len(source):,} + {len(target):,} points, "
+          f"overlap {100 * meta['overlap']:.0f} %, generated in {time.perf_counter() - started:.1f} s")
+    result = api.register(source, target, method=method, seed=seed, num_threads=threads)
+    T = result.transformation
+    rre = float(relative_rotation_error(T[:3, :3], T_gt[:3, :3]))
+    rte = float(relative_translation_error(T[:3, 3], T_gt[:3, 3]))
+    print(f"{method} on {threads or get_num_threads()} threads: "
+          f"{1000 * sum(result.timings.values()):.0f} ms  ("
+          + ", ".join(f"{k} {1000 * v:.0f}" for k, v in result.timings.items()) + " ms)")
+    print(f"voxel {result.info.get('voxel_size', float('nan')):.3f} m, {len(result.correspondences)} correspondences, "
+          f"{int(np.count_nonzero(result.inlier_mask))} inliers, {result.num_iterations} RANSAC draws")
+    print(f"rotation error {rre:.2f} deg, translation error {100 * rte:.1f} cm")
+    plot_before_after(source, target, T, out, title=f"gcnet {method}: RRE {rre:.2f} deg, RTE {100 * rte:.1f} cm")
+    print(f"before/after picture: {out}")
+    ok = result.converged and rre < 15 and rte < 0.3
+    print("result: OK (registered within 15 deg / 30 cm)" if ok else "result: FAILED to register this pair")
     return 0 if ok else 1
 
 
 def add_parser(subparsers) -> None:
-    parser = subparsers.add_parser("demo", help="run the native kernels on a synthetic room scan (no data needed)")
-    parser.add_argument("--points", type=int, default=200_000, help="points in the synthetic scan")
-    parser.add_argument("--voxel-size", type=float, default=0.025, help="grid subsampling voxel in metres")
+    parser = subparsers.add_parser("demo", help="register a synthetic indoor scan pair (no data needed)")
+    parser.add_argument("--method", default="fpfh-gc", help="registration method (default fpfh-gc)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.set_defaults(run=lambda args: run_demo(args.points, args.voxel_size, args.seed))
+    parser.add_argument("--overlap", type=float, nargs=2, default=(0.4, 0.8), metavar=("LO", "HI"))
+    parser.add_argument("--out", default="gcnet-demo.png", help="where to write the before/after PNG")
+    parser.add_argument("--threads", type=int, default=None)
+    parser.set_defaults(run=lambda a: run_demo(a.method, a.seed, tuple(a.overlap), a.out, a.threads))
