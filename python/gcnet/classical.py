@@ -123,6 +123,7 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
     threshold = config.inlier_threshold * voxel_size
     result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=config.max_iterations,
                                confidence=config.confidence, seed=config.seed, num_threads=threads)
+    result.info.update(src_corr_points=src[correspondences[:, 0]], tgt_corr_points=tgt[correspondences[:, 1]])
     lap("ransac")
     transformation = result.transformation
     if result.converged and config.refine:

@@ -21,6 +21,7 @@ Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
 _BUILTIN: dict[str, str] = {
     "fpfh": "gcnet.classical:make_fpfh",
     "fpfh-gc": "gcnet.classical:make_fpfh_gc",
+    "open3d-fpfh": "gcnet.evaluation.open3d_baseline:make_open3d_fpfh",
 }
 _FACTORIES: dict[str, Callable[..., Method]] = {}
 

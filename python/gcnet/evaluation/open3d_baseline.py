@@ -1,0 +1,139 @@
+"""Method "open3d-fpfh": Open3D's global registration tutorial, as the peer to compare against.
+
+The recipe (open3d.org, "Global registration"), with v the voxel size:
+
+1. ``voxel_down_sample(v)``;
+2. ``estimate_normals(KDTreeSearchParamHybrid(2 v, 30))``;
+3. ``compute_fpfh_feature(KDTreeSearchParamHybrid(5 v, 100))``;
+4. ``registration_ransac_based_on_feature_matching`` with ``mutual_filter=True``, distance
+   threshold 1.5 v, ``TransformationEstimationPointToPoint(False)``, ``ransac_n=3``, checkers
+   edge length 0.9 and distance 1.5 v, ``RANSACConvergenceCriteria(max_iterations, confidence)``
+   (100,000 and 0.999 in the tutorial);
+5. with ``refine=True``: point-to-plane ``registration_icp`` at 0.4 v (the tutorial's
+   refinement; here on the voxelised clouds, which carry the normals).
+
+The putative correspondences RANSAC drew from are recomputed with Open3D's own
+``correspondences_from_features(mutual_filter=True)`` (the same search the RANSAC call makes),
+so the result reports them, their inlier mask under the final pose and their coordinates
+(``info["src_corr_points"]`` / ``["tgt_corr_points"]``, (M, 3) float64 in the source / target
+frame) for the inlier ratio; that search is timed apart (``info["putative_seconds"]``), not
+counted in ``timings``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .._timing import StageTimer
+from ..result import RegistrationResult
+
+TUTORIAL_MAX_ITERATIONS = 100_000
+
+
+def _limit_threads(o3d, num_threads) -> None:
+    if num_threads is not None and hasattr(o3d.utility, "set_max_threads"):
+        o3d.utility.set_max_threads(int(num_threads))
+
+
+def _cloud(o3d, points: np.ndarray):
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
+    return cloud
+
+
+def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
+                         confidence: float = 0.999, refine: bool = False, seed: int = 0) -> RegistrationResult:
+    """Register (N, 3) ``source`` onto (M, 3) ``target`` (float arrays, same unit as
+    ``voxel_size``) with the tutorial recipe; returns T_target_source in the caller's frames.
+
+    ``correspondences`` (M, 2) int64 index the voxelised clouds (``info["source_points"]`` /
+    ``["target_points"]`` points). ``num_iterations`` is 0: Open3D does not report it.
+    ``converged`` is False when RANSAC kept fewer than 3 inlier correspondences.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    if hasattr(o3d.utility, "random"):
+        o3d.utility.random.seed(int(seed) & 0x7FFFFFFF)
+    timer = StageTimer()
+    lap, timings = timer.lap, timer.timings
+    src = _cloud(o3d, source).voxel_down_sample(voxel_size)
+    tgt = _cloud(o3d, target).voxel_down_sample(voxel_size)
+    lap("voxelize")
+    info = {"method": "open3d-fpfh", "voxel_size": voxel_size, "source_points": len(src.points),
+            "target_points": len(tgt.points)}
+    if min(len(src.points), len(tgt.points)) < 3:
+        info["reason"] = f"fewer than 3 voxels at voxel_size={voxel_size:g}"
+        return RegistrationResult(np.eye(4), converged=False, timings=timings, info=info)
+    for cloud in (src, tgt):
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_size, max_nn=30))
+    lap("normals")
+    feature_search = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_size, max_nn=100)
+    src_fpfh = reg.compute_fpfh_feature(src, feature_search)
+    tgt_fpfh = reg.compute_fpfh_feature(tgt, feature_search)
+    lap("fpfh")
+    threshold = 1.5 * voxel_size
+    ransac = reg.registration_ransac_based_on_feature_matching(
+        src, tgt, src_fpfh, tgt_fpfh, True, threshold,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(threshold)],
+        reg.RANSACConvergenceCriteria(int(max_iterations), float(confidence)),
+    )
+    lap("ransac")
+    T = np.array(ransac.transformation, dtype=np.float64)
+    converged = len(ransac.correspondence_set) >= 3
+    fitness = float(ransac.fitness)
+    rmse = float(ransac.inlier_rmse) if converged else float("inf")
+    if converged and refine:
+        icp = reg.registration_icp(src, tgt, 0.4 * voxel_size, T, reg.TransformationEstimationPointToPlane())
+        T, fitness, rmse = np.array(icp.transformation, dtype=np.float64), float(icp.fitness), float(icp.inlier_rmse)
+        lap("icp")
+
+    started = time.perf_counter()
+    corr = np.asarray(reg.correspondences_from_features(src_fpfh, tgt_fpfh, True), dtype=np.int64).reshape(-1, 2)
+    src_pts, tgt_pts = np.asarray(src.points), np.asarray(tgt.points)
+    src_corr, tgt_corr = src_pts[corr[:, 0]], tgt_pts[corr[:, 1]]
+    residual = np.linalg.norm(src_corr @ T[:3, :3].T + T[:3, 3] - tgt_corr, axis=1)
+    info.update(num_correspondences=len(corr), src_corr_points=src_corr, tgt_corr_points=tgt_corr,
+                putative_seconds=time.perf_counter() - started)
+    if not converged:
+        info["reason"] = "RANSAC found no pose with 3 or more inlier correspondences"
+    return RegistrationResult(
+        transformation=T if converged else np.eye(4),
+        fitness=fitness if converged else 0.0,
+        inlier_rmse=rmse,
+        correspondences=corr,
+        inlier_mask=residual < threshold,
+        num_iterations=0,
+        converged=converged,
+        timings=timings,
+        info=info,
+    )
+
+
+def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
+                     confidence: float = 0.999, refine: bool = False, seed: int = 0, num_threads=None, **ignored):
+    """Factory of "open3d-fpfh" (see :mod:`gcnet.methods`); takes gcnet.register's options.
+
+    ``voxel_size``: a number or "auto" (:func:`gcnet.classical.auto_voxel_size`, about 6,000
+    points in the larger cloud). ``num_samples`` is ignored (the recipe describes every voxel).
+    ``max_iterations`` / ``confidence`` go to ``RANSACConvergenceCriteria`` (gcnet.register
+    passes its own default of 1,000,000 draws; RANSAC still stops at the confidence).
+    ``num_threads`` caps Open3D's threads with ``open3d.utility.set_max_threads`` (process-wide,
+    when this Open3D has it). Other keyword options (``weights``, ...) are ignored.
+    """
+    import open3d as o3d
+
+    _limit_threads(o3d, num_threads)
+
+    def run(source, target) -> RegistrationResult:
+        from ..classical import auto_voxel_size
+
+        src, tgt = np.asarray(source), np.asarray(target)
+        voxel = auto_voxel_size(src, tgt) if voxel_size == "auto" else float(voxel_size)
+        return register_open3d_fpfh(src, tgt, voxel, max_iterations=max_iterations, confidence=confidence,
+                                    refine=refine, seed=seed)
+
+    return run

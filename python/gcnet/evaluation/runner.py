@@ -1,0 +1,279 @@
+"""Run a registration method over every pair of a dataset and keep what it did (``gcnet eval``).
+
+A dataset is anything with ``len``, integer indexing and, ideally, ``names`` (PairFolder,
+ThreeDMatch, KITTIOdometry, MVPRG): item k is ``(source, target, T_target_source, metadata)``.
+Into ``out/`` go:
+
+* ``run.json``: method, options and data of the run; a later run into the same folder must
+  match it (else ValueError), so records of different settings never mix;
+* ``pairs.jsonl``: one record per pair (:mod:`.records`), appended and flushed as each pair
+  ends. Re-running skips the pairs already recorded (a torn last line is dropped and redone);
+* ``summary.json`` (:func:`.summary.summarise` of the selected pairs' records) and the plots
+  ``rre_cdf.png``, ``rte_cdf.png``, ``inlier_ratio_hist.png`` and ``before_after.png`` (the
+  first successful pair, else the first with an estimate, moved by its estimate).
+
+A pair whose reading or method call raises, or whose estimate is not converged, is recorded as
+failed with the error text; the run goes on. With ``workers > 1`` the pairs go to worker
+processes (spawn context; each builds the method once), read in the main process a few at a
+time, and each worker gets ``cpu_count // workers`` threads unless ``threads`` says otherwise.
+The method is built once in this process first, so bad options fail before any pair runs.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import methods
+from .records import append_record, failed_record, json_safe, make_record, read_records
+from .summary import summarise
+
+PAIRS_FILE, RUN_FILE, SUMMARY_FILE = "pairs.jsonl", "run.json", "summary.json"
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+_worker_method = None
+_worker_threshold = 0.10
+
+
+# ---------------------------------------------------------------------------- the method
+
+
+def method_spec(name: str) -> str:
+    """An importable "module:attribute" path to the factory of method ``name``, so that a
+    spawned worker can register and build it. Raises ValueError for a factory registered in
+    this process that a fresh process cannot import (a lambda, a closure)."""
+    if name in methods._BUILTIN and (name not in methods._FACTORIES or _is_builtin(name)):
+        return methods._BUILTIN[name]
+    factory = methods._FACTORIES.get(name)
+    if factory is None:
+        if ":" in name:
+            return name
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(methods.available_methods())}")
+    spec = f"{factory.__module__}:{factory.__qualname__}"
+    if _resolve(spec) is not factory:
+        raise ValueError(f"method {name!r} cannot be rebuilt in a worker process: its factory {spec} is not importable; "
+                         "register it by its 'module:attribute' path or use workers=1")
+    return spec
+
+
+def _resolve(spec: str):
+    import importlib
+
+    module_name, _, attribute = spec.partition(":")
+    try:
+        value = importlib.import_module(module_name)
+        for part in attribute.split("."):
+            value = getattr(value, part)
+    except (ImportError, AttributeError):
+        return None
+    return value
+
+
+def _is_builtin(name: str) -> bool:
+    return _resolve(methods._BUILTIN[name]) is methods._FACTORIES[name]
+
+
+def build_method(name: str, options: dict, threads: int | None):
+    """The method ``name`` built with ``options`` (and ``num_threads=threads`` when set); a
+    "module:attribute" name is registered on the fly."""
+    if name not in methods.available_methods() and ":" in name:
+        methods.register_method(name, name)
+    if threads:
+        options = dict(options, num_threads=threads)
+    return methods.get_method(name, **options)
+
+
+def _init_worker(name: str, spec: str, options: dict, threads: int | None, threshold: float) -> None:
+    global _worker_method, _worker_threshold
+    if threads:  # the process-wide default too, for kernels a method calls without num_threads
+        from ..threads import set_num_threads
+
+        set_num_threads(threads)
+    methods.register_method(name, spec)
+    _worker_method = build_method(name, options, threads)
+    _worker_threshold = threshold
+
+
+def _run_pair(method, task, threshold: float) -> dict:
+    index, source, target, T_gt, metadata = task
+    started = time.perf_counter()
+    try:
+        outcome = methods.as_result(method(source, target))
+    except Exception as exc:  # any failure of the method is a result, never the end of the run
+        outcome = exc
+    return make_record(index, outcome, T_gt, metadata, source, time.perf_counter() - started, threshold)
+
+
+def _worker_task(task) -> dict:
+    return _run_pair(_worker_method, task, _worker_threshold)
+
+
+# ------------------------------------------------------------------------------- the run
+
+
+class _Ready:
+    """A finished record standing in the queue of pending results (keeps the file order)."""
+
+    def __init__(self, record: dict):
+        self.record = record
+
+    def get(self) -> dict:
+        return self.record
+
+
+def _names(dataset) -> list[str]:
+    names = getattr(dataset, "names", None)
+    names = list(names) if names is not None else [f"{k:06d}" for k in range(len(dataset))]
+    if len(set(names)) != len(names):
+        raise ValueError("the dataset's pair names are not unique, so results could not be resumed by name")
+    return names
+
+
+def _load_task(dataset, index: int, name: str):
+    """(task, None) for a readable pair, else (None, failed record)."""
+    try:
+        source, target, T_gt, metadata = dataset[index]
+    except Exception as exc:
+        return None, failed_record(index, name, exc)
+    metadata = dict(metadata, name=name)
+    return (index, np.asarray(source), np.asarray(target), np.asarray(T_gt, dtype=np.float64), metadata), None
+
+
+def _check_run_file(path: Path, header: dict) -> None:
+    if path.is_file():
+        previous = json.loads(path.read_text())
+        if previous != header:
+            raise ValueError(f"{path.parent} holds results of another run ({previous}); "
+                             f"this run is {header}: choose another output folder")
+    else:
+        path.write_text(json.dumps(header, indent=1) + "\n")
+
+
+def _progress(enabled: bool):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), TextColumn("{task.fields[status]}"),
+                    console=Console(stderr=True), disable=not enabled, transient=False)
+
+
+def _pool(workers: int, initargs: tuple, threads: int | None):
+    saved = {key: os.environ.get(key) for key in _THREAD_VARIABLES}
+    try:
+        if threads:
+            os.environ.update({key: str(threads) for key in _THREAD_VARIABLES})
+        return multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=initargs)
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def run_evaluation(dataset, method: str, out, *, options: dict | None = None, workers: int = 1,
+                   limit: int | None = None, threads: int | None = None, inlier_threshold: float = 0.10,
+                   data_label: str = "", progress: bool = True, plots: bool = True) -> dict:
+    """Evaluate ``method`` on the first ``limit`` pairs of ``dataset`` (all when None).
+
+    Args:
+        dataset: indexable pairs (see the module docstring).
+        method: a name known to :mod:`gcnet.methods` or a "module:factory" path.
+        out: the results folder (created).
+        options: keyword options for the method's factory (voxel_size, weights, ...).
+        workers: processes; 1 runs in this process.
+        threads: threads per method (None: the method's default with one worker, else
+            ``cpu_count // workers``).
+        inlier_threshold: distance for the inlier ratio (0.10 m).
+        data_label: how the data was named (recorded in run.json and the summary).
+        progress: show a progress bar on stderr. plots: write the PNGs.
+
+    Returns:
+        The summary dict (also written to ``out/summary.json``), with ``records``: the
+        selected pairs' records in dataset order.
+    """
+    options = dict(options or {})
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if workers > 1 and not threads:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    header = {"method": method, "options": json_safe(options), "data": data_label, "inlier_threshold": inlier_threshold}
+    _check_run_file(out / RUN_FILE, header)
+    names = _names(dataset)
+    selected = range(len(names) if limit is None else min(int(limit), len(names)))
+    pairs_path = out / PAIRS_FILE
+    done = {r["name"] for r in read_records(pairs_path, repair=True)}
+    todo = [k for k in selected if names[k] not in done]
+
+    local = build_method(method, options, threads)  # fails here, before any pair, on bad options
+    pool = None
+    if workers > 1 and len(todo) > 1:
+        initargs = (method, method_spec(method), options, threads, inlier_threshold)
+        pool = _pool(min(workers, len(todo)), initargs, threads)
+    counts = collections.Counter()
+    try:
+        with _progress(progress) as bar:
+            task_id = bar.add_task(f"{method}", total=len(todo), status="")
+            pending: collections.deque = collections.deque()
+
+            def finish(record: dict) -> None:
+                append_record(pairs_path, record)
+                counts["success" if record["success"] else record["status"]] += 1
+                bar.update(task_id, advance=1, status=f"{counts['success']} successful, {counts['failed']} failed")
+
+            for index in todo:
+                task, record = _load_task(dataset, index, names[index])
+                if record is not None:
+                    pending.append(_Ready(record))
+                elif pool is None:
+                    pending.append(_Ready(_run_pair(local, task, inlier_threshold)))
+                else:
+                    pending.append(pool.apply_async(_worker_task, (task,)))
+                # Ready heads go at once; with a pool, wait for the head only once the window is full.
+                while pending and (isinstance(pending[0], _Ready) or len(pending) >= 2 * workers):
+                    finish(pending.popleft().get())
+            while pending:
+                finish(pending.popleft().get())
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+
+    by_name = {r["name"]: r for r in read_records(pairs_path)}
+    records = [by_name[names[k]] for k in selected if names[k] in by_name]
+    summary = {"method": method, "data": data_label, "options": header["options"], "workers": workers,
+               "threads": threads, **summarise(records)}
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    if plots and records:
+        from .plots import write_plots
+
+        write_plots(records, out, title=method)
+        _before_after(dataset, records, out / "before_after.png", method)
+    summary["records"] = records
+    return summary
+
+
+def _before_after(dataset, records: list[dict], path: Path, method: str) -> None:
+    """The first successful pair (else the first with an estimate), before and after moving
+    its source by the estimate."""
+    record = next((r for r in records if r["success"]), None) or next((r for r in records if r["T_est"] is not None), None)
+    if record is None:
+        return
+    from ..viz import plot_before_after
+
+    source, target, _, _ = dataset[record["index"]]
+    verdict = "success" if record["success"] else record["status"]
+    rre = "n/a" if record["rre"] is None else f"{record['rre']:.2f} deg"
+    rte = "n/a" if record["rte"] is None else f"{record['rte']:.3f}"
+    plot_before_after(source, target, np.array(record["T_est"]), path,
+                      title=f"{method} on {record['name']}: RRE {rre}, RTE {rte} ({verdict})")
+

@@ -1,0 +1,59 @@
+"""Method "open3d-fpfh": Open3D's tutorial recipe, through gcnet.methods and gcnet.register."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gcnet
+from gcnet import methods
+from gcnet.evaluation.metrics import inlier_ratio, transformation_errors
+
+pytest.importorskip("open3d")
+
+
+@pytest.fixture(scope="module")
+def kitchen(data_dir):
+    folder = data_dir / "pairs" / "3dmatch-redkitchen-6-0"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not found")
+    from gcnet.data.pair_folder import read_pair
+
+    return read_pair(folder)
+
+
+def test_open3d_fpfh_registers_a_real_pair(kitchen):
+    source, target, T_gt, _ = kitchen
+    result = methods.get_method("open3d-fpfh", voxel_size=0.04, seed=1)(source, target)
+    rre, rte = transformation_errors(result.transformation, T_gt)
+    assert result.converged and rre < 15.0 and rte < 0.3  # 3DMatch's success rule (Open3D's RANSAC varies)
+    assert set(result.timings) == {"voxelize", "normals", "fpfh", "ransac"}
+    # The putative correspondences, their points and the inlier mask under the estimate agree.
+    corr, src_pts, tgt_pts = result.correspondences, result.info["src_corr_points"], result.info["tgt_corr_points"]
+    assert corr.dtype == np.int64 and corr.shape[1] == 2 and src_pts.shape == tgt_pts.shape == (len(corr), 3)
+    assert corr[:, 0].max() < result.info["source_points"] and corr[:, 1].max() < result.info["target_points"]
+    assert len(np.unique(corr[:, 0])) == len(corr) == len(np.unique(corr[:, 1]))  # mutual: one-to-one
+    T = result.transformation
+    residual = np.linalg.norm(src_pts @ T[:3, :3].T + T[:3, 3] - tgt_pts, axis=1)
+    np.testing.assert_array_equal(result.inlier_mask, residual < 1.5 * 0.04)
+    assert 0.02 < inlier_ratio(src_pts, tgt_pts, T_gt) < 0.9
+    # Each correspondence point is a voxel centroid, so lies within a voxel of its cloud.
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(source).query(src_pts)[0].max() < 0.04 * np.sqrt(3)
+
+
+def test_open3d_fpfh_through_gcnet_register_with_its_options(kitchen):
+    source, target, T_gt, _ = kitchen
+    result = gcnet.register(source, target, method="open3d-fpfh", voxel_size="auto", refine=True, num_threads=1,
+                            num_samples=100)
+    rre, rte = transformation_errors(result.transformation, T_gt)
+    assert result.converged and rre < 15.0 and rte < 0.3
+    assert "icp" in result.timings and result.info["voxel_size"] > 0
+
+
+def test_open3d_fpfh_gives_up_on_too_few_voxels(rng):
+    source = rng.uniform(0, 0.01, (50, 3))
+    result = methods.get_method("open3d-fpfh", voxel_size=1.0)(source, source + 0.001)
+    assert not result.converged and "fewer than 3 voxels" in result.info["reason"]
+    np.testing.assert_array_equal(result.transformation, np.eye(4))
