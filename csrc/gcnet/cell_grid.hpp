@@ -63,6 +63,7 @@ class CellGrid {
   // blocks reaching them span whole planes of cells, so a k-d tree (built on first need)
   // answers them instead.
   static constexpr int64_t kFarCells = 8;
+  static constexpr int64_t kMaxRowsCached = 64;
   const CloudTree& far_tree() const;
   template <class ResultSet>
   struct ToOriginal {
@@ -150,14 +151,30 @@ void CellGrid::search(ResultSet& result, const float* query) const {
       whole_grid = whole_grid && lo[d] == 0 && hi[d] == dims_[d] - 1;
     }
     if (lo[0] <= hi[0] && lo[1] <= hi[1] && lo[2] <= hi[2]) {
+      // Squared gaps of the block's rows along y, computed once for every z.
+      float gy_sq[kMaxRowsCached];
+      const bool cached = hi[1] - lo[1] < kMaxRowsCached;
+      if (cached)
+        for (int64_t y = lo[1]; y <= hi[1]; ++y) {
+          const float g = gap(1, y);
+          gy_sq[y - lo[1]] = g * g;
+        }
       for (int64_t z = lo[2]; z <= hi[2]; ++z) {
         const float gz = gap(2, z);
+        const float room_z = result.worstDist() - gz * gz;
+        if (room_z < 0) continue;
         const bool z_seen = z >= prev_lo[2] && z <= prev_hi[2];
         for (int64_t y = lo[1]; y <= hi[1]; ++y) {
           // Skip rows entirely beyond the current bound, and trim the rest to the cells the
           // bound can still reach along x.
-          const float gy = gap(1, y);
-          const float room = result.worstDist() - gz * gz - gy * gy;
+          float gy2;
+          if (cached) {
+            gy2 = gy_sq[y - lo[1]];
+          } else {
+            const float g = gap(1, y);
+            gy2 = g * g;
+          }
+          const float room = result.worstDist() - gz * gz - gy2;
           if (room < 0) continue;
           const float reach = std::sqrt(room) + slack;  // may be +inf: floor_to_int clamps
           const int64_t x_lo = std::max(lo[0], floor_to_int((rel[0] - reach) * inv_cell_));

@@ -180,6 +180,67 @@ class NearestWithinResultSet {
   float worst_ = 0;
 };
 
+// The same set as NearestWithinResultSet (the `capacity` smallest (distance, index) keys
+// within the radius) in no particular order, for consumers that only need the set (PCA
+// normals): candidates are appended and cut back by nth_element when the buffer fills,
+// which costs less than keeping them sorted. Reusable: reset() before, finish() after.
+class NearestSetResultSet {
+ public:
+  using DistanceType = float;
+  using IndexType = uint32_t;
+
+  NearestSetResultSet(size_t capacity, float max_sq)
+      : capacity_(capacity), max_sq_(max_sq), keys_(2 * capacity + 16) {
+    reset();
+  }
+  void reset() {
+    count_ = 0;
+    bound_ = pack(max_sq_, std::numeric_limits<uint32_t>::max());
+    worst_ = next_float_up(max_sq_);
+  }
+  size_t size() const { return std::min(count_, capacity_); }
+  bool full() const { return count_ >= capacity_; }
+  float worstDist() const { return worst_; }
+  bool addPoint(float d, uint32_t index) {
+    const uint64_t key = pack(d, index);
+    if (key > bound_ || capacity_ == 0) return true;
+    keys_[count_++] = key;
+    if (count_ == keys_.size()) cut();
+    return true;
+  }
+  void finish() {
+    if (count_ > capacity_) cut();
+  }
+  uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
+  float sq_distance(size_t j) const { return distance_of(keys_[j]); }
+
+ private:
+  void cut() {
+    std::nth_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_ - 1),
+                     keys_.begin() + static_cast<std::ptrdiff_t>(count_));
+    count_ = capacity_;
+    bound_ = keys_[capacity_ - 1];
+    worst_ = next_float_up(distance_of(bound_));
+  }
+  static uint64_t pack(float d, uint32_t index) {
+    uint32_t bits;
+    std::memcpy(&bits, &d, sizeof bits);
+    return (static_cast<uint64_t>(bits) << 32) | index;
+  }
+  static float distance_of(uint64_t key) {
+    const uint32_t bits = static_cast<uint32_t>(key >> 32);
+    float d;
+    std::memcpy(&d, &bits, sizeof d);
+    return d;
+  }
+  size_t capacity_;
+  float max_sq_;
+  std::vector<uint64_t> keys_;
+  size_t count_ = 0;
+  uint64_t bound_ = 0;
+  float worst_ = 0;
+};
+
 // Counts the points within squared radius `max_sq` (inclusive).
 class CountWithinResultSet {
  public:

@@ -59,8 +59,8 @@ inline std::vector<uint32_t> query_order(const CloudTree&, const StackedCloud& q
 }
 
 // The `max_neighbors` nearest supports within `radius` of every point of `cloud`, as local
-// indices per row (for kernels that consume neighbourhoods, like normals): calls
-// visit(cloud, i, local_indices, count) for each point i, from several threads.
+// indices in no particular order (for kernels that consume neighbourhoods as sets, like PCA
+// normals): calls visit(cloud, i, local_indices, count) for each point i, from several threads.
 template <class Visit>
 void for_each_neighborhood(const StackedCloud& cloud, size_t max_neighbors, double radius, int num_threads,
                            Visit&& visit);
