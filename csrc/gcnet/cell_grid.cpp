@@ -92,10 +92,18 @@ std::unique_ptr<CellGrid> CellGrid::build(const StackedCloud& cloud, size_t b, d
   for (size_t j = 0; j < n; ++j) ++grid->cell_start_[keys[j] + 1];
   for (uint64_t k = 0; k < total; ++k) grid->cell_start_[k + 1] += grid->cell_start_[k];
   grid->xyz_.resize(3 * n);
+  grid->xs_.resize(n);
+  grid->ys_.resize(n);
+  grid->zs_.resize(n);
   grid->original_ = std::move(order);
 #pragma omp parallel for num_threads(num_threads) schedule(static)
-  for (size_t j = 0; j < n; ++j)
-    for (int d = 0; d < 3; ++d) grid->xyz_[3 * j + d] = pts[3 * grid->original_[j] + d];
+  for (size_t j = 0; j < n; ++j) {
+    const float* p = pts + 3 * grid->original_[j];
+    for (int d = 0; d < 3; ++d) grid->xyz_[3 * j + d] = p[d];
+    grid->xs_[j] = p[0];
+    grid->ys_[j] = p[1];
+    grid->zs_[j] = p[2];
+  }
   return grid;
 }
 

@@ -86,7 +86,8 @@ class CellGrid {
   int64_t dims_[3];
   int64_t offset_ = 0;
   std::vector<uint32_t> cell_start_;  // dims product + 1: first sorted point of each cell
-  std::vector<float> xyz_;            // points sorted by cell
+  std::vector<float> xyz_;            // points sorted by cell (for the far-query tree)
+  std::vector<float> xs_, ys_, zs_;   // the same, one array per axis (for vectorised scans)
   std::vector<uint32_t> original_;    // local index of each sorted point
   mutable std::once_flag far_tree_once_;
   mutable std::unique_ptr<CloudTree> far_tree_;
@@ -103,14 +104,22 @@ std::vector<uint32_t> coherent_order(const StackedCloud& points, size_t b, int n
 template <class ResultSet>
 void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const {
   const uint32_t end = cell_start_[row + x_hi + 1];
-#ifdef GCNET_STATS
-  g_runs++; g_cands += end - cell_start_[row + x_lo];
-#endif
-  for (uint32_t j = cell_start_[row + x_lo]; j < end; ++j) {
-    const float* p = xyz_.data() + 3 * j;
-    const float dx = p[0] - query[0], dy = p[1] - query[1], dz = p[2] - query[2];
-    const float sq = dx * dx + dy * dy + dz * dz;
-    if (sq < result.worstDist()) result.addPoint(sq, original_[j]);
+  // Distances first, in chunks the compiler vectorises (the coordinates are stored per axis),
+  // then the few that beat the bound go to the result set.
+  constexpr uint32_t kChunk = 64;
+  alignas(32) float sq[kChunk];
+  const float qx = query[0], qy = query[1], qz = query[2];
+  for (uint32_t begin = cell_start_[row + x_lo]; begin < end; begin += kChunk) {
+    const uint32_t count = std::min(kChunk, end - begin);
+    const float* __restrict xs = xs_.data() + begin;
+    const float* __restrict ys = ys_.data() + begin;
+    const float* __restrict zs = zs_.data() + begin;
+    for (uint32_t j = 0; j < count; ++j) {
+      const float dx = xs[j] - qx, dy = ys[j] - qy, dz = zs[j] - qz;
+      sq[j] = dx * dx + dy * dy + dz * dz;
+    }
+    for (uint32_t j = 0; j < count; ++j)
+      if (sq[j] < result.worstDist()) result.addPoint(sq[j], original_[begin + j]);
   }
 }
 
