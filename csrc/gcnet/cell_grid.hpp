@@ -20,9 +20,6 @@
 #include "gcnet/stacked_cloud.hpp"
 
 namespace gcnet {
-#ifdef GCNET_STATS
-extern long g_runs, g_cands, g_queries;
-#endif
 
 // floor() for cell coordinates: std::floor is a library call on baseline x86-64 (no SSE4.1).
 inline int64_t floor_to_int(float x) {
@@ -125,9 +122,6 @@ void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int6
 
 template <class ResultSet>
 void CellGrid::search(ResultSet& result, const float* query) const {
-#ifdef GCNET_STATS
-  g_queries++;
-#endif
   int64_t c[3];
   int64_t ring = 0;  // a query outside the grid starts with the first block reaching it
   float rel[3];      // the query relative to the grid origin

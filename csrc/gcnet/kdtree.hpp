@@ -205,7 +205,14 @@ class NearestSetResultSet {
     const uint64_t key = pack(d, index);
     if (key > bound_ || capacity_ == 0) return true;
     keys_[count_++] = key;
-    if (count_ == keys_.size()) cut();
+    if (count_ == capacity_) {
+      // The largest of the first `capacity` keys already bounds the answer: tightening now
+      // keeps far candidates out long before the buffer would fill.
+      bound_ = *std::max_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_));
+      worst_ = next_float_up(distance_of(bound_));
+    } else if (count_ == keys_.size()) {
+      cut();
+    }
     return true;
   }
   void finish() {

@@ -18,14 +18,25 @@ std::vector<float> estimate_normals(const StackedCloud& cloud, size_t max_neighb
     const float* base = cloud.point(static_cast<size_t>(cloud.offsets[b]));
     Eigen::Vector3d normal(0, 0, 1);
     if (m >= 3) {
-      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-      for (size_t j = 0; j < m; ++j) mean += Eigen::Map<const Eigen::Vector3f>(base + 3 * idx[j]).cast<double>();
-      mean /= static_cast<double>(m);
-      Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+      // One pass of sums, relative to the query point (the neighbourhood is small around it,
+      // so float sums lose nothing), then the covariance in double for the eigen solver.
+      const float* q = cloud.point(static_cast<size_t>(i));
+      float sx = 0, sy = 0, sz = 0, sxx = 0, sxy = 0, sxz = 0, syy = 0, syz = 0, szz = 0;
       for (size_t j = 0; j < m; ++j) {
-        const Eigen::Vector3d d = Eigen::Map<const Eigen::Vector3f>(base + 3 * idx[j]).cast<double>() - mean;
-        cov.noalias() += d * d.transpose();
+        const float* p = base + 3 * idx[j];
+        const float x = p[0] - q[0], y = p[1] - q[1], z = p[2] - q[2];
+        sx += x, sy += y, sz += z;
+        sxx += x * x, sxy += x * y, sxz += x * z, syy += y * y, syz += y * z, szz += z * z;
       }
+      const double inv = 1.0 / static_cast<double>(m);
+      const double mx = sx * inv, my = sy * inv, mz = sz * inv;
+      Eigen::Matrix3d cov;
+      cov(0, 0) = sxx * inv - mx * mx;
+      cov(1, 1) = syy * inv - my * my;
+      cov(2, 2) = szz * inv - mz * mz;
+      cov(0, 1) = cov(1, 0) = sxy * inv - mx * my;
+      cov(0, 2) = cov(2, 0) = sxz * inv - mx * mz;
+      cov(1, 2) = cov(2, 1) = syz * inv - my * mz;
       if (cov.trace() > 0) {
         Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
         solver.computeDirect(cov, Eigen::ComputeEigenvectors);
