@@ -2,13 +2,28 @@
 
 * :mod:`gcnet.data.pair_folder`: :class:`PairFolder`, :func:`read_pair`, :func:`write_pair`;
 * :mod:`gcnet.data.overlap`: :func:`measure_overlap`;
+* :mod:`gcnet.data.threedmatch`, :mod:`gcnet.data.kitti`, :mod:`gcnet.data.mvp`: the public
+  benchmarks in their published layouts (:class:`ThreeDMatch`, :class:`KITTIOdometry`,
+  :class:`MVPRG`), loaded on first use;
 * :mod:`gcnet.data.synthetic` (import it by name): ray-cast indoor, LiDAR and object pairs with
   exact ground truth. Open3D loads only when a generator runs.
 """
 
 from __future__ import annotations
 
+import importlib
+
 from .overlap import measure_overlap
 from .pair_folder import Pair, PairFolder, read_pair, write_pair
 
-__all__ = ["Pair", "PairFolder", "measure_overlap", "read_pair", "write_pair"]
+_LAZY = {"ThreeDMatch": "gcnet.data.threedmatch", "KITTIOdometry": "gcnet.data.kitti", "MVPRG": "gcnet.data.mvp"}
+
+__all__ = ["Pair", "PairFolder", "measure_overlap", "read_pair", "write_pair", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'gcnet.data' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value
+    return value
