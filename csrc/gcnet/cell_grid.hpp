@@ -63,17 +63,6 @@ class CellGrid {
   static constexpr int64_t kMaxRowsCached = 64;
   const CloudTree& far_tree() const;
   template <class ResultSet>
-  struct ToOriginal {
-    using DistanceType = float;
-    using IndexType = uint32_t;
-    ResultSet& inner;
-    const uint32_t* original;
-    size_t size() const { return inner.size(); }
-    bool full() const { return inner.full(); }
-    float worstDist() const { return inner.worstDist(); }
-    bool addPoint(float d, uint32_t sorted_position) { return inner.addPoint(d, original[sorted_position]); }
-  };
-  template <class ResultSet>
   void scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const;
 
   float origin_[3];
@@ -132,7 +121,7 @@ void CellGrid::search(ResultSet& result, const float* query) const {
     ring = std::max(ring, outside);
   }
   if (ring > kFarCells) {
-    ToOriginal<ResultSet> translated{result, original_.data()};
+    IndexMapped<ResultSet> translated{result, original_.data()};
     far_tree().search(translated, query);
     return;
   }

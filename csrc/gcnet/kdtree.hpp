@@ -33,6 +33,34 @@ inline float next_float_up(float v) {
   return v;
 }
 
+// A candidate as one 64-bit key: the bits of a non-negative float sort like the float, so
+// (squared distance, index) pairs order by distance, then index, with one integer compare.
+inline uint64_t pack_candidate(float sq_distance, uint32_t index) {
+  uint32_t bits;
+  std::memcpy(&bits, &sq_distance, sizeof bits);
+  return (static_cast<uint64_t>(bits) << 32) | index;
+}
+inline float candidate_distance(uint64_t key) {
+  const uint32_t bits = static_cast<uint32_t>(key >> 32);
+  float d;
+  std::memcpy(&d, &bits, sizeof d);
+  return d;
+}
+
+// Forwards a result set's candidates with their index mapped through `map` (e.g. from a
+// tree's or grid's internal order back to the cloud's own indices).
+template <class ResultSet>
+struct IndexMapped {
+  using DistanceType = float;
+  using IndexType = uint32_t;
+  ResultSet& inner;
+  const uint32_t* map;
+  size_t size() const { return inner.size(); }
+  bool full() const { return inner.full(); }
+  float worstDist() const { return inner.worstDist(); }
+  bool addPoint(float d, uint32_t position) { return inner.addPoint(d, map[position]); }
+};
+
 // Presents a contiguous float xyz array to nanoflann.
 struct CloudSlice {
   const float* xyz;
@@ -81,23 +109,11 @@ class CloudTree {
   template <class ResultSet>
   void search(ResultSet& result, const float* query) const {
     if (!tree_) return;
-    Translated<ResultSet> translated{result, original_.data()};
+    IndexMapped<ResultSet> translated{result, original_.data()};
     tree_->findNeighbors(translated, query, SearchParams());
   }
 
  private:
-  template <class ResultSet>
-  struct Translated {
-    using DistanceType = float;
-    using IndexType = uint32_t;
-    ResultSet& inner;
-    const uint32_t* original;
-    size_t size() const { return inner.size(); }
-    bool full() const { return inner.full(); }
-    float worstDist() const { return inner.worstDist(); }
-    bool addPoint(float d, uint32_t position) { return inner.addPoint(d, original[position]); }
-  };
-
   CloudSlice slice_;
   int64_t offset_;
   std::vector<float> ordered_;
@@ -126,14 +142,14 @@ class NearestWithinResultSet {
 
   void reset() {
     count_ = 0;
-    bound_ = pack(max_sq_, std::numeric_limits<uint32_t>::max());
+    bound_ = pack_candidate(max_sq_, std::numeric_limits<uint32_t>::max());
     worst_ = next_float_up(max_sq_);
   }
   size_t size() const { return count_; }
   bool full() const { return count_ == capacity_; }
   float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t index) {
-    const uint64_t key = pack(d, index);
+    const uint64_t key = pack_candidate(d, index);
     if (key > bound_ || capacity_ == 0) return true;
     if (count_ < capacity_) {
       keys_[count_++] = key;
@@ -154,23 +170,12 @@ class NearestWithinResultSet {
     if (count_ < capacity_) std::sort(keys_.begin(), keys_.begin() + count_);
   }
   uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
-  float sq_distance(size_t j) const { return distance_of(keys_[j]); }
+  float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
  private:
   void tighten() {
     bound_ = keys_[capacity_ - 1];
-    worst_ = next_float_up(distance_of(bound_));
-  }
-  static uint64_t pack(float d, uint32_t index) {
-    uint32_t bits;
-    std::memcpy(&bits, &d, sizeof bits);
-    return (static_cast<uint64_t>(bits) << 32) | index;
-  }
-  static float distance_of(uint64_t key) {
-    const uint32_t bits = static_cast<uint32_t>(key >> 32);
-    float d;
-    std::memcpy(&d, &bits, sizeof d);
-    return d;
+    worst_ = next_float_up(candidate_distance(bound_));
   }
   size_t capacity_;
   float max_sq_;
@@ -195,21 +200,21 @@ class NearestSetResultSet {
   }
   void reset() {
     count_ = 0;
-    bound_ = pack(max_sq_, std::numeric_limits<uint32_t>::max());
+    bound_ = pack_candidate(max_sq_, std::numeric_limits<uint32_t>::max());
     worst_ = next_float_up(max_sq_);
   }
   size_t size() const { return std::min(count_, capacity_); }
   bool full() const { return count_ >= capacity_; }
   float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t index) {
-    const uint64_t key = pack(d, index);
+    const uint64_t key = pack_candidate(d, index);
     if (key > bound_ || capacity_ == 0) return true;
     keys_[count_++] = key;
     if (count_ == capacity_) {
       // The largest of the first `capacity` keys already bounds the answer: tightening now
       // keeps far candidates out long before the buffer would fill.
       bound_ = *std::max_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_));
-      worst_ = next_float_up(distance_of(bound_));
+      worst_ = next_float_up(candidate_distance(bound_));
     } else if (count_ == keys_.size()) {
       cut();
     }
@@ -219,7 +224,7 @@ class NearestSetResultSet {
     if (count_ > capacity_) cut();
   }
   uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
-  float sq_distance(size_t j) const { return distance_of(keys_[j]); }
+  float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
  private:
   void cut() {
@@ -227,18 +232,7 @@ class NearestSetResultSet {
                      keys_.begin() + static_cast<std::ptrdiff_t>(count_));
     count_ = capacity_;
     bound_ = keys_[capacity_ - 1];
-    worst_ = next_float_up(distance_of(bound_));
-  }
-  static uint64_t pack(float d, uint32_t index) {
-    uint32_t bits;
-    std::memcpy(&bits, &d, sizeof bits);
-    return (static_cast<uint64_t>(bits) << 32) | index;
-  }
-  static float distance_of(uint64_t key) {
-    const uint32_t bits = static_cast<uint32_t>(key >> 32);
-    float d;
-    std::memcpy(&d, &bits, sizeof d);
-    return d;
+    worst_ = next_float_up(candidate_distance(bound_));
   }
   size_t capacity_;
   float max_sq_;

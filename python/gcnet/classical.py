@@ -3,13 +3,13 @@ voting, RANSAC, optional point-to-plane ICP (methods "fpfh" and "fpfh-gc")."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import estimation, geometry, matching
 from .features import fpfh
+from ._timing import StageTimer
 from .result import RegistrationResult
 
 # Fewer voxels than this and FPFH has too little surface to describe.
@@ -33,7 +33,6 @@ class FPFHConfig:
     refine: bool = False
     seed: int = 0
     num_threads: int | None = None
-    extra: dict = field(default_factory=dict)
 
 
 def auto_voxel_size(source: np.ndarray, target: np.ndarray, wanted_points: int = 6000) -> float:
@@ -75,15 +74,10 @@ def _describe(points, normals, keypoints, config, voxel):
 
 def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> RegistrationResult:
     """Register two (N, 3) float arrays; returns T_target_source in the caller's frames."""
-    timings: dict[str, float] = {}
+    timer = StageTimer()
+    timings = timer.timings
+    lap = timer.lap
     info = {"voxel_size": voxel_size, "method": "fpfh-gc" if config.voting else "fpfh"}
-    clock = time.perf_counter()
-
-    def lap(stage: str):
-        nonlocal clock
-        now = time.perf_counter()
-        timings[stage] = now - clock
-        clock = now
 
     threads = config.num_threads
     src = geometry.grid_subsample(source, voxel_size, num_threads=threads).points.astype(np.float64)
