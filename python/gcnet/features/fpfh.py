@@ -54,7 +54,6 @@ def fpfh(
             raise ValueError(f"keypoints must index the cloud (0 <= index < {len(pts)})")
         keys = keys.astype(np.int64).tolist()
     limit = 0 if max_neighbors is None else positive_int(max_neighbors, "max_neighbors")
-    levels = _native.fpfh(pts, nrm, keys, radius_list, limit, thread_count(num_threads))
-    if keypoints is not None and len(keys) == 0:
-        levels = [np.zeros((0, 33), np.float32) for _ in radius_list]
-    return list(levels)
+    if keypoints is not None and len(keys) == 0:  # the native call reads [] as "all points"
+        return [np.zeros((0, 33), np.float32) for _ in radius_list]
+    return list(_native.fpfh(pts, nrm, keys, radius_list, limit, thread_count(num_threads)))
