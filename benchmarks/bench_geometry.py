@@ -226,11 +226,8 @@ class Bench:
     load_known: bool = True
 
     def others_share(self, others_cpu_s=None, wall_s=None):
-        others_cpu_s = self.others_cpu_s if others_cpu_s is None else others_cpu_s
-        wall_s = self.timed_wall_s if wall_s is None else wall_s
-        if not self.load_known or wall_s <= 0:
-            return None
-        return others_cpu_s / (wall_s * timing.core_counts()[1])
+        return timing.load_share(self.others_cpu_s if others_cpu_s is None else others_cpu_s,
+                                 self.timed_wall_s if wall_s is None else wall_s, self.load_known)
 
     def group(self, kernel, input_name, n, impls, describe, check=None, skip=()):
         """Time every implementation on one input; ``describe(result)`` sums up an output.
@@ -559,7 +556,7 @@ def main(argv=None) -> int:
         search_cloud = merged_clouds[search_name]
         search_name = f"{search_name.removeprefix('3dmatch-')} merged"
 
-    usable, logical = timing.core_counts()
+    usable = timing.core_counts()[0]
     print(f"gcnet geometry benchmark: {THREADS} threads each, {usable} usable cores; "
           f"median of >= {cfg['min_runs']} runs after 1 warm-up; ratio = peer / gcnet")
     if not pairs:
@@ -634,45 +631,24 @@ def main(argv=None) -> int:
     print(table)
     print()
     print(vtable)
-    print(f"\ntargets: {n_pass}/{len(vrows)} PASS; total {elapsed:.0f} s"
-          + (f" ({b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ""))
-    print(load_line)
-    if b.warnings:
-        print("\nSANITY WARNINGS (peers may not compute comparable things):")
-        for w in b.warnings:
-            print(f"  - {w}")
+    timing.print_summary(n_pass, len(vrows), elapsed, b.waited_s, load_line, b.warnings,
+                         "SANITY WARNINGS (peers may not compute comparable things):")
 
     if not args.no_write:
-        vers = versions()
-        cmd = "python benchmarks/bench_geometry.py" + (" --quick" if args.quick else "") + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else "")
-        heading = f"{timing.today()} · bench_geometry.py{' --quick' if args.quick else ''} · {platform.machine()} · {timing.cpu_model()}"
-        body = "\n".join(
-            [
-                f"- Command: `{cmd}` ({elapsed:.0f} s in all"
-                + (f", {b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ")"),
-                f"- Machine: `{platform.machine()}`, {timing.cpu_model()}, {usable} usable cores ({logical} logical CPUs)",
-                "- Versions: " + ", ".join(f"{k} {v}" for k, v in vers.items()),
-                f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`, "
-                "small_gicp `num_threads`, scipy `workers`, pykdtree `OMP_NUM_THREADS`)",
-                f"- Timing: median of >= {cfg['min_runs']} runs (up to {cfg['max_runs']}, about {cfg['budget_s']:g} s of runs) "
-                "after one warm-up; inputs converted to each library's type outside the timed region; "
-                "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster).",
-                f"- Load: {load_line} (per group in the `others' CPU` column)",
-                "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
-                "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
-                "fixed seeds; see the script's docstring).",
-                "",
-                table,
-                "",
-                vtable,
-                "",
-                f"Targets: {n_pass}/{len(vrows)} PASS.",
-            ]
-            + (["", "Sanity warnings:", *[f"- {w}" for w in b.warnings]] if b.warnings else [])
-        )
-        path = HERE / "RESULTS.md"
-        timing.update_results(path, heading, body)
-        print(f"\nupdated {path}")
+        flags = (" --quick" if args.quick else "") + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else "")
+        method_lines = [
+            f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`, "
+            "small_gicp `num_threads`, scipy `workers`, pykdtree `OMP_NUM_THREADS`)",
+            f"- Timing: median of >= {cfg['min_runs']} runs (up to {cfg['max_runs']}, about {cfg['budget_s']:g} s of runs) "
+            "after one warm-up; inputs converted to each library's type outside the timed region; "
+            "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster).",
+            f"- Load: {load_line} (per group in the `others' CPU` column)",
+            "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
+            "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
+            "fixed seeds; see the script's docstring).",
+        ]
+        timing.write_results_section(HERE / "RESULTS.md", "bench_geometry.py", flags, args.quick, elapsed, b.waited_s,
+                                     versions(), method_lines, [table, vtable], n_pass, len(vrows), b.warnings)
     return 0
 
 

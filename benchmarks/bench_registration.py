@@ -284,11 +284,8 @@ class Bench:
     retried: int = 0  # measurements repeated because other processes were busy
 
     def others_share(self, others_cpu_s=None, wall_s=None):
-        others_cpu_s = self.others_cpu_s if others_cpu_s is None else others_cpu_s
-        wall_s = self.timed_wall_s if wall_s is None else wall_s
-        if not self.load_known or wall_s <= 0:
-            return None
-        return others_cpu_s / (wall_s * timing.core_counts()[1])
+        return timing.load_share(self.others_cpu_s if others_cpu_s is None else others_cpu_s,
+                                 self.timed_wall_s if wall_s is None else wall_s, self.load_known)
 
     def kept_share(self) -> float | None:
         """Others' CPU share over the measurements kept in the tables (wall-weighted)."""
@@ -559,7 +556,7 @@ def main(argv=None) -> int:
                ransac_budget_s=0.3 if args.quick else 1.0, demo_seeds=10, o3d_1m_seeds=0 if args.quick else 3)
     b = Bench(cfg)
     t_start = time.perf_counter()
-    usable, logical = timing.core_counts()
+    usable = timing.core_counts()[0]
     print(f"gcnet registration benchmark: {THREADS} threads each, {usable} usable cores; "
           f"{runs} timed runs per pair and method after 1 warm-up")
 
@@ -606,57 +603,30 @@ def main(argv=None) -> int:
     print(r_table)
     print()
     print(vtable)
-    print(f"\ntargets: {n_pass}/{len(vrows)} PASS; total {elapsed:.0f} s"
-          + (f" ({b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ""))
-    print(load_line)
-    if b.warnings:
-        print("\nSANITY WARNINGS:")
-        for w in b.warnings:
-            print(f"  - {w}")
+    timing.print_summary(n_pass, len(vrows), elapsed, b.waited_s, load_line, b.warnings)
 
     if not args.no_write:
-        vers = versions()
-        cmd = ("python benchmarks/bench_registration.py" + (" --quick" if args.quick else "")
-               + (f" --runs {args.runs}" if args.runs is not None else "")
-               + (f" --retries {args.retries}" if args.retries != 2 else "")
-               + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else ""))
-        heading = f"{timing.today()} · bench_registration.py{' --quick' if args.quick else ''} · {platform.machine()} · {timing.cpu_model()}"
-        body = "\n".join(
-            [
-                f"- Command: `{cmd}` ({elapsed:.0f} s in all"
-                + (f", {b.waited_s:.0f} s of it waiting for an idle machine)" if b.waited_s >= 1 else ")"),
-                f"- Machine: `{platform.machine()}`, {timing.cpu_model()}, {usable} usable cores ({logical} logical CPUs)",
-                "- Versions: " + ", ".join(f"{k} {v}" for k, v in vers.items()),
-                f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`)",
-                f"- End to end: `gcnet.register` (fpfh-gc, fpfh; defaults) vs Open3D's global-registration tutorial "
-                "recipe (`gcnet.evaluation.open3d_baseline`), all at the voxel of `gcnet.classical.auto_voxel_size` "
-                f"({voxel_line}); from raw numpy arrays; median of {runs} runs (seed k in run k) after one warm-up; "
-                "success RRE < 15 deg and RTE < 0.3 m (LiDAR RTE < 0.5 m, bunny RRE < 5 deg) over those runs; "
-                "IR = putative correspondences' inlier ratio at 1.5 voxels. Ratio = ours / Open3D (< 1: gcnet faster; "
-                "the inverse of this file's usual peer/ours).",
-                "- RANSAC: on given correspondences (Open3D types built outside the timed region); synthetic = 5,000 "
-                "pairs in a 2 m cube, 10 % inliers with 1 cm noise, threshold 5 cm, median of >= 7 runs; MAC 3DLoMatch "
-                "demo = 6,614 pairs, 1.3 % inliers, threshold 10 cm, 10 seeds; success RRE < 5 deg and RTE < 10 cm. "
-                "Ratio = peer / ours (> 1: gcnet faster); inliers = fraction of the given pairs within the threshold.",
-                f"- Load: {load_line} (per method in the `others' CPU` columns)",
-                "",
-                e2e_table,
-                "",
-                "Per-stage medians (ms):",
-                "",
-                stage_table,
-                "",
-                r_table,
-                "",
-                vtable,
-                "",
-                f"Targets: {n_pass}/{len(vrows)} PASS.",
-            ]
-            + (["", "Sanity warnings:", *[f"- {w}" for w in b.warnings]] if b.warnings else [])
-        )
-        path = HERE / "RESULTS.md"
-        timing.update_results(path, heading, body)
-        print(f"\nupdated {path}")
+        flags = ((" --quick" if args.quick else "")
+                 + (f" --runs {args.runs}" if args.runs is not None else "")
+                 + (f" --retries {args.retries}" if args.retries != 2 else "")
+                 + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else ""))
+        method_lines = [
+            f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`)",
+            f"- End to end: `gcnet.register` (fpfh-gc, fpfh; defaults) vs Open3D's global-registration tutorial "
+            "recipe (`gcnet.evaluation.open3d_baseline`), all at the voxel of `gcnet.classical.auto_voxel_size` "
+            f"({voxel_line}); from raw numpy arrays; median of {runs} runs (seed k in run k) after one warm-up; "
+            "success RRE < 15 deg and RTE < 0.3 m (LiDAR RTE < 0.5 m, bunny RRE < 5 deg) over those runs; "
+            "IR = putative correspondences' inlier ratio at 1.5 voxels. Ratio = ours / Open3D (< 1: gcnet faster; "
+            "the inverse of this file's usual peer/ours).",
+            "- RANSAC: on given correspondences (Open3D types built outside the timed region); synthetic = 5,000 "
+            "pairs in a 2 m cube, 10 % inliers with 1 cm noise, threshold 5 cm, median of >= 7 runs; MAC 3DLoMatch "
+            "demo = 6,614 pairs, 1.3 % inliers, threshold 10 cm, 10 seeds; success RRE < 5 deg and RTE < 10 cm. "
+            "Ratio = peer / ours (> 1: gcnet faster); inliers = fraction of the given pairs within the threshold.",
+            f"- Load: {load_line} (per method in the `others' CPU` columns)",
+        ]
+        blocks = [e2e_table, "Per-stage medians (ms):", stage_table, r_table, vtable]
+        timing.write_results_section(HERE / "RESULTS.md", "bench_registration.py", flags, args.quick, elapsed,
+                                     b.waited_s, versions(), method_lines, blocks, n_pass, len(vrows), b.warnings)
     return 0
 
 

@@ -247,3 +247,46 @@ def wait_for_idle(max_wait_s: float, threshold: float = 0.1, window_s: float = 0
         waited = time.perf_counter() - t0
         if share is None or share < threshold or waited >= max_wait_s:
             return waited
+
+
+def load_share(others_cpu_s: float, wall_s: float, load_known: bool = True) -> float | None:
+    """Other processes' share of the machine's CPUs during ``wall_s`` seconds of timing."""
+    if not load_known or wall_s <= 0:
+        return None
+    return others_cpu_s / (wall_s * core_counts()[1])
+
+
+def print_summary(n_pass: int, n_targets: int, elapsed_s: float, waited_s: float, load_line: str,
+                  warnings: list[str], warnings_title: str = "SANITY WARNINGS:") -> None:
+    """The closing lines every benchmark prints after its tables."""
+    print(f"\ntargets: {n_pass}/{n_targets} PASS; total {elapsed_s:.0f} s"
+          + (f" ({waited_s:.0f} s of it waiting for an idle machine)" if waited_s >= 1 else ""))
+    print(load_line)
+    if warnings:
+        print(f"\n{warnings_title}")
+        for w in warnings:
+            print(f"  - {w}")
+
+
+def write_results_section(path: Path, script: str, flags: str, quick: bool, elapsed_s: float, waited_s: float,
+                          versions: dict[str, str], method_lines: list[str], blocks: list[str], n_pass: int,
+                          n_targets: int, warnings: list[str]) -> None:
+    """Replace today's section of ``script`` in RESULTS.md: command, machine, versions, the
+    script's own method notes, its tables (``blocks``), the target count and any warnings."""
+    usable, logical = core_counts()
+    cmd = f"python benchmarks/{script}{flags}"
+    heading = f"{today()} · {script}{' --quick' if quick else ''} · {platform.machine()} · {cpu_model()}"
+    lines = [
+        f"- Command: `{cmd}` ({elapsed_s:.0f} s in all"
+        + (f", {waited_s:.0f} s of it waiting for an idle machine)" if waited_s >= 1 else ")"),
+        f"- Machine: `{platform.machine()}`, {cpu_model()}, {usable} usable cores ({logical} logical CPUs)",
+        "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()),
+        *method_lines,
+    ]
+    for block in blocks:
+        lines += ["", block]
+    lines += ["", f"Targets: {n_pass}/{n_targets} PASS."]
+    if warnings:
+        lines += ["", "Sanity warnings:", *[f"- {w}" for w in warnings]]
+    update_results(path, heading, "\n".join(lines))
+    print(f"\nupdated {path}")
