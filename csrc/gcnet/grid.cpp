@@ -7,40 +7,13 @@
 
 #include "gcnet/errors.hpp"
 #include "gcnet/radix_sort.hpp"
+#include "gcnet/stacked_cloud.hpp"
 
 namespace gcnet {
 namespace {
 
 // Voxel coordinates must fit comfortably in int64 and the flattened key in uint64.
 constexpr double kMaxVoxelCoordinate = 4.0e18;
-
-struct Bounds {
-  double lo[3], hi[3];
-  bool finite;
-};
-
-template <class T>
-Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads) {
-  Bounds b;
-  for (int d = 0; d < 3; ++d) {
-    b.lo[d] = std::numeric_limits<double>::infinity();
-    b.hi[d] = -std::numeric_limits<double>::infinity();
-  }
-  double* lo = b.lo;
-  double* hi = b.hi;
-  bool finite = true;
-#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) \
-    reduction(&& : finite) schedule(static)
-  for (int64_t i = begin; i < end; ++i)
-    for (int d = 0; d < 3; ++d) {
-      const double v = static_cast<double>(points[3 * i + d]);
-      finite = finite && std::isfinite(v);
-      lo[d] = std::min(lo[d], v);
-      hi[d] = std::max(hi[d], v);
-    }
-  b.finite = finite;
-  return b;
-}
 
 }  // namespace
 

@@ -29,6 +29,32 @@ std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_
 }
 
 template <class T>
+Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads) {
+  Bounds b;
+  for (int d = 0; d < 3; ++d) {
+    b.lo[d] = std::numeric_limits<double>::infinity();
+    b.hi[d] = -std::numeric_limits<double>::infinity();
+  }
+  double* lo = b.lo;
+  double* hi = b.hi;
+  bool finite = true;
+#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) \
+    reduction(&& : finite) schedule(static)
+  for (int64_t i = begin; i < end; ++i)
+    for (int d = 0; d < 3; ++d) {
+      const double v = static_cast<double>(points[3 * i + d]);
+      finite = finite && std::isfinite(v);
+      lo[d] = std::min(lo[d], v);
+      hi[d] = std::max(hi[d], v);
+    }
+  b.finite = finite;
+  return b;
+}
+
+template Bounds bounds_of<float>(const float*, int64_t, int64_t, int);
+template Bounds bounds_of<double>(const double*, int64_t, int64_t, int);
+
+template <class T>
 StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
                                 int num_threads, const std::vector<Eigen::Vector3d>* centres) {
   StackedCloud cloud;
@@ -48,23 +74,10 @@ StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, c
     const int64_t begin = cloud.offsets[b], end = cloud.offsets[b + 1];
     if (begin == end) continue;
     if (!centres) {
-      double lo[3], hi[3];
-      for (int d = 0; d < 3; ++d) {
-        lo[d] = std::numeric_limits<double>::infinity();
-        hi[d] = -std::numeric_limits<double>::infinity();
-      }
-#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) schedule(static)
-      for (int64_t i = begin; i < end; ++i)
-        for (int d = 0; d < 3; ++d) {
-          const double v = static_cast<double>(points[3 * i + d]);
-          lo[d] = std::min(lo[d], v);
-          hi[d] = std::max(hi[d], v);
-        }
-      // NaN never wins a min/max, so check finiteness of the bounds and of every value below.
-      for (int d = 0; d < 3; ++d) {
-        if (!std::isfinite(lo[d]) || !std::isfinite(hi[d])) all_finite = false;
-        else cloud.centres[b][d] = 0.5 * (lo[d] + hi[d]);
-      }
+      const Bounds box = bounds_of(points, begin, end, num_threads);
+      all_finite = all_finite && box.finite;
+      if (box.finite)
+        for (int d = 0; d < 3; ++d) cloud.centres[b][d] = 0.5 * (box.lo[d] + box.hi[d]);
     }
     const Eigen::Vector3d c = cloud.centres[b];
     float* out = cloud.xyz.data();

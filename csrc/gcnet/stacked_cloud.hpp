@@ -31,6 +31,15 @@ struct StackedCloud {
 std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_t>>& lengths, size_t n,
                                           const std::string& name);
 
+// The axis-aligned bounds of points [begin, end), in double, and whether every coordinate
+// is finite (NaN never wins a min/max, so it must be checked on its own).
+struct Bounds {
+  double lo[3], hi[3];
+  bool finite;
+};
+template <class T>
+Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads);
+
 // Re-centres each cloud on the middle of its bounding box and checks that every coordinate is
 // finite. With `centres` given (one per cloud), those are used instead: queries must share the
 // centres of the supports they are searched against.
