@@ -1,0 +1,114 @@
+"""Rigid KPConv (Thomas et al. 2019) and the KP-FCNN residual blocks, as gathers and matmuls.
+
+A KPConv output at query x is  sum_k sum_j h_k(y_j - x) f_j W_k  over the neighbours y_j of x,
+with the linear influence h_k(d) = max(0, 1 - |d - p_k| / sigma) of kernel point p_k. The
+influences depend only on geometry, so they are computed once per pyramid level and
+neighbour list (``KernelInfluence``) and shared by every layer that convolves there.
+
+Neighbour lists are (M, K) int64 indices into the supports, padded with N (the support count):
+padded entries get a far-away coordinate, hence zero influence, and zero features.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .kernel_points import kernel_points
+from .layers import Unary, safe_index, segment_instance_norm
+
+__all__ = ["KernelInfluence", "KPConv", "SimpleBlock", "ResidualBlock", "max_pool"]
+
+_FAR = 1e6
+
+
+class KernelInfluence:
+    """Linear kernel-point influences of one neighbour list: a (M, P, K) tensor, P kernel points.
+
+    Args:
+        queries: (M, 3) float query points.
+        supports: (N, 3) float support points.
+        neighbors: (M, K) int64 support indices, padded with N.
+        radius: convolution radius (kernel points lie within KERNEL_RATIO * radius).
+        sigma: influence extent of each kernel point.
+        num_kernel_points: P.
+    """
+
+    def __init__(self, queries, supports, neighbors, radius: float, sigma: float, num_kernel_points: int):
+        kp = torch.from_numpy(kernel_points(num_kernel_points, radius)).to(queries.device, queries.dtype)
+        padded = torch.cat([supports, supports.new_full((1, 3), _FAR)], dim=0)
+        rel = padded[neighbors] - queries[:, None, :]  # (M, K, 3)
+        # |rel - p|^2 expanded so the (M, K, P) distance needs one matmul, not a (M, K, P, 3) tensor.
+        dist2 = (rel * rel).sum(-1, keepdim=True) - 2.0 * rel @ kp.T + (kp * kp).sum(-1)
+        dist = dist2.clamp_min(0.0).sqrt_()
+        self.weights = (1.0 - dist / sigma).clamp_min_(0.0).transpose(1, 2).contiguous()  # (M, P, K)
+        self.neighbors = safe_index(neighbors, supports.shape[0])  # padding has zero weight
+        self.num_supports = supports.shape[0]
+
+
+class KPConv(nn.Module):
+    """Rigid KPConv with sum aggregation; weights (P, C_in, C_out), no bias."""
+
+    def __init__(self, in_dim: int, out_dim: int, num_kernel_points: int = 15):
+        super().__init__()
+        self.in_dim, self.out_dim, self.num_kernel_points = in_dim, out_dim, num_kernel_points
+        self.weight = nn.Parameter(torch.empty(num_kernel_points, in_dim, out_dim))
+        # Kaiming-uniform over the fan-in of one output (all kernel points x input channels).
+        bound = 1.0 / math.sqrt(num_kernel_points * in_dim)
+        nn.init.uniform_(self.weight, -bound, bound)
+
+    def forward(self, features: torch.Tensor, influence: KernelInfluence) -> torch.Tensor:
+        if features.shape[0] != influence.num_supports:
+            raise ValueError(f"KPConv got {features.shape[0]} support features for {influence.num_supports} supports")
+        if influence.weights.shape[1] != self.num_kernel_points:
+            raise ValueError("influence computed for a different number of kernel points")
+        gathered = features[influence.neighbors]  # (M, K, C_in)
+        weighted = torch.bmm(influence.weights, gathered)  # (M, P, C_in)
+        flat = weighted.reshape(weighted.shape[0], -1)
+        return flat @ self.weight.reshape(-1, self.out_dim)
+
+
+def max_pool(features: torch.Tensor, neighbors: torch.Tensor) -> torch.Tensor:
+    """Max over each query's neighbours; ``neighbors`` must be padding-free (``safe_index``)."""
+    return features[neighbors].max(dim=1).values
+
+
+class SimpleBlock(nn.Module):
+    """KPConv -> per-cloud instance norm -> LeakyReLU(0.1): the first layer of the encoder."""
+
+    def __init__(self, in_dim: int, out_dim: int, num_kernel_points: int = 15):
+        super().__init__()
+        self.conv = KPConv(in_dim, out_dim, num_kernel_points)
+
+    def forward(self, features, influence: KernelInfluence, lengths) -> torch.Tensor:
+        out = self.conv(features, influence)
+        return nn.functional.leaky_relu(segment_instance_norm(out, lengths), 0.1)
+
+
+class ResidualBlock(nn.Module):
+    """KP-FCNN bottleneck residual block: unary (C_in -> C_out/4), KPConv, unary (-> C_out),
+    plus a shortcut (max-pooled over the neighbours when strided, a unary when widths differ).
+
+    ``strided=True`` convolves from level l onto the points of level l + 1 (the influence then
+    belongs to the pooling neighbour list)."""
+
+    def __init__(self, in_dim: int, out_dim: int, *, strided: bool = False, num_kernel_points: int = 15):
+        super().__init__()
+        mid = out_dim // 4
+        self.strided = strided
+        self.reduce = Unary(in_dim, mid) if in_dim != mid else None
+        self.conv = KPConv(mid, mid, num_kernel_points)
+        self.expand = nn.Linear(mid, out_dim, bias=False)
+        self.shortcut = nn.Linear(in_dim, out_dim, bias=False) if in_dim != out_dim else None
+
+    def forward(self, features, influence: KernelInfluence, in_lengths, out_lengths) -> torch.Tensor:
+        x = self.reduce(features, in_lengths) if self.reduce is not None else features
+        x = self.conv(x, influence)
+        x = nn.functional.leaky_relu(segment_instance_norm(x, out_lengths), 0.1)
+        x = segment_instance_norm(self.expand(x), out_lengths)
+        skip = max_pool(features, influence.neighbors) if self.strided else features
+        if self.shortcut is not None:
+            skip = segment_instance_norm(self.shortcut(skip), out_lengths)
+        return nn.functional.leaky_relu(x + skip, 0.1)

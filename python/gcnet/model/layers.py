@@ -1,0 +1,71 @@
+"""Small building blocks shared by every part of the network.
+
+Features are stacked point-major tensors (N, C) covering both clouds of a pair; ``lengths``
+says how many rows belong to each cloud. Normalisation is an instance norm *per cloud*
+(the releases normalise over the whole stacked pair, which makes a cloud's features depend
+on the cloud it is paired with; per cloud they do not, and a batch of several pairs behaves
+like the pairs one by one).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["segment_instance_norm", "InstanceNorm", "Unary", "gather_rows", "safe_index"]
+
+_EPS = 1e-5
+
+
+def segment_instance_norm(x: torch.Tensor, lengths: torch.Tensor | list[int]) -> torch.Tensor:
+    """Normalise every channel of ``x`` (N, C) to zero mean / unit variance within each
+    segment of ``lengths`` (biased variance, eps 1e-5, as ``nn.InstanceNorm1d``)."""
+    sizes = [int(v) for v in lengths]
+    if sum(sizes) != x.shape[0]:
+        raise ValueError(f"lengths sum to {sum(sizes)} but x has {x.shape[0]} rows")
+    # batch_norm in training mode without running statistics is exactly a per-channel
+    # normalisation over the rows, in one fused pass (var_mean + sub + mul took 3x as long).
+    parts = [nn.functional.batch_norm(part, None, None, training=True, eps=_EPS) if part.shape[0] > 1
+             else part - part for part in torch.split(x, sizes, dim=0) if part.shape[0] > 0]
+    if not parts:
+        return x
+    return torch.cat(parts, dim=0) if len(parts) > 1 else parts[0]
+
+
+class InstanceNorm(nn.Module):
+    """Per-cloud instance norm without affine parameters (the releases' choice)."""
+
+    def forward(self, x: torch.Tensor, lengths) -> torch.Tensor:
+        return segment_instance_norm(x, lengths)
+
+
+class Unary(nn.Module):
+    """Linear -> per-cloud instance norm -> LeakyReLU(0.1); ``plain=True`` gives a biased
+    Linear alone (the last layer of a branch)."""
+
+    def __init__(self, in_dim: int, out_dim: int, *, plain: bool = False, slope: float = 0.1):
+        super().__init__()
+        self.plain = plain
+        self.linear = nn.Linear(in_dim, out_dim, bias=plain)
+        self.slope = slope
+
+    def forward(self, x: torch.Tensor, lengths) -> torch.Tensor:
+        x = self.linear(x)
+        if self.plain:
+            return x
+        return nn.functional.leaky_relu(segment_instance_norm(x, lengths), self.slope)
+
+
+def safe_index(index: torch.Tensor, num_rows: int) -> torch.Tensor:
+    """``index`` (M, K) with the padding sentinel ``num_rows`` replaced by the row's first
+    entry (its nearest neighbour), so gathers need no padding row and a max over the row is
+    unchanged. Rows without any neighbour point at row 0; callers give them zero weight."""
+    first = torch.where(index[:, :1] < num_rows, index[:, :1], torch.zeros_like(index[:, :1]))
+    return torch.where(index < num_rows, index, first)
+
+
+def gather_rows(x: torch.Tensor, index: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+    """``x`` (N, C) gathered by ``index`` (M, K) with the sentinel N mapping to ``fill``:
+    returns (M, K, C)."""
+    padded = torch.cat([x, x.new_full((1, x.shape[1]), fill)], dim=0)
+    return padded[index]
