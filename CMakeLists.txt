@@ -32,6 +32,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/ransac.cpp
   csrc/gcnet/feature_match.cpp
   csrc/gcnet/fpfh.cpp
+  csrc/gcnet/ppf.cpp
   csrc/gcnet/icp.cpp
 )
 target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
@@ -51,6 +52,7 @@ if(GCNET_BUILD_PYTHON)
     src/bind_normals.cpp
     src/bind_pyramid.cpp
     src/bind_features.cpp
+    src/bind_ppf.cpp
     src/bind_matching.cpp
     src/bind_ransac.cpp
   )

@@ -8,6 +8,7 @@ void bind_neighbors(py::module_& m);
 void bind_normals(py::module_& m);
 void bind_pyramid(py::module_& m);
 void bind_features(py::module_& m);
+void bind_ppf(py::module_& m);
 void bind_matching(py::module_& m);
 void bind_ransac(py::module_& m);
 
@@ -19,6 +20,7 @@ PYBIND11_MODULE(_native, m) {
   bind_normals(m);
   bind_pyramid(m);
   bind_features(m);
+  bind_ppf(m);
   bind_matching(m);
   bind_ransac(m);
 }

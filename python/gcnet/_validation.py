@@ -24,6 +24,16 @@ def as_points(value, name: str = "points") -> np.ndarray:
     return np.ascontiguousarray(value)
 
 
+def as_normals(value, num_points: int, name: str = "normals") -> np.ndarray:
+    """(N, 3) finite normals as C-contiguous float32 (the kernels' type); never re-normalised."""
+    arr = as_points(value, name)
+    if len(arr) != num_points:
+        raise ValueError(f"{name} must have one row per point ({num_points}), got {len(arr)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
 def as_lengths(lengths, num_points: int, name: str = "lengths") -> np.ndarray | None:
     """Validate a per-cloud point count vector of a stacked batch; None means one cloud."""
     if lengths is None:
