@@ -22,6 +22,7 @@ _BUILTIN: dict[str, str] = {
     "fpfh": "gcnet.classical:make_fpfh",
     "fpfh-gc": "gcnet.classical:make_fpfh_gc",
     "open3d-fpfh": "gcnet.evaluation.open3d_baseline:make_open3d_fpfh",
+    "gcnet": "gcnet.features.learned:make_gcnet",
 }
 _FACTORIES: dict[str, Callable[..., Method]] = {}
 

@@ -19,6 +19,8 @@ def run(args) -> int:
     target = io.read_points(args.target)
     voxel = "auto" if args.voxel_size is None else args.voxel_size
     options = {"weights": args.weights} if args.weights else {}
+    if args.device:
+        options["device"] = args.device
     result = api.register(source, target, method=args.method, voxel_size=voxel, refine=args.refine, seed=args.seed,
                           num_threads=args.threads, **options)
     T = result.transformation
@@ -58,6 +60,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--method", default="fpfh-gc", help="fpfh-gc (default), fpfh, or gcnet with --weights")
     p.add_argument("--voxel-size", type=float, default=None, help="working voxel in the clouds' unit (default: auto)")
     p.add_argument("--weights", default=None, help="checkpoint for --method gcnet")
+    p.add_argument("--device", default=None, help="torch device of --method gcnet (cpu, cuda)")
     p.add_argument("--refine", action="store_true", help="polish the pose with point-to-plane ICP")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)

@@ -181,6 +181,13 @@ def feature_nearest(queries: Tensor, supports: Tensor, block_elements: int = _NN
         return out
     if len(supports) == 0:
         raise ValueError("supports is empty: there is nothing to match against")
+    if queries.device.type == "cpu":
+        # On the CPU the native blocked GEMM search (gcnet.matching) is exact and several
+        # times faster than torch's matmul + argmin; on a GPU torch is the fast path.
+        from ..matching import nearest_features
+
+        rows, _ = nearest_features(queries.float().numpy(), supports.float().numpy())
+        return torch.from_numpy(rows)
     support_sq = (supports * supports).sum(1)
     step = max(1, int(block_elements) // len(supports))
     for start in range(0, len(queries), step):  # blocks of queries, not single points

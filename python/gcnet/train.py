@@ -1,0 +1,277 @@
+"""Training GCNet (``gcnet train``): SGD + ExponentialLR, per-epoch validation, checkpoints,
+resume, and data-parallel training through PyTorch's own DDP when started with torchrun.
+
+One step is one pair (the releases' batch size). Under torchrun every process trains on its own
+share of the pairs (DistributedSampler) and DDP averages the gradients, so the replicas stay
+identical; validation, checkpoints and logs happen on rank 0, and the decisions taken there
+(the saliency switch) are broadcast to every rank.
+
+Files in ``out_dir``: ``last.pt`` (every epoch), ``best.pt`` (best validation inlier ratio of
+the h level), ``history.json`` (one record per epoch) and ``curve.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .data.collate import GCNetPairs, batch_to_device, calibrate_neighbor_limits, collate_single
+from .model.checkpoint import load_checkpoint, save_checkpoint
+from .model.config import GCNetConfig, get_config
+from .model.gcnet import GCNet
+from .model.loss import GCNetLoss
+
+__all__ = ["TrainOptions", "train", "match_metrics"]
+
+log = logging.getLogger(__name__)
+LEVELS = ("h", "m", "l")
+
+
+@dataclass
+class TrainOptions:
+    out_dir: str | os.PathLike = "runs/gcnet"
+    epochs: int | None = None  # None: config.epochs
+    device: str = "cpu"
+    seed: int = 0
+    workers: int = 0  # DataLoader worker processes
+    steps_per_epoch: int | None = None  # cap on training pairs per epoch (per process)
+    max_val_pairs: int | None = None
+    resume: str | os.PathLike | None = None  # a checkpoint, or "auto" for out_dir/last.pt if present
+    calibration_pairs: int = 50
+    progress: bool = True
+    num_threads: int | None = None  # torch / native threads per process
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        raise RuntimeError("WORLD_SIZE > 1 but no process group: start with torchrun (gcnet train calls "
+                           "init_distributed for you)")
+    if world > 1:
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def init_distributed(device: str) -> bool:
+    """Join the torchrun process group (gloo on CPU, nccl on CUDA); False when not under torchrun."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or torch.distributed.is_initialized():
+        return torch.distributed.is_available() and torch.distributed.is_initialized()
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    torch.distributed.init_process_group(backend=backend)
+    if device.startswith("cuda"):
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    return True
+
+
+@torch.no_grad()
+def match_metrics(output: dict, batch: dict, config: GCNetConfig, *, num_points: int = 1000, seed: int = 0) -> dict:
+    """Per level, the inlier ratio of feature nearest-neighbour matches from up to
+    ``num_points`` random source points to all target points (|T x - y| <
+    eval_inlier_threshold), as SPEC 5's IR / FMR use it."""
+    n_src = int(batch["lengths"][0][0])
+    points = batch["points"][0].cpu().double()
+    T = batch["T_target_source"].cpu().double()
+    gen = torch.Generator().manual_seed(seed)
+    rows = torch.randperm(n_src, generator=gen)[:num_points]
+    moved = points[rows] @ T[:3, :3].T + T[:3, 3]
+    out = {}
+    for name in LEVELS:
+        feats = output[f"feats_{name}"].float().cpu()
+        src, tgt = feats[rows], feats[n_src:]
+        nearest = torch.cat([torch.cdist(chunk, tgt).argmin(1) for chunk in src.split(512)]) if len(src) else \
+            torch.zeros(0, dtype=torch.long)
+        dist = (moved - points[n_src:][nearest]).norm(dim=1)
+        ir = float((dist < config.eval_inlier_threshold).double().mean()) if len(dist) else 0.0
+        out[f"ir_{name}"] = ir
+        out[f"fmr_{name}"] = float(ir > config.fmr_ratio)
+    return out
+
+
+def replica_spread(model: torch.nn.Module) -> float:
+    """Largest difference between any rank's parameters and rank 0's (0.0 when alone): DDP
+    replicas must stay identical, and training checks it every epoch."""
+    flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()]).float()
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return 0.0
+    gathered = [torch.empty_like(flat) for _ in range(torch.distributed.get_world_size())]
+    torch.distributed.all_gather(gathered, flat)
+    return float(max((g - gathered[0]).abs().max() for g in gathered))
+
+
+def _loader(pairs: GCNetPairs, shuffle: bool, seed: int, workers: int, world: int, rank: int):
+    sampler = None
+    if world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(pairs, world, rank, shuffle=shuffle, seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    return torch.utils.data.DataLoader(pairs, batch_size=1, shuffle=shuffle and sampler is None, sampler=sampler,
+                                       num_workers=workers, collate_fn=collate_single, generator=generator)
+
+
+def _progress(iterable, total, desc, enabled):
+    if not enabled:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, leave=False, dynamic_ncols=True)
+
+
+def _validate(model, loss_fn, val_set, config, options, use_saliency, device) -> dict:
+    model.eval()
+    sums: dict[str, float] = {}
+    count = 0
+    pairs = GCNetPairs(val_set, config, augment=False, seed=options.seed)
+    total = len(pairs) if options.max_val_pairs is None else min(len(pairs), options.max_val_pairs)
+    with torch.inference_mode():
+        for index in _progress(range(total), total, "validate", options.progress):
+            batch = batch_to_device(pairs[index], device)
+            out = model(batch)
+            values = {k: float(v) for k, v in loss_fn(out, batch, use_saliency=use_saliency).items()}
+            values.update(match_metrics(out, batch, config, seed=options.seed + index))
+            for key, value in values.items():
+                sums[key] = sums.get(key, 0.0) + value
+            count += 1
+    model.train()
+    return {f"val_{k}": v / max(count, 1) for k, v in sums.items()}
+
+
+def _plot_history(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_loss, ax_ir) = plt.subplots(1, 2, figsize=(10, 4))
+
+    def curve(ax, key, label):
+        points = [(h["epoch"], h[key]) for h in history if key in h]
+        if points:
+            ax.plot(*zip(*points), marker=".", label=label)
+
+    curve(ax_loss, "train_loss", "train loss")
+    curve(ax_loss, "val_loss", "validation loss")
+    ax_loss.set_xlabel("epoch")
+    ax_loss.legend()
+    for name in LEVELS:
+        curve(ax_ir, f"val_ir_{name}", f"validation IR ({name})")
+    ax_ir.set_xlabel("epoch")
+    ax_ir.set_ylim(0, 1)
+    if ax_ir.lines:
+        ax_ir.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def train(config, train_set, val_set=None, options: TrainOptions | None = None) -> GCNet:
+    """Train a GCNet on ``train_set`` (any sequence of (source, target, T_target_source,
+    metadata) pairs) and return the trained network (unwrapped, on ``options.device``)."""
+    options = options or TrainOptions()
+    config = get_config(config)
+    rank, world = _distributed()
+    device = torch.device(options.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={options.device!r} but torch sees no CUDA device")
+    if options.num_threads:
+        torch.set_num_threads(int(options.num_threads))
+    if len(train_set) == 0:
+        raise ValueError("train_set is empty")
+    out_dir = Path(options.out_dir)
+    torch.manual_seed(options.seed)
+    np.random.seed(options.seed)
+
+    resume = options.resume
+    if resume == "auto":
+        resume = out_dir / "last.pt" if (out_dir / "last.pt").is_file() else None
+    state = load_checkpoint(resume, map_location="cpu") if resume else None
+    if state is not None:
+        config = GCNetConfig.from_dict(state["config"])
+    elif config.neighbor_limits is None:
+        # Every rank draws the same calibration pairs, so all agree without communicating.
+        config = config.replace(neighbor_limits=calibrate_neighbor_limits(
+            train_set, config, num_pairs=options.calibration_pairs, rng=options.seed,
+            num_threads=options.num_threads))
+        log.info("calibrated neighbour limits: %s", config.neighbor_limits)
+
+    model = GCNet(config).to(device)
+    optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
+                                weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_gamma)
+    start_epoch, history, use_saliency, best = 0, [], False, -math.inf
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch, history = int(state["epoch"]) + 1, list(state.get("history", []))
+        use_saliency, best = bool(state.get("use_saliency", False)), float(state.get("best", -math.inf))
+    trained = model
+    if world > 1:
+        trained = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda"
+                                                            else None)
+    loss_fn = GCNetLoss(config)
+    pairs = GCNetPairs(train_set, config, augment=True, seed=options.seed, num_threads=options.num_threads)
+    loader = _loader(pairs, True, options.seed, options.workers, world, rank)
+    epochs = int(options.epochs or config.epochs)
+
+    for epoch in range(start_epoch, epochs):
+        pairs.set_epoch(epoch)
+        if world > 1:
+            loader.sampler.set_epoch(epoch)
+        started, sums, steps, skipped = time.perf_counter(), {}, 0, 0
+        total = len(loader) if options.steps_per_epoch is None else min(len(loader), options.steps_per_epoch)
+        for step, batch in enumerate(_progress(loader, total, f"epoch {epoch + 1}/{epochs}",
+                                               options.progress and rank == 0)):
+            if step >= total:
+                break
+            batch = batch_to_device(batch, device)
+            losses = loss_fn(trained(batch), batch, use_saliency=use_saliency)
+            optimizer.zero_grad(set_to_none=True)
+            if torch.isfinite(losses["loss"]):
+                losses["loss"].backward()
+                optimizer.step()
+            else:
+                # A non-finite loss would poison every weight: this pair contributes a zero
+                # gradient. Under DDP every rank must still join the all-reduce and take the
+                # same (averaged) step, or the replicas would drift apart.
+                skipped += 1
+                (losses["loss"].nan_to_num(0.0, 0.0, 0.0) * 0.0).backward()
+                if world > 1:
+                    optimizer.step()
+            for key, value in losses.items():
+                sums[key] = sums.get(key, 0.0) + float(value.detach())
+            steps += 1
+        scheduler.step()
+        spread = replica_spread(model) if world > 1 else 0.0
+        if spread > 0:
+            log.warning("DDP replicas differ by up to %g after epoch %d", spread, epoch + 1)
+        record = {"epoch": epoch + 1, "world_size": world, "replica_spread": spread, "lr": optimizer.param_groups[0]["lr"], "steps": steps, "skipped": skipped,
+                  "seconds": time.perf_counter() - started, "steps_per_second": steps / max(time.perf_counter() - started, 1e-9),
+                  "use_saliency": use_saliency, **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
+        decision = [use_saliency]
+        if rank == 0:
+            if val_set is not None and len(val_set):
+                record.update(_validate(model, loss_fn, val_set, config, options, use_saliency, device))
+                if not use_saliency and record["val_fmr_h"] > config.saliency_switch_recall:
+                    decision = [True]
+            history.append(record)
+            metric = record.get("val_ir_h", -record["train_loss"])
+            save_state = dict(optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(), epoch=epoch,
+                              use_saliency=decision[0], history=history, best=max(best, metric))
+            save_checkpoint(out_dir / "last.pt", model, **save_state)
+            if metric > best:
+                best = metric
+                save_checkpoint(out_dir / "best.pt", model, **save_state)
+            (out_dir / "history.json").write_text(json.dumps(history, indent=1))
+            _plot_history(history, out_dir / "curve.png")
+            log.info("epoch %d: %s", epoch + 1, {k: round(v, 4) for k, v in record.items() if isinstance(v, float)})
+        if world > 1:
+            torch.distributed.broadcast_object_list(decision, src=0)
+        use_saliency = bool(decision[0])
+    return model

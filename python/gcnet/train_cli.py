@@ -1,0 +1,63 @@
+"""``gcnet train``: train GCNet on any dataset ``gcnet eval`` reads.
+
+    gcnet train --data 3dmatch:ROOT [--val-data SPEC] --config 3dmatch|kitti|mvp|small|tiny|FILE.yaml
+                [--epochs N] [--device cpu|cuda] [--out runs/NAME] [--resume auto|CKPT]
+
+Several processes (one machine or many): ``torchrun --nproc_per_node 4 -m gcnet train ...``
+(gloo on CPU, nccl with --device cuda). ``--set key=value`` overrides any config field.
+"""
+
+from __future__ import annotations
+
+import logging
+
+
+def _overrides(items) -> dict:
+    import yaml
+
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def run(args) -> int:
+    from .eval_cli import open_dataset
+    from .model.config import get_config
+    from .train import TrainOptions, init_distributed, train
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    init_distributed(args.device)
+    config = get_config(args.config, **_overrides(args.set))
+    train_set = open_dataset(args.data, args.split)
+    val_set = open_dataset(args.val_data, args.val_split) if args.val_data else None
+    options = TrainOptions(out_dir=args.out, epochs=args.epochs, device=args.device, seed=args.seed,
+                           workers=args.workers, steps_per_epoch=args.steps_per_epoch,
+                           max_val_pairs=args.max_val_pairs, resume=args.resume, progress=not args.quiet,
+                           num_threads=args.threads)
+    train(config, train_set, val_set, options)
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("train", help="train GCNet (checkpoints, validation, resume; DDP under torchrun)")
+    p.add_argument("--data", required=True, help="training pairs: DIR | 3dmatch:ROOT | kitti:ROOT | mvp:FILE")
+    p.add_argument("--split", default="train", help="split of --data (default: train)")
+    p.add_argument("--val-data", default=None, help="validation pairs (same syntax as --data)")
+    p.add_argument("--val-split", default="val", help="split of --val-data (default: val)")
+    p.add_argument("--config", default="3dmatch", help="preset (3dmatch, kitti, mvp, small, tiny) or a YAML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
+    p.add_argument("--epochs", type=int, default=None, help="default: the config's")
+    p.add_argument("--steps-per-epoch", type=int, default=None, help="cap on pairs per epoch and process")
+    p.add_argument("--max-val-pairs", type=int, default=None)
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda[:N]")
+    p.add_argument("--out", default="runs/gcnet", help="checkpoints, history.json and curve.png go here")
+    p.add_argument("--resume", default=None, help="a checkpoint, or 'auto' for OUT/last.pt when present")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, default=None, help="torch and native threads per process")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)

@@ -1,0 +1,111 @@
+"""Training: checkpoints, resume, validation metrics, the CLI, and DDP replicas on CPU."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from gcnet.data.pair_folder import PairFolder, write_pair
+from gcnet.model import get_config
+from gcnet.model.checkpoint import load_checkpoint, load_model
+from gcnet.train import TrainOptions, match_metrics, train
+
+from test_model import _rigid, _room_corner
+
+TINY = get_config("tiny", neighbor_limits=[12, 16, 16, 16], max_points=2500)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pairs")
+    for i in range(4):
+        T = _rigid(10 + i)
+        src = _room_corner(900, i)
+        tgt = _room_corner(900, 50 + i) @ T[:3, :3].T + T[:3, 3]
+        write_pair(root / f"p{i}", src, tgt, T)
+    return root
+
+
+def test_match_metrics_against_a_direct_count():
+    """Descriptors = target-frame positions for half the source points, noise for the rest:
+    the inlier ratio is then known."""
+    rng = np.random.default_rng(0)
+    tgt = rng.uniform(0, 1, (200, 3))
+    src = tgt.copy()  # identity ground truth
+    feats = np.vstack([src, tgt]).astype(np.float32)
+    feats[:100] = rng.uniform(5, 6, (100, 3))  # the first 100 source points match nothing nearby
+    out = {f"feats_{n}": torch.tensor(feats) for n in "hml"}
+    batch = {"lengths": [torch.tensor([200, 200])], "points": [torch.tensor(np.vstack([src, tgt]), dtype=torch.float32)],
+             "T_target_source": torch.eye(4)}
+    metrics = match_metrics(out, batch, TINY.replace(eval_inlier_threshold=0.01), num_points=200)
+    nearest = np.linalg.norm(feats[:100, None] - feats[None, 200:], axis=-1).argmin(1)
+    expected_bad = np.mean(np.linalg.norm(src[:100] - tgt[nearest], axis=1) < 0.01)
+    assert metrics["ir_h"] == pytest.approx((100 + 100 * expected_bad) / 200)
+    assert metrics["fmr_h"] == 1.0
+
+
+def test_train_writes_checkpoints_history_and_resumes(pairs, tmp_path):
+    data = PairFolder(pairs)
+    options = TrainOptions(out_dir=tmp_path, epochs=1, steps_per_epoch=2, max_val_pairs=1, progress=False, seed=1)
+    model = train(TINY.replace(neighbor_limits=None), data, data, options)
+    state = load_checkpoint(tmp_path / "last.pt")
+    assert state["epoch"] == 0 and len(state["history"]) == 1
+    record = state["history"][0]
+    assert record["steps"] == 2 and np.isfinite(record["train_loss"]) and 0 <= record["val_ir_h"] <= 1
+    # Calibrated neighbour limits travel with the weights.
+    limits = state["config"]["neighbor_limits"]
+    assert limits is not None and len(limits) == TINY.num_levels and load_model(tmp_path / "best.pt").config.neighbor_limits == limits
+    for key, value in model.state_dict().items():
+        torch.testing.assert_close(value, state["model"][key])
+    assert (tmp_path / "curve.png").stat().st_size > 0
+    assert json.loads((tmp_path / "history.json").read_text())[0]["epoch"] == 1
+
+    resumed = train(TINY, data, None, TrainOptions(out_dir=tmp_path, epochs=2, steps_per_epoch=1, resume="auto",
+                                                   progress=False))
+    state = load_checkpoint(tmp_path / "last.pt")
+    assert state["epoch"] == 1 and [h["epoch"] for h in state["history"]] == [1, 2]
+    assert state["config"]["neighbor_limits"] == limits  # the checkpoint's config wins on resume
+    assert resumed.config.neighbor_limits == limits
+
+
+def test_train_rejects_bad_setups(pairs, tmp_path):
+    with pytest.raises(ValueError, match="empty"):
+        train(TINY, [], None, TrainOptions(out_dir=tmp_path, progress=False))
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            train(TINY, PairFolder(pairs), None, TrainOptions(out_dir=tmp_path, device="cuda", progress=False))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_cpu_processes_keep_identical_replicas(pairs, tmp_path):
+    """torchrun, gloo backend, 2 processes, each on its own pairs: after the steps the
+    parameters of both replicas must agree exactly (checked by all-gather in train)."""
+    yaml_path = tmp_path / "tiny.yaml"
+    TINY.save_yaml(yaml_path)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "gcnet", "train", "--data", str(pairs), "--config", str(yaml_path),
+           "--epochs", "2", "--steps-per-epoch", "2", "--out", str(tmp_path / "run"), "--quiet", "--threads", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    history = json.loads((tmp_path / "run" / "history.json").read_text())
+    assert [h["world_size"] for h in history] == [2, 2]
+    assert all(h["replica_spread"] == 0.0 and h["steps"] == 2 for h in history)
+    # The replicas really trained (the weights moved from their initialisation).
+    torch.manual_seed(0)
+    trained = load_model(tmp_path / "run" / "last.pt")
+    from gcnet.model import build_model
+
+    fresh = build_model(TINY)
+    moved = [not torch.equal(a, b) for a, b in zip(trained.state_dict().values(), fresh.state_dict().values())]
+    assert any(moved)
