@@ -33,6 +33,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/feature_match.cpp
   csrc/gcnet/fpfh.cpp
   csrc/gcnet/ppf.cpp
+  csrc/gcnet/kpconv_ops.cpp
   csrc/gcnet/icp.cpp
 )
 target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
@@ -53,6 +54,7 @@ if(GCNET_BUILD_PYTHON)
     src/bind_pyramid.cpp
     src/bind_features.cpp
     src/bind_ppf.cpp
+    src/bind_kpconv.cpp
     src/bind_matching.cpp
     src/bind_ransac.cpp
   )

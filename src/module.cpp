@@ -9,6 +9,7 @@ void bind_normals(py::module_& m);
 void bind_pyramid(py::module_& m);
 void bind_features(py::module_& m);
 void bind_ppf(py::module_& m);
+void bind_kpconv(py::module_& m);
 void bind_matching(py::module_& m);
 void bind_ransac(py::module_& m);
 
@@ -21,6 +22,7 @@ PYBIND11_MODULE(_native, m) {
   bind_pyramid(m);
   bind_features(m);
   bind_ppf(m);
+  bind_kpconv(m);
   bind_matching(m);
   bind_ransac(m);
 }

@@ -116,3 +116,39 @@ def test_gge_geometric_branch_ignores_padding_entries():
     torch.testing.assert_close(gge(coords, feats, [7, 5], nbrs, ppf2), out)
     with pytest.raises(ValueError, match="ppf"):
         gge(coords, feats, [7, 5])
+
+
+@settings(max_examples=15, deadline=None)
+@given(n=st.integers(1, 80), m=st.integers(1, 40), seed=st.integers(0, 10_000), c=st.integers(1, 9))
+def test_native_inference_loops_equal_the_torch_ops(n, m, seed, c):
+    """Without autograd the CPU takes native loops (influence, aggregation, max-pool); they
+    must give what the differentiable torch formulation gives."""
+    from gcnet.model.kpconv import torch_influence
+
+    supports, queries = _cloud(n, seed, 0.3), _cloud(m, seed + 1, 0.3)
+    nbrs = torch.from_numpy(geometry.radius_neighbors(queries, supports, 0.15, max_neighbors=10).astype(np.int64))
+    q, s = torch.from_numpy(queries), torch.from_numpy(supports)
+    infl = KernelInfluence(q, s, nbrs, 0.15, 0.1, 15)
+    torch.testing.assert_close(infl.weights, torch_influence(q, s, nbrs, torch.from_numpy(kernel_points(15, 0.15)),
+                                                             0.1), rtol=1e-4, atol=1e-5)
+    feats = torch.randn(n, c, generator=torch.Generator().manual_seed(seed))
+    conv = KPConv(c, 3, 15)
+    with torch.no_grad():
+        native, pooled = conv(feats, infl), max_pool(feats, infl)
+    differentiable = conv(feats.requires_grad_(), infl)
+    torch.testing.assert_close(native, differentiable.detach(), rtol=1e-4, atol=1e-5)
+    safe = safe_index(nbrs, n)
+    has_any = (nbrs < n).any(1)
+    torch.testing.assert_close(pooled[has_any], feats.detach()[safe].max(1).values[has_any])
+    assert torch.all(pooled[~has_any] == 0)
+
+
+def test_native_loops_reject_out_of_range_indices():
+    from gcnet import _native
+
+    bad = np.array([[0, 7]], dtype=np.int64)  # 7 > N = 2
+    with pytest.raises(ValueError, match="outside"):
+        _native.neighbor_max(np.zeros((2, 3), np.float32), bad, 1)
+    with pytest.raises(ValueError, match="outside"):
+        _native.kernel_influence(np.zeros((1, 3), np.float32), np.zeros((2, 3), np.float32), bad,
+                                 np.zeros((15, 3), np.float32), 0.1, 1)

@@ -13,15 +13,39 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
+from .. import _native
 from .kernel_points import kernel_points
 from .layers import Unary, safe_index, segment_instance_norm
 
-__all__ = ["KernelInfluence", "KPConv", "SimpleBlock", "ResidualBlock", "max_pool"]
+__all__ = ["KernelInfluence", "KPConv", "SimpleBlock", "ResidualBlock", "max_pool", "torch_influence"]
 
 _FAR = 1e6
+
+
+def _native_ok(*tensors: torch.Tensor) -> bool:
+    """The native loops serve CPU tensors when no gradient is being recorded through them."""
+    if any(t.device.type != "cpu" for t in tensors):
+        return False
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+
+
+def _numpy(t: torch.Tensor, dtype) -> np.ndarray:
+    return t.detach().to(dtype).contiguous().numpy()
+
+
+def torch_influence(queries, supports, neighbors, kernel_pts: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The (M, P, K) influences in torch ops (the GPU path; the CPU uses the native loop)."""
+    kp = kernel_pts.to(queries.device, queries.dtype)
+    padded = torch.cat([supports, supports.new_full((1, 3), _FAR)], dim=0)
+    rel = padded[neighbors] - queries[:, None, :]  # (M, K, 3)
+    # |rel - p|^2 expanded: the (M, K, P) distances need one matmul, no (M, K, P, 3) tensor.
+    dist2 = (rel * rel).sum(-1, keepdim=True) - 2.0 * rel @ kp.T + (kp * kp).sum(-1)
+    dist = dist2.clamp_min(0.0).sqrt_()
+    return (1.0 - dist / sigma).clamp_min_(0.0).transpose(1, 2).contiguous()
 
 
 class KernelInfluence:
@@ -37,15 +61,18 @@ class KernelInfluence:
     """
 
     def __init__(self, queries, supports, neighbors, radius: float, sigma: float, num_kernel_points: int):
-        kp = torch.from_numpy(kernel_points(num_kernel_points, radius)).to(queries.device, queries.dtype)
-        padded = torch.cat([supports, supports.new_full((1, 3), _FAR)], dim=0)
-        rel = padded[neighbors] - queries[:, None, :]  # (M, K, 3)
-        # |rel - p|^2 expanded so the (M, K, P) distance needs one matmul, not a (M, K, P, 3) tensor.
-        dist2 = (rel * rel).sum(-1, keepdim=True) - 2.0 * rel @ kp.T + (kp * kp).sum(-1)
-        dist = dist2.clamp_min(0.0).sqrt_()
-        self.weights = (1.0 - dist / sigma).clamp_min_(0.0).transpose(1, 2).contiguous()  # (M, P, K)
-        self.neighbors = safe_index(neighbors, supports.shape[0])  # padding has zero weight
-        self.num_supports = supports.shape[0]
+        kp_np = kernel_points(num_kernel_points, radius)
+        n = supports.shape[0]
+        if queries.device.type == "cpu":  # geometry never needs a gradient: one native pass
+            weights = _native.kernel_influence(_numpy(queries, torch.float32), _numpy(supports, torch.float32),
+                                               _numpy(neighbors, torch.int64), kp_np, float(sigma),
+                                               torch.get_num_threads())
+            self.weights = torch.from_numpy(weights)
+        else:
+            self.weights = torch_influence(queries, supports, neighbors, torch.from_numpy(kp_np), sigma)
+        self.raw_neighbors = neighbors  # with the sentinel, for the native loops
+        self.neighbors = safe_index(neighbors, n)  # padding has zero weight in torch gathers
+        self.num_supports = n
 
 
 class KPConv(nn.Module):
@@ -64,15 +91,28 @@ class KPConv(nn.Module):
             raise ValueError(f"KPConv got {features.shape[0]} support features for {influence.num_supports} supports")
         if influence.weights.shape[1] != self.num_kernel_points:
             raise ValueError("influence computed for a different number of kernel points")
-        gathered = features[influence.neighbors]  # (M, K, C_in)
-        weighted = torch.bmm(influence.weights, gathered)  # (M, P, C_in)
+        if _native_ok(features, influence.weights) and features.dtype == torch.float32:
+            # Streams each neighbour's features once instead of materialising (M, K, C_in).
+            weighted = torch.from_numpy(_native.kernel_aggregate(
+                _numpy(features, torch.float32), _numpy(influence.raw_neighbors, torch.int64),
+                influence.weights.numpy(), torch.get_num_threads()))
+        else:
+            gathered = features[influence.neighbors]  # (M, K, C_in)
+            weighted = torch.bmm(influence.weights, gathered)  # (M, P, C_in)
         flat = weighted.reshape(weighted.shape[0], -1)
         return flat @ self.weight.reshape(-1, self.out_dim)
 
 
-def max_pool(features: torch.Tensor, neighbors: torch.Tensor) -> torch.Tensor:
-    """Max over each query's neighbours; ``neighbors`` must be padding-free (``safe_index``)."""
-    return features[neighbors].max(dim=1).values
+def max_pool(features: torch.Tensor, influence_or_neighbors) -> torch.Tensor:
+    """Max over each query's neighbours (padding never wins): a KernelInfluence's list, or a
+    padding-free (``safe_index``) neighbour tensor."""
+    if isinstance(influence_or_neighbors, KernelInfluence):
+        if _native_ok(features) and features.dtype == torch.float32:
+            return torch.from_numpy(_native.neighbor_max(_numpy(features, torch.float32),
+                                                         _numpy(influence_or_neighbors.raw_neighbors, torch.int64),
+                                                         torch.get_num_threads()))
+        influence_or_neighbors = influence_or_neighbors.neighbors
+    return features[influence_or_neighbors].max(dim=1).values
 
 
 class SimpleBlock(nn.Module):
@@ -108,7 +148,7 @@ class ResidualBlock(nn.Module):
         x = self.conv(x, influence)
         x = nn.functional.leaky_relu(segment_instance_norm(x, out_lengths), 0.1)
         x = segment_instance_norm(self.expand(x), out_lengths)
-        skip = max_pool(features, influence.neighbors) if self.strided else features
+        skip = max_pool(features, influence) if self.strided else features
         if self.shortcut is not None:
             skip = segment_instance_norm(self.shortcut(skip), out_lengths)
         return nn.functional.leaky_relu(x + skip, 0.1)
