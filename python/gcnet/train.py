@@ -201,8 +201,11 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
         log.info("calibrated neighbour limits: %s", config.neighbor_limits)
 
     model = GCNet(config).to(device)
-    optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
-                                weight_decay=config.weight_decay)
+    if config.optimizer == "adam":
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    else:
+        optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
+                                    weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_gamma)
     start_epoch, history, use_saliency, best = 0, [], False, -math.inf
     if state is not None:

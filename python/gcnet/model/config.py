@@ -69,6 +69,7 @@ class GCNetConfig:
     fmr_ratio: float = 0.05
 
     # --- training (SPEC 3) ---
+    optimizer: str = "sgd"  # "sgd" (the paper's) or "adam" (converges in far fewer steps: CPU runs)
     lr: float = 0.005
     momentum: float = 0.98
     weight_decay: float = 1e-6
@@ -152,6 +153,8 @@ class GCNetConfig:
             raise ValueError(f"first_feats must be a multiple of 8, got {self.first_feats}")
         if self.neighbor_limits is not None and len(self.neighbor_limits) != self.num_levels:
             raise ValueError(f"neighbor_limits needs {self.num_levels} entries, got {len(self.neighbor_limits)}")
+        if self.optimizer not in ("sgd", "adam"):
+            raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         if self.safe_radius <= self.pos_radius:
             raise ValueError("safe_radius must be larger than pos_radius")
 
@@ -181,14 +184,15 @@ def _mvp() -> GCNetConfig:
 
 
 def _small() -> GCNetConfig:
-    """3DMatch geometry at a quarter of the widths: trainable on a CPU in minutes."""
-    return GCNetConfig(name="small", first_feats=32, gnn_feats=64, final_feats=32, ppf_k=32, neighbor_limits=None)
+    """3DMatch geometry at a quarter of the widths, Adam: trainable on a CPU in minutes."""
+    return GCNetConfig(name="small", first_feats=32, gnn_feats=64, final_feats=32, ppf_k=32, neighbor_limits=None,
+                       optimizer="adam", lr=0.005)
 
 
 def _tiny() -> GCNetConfig:
     """The smallest sensible network: for tests and overfitting checks."""
     return GCNetConfig(name="tiny", first_feats=16, gnn_feats=32, final_feats=16, num_heads=4, ppf_k=16,
-                       edgeconv_k=6, neighbor_limits=None)
+                       edgeconv_k=6, neighbor_limits=None, optimizer="adam", lr=0.005)
 
 
 PRESETS = {"3dmatch": _threedmatch, "kitti": _kitti, "mvp": _mvp, "small": _small, "tiny": _tiny}
