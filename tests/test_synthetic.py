@@ -248,3 +248,19 @@ def test_imports_stay_light():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
+
+
+def test_camera_frames_keep_the_scene_and_change_only_the_source_frame():
+    from gcnet.data.synthetic import indoor_pair
+
+    a = indoor_pair(5)
+    b = indoor_pair(5, camera_frames=True)
+    assert b[3]["camera_frames"] and not a[3]["camera_frames"]
+    np.testing.assert_array_equal(a[1], b[1])  # the same target scan
+    # Both ground truths bring their source onto the same target-frame points.
+    to_target = lambda src, T: src @ T[:3, :3].T + T[:3, 3]  # noqa: E731
+    np.testing.assert_allclose(to_target(a[0].astype(np.float64), a[2]), to_target(b[0].astype(np.float64), b[2]),
+                               atol=1e-4)
+    # In camera frames the relative pose is the camera motion: far from a random rotation.
+    angle = np.degrees(np.arccos(np.clip((np.trace(b[2][:3, :3]) - 1) / 2, -1, 1)))
+    assert angle < 90

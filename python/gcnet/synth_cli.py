@@ -10,11 +10,11 @@ import time
 KINDS = ("indoor", "lidar", "object")
 
 
-def run_synth(kind: str, pairs: int, overlap, seed: int, out: str, progress: bool) -> int:
+def run_synth(kind: str, pairs: int, overlap, seed: int, out: str, progress: bool, camera_frames: bool = False) -> int:
     from .data.synthetic import generate
 
     start = time.perf_counter()
-    folders = generate(kind, pairs, overlap, seed, out, progress=progress)
+    folders = generate(kind, pairs, overlap, seed, out, progress=progress, camera_frames=camera_frames)
     seconds = time.perf_counter() - start
     overlaps = [json.loads((folder / "meta.json").read_text())["overlap"] for folder in folders]
     print(
@@ -38,6 +38,10 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default: 0)")
     parser.add_argument("--out", required=True, help="folder to write the pair folders into")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--camera-frames", action="store_true",
+                        help="indoor: keep both fragments in their cameras' frames (3DMatch's convention) "
+                        "instead of putting the source in a random frame")
     parser.set_defaults(
-        run=lambda args: run_synth(args.kind, args.pairs, args.overlap, args.seed, args.out, not args.no_progress)
+        run=lambda args: run_synth(args.kind, args.pairs, args.overlap, args.seed, args.out, not args.no_progress,
+                                   args.camera_frames)
     )

@@ -30,6 +30,8 @@ Open3D is imported on first use, never by ``import gcnet``.
 
 from __future__ import annotations
 
+import functools
+
 import numbers
 from dataclasses import dataclass
 from pathlib import Path
@@ -227,7 +229,7 @@ def _free_path(room, a: np.ndarray, b: np.ndarray) -> bool:
     return all(room.is_free(a[:2] + s * (b[:2] - a[:2]), _CAMERA_CLEARANCE) for s in np.linspace(0, 1, 11))
 
 
-def _indoor_candidates(rng):
+def _indoor_candidates(rng, camera_frames: bool = False):
     from ._room import make_room
 
     room = make_room(rng)
@@ -254,28 +256,37 @@ def _indoor_candidates(rng):
         extra = {"voxel_size": VOXEL_SIZE["indoor"], "frames_per_fragment": INDOOR_FRAMES,
                  "room_size": room.size.round(3).tolist(),
                  "camera_baseline": float(np.linalg.norm(T_world_source[:3, 3] - T_world_target[:3, 3]))}
+        # The random frame is drawn even for camera frames, so both variants of a seed share the scene.
+        reframe = _random_rigid(rng, 1.0)
         return _make_pair(source, T_world_source, target, T_world_target,
-                          reframe_source=_random_rigid(rng, 1.0), extra=extra)
+                          reframe_source=None if camera_frames else reframe, extra=extra)
 
     return candidate
 
 
-def indoor_pair(seed: int, overlap=DEFAULT_OVERLAP["indoor"]) -> Sample:
+def indoor_pair(seed: int, overlap=DEFAULT_OVERLAP["indoor"], *, camera_frames: bool = False) -> Sample:
     """A 3DMatch-like pair of fused RGB-D fragments of a procedural room.
 
     Args:
         seed: non-negative integer; the same seed gives the same pair.
         overlap: (low, high) range for the overlap at 3.75 cm (3DMatch: (0.3, 1.0);
             3DLoMatch: (0.1, 0.3)).
+        camera_frames: keep the source in its first camera's frame too (3DMatch's own
+            convention: the relative pose is then the camera motion, mostly a turn about the
+            vertical axis) instead of a uniformly random frame.
 
     Returns:
         ``(source (N, 3) float32, target (M, 3) float32, T_target_source (4, 4) float64, meta)``;
-        the target is in its first camera's frame (OpenCV axes), the source in a random frame.
+        the target is in its first camera's frame (OpenCV axes), the source in a random frame
+        (or its camera's, with ``camera_frames``).
     """
     lo, hi = _overlap_range(overlap)
-    found = _draw("indoor", _indoor_candidates, lo, hi, _rng(seed))
+    candidates = functools.partial(_indoor_candidates, camera_frames=bool(camera_frames))
+    found = _draw("indoor", candidates, lo, hi, _rng(seed))
     label = "synthetic 3DMatch-like" if found.overlap >= 0.3 else "synthetic 3DLoMatch-like"
-    return _finish("indoor", seed, found, (lo, hi), label)
+    sample = _finish("indoor", seed, found, (lo, hi), label)
+    sample[3]["camera_frames"] = bool(camera_frames)
+    return sample
 
 
 # --------------------------------------------------------------------------------------------
@@ -399,7 +410,8 @@ def pair_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([_check_seed(seed), int(index)]).generate_state(1, np.uint64)[0])
 
 
-def generate(kind: str, pairs: int, overlap, seed: int, out_dir, progress: bool = True) -> list[Path]:
+def generate(kind: str, pairs: int, overlap, seed: int, out_dir, progress: bool = True, *,
+             camera_frames: bool = False) -> list[Path]:
     """Write ``pairs`` synthetic pairs of ``kind`` in the PairFolder layout under ``out_dir``.
 
     Pair ``i`` goes to ``out_dir/<kind>-s<seed>-<i:05d>`` and is ``<kind>_pair(pair_seed(seed, i),
@@ -412,6 +424,7 @@ def generate(kind: str, pairs: int, overlap, seed: int, out_dir, progress: bool 
         seed: non-negative integer.
         out_dir: folder to write into (created if needed).
         progress: show a tqdm progress bar (on stderr).
+        camera_frames: indoor only: both fragments stay in their cameras' frames.
 
     Returns:
         The pair folders written, in order.
@@ -426,10 +439,13 @@ def generate(kind: str, pairs: int, overlap, seed: int, out_dir, progress: bool 
         raise ValueError(f"pairs must be a positive integer, got {pairs!r}")
     overlap = DEFAULT_OVERLAP[kind] if overlap is None else _overlap_range(overlap)
     _check_seed(seed)
+    if camera_frames and kind != "indoor":
+        raise ValueError("camera_frames applies to indoor pairs only")
+    options = {"camera_frames": True} if camera_frames else {}
     out_dir = Path(out_dir)
     folders = []
     for i in tqdm(range(pairs), desc=f"gcnet synth {kind}", unit="pair", disable=not progress):
-        source, target, T, meta = PAIR_FUNCTIONS[kind](pair_seed(seed, i), overlap)
+        source, target, T, meta = PAIR_FUNCTIONS[kind](pair_seed(seed, i), overlap, **options)
         meta["dataset_seed"], meta["index"] = seed, i
         folders.append(write_pair(out_dir / f"{kind}-s{seed}-{i:05d}", source, target, T, meta))
     return folders
