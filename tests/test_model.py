@@ -165,3 +165,15 @@ def test_batch_errors_name_the_problem(batch):
     three = dict(batch, lengths=[torch.tensor([1, 1, int(l.sum()) - 2]) for l in batch["lengths"]])
     with pytest.raises(ValueError, match="one pair per batch"):
         model(three)
+
+
+def test_inference_fast_paths_equal_the_differentiable_forward(batch):
+    """Under inference_mode the CPU runs native KPConv loops and in-place norms; the outputs
+    must be those of the autograd path."""
+    torch.manual_seed(4)
+    model = build_model(TINY)
+    reference = model(batch)
+    with torch.inference_mode():
+        fast = model(batch)
+    for key in reference:
+        torch.testing.assert_close(fast[key], reference[key].detach(), rtol=2e-4, atol=2e-4)

@@ -35,7 +35,7 @@ class CrossAttention(nn.Module):
         heads = nn.functional.scaled_dot_product_attention(split(self.q(x)), split(self.k(y)), split(self.v(y)))
         message = self.merge(heads.transpose(0, 1).reshape(n, d))
         hidden = self.mlp_in(x + message)
-        hidden = nn.functional.relu(segment_instance_norm(hidden, [n]))
+        hidden = segment_instance_norm(hidden, [n], inplace=True, slope=0.0)
         return self.mlp_out(hidden)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -51,7 +51,9 @@ class _Branch(nn.Module):
             x = next(steps)(x, lengths[level])
         while level > 0:
             level -= 1
-            up = gather_rows(x, upsampling[level][:, :1]).squeeze(1)
+            nearest = upsampling[level][:, 0]
+            # Every fine point has a coarse point within reach; the padded gather is the fallback.
+            up = x[nearest] if int(nearest.max()) < x.shape[0] else gather_rows(x, nearest[:, None]).squeeze(1)
             x = next(steps)(torch.cat([up, skips[level]], dim=1), lengths[level])
         return x
 

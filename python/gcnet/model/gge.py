@@ -64,8 +64,8 @@ class EdgeConv(nn.Module):
         centre_part = features @ (w_b - w_a).T
         edges = neighbour_part[knn] + centre_part[:, None, :]  # (N, k, C)
         n, k, c = edges.shape
-        edges = segment_instance_norm(edges.reshape(n * k, c), _edge_lengths(lengths, k)).reshape(n, k, c)
-        return nn.functional.leaky_relu(edges, 0.2).max(dim=1).values
+        edges = segment_instance_norm(edges.reshape(n * k, c), _edge_lengths(lengths, k), inplace=True, slope=0.2)
+        return edges.reshape(n, k, c).max(dim=1).values
 
 
 class _PairPointNet(nn.Module):
@@ -87,8 +87,8 @@ class _PairPointNet(nn.Module):
         # give the instance-norm segments directly.
         row_counts = valid.sum(1)
         pair_lengths = [int(seg.sum()) for seg in torch.split(row_counts, [int(v) for v in lengths])]
-        x = nn.functional.relu(segment_instance_norm(self.l1(pair_input), pair_lengths))
-        x = nn.functional.relu(segment_instance_norm(self.l2(x), pair_lengths))
+        x = segment_instance_norm(self.l1(pair_input), pair_lengths, inplace=True, slope=0.0)
+        x = segment_instance_norm(self.l2(x), pair_lengths, inplace=True, slope=0.0)
         x = self.l3(x)
         out = x.new_full((n, x.shape[1]), float("-inf"))
         out = out.scatter_reduce(0, rows[:, None].expand_as(x), x, reduce="amax", include_self=True)
@@ -116,11 +116,11 @@ class GGE(nn.Module):
         h1 = self.edge1(features, knn, lengths)
         h2 = self.edge2(h1, knn, lengths)
         h = self.semantic_out(torch.cat([features, h1, h2], dim=1))
-        h = nn.functional.leaky_relu(segment_instance_norm(h, lengths), 0.2)
+        h = segment_instance_norm(h, lengths, inplace=True, slope=0.2)
         if not self.geometric:
             return h
         if ppf_neighbors is None or ppf is None:
             raise ValueError("GGE with geometric encoding needs ppf_neighbors and ppf")
         g = self.pointnet(coords, lengths, ppf_neighbors, ppf)
-        fused = nn.functional.relu(segment_instance_norm(self.fuse1(torch.cat([g, h], dim=1)), lengths))
+        fused = segment_instance_norm(self.fuse1(torch.cat([g, h], dim=1)), lengths, inplace=True, slope=0.0)
         return self.fuse2(fused)

@@ -33,6 +33,11 @@ def _native_ok(*tensors: torch.Tensor) -> bool:
     return not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
 
 
+def _modifiable_pair(x: torch.Tensor, skip: torch.Tensor) -> bool:
+    """x may be overwritten (no gradient is being recorded through x or skip)."""
+    return not (torch.is_grad_enabled() and (x.requires_grad or skip.requires_grad))
+
+
 def _numpy(t: torch.Tensor, dtype) -> np.ndarray:
     return t.detach().to(dtype).contiguous().numpy()
 
@@ -123,8 +128,7 @@ class SimpleBlock(nn.Module):
         self.conv = KPConv(in_dim, out_dim, num_kernel_points)
 
     def forward(self, features, influence: KernelInfluence, lengths) -> torch.Tensor:
-        out = self.conv(features, influence)
-        return nn.functional.leaky_relu(segment_instance_norm(out, lengths), 0.1)
+        return segment_instance_norm(self.conv(features, influence), lengths, inplace=True, slope=0.1)
 
 
 class ResidualBlock(nn.Module):
@@ -145,10 +149,11 @@ class ResidualBlock(nn.Module):
 
     def forward(self, features, influence: KernelInfluence, in_lengths, out_lengths) -> torch.Tensor:
         x = self.reduce(features, in_lengths) if self.reduce is not None else features
-        x = self.conv(x, influence)
-        x = nn.functional.leaky_relu(segment_instance_norm(x, out_lengths), 0.1)
-        x = segment_instance_norm(self.expand(x), out_lengths)
+        x = segment_instance_norm(self.conv(x, influence), out_lengths, inplace=True, slope=0.1)
+        x = segment_instance_norm(self.expand(x), out_lengths, inplace=True)
         skip = max_pool(features, influence) if self.strided else features
         if self.shortcut is not None:
-            skip = segment_instance_norm(self.shortcut(skip), out_lengths)
+            skip = segment_instance_norm(self.shortcut(skip), out_lengths, inplace=True)
+        if _modifiable_pair(x, skip):
+            return nn.functional.leaky_relu_(x.add_(skip), 0.1)
         return nn.functional.leaky_relu(x + skip, 0.1)

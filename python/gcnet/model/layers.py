@@ -17,19 +17,36 @@ __all__ = ["segment_instance_norm", "InstanceNorm", "Unary", "gather_rows", "saf
 _EPS = 1e-5
 
 
-def segment_instance_norm(x: torch.Tensor, lengths: torch.Tensor | list[int]) -> torch.Tensor:
+def _modifiable(x: torch.Tensor) -> bool:
+    return not (torch.is_grad_enabled() and x.requires_grad)
+
+
+def segment_instance_norm(x: torch.Tensor, lengths: torch.Tensor | list[int], *, inplace: bool = False,
+                          slope: float | None = None) -> torch.Tensor:
     """Normalise every channel of ``x`` (N, C) to zero mean / unit variance within each
-    segment of ``lengths`` (biased variance, eps 1e-5, as ``nn.InstanceNorm1d``)."""
+    segment of ``lengths`` (biased variance, eps 1e-5, as ``nn.InstanceNorm1d``), then apply
+    LeakyReLU(``slope``) when a slope is given (0 = ReLU).
+
+    ``inplace=True`` lets the function overwrite ``x`` when no gradient flows through it
+    (inference): the statistics are taken per segment and each segment is normalised where it
+    lies, which saves the concatenation of the normalised segments (a third of the cost)."""
     sizes = [int(v) for v in lengths]
     if sum(sizes) != x.shape[0]:
         raise ValueError(f"lengths sum to {sum(sizes)} but x has {x.shape[0]} rows")
+    if inplace and _modifiable(x) and x.is_contiguous():
+        for part in torch.split(x, sizes, dim=0):
+            if part.shape[0] > 1:
+                mean, var = torch.batch_norm_update_stats(part, None, None, 0.0)
+                part.sub_(mean).mul_(torch.rsqrt(var + _EPS))
+            else:
+                part.zero_()
+        return x if slope is None else nn.functional.leaky_relu_(x, slope)
     # batch_norm in training mode without running statistics is exactly a per-channel
     # normalisation over the rows, in one fused pass (var_mean + sub + mul took 3x as long).
     parts = [nn.functional.batch_norm(part, None, None, training=True, eps=_EPS) if part.shape[0] > 1
              else part - part for part in torch.split(x, sizes, dim=0) if part.shape[0] > 0]
-    if not parts:
-        return x
-    return torch.cat(parts, dim=0) if len(parts) > 1 else parts[0]
+    out = x if not parts else torch.cat(parts, dim=0) if len(parts) > 1 else parts[0]
+    return out if slope is None else nn.functional.leaky_relu(out, slope)
 
 
 class InstanceNorm(nn.Module):
@@ -53,7 +70,7 @@ class Unary(nn.Module):
         x = self.linear(x)
         if self.plain:
             return x
-        return nn.functional.leaky_relu(segment_instance_norm(x, lengths), self.slope)
+        return segment_instance_norm(x, lengths, inplace=True, slope=self.slope)
 
 
 def safe_index(index: torch.Tensor, num_rows: int) -> torch.Tensor:
