@@ -1,13 +1,14 @@
 #!/usr/bin/env python
 """Does GCNet learn on a CPU? Two checks on ray-cast synthetic indoor pairs (issue 5).
 
-    python benchmarks/learning_synthetic.py --work /tmp/gcnet-learning            # both checks (~40 min, 2 cores)
+    python benchmarks/learning_synthetic.py --work /tmp/gcnet-learning            # both checks (~2 h, 2 cores)
     python benchmarks/learning_synthetic.py --work DIR --only overfit              # ~10 min
     python benchmarks/learning_synthetic.py --work DIR --only generalise
 
-1. generalise: the ``small`` configuration (0.55 M parameters, Adam) is trained on 60 pairs
-   (``gcnet synth --camera-frames --seed 100``: 3DMatch's convention, each fragment in its
-   camera's frame) with 6 validation pairs (seed 300) choosing the checkpoint, then
+1. generalise: the ``small`` configuration (0.55 M parameters, Adam) is trained for 42 epochs
+   on 60 pairs (``gcnet synth --camera-frames --seed 100``: 3DMatch's convention, each
+   fragment in its camera's frame), then continued on 180 (120 more, seed 400), with 6
+   validation pairs (seed 300) choosing the checkpoint, then
    ``gcnet eval`` compares ``--method gcnet --weights best.pt`` with ``--method fpfh-gc`` on
    20 held-out pairs (seed 200). Compared: the inlier ratio of each method's putative
    correspondences (|T_gt x - y| < 0.10 m) and the registration success.
@@ -39,14 +40,23 @@ def summary(folder: Path) -> dict:
     return json.loads((folder / "summary.json").read_text())
 
 
-def generalise(work: Path, threads: str, epochs: int) -> None:
-    for name, seed, pairs in (("train", 100, 60), ("val", 300, 6), ("test", 200, 20)):
+def generalise(work: Path, threads: str, epochs: int, more_epochs: int) -> None:
+    for name, seed, pairs in (("train", 100, 60), ("more", 400, 120), ("val", 300, 6), ("test", 200, 20)):
         if not (work / name).is_dir():
             gcnet("synth", "--pairs", str(pairs), "--seed", str(seed), "--camera-frames", "--out", str(work / name),
                   "--no-progress")
-    gcnet("train", "--data", str(work / "train"), "--val-data", str(work / "val"), "--config", "small",
-          "--set", "max_points=10000", "--set", "augment_rotation=15", "--epochs", str(epochs),
-          "--out", str(work / "run-small"), "--resume", "auto", "--quiet", "--threads", threads)
+    common = ["--val-data", str(work / "val"), "--config", "small", "--set", "max_points=10000",
+              "--set", "augment_rotation=15", "--out", str(work / "run-small"), "--resume", "auto", "--quiet",
+              "--threads", threads]
+    # Stage 1: the 60 pairs. Stage 2: the same run continued on 180 pairs (the validation loss
+    # had stopped improving on 60, while the training loss kept falling).
+    gcnet("train", "--data", str(work / "train"), "--epochs", str(epochs), *common)
+    both = work / "train+more"
+    both.mkdir(exist_ok=True)
+    for folder in [*(work / "train").iterdir(), *(work / "more").iterdir()]:
+        if not (both / folder.name).exists():
+            (both / folder.name).symlink_to(folder.resolve())
+    gcnet("train", "--data", str(both), "--epochs", str(epochs + more_epochs), *common)
     gcnet("eval", "--data", str(work / "test"), "--method", "gcnet", "--weights", str(work / "run-small" / "best.pt"),
           "--out", str(work / "eval-gcnet"), "--threads", threads, "--quiet")
     gcnet("eval", "--data", str(work / "test"), "--method", "fpfh-gc", "--out", str(work / "eval-fpfh-gc"),
@@ -99,14 +109,15 @@ def main() -> int:
     parser.add_argument("--work", required=True, help="folder for the data, runs and evaluations")
     parser.add_argument("--only", choices=("overfit", "generalise"), default=None)
     parser.add_argument("--threads", default="2")
-    parser.add_argument("--epochs", type=int, default=None, help="default: 14 (generalise) / 60 (overfit)")
+    parser.add_argument("--epochs", type=int, default=None, help="default: 42 (generalise, on 60 pairs) / 60 (overfit)")
+    parser.add_argument("--more-epochs", type=int, default=10, help="generalise: epochs continued on 180 pairs")
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     if args.only in (None, "overfit"):
         overfit(work, args.threads, args.epochs or 60)
     if args.only in (None, "generalise"):
-        generalise(work, args.threads, args.epochs or 14)
+        generalise(work, args.threads, args.epochs or 42, args.more_epochs)
     return 0
 
 
