@@ -27,6 +27,7 @@ from gcnet.model.loss import (  # noqa: E402
     overlap_labels,
     saliency_labels,
 )
+from registration_oracles import random_rotation  # noqa: E402
 
 KEYS = ("loss", "circle_h", "circle_m", "circle_l", "overlap", "saliency", "recall_h", "recall_m", "recall_l")
 CIRCLE = dict(pos_radius=0.0375, safe_radius=0.1, pos_margin=0.1, neg_margin=1.4, log_scale=16.0)
@@ -158,14 +159,6 @@ def oracle_forward(out, batch, config, use_saliency, corr=None):
 
 # --------------------------------------------------------------------------------------------
 # synthetic batches
-
-
-def random_rotation(rng) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def brute_correspondences(src_in_tgt, tgt, radius):

@@ -12,6 +12,8 @@ from gcnet.model.encoder import level_influences
 from gcnet.model.gcnet import count_parameters
 from gcnet.model.loss import GCNetLoss
 
+from registration_oracles import make_T, random_rotation
+
 TINY = get_config("tiny", neighbor_limits=[12, 16, 16, 16], max_points=3000)
 
 
@@ -28,15 +30,7 @@ def _room_corner(n, seed):
 
 def _rigid(seed):
     rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, rng.uniform(-0.5, 0.5, 3)
-    return T
+    return make_T(random_rotation(rng), rng.uniform(-0.5, 0.5, 3))
 
 
 @pytest.fixture(scope="module")

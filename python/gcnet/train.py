@@ -27,7 +27,7 @@ from .data.collate import GCNetPairs, batch_to_device, calibrate_neighbor_limits
 from .model.checkpoint import load_checkpoint, save_checkpoint
 from .model.config import GCNetConfig, get_config
 from .model.gcnet import GCNet
-from .model.loss import GCNetLoss
+from .model.loss import GCNetLoss, feature_nearest
 
 __all__ = ["TrainOptions", "train", "match_metrics"]
 
@@ -86,8 +86,7 @@ def match_metrics(output: dict, batch: dict, config: GCNetConfig, *, num_points:
     for name in LEVELS:
         feats = output[f"feats_{name}"].float().cpu()
         src, tgt = feats[rows], feats[n_src:]
-        nearest = torch.cat([torch.cdist(chunk, tgt).argmin(1) for chunk in src.split(512)]) if len(src) else \
-            torch.zeros(0, dtype=torch.long)
+        nearest = feature_nearest(src, tgt)
         dist = (moved - points[n_src:][nearest]).norm(dim=1)
         ir = float((dist < config.eval_inlier_threshold).double().mean()) if len(dist) else 0.0
         out[f"ir_{name}"] = ir

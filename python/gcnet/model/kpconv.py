@@ -11,6 +11,7 @@ padded entries get a far-away coordinate, hence zero influence, and zero feature
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -76,8 +77,13 @@ class KernelInfluence:
         else:
             self.weights = torch_influence(queries, supports, neighbors, torch.from_numpy(kp_np), sigma)
         self.raw_neighbors = neighbors  # with the sentinel, for the native loops
-        self.neighbors = safe_index(neighbors, n)  # padding has zero weight in torch gathers
         self.num_supports = n
+
+    @functools.cached_property
+    def neighbors(self) -> torch.Tensor:
+        """The list without padding (``safe_index``), for torch gathers: padding has zero
+        weight. Built only when a torch path asks, not on native CPU inference."""
+        return safe_index(self.raw_neighbors, self.num_supports)
 
 
 class KPConv(nn.Module):
