@@ -19,6 +19,30 @@ endif()
 find_package(nanoflann REQUIRED)   # cmake/Findnanoflann.cmake explains how to install it
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
+# pip builds gcnet from source on the machine that runs it, so by default the code is tuned
+# for that CPU (AVX2/AVX-512 about halve the descriptor matching). Build a binary meant for
+# other machines (a wheel, a container image) with -DGCNET_ARCH=portable.
+set(GCNET_ARCH "native" CACHE STRING "CPU to tune for: native, portable, or any -march value")
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  if(NOT GCNET_ARCH STREQUAL "portable")
+    include(CheckCXXCompilerFlag)
+    string(MAKE_C_IDENTIFIER "GCNET_HAS_MARCH_${GCNET_ARCH}" arch_flag_works)
+    check_cxx_compiler_flag("-march=${GCNET_ARCH}" ${arch_flag_works})
+    if(${arch_flag_works})
+      add_compile_options(-march=${GCNET_ARCH})
+    else()
+      message(WARNING "the compiler rejects -march=${GCNET_ARCH}; building for its default CPU")
+    endif()
+  endif()
+  # Never fuse a*b+c into one rounding: every build then computes the same floats, whatever
+  # instruction set it targets (the tests' exact identities, e.g. a x a = 0, hold everywhere).
+  add_compile_options(-ffp-contract=off)
+  # Except in the descriptor search, which only compares distances computed alike (whatever
+  # their rounding) and is bound by arithmetic: a fused multiply-add per term is 1.5x faster.
+  # (-Wno-psabi: its SIMD values never cross a library boundary, so the ABI note is moot.)
+  set_source_files_properties(csrc/gcnet/feature_match.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast;-Wno-psabi")
+endif()
+
 # The C++ core: no Python, usable on its own.
 add_library(gcnet_core STATIC
   csrc/gcnet/threads.cpp
