@@ -2,73 +2,118 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
-
-#include <Eigen/Core>
 
 #include "gcnet/errors.hpp"
 
 namespace gcnet {
 namespace {
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-constexpr size_t kQueryBlock = 256;
-constexpr size_t kRefBlock = 1024;
+
+// Tile shapes of the brute-force search. Refs are packed transposed (dim x lanes) so one
+// SIMD register holds one dimension of kLanes refs; each query of a tile keeps kLanes
+// running sums in registers; a chunk of kChunk refs (dim x kChunk floats) stays in L2 while
+// every query tile of a block streams over it.
+constexpr size_t kLanes = 16;
+constexpr size_t kTile = 4;
+constexpr size_t kChunk = 512;
+constexpr size_t kQueryBlock = 64;
+
+// kLanes floats (ints) in one value: GCC/Clang vector extensions compile the arithmetic on
+// it to the widest SIMD registers the target has (one AVX-512 register, two AVX ones, ...)
+// and keep a tile's sums in registers, which plain loops over arrays did not.
+using Lanes = float __attribute__((vector_size(kLanes * sizeof(float))));
+using LaneInts = int32_t __attribute__((vector_size(kLanes * sizeof(int32_t))));
+
+inline Lanes load_lanes(const float* p) {
+  Lanes v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+
+// Per lane, the first (lowest) ref group at the smallest distance so far.
+struct LaneBest {
+  Lanes value;
+  LaneInts group;
+  void reset() {
+    for (size_t l = 0; l < kLanes; ++l) value[l] = std::numeric_limits<float>::infinity(), group[l] = 0;
+  }
+  void fold(Lanes distance, int32_t g) {
+    const LaneInts better = distance < value;  // padding lanes are NaN: never better
+    value = better ? distance : value;
+    group = better ? LaneInts{} + g : group;
+  }
+  // The best over the lanes; among equal distances the lowest ref index.
+  std::pair<float, int64_t> reduce() const {
+    float v = value[0];
+    int64_t i = static_cast<int64_t>(group[0]) * kLanes;
+    for (size_t l = 1; l < kLanes; ++l) {
+      const int64_t j = static_cast<int64_t>(group[l]) * kLanes + static_cast<int64_t>(l);
+      if (value[l] < v || (value[l] == v && j < i)) v = value[l], i = j;
+    }
+    return {v, i};
+  }
+};
+
+// Squared distances of the kTile queries q to the kLanes refs of group g (packed dim x
+// kLanes), folded into the first `rows` lane bests. Each distance is a plain sum of squares
+// in dimension order, so equal refs score exactly alike and the lower index wins the tie.
+void scan_group(const float* const* q, size_t rows, const float* packed, size_t dim, int32_t g, LaneBest* best) {
+  static_assert(kTile == 4, "the tile's four queries are written out below");
+  Lanes a0 = {}, a1 = {}, a2 = {}, a3 = {};
+  const float *q0 = q[0], *q1 = q[1], *q2 = q[2], *q3 = q[3];
+  for (size_t d = 0; d < dim; ++d) {
+    const Lanes r = load_lanes(packed + d * kLanes);
+    const Lanes d0 = q0[d] - r, d1 = q1[d] - r, d2 = q2[d] - r, d3 = q3[d] - r;
+    a0 += d0 * d0;
+    a1 += d1 * d1;
+    a2 += d2 * d2;
+    a3 += d3 * d3;
+  }
+  const Lanes sums[kTile] = {a0, a1, a2, a3};
+  for (size_t t = 0; t < rows; ++t) best[t].fold(sums[t], g);
+}
+
 }  // namespace
 
 void nearest_features(const float* queries, size_t n, const float* refs, size_t m, size_t dim, int64_t* nearest,
                       float* sq_distance, int num_threads) {
   require(m > 0 || n == 0, "cannot match features against an empty set");
-  const Eigen::Map<const RowMatrix> Q(queries, static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(dim));
-  const Eigen::Map<const RowMatrix> R(refs, static_cast<Eigen::Index>(m), static_cast<Eigen::Index>(dim));
-  const Eigen::VectorXf ref_norms = R.rowwise().squaredNorm();
+  require(m / kLanes < static_cast<size_t>(std::numeric_limits<int32_t>::max()), "too many reference features");
+  if (n == 0) return;
+  // Refs transposed in groups of kLanes; the last group is padded with NaN.
+  const size_t groups = (m + kLanes - 1) / kLanes;
+  std::vector<float> packed(groups * dim * kLanes, std::numeric_limits<float>::quiet_NaN());
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+  for (int64_t g = 0; g < static_cast<int64_t>(groups); ++g)
+    for (size_t l = 0; l < kLanes && g * kLanes + l < m; ++l)
+      for (size_t d = 0; d < dim; ++d)
+        packed[(g * dim + d) * kLanes + l] = refs[(g * kLanes + l) * dim + d];
+
   const int64_t blocks = static_cast<int64_t>((n + kQueryBlock - 1) / kQueryBlock);
-  // The matrix product ranks candidates fast but rounds each column its own way, so equal
-  // rows can score differently. Candidates within its rounding error of the best are kept
-  // and re-scored exactly (a plain sum of squares, the same for equal rows), which makes the
-  // answer exact and ties go to the lower index.
-  auto exact = [&](Eigen::Index i, Eigen::Index j) { return (Q.row(i) - R.row(j)).squaredNorm(); };
+  const size_t groups_per_chunk = kChunk / kLanes;
 #pragma omp parallel num_threads(num_threads)
   {
-    RowMatrix products;
-    std::vector<std::vector<std::pair<float, int64_t>>> close;
+    std::vector<LaneBest> best(kQueryBlock);
 #pragma omp for schedule(dynamic, 1)
     for (int64_t qb = 0; qb < blocks; ++qb) {
-      const Eigen::Index q0 = qb * static_cast<Eigen::Index>(kQueryBlock);
-      const Eigen::Index qn = std::min<Eigen::Index>(kQueryBlock, static_cast<Eigen::Index>(n) - q0);
-      const auto Qb = Q.middleRows(q0, qn);
-      const Eigen::VectorXf query_norms = Qb.rowwise().squaredNorm();
-      std::vector<float> best(qn, std::numeric_limits<float>::infinity());
-      close.assign(qn, {});
-      for (Eigen::Index r0 = 0; r0 < static_cast<Eigen::Index>(m); r0 += kRefBlock) {
-        const Eigen::Index rn = std::min<Eigen::Index>(kRefBlock, static_cast<Eigen::Index>(m) - r0);
-        products.noalias() = Qb * R.middleRows(r0, rn).transpose();
-        for (Eigen::Index i = 0; i < qn; ++i) {
-          const float* row = products.data() + i * rn;
-          const float scale = query_norms[i];
-          for (Eigen::Index j = 0; j < rn; ++j) {
-            // |q - r|^2 expanded; its rounding error is a few ulps of |q|^2 + |r|^2.
-            const float d = query_norms[i] + ref_norms[r0 + j] - 2.0f * row[j];
-            const float slack = 1e-5f * (scale + ref_norms[r0 + j]);
-            if (d <= best[i] + slack) {
-              best[i] = std::min(best[i], d);
-              close[i].emplace_back(d - slack, r0 + j);
-            }
-          }
+      const size_t q0 = static_cast<size_t>(qb) * kQueryBlock;
+      const size_t qn = std::min(kQueryBlock, n - q0);
+      for (size_t i = 0; i < qn; ++i) best[i].reset();
+      for (size_t g0 = 0; g0 < groups; g0 += groups_per_chunk) {
+        const size_t g1 = std::min(groups, g0 + groups_per_chunk);
+        for (size_t t0 = 0; t0 < qn; t0 += kTile) {
+          const size_t rows = std::min(kTile, qn - t0);
+          const float* q[kTile];
+          for (size_t t = 0; t < kTile; ++t) q[t] = queries + (q0 + t0 + std::min(t, rows - 1)) * dim;
+          for (size_t g = g0; g < g1; ++g)
+            scan_group(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g), best.data() + t0);
         }
       }
-      for (Eigen::Index i = 0; i < qn; ++i) {
-        float best_exact = std::numeric_limits<float>::infinity();
-        int64_t best_index = 0;
-        for (const auto& [lower_bound, j] : close[i]) {
-          if (lower_bound > best[i]) continue;  // clearly beaten by the final best
-          const float d = exact(q0 + i, static_cast<Eigen::Index>(j));
-          if (d < best_exact || (d == best_exact && j < best_index)) {
-            best_exact = d;
-            best_index = j;
-          }
-        }
-        nearest[q0 + i] = best_index;
-        if (sq_distance) sq_distance[q0 + i] = best_exact;
+      for (size_t i = 0; i < qn; ++i) {
+        const auto [value, index] = best[i].reduce();
+        nearest[q0 + i] = index;
+        if (sq_distance) sq_distance[q0 + i] = value;
       }
     }
   }

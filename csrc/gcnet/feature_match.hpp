@@ -9,8 +9,8 @@ namespace gcnet {
 
 // For each row of `queries` (n x dim, row-major), the index of its nearest row of `refs`
 // (m x dim) in Euclidean distance, ties to the lower index, and that squared distance.
-// Exact brute force in blocks (one matrix product per block pair), so memory stays
-// O((n + m) dim) whatever n and m are.
+// Exact brute force in cache-sized tiles (each distance a plain sum of squares), so memory
+// stays O((n + m) dim) whatever n and m are.
 void nearest_features(const float* queries, size_t n, const float* refs, size_t m, size_t dim, int64_t* nearest,
                       float* sq_distance, int num_threads);
 
