@@ -67,60 +67,197 @@ class NeighborhoodSearch {
   size_t cap_;
 };
 
+// Neighbour lists kept between the passes that need the same neighbourhood, up to a budget
+// (beyond it a point is searched again). Each point is written by one thread at a time.
+class NeighborhoodCache {
+ public:
+  explicit NeighborhoodCache(size_t n, size_t budget = size_t{16} << 20) : lists_(n), kept_(n), budget_(budget) {
+    for (auto& flag : kept_) flag.store(0, std::memory_order_relaxed);
+  }
+
+  // Takes `nbrs` (left empty, with room for as many) as point i's list, unless it already has
+  // one or the budget is spent.
+  void offer(size_t i, std::vector<Neighbor>& nbrs) {
+    if (kept_[i].load(std::memory_order_relaxed)) return;
+    if (used_.fetch_add(nbrs.size(), std::memory_order_relaxed) + nbrs.size() > budget_) return;
+    const size_t room = nbrs.size();
+    lists_[i].swap(nbrs);
+    nbrs.clear();
+    nbrs.reserve(room);
+    kept_[i].store(1, std::memory_order_release);
+  }
+
+  // Point i's list: the kept one, or a fresh search into `scratch`.
+  template <class Search>
+  const std::vector<Neighbor>& get(size_t i, const Search& search, const float* pts,
+                                   std::vector<Neighbor>& scratch) const {
+    if (kept_[i].load(std::memory_order_acquire)) return lists_[i];
+    search(pts + 3 * i, scratch);
+    return scratch;
+  }
+
+ private:
+  std::vector<std::vector<Neighbor>> lists_;
+  std::vector<std::atomic<uint8_t>> kept_;
+  std::atomic<size_t> used_{0};
+  size_t budget_;
+};
+
 // atan2 to about 1e-5 rad (a bin is 0.57 rad wide), several times faster than libm's:
 // reduce to atan on [0, 1], approximate it by an odd minimax polynomial, undo the reduction.
+// Written with selects only, so the loops that call it vectorise.
 inline float fast_atan2(float y, float x) {
   const float ax = std::fabs(x), ay = std::fabs(y);
   const float hi = std::max(ax, ay), lo = std::min(ax, ay);
-  if (hi == 0) return 0.0f;
-  const float a = lo / hi, s = a * a;
+  const float a = hi > 0 ? lo / hi : 0.0f, s = a * a;
   float r = ((((-0.0117212f * s + 0.05265332f) * s - 0.11643287f) * s + 0.19354346f) * s - 0.33262347f) * s + 0.99997726f;
   r *= a;
-  if (ay > ax) r = 1.57079637f - r;
-  if (x < 0) r = 3.14159274f - r;
+  r = ay > ax ? 1.57079637f - r : r;
+  r = x < 0 ? 3.14159274f - r : r;
   return y < 0 ? -r : r;
 }
 
-// The three angle bins of the Darboux-frame pair feature of (p1, n1) -> (p2, n2): the frame
-// sits on whichever point's normal makes the smaller angle with the line joining them.
-void pair_feature_bins(const float* p1, const float* n1, const float* p2, const float* n2, int bins[3]) {
-  float dp[3] = {p2[0] - p1[0], p2[1] - p1[1], p2[2] - p1[2]};
-  const float d = std::sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]);
-  float f[3] = {0, 0, 0};  // (theta, alpha, phi); a degenerate pair keeps the zero feature
-  if (d > 0) {
-    const float a1 = (n1[0] * dp[0] + n1[1] * dp[1] + n1[2] * dp[2]) / d;
-    const float a2 = (n2[0] * dp[0] + n2[1] * dp[1] + n2[2] * dp[2]) / d;
-    const float* u = n1;
-    const float* other = n2;
-    float phi = a1;
-    if (std::fabs(a1) < std::fabs(a2)) {
-      u = n2;
-      other = n1;
-      for (float& c : dp) c = -c;
-      phi = -a2;
-    }
-    float v[3] = {dp[1] * u[2] - dp[2] * u[1], dp[2] * u[0] - dp[0] * u[2], dp[0] * u[1] - dp[1] * u[0]};
-    const float vn = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    if (vn > 0) {
-      for (float& c : v) c /= vn;
-      const float w[3] = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]};
-      f[1] = v[0] * other[0] + v[1] * other[1] + v[2] * other[2];
-      f[0] = fast_atan2(w[0] * other[0] + w[1] * other[1] + w[2] * other[2],
-                        u[0] * other[0] + u[1] * other[1] + u[2] * other[2]);
-      f[2] = phi;
-    }
+// Neighbours are described in batches this long: their coordinates gathered into
+// structure-of-arrays buffers, so the feature arithmetic runs on whole SIMD registers.
+constexpr size_t kBatch = 64;
+
+// The three angle bins of the Darboux-frame pair features of (p1, n1) with each of `count`
+// neighbours (positions x/y/z, normals nx/ny/nz, structure of arrays), written to bins[3j..]:
+// the frame sits on whichever point's normal makes the smaller angle with the line joining
+// them. A degenerate pair (coincident points, or a normal along the joining line) gets the
+// zero feature. Every branch is a select, so the compiler vectorises the loop.
+void pair_feature_bins(const float* p1, const float* n1, const float* __restrict x, const float* __restrict y,
+                       const float* __restrict z, const float* __restrict nx, const float* __restrict ny,
+                       const float* __restrict nz, size_t count, int32_t* __restrict bins) {
+  alignas(64) int32_t b0[kBatch], b1[kBatch], b2[kBatch];
+  for (size_t j = 0; j < count; ++j) {
+    float dx = x[j] - p1[0], dy = y[j] - p1[1], dz = z[j] - p1[2];
+    const float d = std::sqrt(dx * dx + dy * dy + dz * dz);
+    const float a1 = (n1[0] * dx + n1[1] * dy + n1[2] * dz) / d;
+    const float a2 = (nx[j] * dx + ny[j] * dy + nz[j] * dz) / d;
+    // Frame on the neighbour when its normal is closer to the joining line (seen from it).
+    const bool swap = std::fabs(a1) < std::fabs(a2);
+    const float ux = swap ? nx[j] : n1[0], uy = swap ? ny[j] : n1[1], uz = swap ? nz[j] : n1[2];
+    const float ox = swap ? n1[0] : nx[j], oy = swap ? n1[1] : ny[j], oz = swap ? n1[2] : nz[j];
+    dx = swap ? -dx : dx;
+    dy = swap ? -dy : dy;
+    dz = swap ? -dz : dz;
+    const float phi = swap ? -a2 : a1;
+    float vx = dy * uz - dz * uy, vy = dz * ux - dx * uz, vz = dx * uy - dy * ux;
+    const float vn = std::sqrt(vx * vx + vy * vy + vz * vz);
+    vx /= vn;
+    vy /= vn;
+    vz /= vn;
+    const float wx = uy * vz - uz * vy, wy = uz * vx - ux * vz, wz = ux * vy - uy * vx;
+    const bool valid = d > 0 && vn > 0;  // else the divisions above made NaNs or infinities
+    const float alpha = valid ? vx * ox + vy * oy + vz * oz : 0.0f;
+    const float theta = valid ? fast_atan2(wx * ox + wy * oy + wz * oz, ux * ox + uy * oy + uz * oz) : 0.0f;
+    const float phi_v = valid ? phi : 0.0f;
+    // The scaled values are >= 0 up to rounding, where truncation is floor (and cheaper);
+    // anything that rounds below zero lands in bin 0 either way.
+    const float s0 = kBins * (theta + kPi) / (2 * kPi), s1 = kBins * (alpha + 1) * 0.5f, s2 = kBins * (phi_v + 1) * 0.5f;
+    b0[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s0)));
+    b1[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s1)));
+    b2[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s2)));
   }
-  const float scaled[3] = {kBins * (f[0] + kPi) / (2 * kPi), kBins * (f[1] + 1) * 0.5f, kBins * (f[2] + 1) * 0.5f};
-  // The values are >= 0 up to rounding, where truncation is floor (and cheaper: SSE2 has no
-  // floor instruction); anything that rounds below zero lands in bin 0 either way.
-  for (int k = 0; k < 3; ++k) bins[k] = std::min(kBins - 1, std::max(0, static_cast<int>(scaled[k])));
+  for (size_t j = 0; j < count; ++j) {
+    bins[3 * j] = b0[j];
+    bins[3 * j + 1] = kBins + b1[j];
+    bins[3 * j + 2] = 2 * kBins + b2[j];
+  }
 }
 
 // How many of the descending radii a neighbour at squared distance `sq` lies within.
-size_t levels_reached(const std::vector<float>& radii_sq_desc, float sq) {
+inline size_t levels_reached(const std::vector<float>& radii_sq_desc, float sq) {
   size_t levels = 0;
-  while (levels < radii_sq_desc.size() && sq <= radii_sq_desc[levels]) ++levels;
+  for (float r : radii_sq_desc) levels += sq <= r;  // no early exit: branch-free
   return levels;
+}
+
+// Histogram counts go to kCopies interleaved copies, summed at the end: neighbouring pairs
+// mostly fall in the same bins, and one copy would make each increment wait for the last.
+constexpr size_t kCopies = 4;
+
+// The SPFH of (p, n) at each descending radius, from its neighbours in (pts, normals) other
+// than the point `self`: hists[l] (33 floats) gets each level's bin counts scaled to 100 over
+// its pairs. scratch: any vector, reused between calls.
+void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nbrs, uint32_t self,
+                 const float* pts, const float* normals, const std::vector<float>& radii_sq_desc,
+                 float* const* hists, std::vector<float>& scratch) {
+  const size_t L = radii_sq_desc.size();
+  const size_t stride = kCopies * kDims;
+  scratch.assign(L * stride, 0.0f);
+  alignas(64) float x[kBatch], y[kBatch], z[kBatch], nx[kBatch], ny[kBatch], nz[kBatch];
+  alignas(64) int32_t bins[3 * kBatch];
+  uint8_t reached[kBatch];
+  for (size_t start = 0; start < nbrs.size();) {
+    size_t m = 0;  // gather the next batch of neighbours within the largest radius
+    for (; start < nbrs.size() && m < kBatch; ++start) {
+      const Neighbor& nb = nbrs[start];
+      const size_t levels = nb.index == self ? 0 : levels_reached(radii_sq_desc, nb.sq_distance);
+      if (levels == 0) continue;
+      const float* q = pts + 3 * nb.index;
+      const float* qn = normals + 3 * nb.index;
+      x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
+      reached[m++] = static_cast<uint8_t>(levels);
+    }
+    pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, bins);
+    for (size_t j = 0; j < m; ++j) {
+      float* copy = scratch.data() + (j % kCopies) * kDims;
+      for (size_t l = 0; l < reached[j]; ++l, copy += stride) {
+        ++copy[bins[3 * j]];
+        ++copy[bins[3 * j + 1]];
+        ++copy[bins[3 * j + 2]];
+      }
+    }
+  }
+  for (size_t l = 0; l < L; ++l) {
+    const float* copies = scratch.data() + l * stride;
+    float* h = hists[l];
+    for (size_t b = 0; b < kDims; ++b) {
+      float total = 0;
+      for (size_t c = 0; c < kCopies; ++c) total += copies[c * kDims + b];
+      h[b] = total;
+    }
+    // Every pair adds one count to each sub-histogram: the first one's total is the pairs'.
+    float pairs = 0;
+    for (int b = 0; b < kBins; ++b) pairs += h[b];
+    const float scale = pairs > 0 ? 100.0f / pairs : 0.0f;
+    for (size_t b = 0; b < kDims; ++b) h[b] *= scale;
+  }
+}
+
+// FPFH of one point at each descending squared radius: its own SPFH own[l] plus its
+// neighbours' (other than `self`) spfh_of(l, j) weighted by 1 / squared distance, each of the
+// three sub-histograms of the weighted sum scaled to 100 (as Open3D does). One pass over the
+// neighbours serves every level. Leaves dst[l] alone when no neighbour is within radius l.
+template <class SpfhOf>
+void fpfh_levels(const float* const* own, const std::vector<Neighbor>& nbrs, uint32_t self,
+                 const std::vector<float>& radii_sq_desc, SpfhOf&& spfh_of, float* const* dst,
+                 std::vector<float>& scratch) {
+  const size_t L = radii_sq_desc.size();
+  scratch.assign(L * (kDims + 1), 0.0f);  // per level: 33 sums, then the neighbour count
+  for (const Neighbor& nb : nbrs) {
+    const size_t reached = nb.index == self ? 0 : levels_reached(radii_sq_desc, nb.sq_distance);
+    const float w = nb.sq_distance > 0 ? 1.0f / nb.sq_distance : 0.0f;  // a duplicate counts, adds nothing
+    for (size_t l = 0; l < reached; ++l) {
+      float* __restrict acc = scratch.data() + l * (kDims + 1);
+      const float* __restrict h = spfh_of(l, nb.index);
+      for (int b = 0; b < kDims; ++b) acc[b] += w * h[b];
+      acc[kDims] += 1;
+    }
+  }
+  for (size_t l = 0; l < L; ++l) {
+    const float* acc = scratch.data() + l * (kDims + 1);
+    if (acc[kDims] == 0) continue;
+    for (int part = 0; part < 3; ++part) {
+      double sum = 0;
+      for (int b = 0; b < kBins; ++b) sum += acc[part * kBins + b];
+      const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
+      for (int b = 0; b < kBins; ++b)
+        dst[l][part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[l][part * kBins + b];
+    }
+  }
 }
 
 }  // namespace
@@ -154,6 +291,12 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   const NeighborhoodSearch search(index, largest, max_neighbors);
   const float* pts = cloud.point(0);
 
+  // Each keypoint's neighbourhood is needed twice (its SPFH, then the weighted sum), so the
+  // first search keeps it for the second, within a memory budget.
+  NeighborhoodCache cache(n);
+  std::vector<uint8_t> is_key(n, 0);
+  for (int64_t k : keys) is_key[k] = 1;
+
   // Points whose SPFH some keypoint needs: the keypoints and their neighbours. When the
   // keypoints are most of the cloud, finding out costs more than computing them all.
   const bool most = 2 * num_keys >= n;
@@ -162,82 +305,51 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
 #pragma omp parallel num_threads(num_threads) if (!most)
   {
     std::vector<Neighbor> nbrs;
-#pragma omp for schedule(dynamic, 256)
+#pragma omp for schedule(dynamic, 32)
     for (int64_t k = 0; k < static_cast<int64_t>(most ? 0 : num_keys); ++k) {
       search(pts + 3 * keys[k], nbrs);
       needed[keys[k]].store(1, std::memory_order_relaxed);
       for (const Neighbor& nb : nbrs) needed[nb.index].store(1, std::memory_order_relaxed);
+      cache.offer(static_cast<size_t>(keys[k]), nbrs);
     }
   }
 
   // Simplified point feature histograms, per level, of every needed point. With a cap the
   // nearest max_neighbors of each radius are a prefix of the sorted list of the largest one.
   std::vector<float> spfh(L * n * kDims, 0.0f);
-  auto spfh_of = [&](size_t level, size_t point) { return spfh.data() + (level * n + point) * kDims; };
+  // Point-major, so one neighbour's levels are adjacent for the weighted sums.
+  auto spfh_of = [&](size_t level, size_t point) { return spfh.data() + (point * L + level) * kDims; };
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
-    std::vector<size_t> counts(L);
-#pragma omp for schedule(dynamic, 256)
+    std::vector<float> scratch;
+    std::vector<float*> hists(L);
+#pragma omp for schedule(dynamic, 32)
     for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) {
       if (!needed[i].load(std::memory_order_relaxed)) continue;
-      search(pts + 3 * i, nbrs);
-      std::fill(counts.begin(), counts.end(), 0);
-      for (const Neighbor& nb : nbrs) {
-        if (nb.index == static_cast<uint32_t>(i)) continue;
-        const size_t reached = levels_reached(radii_sq, nb.sq_distance);
-        if (reached == 0) continue;
-        int bins[3];
-        pair_feature_bins(pts + 3 * i, normals + 3 * i, pts + 3 * nb.index, normals + 3 * nb.index, bins);
-        for (size_t l = 0; l < reached; ++l) {
-          float* h = spfh_of(l, static_cast<size_t>(i));
-          ++h[bins[0]];
-          ++h[kBins + bins[1]];
-          ++h[2 * kBins + bins[2]];
-          ++counts[l];
-        }
-      }
-      for (size_t l = 0; l < L; ++l) {
-        if (counts[l] == 0) continue;
-        const float scale = 100.0f / static_cast<float>(counts[l]);
-        float* h = spfh_of(l, static_cast<size_t>(i));
-        for (int b = 0; b < kDims; ++b) h[b] *= scale;
-      }
+      const std::vector<Neighbor>& found = cache.get(static_cast<size_t>(i), search, pts, nbrs);
+      for (size_t l = 0; l < L; ++l) hists[l] = spfh_of(l, static_cast<size_t>(i));
+      spfh_levels(pts + 3 * i, normals + 3 * i, found, static_cast<uint32_t>(i), pts, normals, radii_sq,
+                  hists.data(), scratch);
+      if (is_key[i] && &found == &nbrs) cache.offer(static_cast<size_t>(i), nbrs);
     }
   }
 
-  // FPFH: each keypoint's own SPFH plus its neighbours' weighted by 1 / squared distance,
-  // each of the three sub-histograms of the weighted sum scaled to 100 (as Open3D does).
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
-    alignas(32) float acc[kDims];
-#pragma omp for schedule(dynamic, 256)
+    std::vector<float> scratch;
+    std::vector<const float*> own(L);
+    std::vector<float*> dst(L);
+#pragma omp for schedule(dynamic, 32)
     for (int64_t k = 0; k < static_cast<int64_t>(num_keys); ++k) {
-      const size_t i = static_cast<size_t>(keys[k]);
-      search(pts + 3 * i, nbrs);
+      const auto i = static_cast<uint32_t>(keys[k]);
+      const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
       for (size_t l = 0; l < L; ++l) {
-        std::fill(acc, acc + kDims, 0.0f);
-        size_t used = 0;
-        for (const Neighbor& nb : nbrs) {
-          if (nb.index == i || nb.sq_distance > radii_sq[l]) continue;
-          ++used;
-          if (nb.sq_distance == 0) continue;
-          const float* __restrict h = spfh_of(l, nb.index);
-          const float w = 1.0f / nb.sq_distance;
-          for (int b = 0; b < kDims; ++b) acc[b] += w * h[b];
-        }
-        if (used == 0) continue;
-        float* dst = out[order[l]].data() + static_cast<size_t>(k) * kDims;
-        const float* own = spfh_of(l, i);
-        for (int part = 0; part < 3; ++part) {
-          double sum = 0;
-          for (int b = 0; b < kBins; ++b) sum += acc[part * kBins + b];
-          const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
-          for (int b = 0; b < kBins; ++b)
-            dst[part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[part * kBins + b];
-        }
+        own[l] = spfh_of(l, i);
+        dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
       }
+      fpfh_levels(own.data(), found, i, radii_sq, spfh_of, dst.data(), scratch);
     }
   }
   return out;

@@ -7,7 +7,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import _native
-from .._validation import as_points, positive_float, positive_int, thread_count
+from .._validation import as_normals, as_points, positive_float, positive_int, thread_count
 
 
 def fpfh(
@@ -36,12 +36,7 @@ def fpfh(
         One float32 (K, 33) array per radius, in the order of ``radii``.
     """
     pts = as_points(points)
-    nrm = as_points(normals, "normals")
-    if len(nrm) != len(pts):
-        raise ValueError(f"normals must have one row per point ({len(pts)}), got {len(nrm)}")
-    nrm = np.ascontiguousarray(nrm, dtype=np.float32)
-    if not np.isfinite(nrm).all():
-        raise ValueError("normals contains NaN or infinite values")
+    nrm = as_normals(normals, len(pts))
     single = np.ndim(radii) == 0
     radius_list = [positive_float(r, "radii") for r in ([radii] if single else list(radii))]
     if not radius_list:
