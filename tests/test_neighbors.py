@@ -242,3 +242,25 @@ def test_knn_first_neighbour_of_a_support_is_itself_or_a_duplicate(points):
     # ties at distance 0 are broken by index: the first copy of each point wins
     first_copy = np.array([np.flatnonzero((own == p).all(axis=1))[0] for p in own])
     np.testing.assert_array_equal(idx[:, 0], first_copy)
+
+
+@pytest.mark.parametrize("k", [1, 8, 30])
+def test_knn_and_capped_radius_exact_with_dense_and_sparse_parts(k):
+    """Queries of one grid cell share one candidate block; a sparse point's k-th neighbour lies
+    far outside its block (the cells are sized for the dense part), so it must take the full
+    search. Integer coordinates make the distances exact, so ties are true ties and must go to
+    the lower index."""
+    rng = np.random.default_rng(k)
+    dense = rng.integers(0, 12, size=(3000, 3))           # a dense cube with many duplicates
+    plane = np.c_[rng.integers(0, 60, size=(1500, 2)), np.full(1500, 20)]
+    sparse = rng.integers(0, 200, size=(300, 3))          # spread thinly over the whole box
+    points = np.concatenate([dense, plane, sparse]).astype(np.float32)
+    d2 = ((points[:, None, :].astype(np.float64) - points[None]) ** 2).sum(-1)
+    order = np.lexsort((np.broadcast_to(np.arange(len(points)), d2.shape), d2), axis=1)[:, :k]
+    idx, dist = geometry.knn(points, points, k)
+    np.testing.assert_array_equal(idx, order)
+    np.testing.assert_allclose(dist, np.sqrt(np.take_along_axis(d2, order, 1)), rtol=1e-6)
+    radius = 6.0
+    ridx = geometry.radius_neighbors(points, points, radius, max_neighbors=k)
+    within = np.take_along_axis(d2, order, 1) <= radius**2
+    np.testing.assert_array_equal(ridx, np.where(within, order, len(points)))

@@ -146,6 +146,35 @@ uint64_t CellGrid::clamped_key(const float* p) const {
   return static_cast<uint64_t>(c[0] + dims_[0] * (c[1] + dims_[1] * c[2]));
 }
 
+void CellGrid::gather_block(const float* p, int64_t ring, Block& block) const {
+  for (int d = 0; d < 3; ++d) {
+    const int64_t c = std::min(std::max<int64_t>(floor_to_int((p[d] - origin_[d]) * inv_cell_), 0), dims_[d] - 1);
+    block.lo[d] = std::max<int64_t>(c - ring, 0);
+    block.hi[d] = std::min<int64_t>(c + ring, dims_[d] - 1);
+  }
+  block.x.clear(), block.y.clear(), block.z.clear(), block.index.clear();
+  for (int64_t z = block.lo[2]; z <= block.hi[2]; ++z)
+    for (int64_t y = block.lo[1]; y <= block.hi[1]; ++y) {
+      const int64_t row = dims_[0] * (y + dims_[1] * z);
+      const uint32_t begin = cell_start_[row + block.lo[0]], end = cell_start_[row + block.hi[0] + 1];
+      block.x.insert(block.x.end(), xs_.begin() + begin, xs_.begin() + end);
+      block.y.insert(block.y.end(), ys_.begin() + begin, ys_.begin() + end);
+      block.z.insert(block.z.end(), zs_.begin() + begin, zs_.begin() + end);
+      block.index.insert(block.index.end(), original_.begin() + begin, original_.begin() + end);
+    }
+}
+
+float CellGrid::clearance(const Block& block, const float* query) const {
+  float clear = std::numeric_limits<float>::infinity();
+  for (int d = 0; d < 3; ++d) {
+    const float rel = query[d] - origin_[d];
+    if (block.lo[d] > 0) clear = std::min(clear, rel - static_cast<float>(block.lo[d]) * cell_);
+    if (block.hi[d] < dims_[d] - 1) clear = std::min(clear, static_cast<float>(block.hi[d] + 1) * cell_ - rel);
+  }
+  // The slack absorbs float rounding in which cell a point was binned (as search() does).
+  return clear - 1e-5f * cell_;
+}
+
 std::vector<uint32_t> cell_order(const CellGrid& grid, const StackedCloud& queries, size_t b, int num_threads) {
   const int64_t begin = queries.offsets[b];
   const size_t n = static_cast<size_t>(queries.length(b));

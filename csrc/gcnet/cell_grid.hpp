@@ -54,6 +54,19 @@ class CellGrid {
   // queries touch the same cells.
   uint64_t clamped_key(const float* p) const;
 
+  // The points of the block of cells within `ring` cells (per axis, clamped to the grid) of
+  // the cell holding `p` (clamped into the grid), for the queries of one cell to share: one
+  // gather, then every query scans the same contiguous candidates.
+  struct Block {
+    int64_t lo[3], hi[3];             // the block's cells, inclusive
+    std::vector<float> x, y, z;       // its points, one array per axis
+    std::vector<uint32_t> index;      // their local indices
+  };
+  void gather_block(const float* p, int64_t ring, Block& block) const;
+  // A lower bound on the distance from `query` to any point outside `block`: the distance to
+  // the nearest face of the block with cells of the grid behind it (+inf: none).
+  float clearance(const Block& block, const float* query) const;
+
  private:
   CellGrid() = default;
   // Queries far outside the grid: the nearest points may be anywhere in the cloud, and the

@@ -1,6 +1,7 @@
 #pragma once
 // Template machinery behind neighbors.hpp: one search loop for every index type.
 
+#include <algorithm>
 #include <limits>
 #include <type_traits>
 
@@ -9,12 +10,154 @@
 namespace gcnet {
 namespace detail {
 
+// One query's search through the index's own search(), results copied out (nearest first;
+// in no order with ResultSet = NearestSetResultSet). Returns the count.
+template <class Index, class ResultSet>
+size_t search_one(const Index& index, ResultSet& result, const float* query, uint32_t* idx, float* sq) {
+  result.reset();
+  index.search(result, query);
+  result.finish();
+  const size_t count = result.size();
+  for (size_t m = 0; m < count; ++m) {
+    idx[m] = result.index(m);
+    sq[m] = result.sq_distance(m);
+  }
+  return count;
+}
+
+// The queries of one grid cell share one candidate block: the 5 x 5 x 5 cells around it,
+// gathered once, scanned contiguously (vectorised) by each query, the answer selected with
+// nth_element. The block is exact for a query when no point outside it could enter the
+// answer (its k-th candidate, or the radius when fewer qualify, lies inside its clearance);
+// otherwise, and for blocks too big to share, the query runs the ordinary grid search.
+// Same keys (distance, index) as the result sets, so the same answer either way.
+constexpr int64_t kSharedRing = 2;
+
+template <class Emit, class ResultSet>
+void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& grid,
+                         const std::vector<uint32_t>& order, size_t capacity, float max_sq, int num_threads,
+                         Emit& emit) {
+  constexpr bool kSorted = !std::is_same_v<ResultSet, NearestSetResultSet>;
+  const int64_t begin = queries.offsets[b];
+  const size_t n = order.size();
+  auto query = [&](size_t j) { return queries.point(static_cast<size_t>(begin + order[j])); };
+  std::vector<size_t> runs;  // runs of consecutive queries (in cell order) in one cell
+  {
+    uint64_t previous = 0;
+    for (size_t j = 0; j < n; ++j) {
+      const uint64_t key = grid.clamped_key(query(j));
+      if (j == 0 || key != previous) runs.push_back(j);
+      previous = key;
+    }
+    runs.push_back(n);
+  }
+  const size_t max_shared = 64 * capacity + 1024;
+  const int64_t num_runs = static_cast<int64_t>(runs.size()) - 1;
+#pragma omp parallel num_threads(num_threads)
+  {
+    ResultSet result(capacity, max_sq);
+    CellGrid::Block block;
+    std::vector<float> sq_block;
+    std::vector<uint64_t> keys;
+    std::vector<uint32_t> idx(capacity);
+    std::vector<float> sq(capacity);
+#pragma omp for schedule(dynamic, 8)
+    for (int64_t r = 0; r < num_runs; ++r) {
+      grid.gather_block(query(runs[r]), kSharedRing, block);
+      const size_t m = block.index.size();
+      const bool shared = m <= max_shared;
+      sq_block.resize(m);
+      // The previous query's k-th distance plus the step to this one bounds this one's k-th
+      // distance (triangle inequality): filtering with it leaves nth_element ~k candidates
+      // instead of the whole radius.
+      const float* previous = nullptr;
+      float previous_kth = 0;
+      for (size_t j = runs[r]; j < runs[r + 1]; ++j) {
+        const float* q = query(j);
+        const int64_t i = begin + order[j];
+        size_t count = 0;
+        bool exact = false;
+        if (shared) {
+          const float qx = q[0], qy = q[1], qz = q[2];
+          const float* __restrict xs = block.x.data();
+          const float* __restrict ys = block.y.data();
+          const float* __restrict zs = block.z.data();
+          float* __restrict d2 = sq_block.data();
+          for (size_t t = 0; t < m; ++t) {
+            const float dx = xs[t] - qx, dy = ys[t] - qy, dz = zs[t] - qz;
+            d2[t] = dx * dx + dy * dy + dz * dz;
+          }
+          float bound = max_sq;
+          if (previous) {
+            const float step = std::sqrt((q[0] - previous[0]) * (q[0] - previous[0]) +
+                                         (q[1] - previous[1]) * (q[1] - previous[1]) +
+                                         (q[2] - previous[2]) * (q[2] - previous[2]));
+            const float reach = (previous_kth + step) * (1 + 1e-5f);
+            bound = std::min(bound, reach * reach);
+          }
+          auto count_within = [&](float limit) {
+            size_t c = 0;
+            for (size_t t = 0; t < m; ++t) c += d2[t] <= limit;  // vectorised
+            return c;
+          };
+          auto collect = [&](float limit) {
+            keys.clear();
+            for (size_t t = 0; t < m; ++t)
+              if (d2[t] <= limit) keys.push_back(pack_candidate(d2[t], block.index[t]));
+          };
+          size_t within = count_within(bound);
+          if (within < capacity && bound < max_sq) within = count_within(bound = max_sq);  // bound from a fallback
+          // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
+          // vectorised pass, far cheaper than nth_element over the whole radius.
+          for (float lo = 0; within > capacity + capacity / 4 + 4;) {
+            const float mid = 0.5f * (lo + bound);
+            if (!(mid > lo && mid < bound)) break;
+            const size_t c = count_within(mid);
+            if (c >= capacity) bound = mid, within = c;
+            else lo = mid;
+          }
+          collect(bound);
+          const float clear = grid.clearance(block, q);
+          const float clear_sq = clear > 0 ? clear * clear : -1.0f;
+          previous = nullptr;
+          if (keys.size() >= capacity) {
+            std::nth_element(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(capacity - 1), keys.end());
+            keys.resize(capacity);
+            exact = candidate_distance(keys.back()) < clear_sq;
+            previous = q;
+            previous_kth = std::sqrt(candidate_distance(keys.back()));
+          } else {
+            exact = max_sq < clear_sq;
+          }
+          if (exact) {
+            if (kSorted) std::sort(keys.begin(), keys.end());
+            count = keys.size();
+            for (size_t t = 0; t < count; ++t) {
+              idx[t] = static_cast<uint32_t>(keys[t]);
+              sq[t] = candidate_distance(keys[t]);
+            }
+          }
+        }
+        if (!exact) count = search_one(grid, result, q, idx.data(), sq.data());
+        emit(i, idx.data(), sq.data(), count);
+      }
+    }
+  }
+}
+
 // Runs a capacity-bounded search for each query of cloud b, in `order`, calling
 // emit(query_index, local_indices, squared_distances, count), nearest first (in no order with
 // ResultSet = NearestSetResultSet).
 template <class Index, class Emit, class ResultSet = NearestWithinResultSet>
 void search_cloud(const StackedCloud& queries, size_t b, const Index& index, const std::vector<uint32_t>& order,
                   size_t capacity, float max_sq, int num_threads, Emit&& emit) {
+  if constexpr (std::is_same_v<Index, CellGrid>) {
+    if (capacity > 0) {
+      search_cells_shared<std::remove_reference_t<Emit>, ResultSet>(queries, b, index, order, capacity, max_sq,
+                                                                    num_threads, emit);
+      return;
+    }
+  }
   const int64_t begin = queries.offsets[b];
   const int64_t n = static_cast<int64_t>(order.size());
 #pragma omp parallel num_threads(num_threads)
@@ -25,14 +168,7 @@ void search_cloud(const StackedCloud& queries, size_t b, const Index& index, con
 #pragma omp for schedule(dynamic, 256)
     for (int64_t j = 0; j < n; ++j) {
       const int64_t i = begin + order[j];
-      result.reset();
-      index.search(result, queries.point(static_cast<size_t>(i)));
-      result.finish();
-      const size_t count = result.size();
-      for (size_t m = 0; m < count; ++m) {
-        idx[m] = result.index(m);
-        sq[m] = result.sq_distance(m);
-      }
+      const size_t count = search_one(index, result, queries.point(static_cast<size_t>(i)), idx.data(), sq.data());
       emit(i, idx.data(), sq.data(), count);
     }
   }
