@@ -87,7 +87,11 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
             const float dx = xs[t] - qx, dy = ys[t] - qy, dz = zs[t] - qz;
             d2[t] = dx * dx + dy * dy + dz * dz;
           }
-          float bound = max_sq;
+          // Only candidates nearer than the block's clearance can make an exact answer, so
+          // that bounds the search from the start (and a k-nearest search without a radius).
+          const float clear = grid.clearance(block, q);
+          const float clear_sq = clear > 0 ? clear * clear : -1.0f;
+          float bound = std::min(max_sq, clear_sq);
           if (previous) {
             const float step = std::sqrt((q[0] - previous[0]) * (q[0] - previous[0]) +
                                          (q[1] - previous[1]) * (q[1] - previous[1]) +
@@ -105,8 +109,9 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
             for (size_t t = 0; t < m; ++t)
               if (d2[t] <= limit) keys.push_back(pack_candidate(d2[t], block.index[t]));
           };
+          const float widest = std::min(max_sq, clear_sq);
           size_t within = count_within(bound);
-          if (within < capacity && bound < max_sq) within = count_within(bound = max_sq);  // bound from a fallback
+          if (within < capacity && bound < widest) within = count_within(bound = widest);  // bound from a fallback
           // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
           // vectorised pass, far cheaper than nth_element over the whole radius.
           for (float lo = 0; within > capacity + capacity / 4 + 4;) {
@@ -117,8 +122,6 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
             else lo = mid;
           }
           collect(bound);
-          const float clear = grid.clearance(block, q);
-          const float clear_sq = clear > 0 ? clear * clear : -1.0f;
           previous = nullptr;
           if (keys.size() >= capacity) {
             std::nth_element(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(capacity - 1), keys.end());
