@@ -138,19 +138,32 @@ const CloudTree& CellGrid::far_tree() const {
   return *far_tree_;
 }
 
+void CellGrid::clamped_cell(const float* p, int64_t c[3]) const {
+  for (int d = 0; d < 3; ++d)
+    c[d] = std::min(std::max<int64_t>(floor_to_int((p[d] - origin_[d]) * inv_cell_), 0), dims_[d] - 1);
+}
+
 uint64_t CellGrid::clamped_key(const float* p) const {
   int64_t c[3];
-  for (int d = 0; d < 3; ++d) {
-    c[d] = std::min(std::max<int64_t>(floor_to_int((p[d] - origin_[d]) * inv_cell_), 0), dims_[d] - 1);
-  }
+  clamped_cell(p, c);
   return static_cast<uint64_t>(c[0] + dims_[0] * (c[1] + dims_[1] * c[2]));
 }
 
-void CellGrid::gather_block(const float* p, int64_t ring, Block& block) const {
+float CellGrid::face_clearance(const int64_t lo[3], const int64_t hi[3], const float rel[3]) const {
+  float clear = std::numeric_limits<float>::infinity();
   for (int d = 0; d < 3; ++d) {
-    const int64_t c = std::min(std::max<int64_t>(floor_to_int((p[d] - origin_[d]) * inv_cell_), 0), dims_[d] - 1);
-    block.lo[d] = std::max<int64_t>(c - ring, 0);
-    block.hi[d] = std::min<int64_t>(c + ring, dims_[d] - 1);
+    if (lo[d] > 0) clear = std::min(clear, rel[d] - static_cast<float>(lo[d]) * cell_);
+    if (hi[d] < dims_[d] - 1) clear = std::min(clear, static_cast<float>(hi[d] + 1) * cell_ - rel[d]);
+  }
+  return clear - 1e-5f * cell_;
+}
+
+void CellGrid::gather_block(const float* p, int64_t ring, Block& block) const {
+  int64_t c[3];
+  clamped_cell(p, c);
+  for (int d = 0; d < 3; ++d) {
+    block.lo[d] = std::max<int64_t>(c[d] - ring, 0);
+    block.hi[d] = std::min<int64_t>(c[d] + ring, dims_[d] - 1);
   }
   block.x.clear(), block.y.clear(), block.z.clear(), block.index.clear();
   for (int64_t z = block.lo[2]; z <= block.hi[2]; ++z)
@@ -165,14 +178,8 @@ void CellGrid::gather_block(const float* p, int64_t ring, Block& block) const {
 }
 
 float CellGrid::clearance(const Block& block, const float* query) const {
-  float clear = std::numeric_limits<float>::infinity();
-  for (int d = 0; d < 3; ++d) {
-    const float rel = query[d] - origin_[d];
-    if (block.lo[d] > 0) clear = std::min(clear, rel - static_cast<float>(block.lo[d]) * cell_);
-    if (block.hi[d] < dims_[d] - 1) clear = std::min(clear, static_cast<float>(block.hi[d] + 1) * cell_ - rel);
-  }
-  // The slack absorbs float rounding in which cell a point was binned (as search() does).
-  return clear - 1e-5f * cell_;
+  const float rel[3] = {query[0] - origin_[0], query[1] - origin_[1], query[2] - origin_[2]};
+  return face_clearance(block.lo, block.hi, rel);
 }
 
 std::vector<uint32_t> cell_order(const CellGrid& grid, const StackedCloud& queries, size_t b, int num_threads) {

@@ -77,6 +77,12 @@ class CellGrid {
   const CloudTree& far_tree() const;
   template <class ResultSet>
   void scan_run(ResultSet& result, const float* query, int64_t row, int64_t x_lo, int64_t x_hi) const;
+  // The cell holding p, clamped into the grid.
+  void clamped_cell(const float* p, int64_t c[3]) const;
+  // A lower bound on the distance from a query (`rel`: relative to the origin) to any point
+  // outside the block of cells lo..hi: its nearest face with grid cells behind it, less a
+  // slack for float rounding in which cell a point was binned (+inf: no such face).
+  float face_clearance(const int64_t lo[3], const int64_t hi[3], const float rel[3]) const;
 
   float origin_[3];
   float cell_;
@@ -201,13 +207,7 @@ void CellGrid::search(ResultSet& result, const float* query) const {
     }
     if (whole_grid) return;
     // Every unscanned point lies beyond the nearest face of the block that has cells behind it.
-    float covered = std::numeric_limits<float>::infinity();
-    for (int d = 0; d < 3; ++d) {
-      if (c[d] - ring - 1 > 0) covered = std::min(covered, rel[d] - static_cast<float>(c[d] - ring - 1) * cell_);
-      if (c[d] + ring + 1 < dims_[d] - 1)
-        covered = std::min(covered, static_cast<float>(c[d] + ring + 2) * cell_ - rel[d]);
-    }
-    covered -= slack;
+    const float covered = face_clearance(lo, hi, rel);
     const float bound = result.worstDist();
     if (covered > 0 && covered * covered >= bound) return;
     // Grow straight to a block that covers the current bound (one shell at a time would crawl

@@ -122,14 +122,14 @@ inline float fast_atan2(float y, float x) {
 constexpr size_t kBatch = 64;
 
 // The three angle bins of the Darboux-frame pair features of (p1, n1) with each of `count`
-// neighbours (positions x/y/z, normals nx/ny/nz, structure of arrays), written to bins[3j..]:
-// the frame sits on whichever point's normal makes the smaller angle with the line joining
+// neighbours (positions x/y/z, normals nx/ny/nz, structure of arrays), as indices into the 33
+// bins: theta[j] in [0, 11), alpha[j] in [11, 22), phi[j] in [22, 33). The frame sits on whichever point's normal makes the smaller angle with the line joining
 // them. A degenerate pair (coincident points, or a normal along the joining line) gets the
 // zero feature. Every branch is a select, so the compiler vectorises the loop.
 void pair_feature_bins(const float* p1, const float* n1, const float* __restrict x, const float* __restrict y,
                        const float* __restrict z, const float* __restrict nx, const float* __restrict ny,
-                       const float* __restrict nz, size_t count, int32_t* __restrict bins) {
-  alignas(64) int32_t b0[kBatch], b1[kBatch], b2[kBatch];
+                       const float* __restrict nz, size_t count, int32_t* __restrict theta_bin,
+                       int32_t* __restrict alpha_bin, int32_t* __restrict phi_bin) {
   for (size_t j = 0; j < count; ++j) {
     float dx = x[j] - p1[0], dy = y[j] - p1[1], dz = z[j] - p1[2];
     const float d = std::sqrt(dx * dx + dy * dy + dz * dz);
@@ -156,14 +156,9 @@ void pair_feature_bins(const float* p1, const float* n1, const float* __restrict
     // The scaled values are >= 0 up to rounding, where truncation is floor (and cheaper);
     // anything that rounds below zero lands in bin 0 either way.
     const float s0 = kBins * (theta + kPi) / (2 * kPi), s1 = kBins * (alpha + 1) * 0.5f, s2 = kBins * (phi_v + 1) * 0.5f;
-    b0[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s0)));
-    b1[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s1)));
-    b2[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s2)));
-  }
-  for (size_t j = 0; j < count; ++j) {
-    bins[3 * j] = b0[j];
-    bins[3 * j + 1] = kBins + b1[j];
-    bins[3 * j + 2] = 2 * kBins + b2[j];
+    theta_bin[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s0)));
+    alpha_bin[j] = kBins + std::min(kBins - 1, std::max(0, static_cast<int32_t>(s1)));
+    phi_bin[j] = 2 * kBins + std::min(kBins - 1, std::max(0, static_cast<int32_t>(s2)));
   }
 }
 
@@ -179,16 +174,16 @@ inline size_t levels_reached(const std::vector<float>& radii_sq_desc, float sq) 
 constexpr size_t kCopies = 4;
 
 // The SPFH of (p, n) at each descending radius, from its neighbours in (pts, normals) other
-// than the point `self`: hists[l] (33 floats) gets each level's bin counts scaled to 100 over
-// its pairs. scratch: any vector, reused between calls.
+// than the point `self`: hist (L x 33 floats, level after level) gets each level's bin counts
+// scaled to 100 over its pairs. scratch: any vector, reused between calls.
 void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nbrs, uint32_t self,
-                 const float* pts, const float* normals, const std::vector<float>& radii_sq_desc,
-                 float* const* hists, std::vector<float>& scratch) {
+                 const float* pts, const float* normals, const std::vector<float>& radii_sq_desc, float* hist,
+                 std::vector<float>& scratch) {
   const size_t L = radii_sq_desc.size();
   const size_t stride = kCopies * kDims;
   scratch.assign(L * stride, 0.0f);
   alignas(64) float x[kBatch], y[kBatch], z[kBatch], nx[kBatch], ny[kBatch], nz[kBatch];
-  alignas(64) int32_t bins[3 * kBatch];
+  alignas(64) int32_t theta[kBatch], alpha[kBatch], phi[kBatch];
   uint8_t reached[kBatch];
   for (size_t start = 0; start < nbrs.size();) {
     size_t m = 0;  // gather the next batch of neighbours within the largest radius
@@ -201,19 +196,19 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
       x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
       reached[m++] = static_cast<uint8_t>(levels);
     }
-    pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, bins);
+    pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, theta, alpha, phi);
     for (size_t j = 0; j < m; ++j) {
       float* copy = scratch.data() + (j % kCopies) * kDims;
       for (size_t l = 0; l < reached[j]; ++l, copy += stride) {
-        ++copy[bins[3 * j]];
-        ++copy[bins[3 * j + 1]];
-        ++copy[bins[3 * j + 2]];
+        ++copy[theta[j]];
+        ++copy[alpha[j]];
+        ++copy[phi[j]];
       }
     }
   }
   for (size_t l = 0; l < L; ++l) {
     const float* copies = scratch.data() + l * stride;
-    float* h = hists[l];
+    float* h = hist + l * kDims;
     for (size_t b = 0; b < kDims; ++b) {
       float total = 0;
       for (size_t c = 0; c < kCopies; ++c) total += copies[c * kDims + b];
@@ -227,12 +222,12 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
   }
 }
 
-// FPFH of one point at each descending squared radius: its own SPFH own[l] plus its
+// FPFH of one point at each descending squared radius: its own SPFH (own, L x 33) plus its
 // neighbours' (other than `self`) spfh_of(l, j) weighted by 1 / squared distance, each of the
 // three sub-histograms of the weighted sum scaled to 100 (as Open3D does). One pass over the
 // neighbours serves every level. Leaves dst[l] alone when no neighbour is within radius l.
 template <class SpfhOf>
-void fpfh_levels(const float* const* own, const std::vector<Neighbor>& nbrs, uint32_t self,
+void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t self,
                  const std::vector<float>& radii_sq_desc, SpfhOf&& spfh_of, float* const* dst,
                  std::vector<float>& scratch) {
   const size_t L = radii_sq_desc.size();
@@ -255,7 +250,7 @@ void fpfh_levels(const float* const* own, const std::vector<Neighbor>& nbrs, uin
       for (int b = 0; b < kBins; ++b) sum += acc[part * kBins + b];
       const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
       for (int b = 0; b < kBins; ++b)
-        dst[l][part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[l][part * kBins + b];
+        dst[l][part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[l * kDims + part * kBins + b];
     }
   }
 }
@@ -317,20 +312,18 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   // Simplified point feature histograms, per level, of every needed point. With a cap the
   // nearest max_neighbors of each radius are a prefix of the sorted list of the largest one.
   std::vector<float> spfh(L * n * kDims, 0.0f);
-  // Point-major, so one neighbour's levels are adjacent for the weighted sums.
+  // Point-major: a point's levels are one contiguous L x 33 block.
   auto spfh_of = [&](size_t level, size_t point) { return spfh.data() + (point * L + level) * kDims; };
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
-    std::vector<float*> hists(L);
 #pragma omp for schedule(dynamic, 32)
     for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) {
       if (!needed[i].load(std::memory_order_relaxed)) continue;
       const std::vector<Neighbor>& found = cache.get(static_cast<size_t>(i), search, pts, nbrs);
-      for (size_t l = 0; l < L; ++l) hists[l] = spfh_of(l, static_cast<size_t>(i));
       spfh_levels(pts + 3 * i, normals + 3 * i, found, static_cast<uint32_t>(i), pts, normals, radii_sq,
-                  hists.data(), scratch);
+                  spfh_of(0, static_cast<size_t>(i)), scratch);
       if (is_key[i] && &found == &nbrs) cache.offer(static_cast<size_t>(i), nbrs);
     }
   }
@@ -339,17 +332,13 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
-    std::vector<const float*> own(L);
     std::vector<float*> dst(L);
 #pragma omp for schedule(dynamic, 32)
     for (int64_t k = 0; k < static_cast<int64_t>(num_keys); ++k) {
       const auto i = static_cast<uint32_t>(keys[k]);
       const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
-      for (size_t l = 0; l < L; ++l) {
-        own[l] = spfh_of(l, i);
-        dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
-      }
-      fpfh_levels(own.data(), found, i, radii_sq, spfh_of, dst.data(), scratch);
+      for (size_t l = 0; l < L; ++l) dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
+      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh_of, dst.data(), scratch);
     }
   }
   return out;

@@ -66,12 +66,7 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
       grid.gather_block(query(runs[r]), kSharedRing, block);
       const size_t m = block.index.size();
       const bool shared = m <= max_shared;
-      sq_block.resize(m);
-      // The previous query's k-th distance plus the step to this one bounds this one's k-th
-      // distance (triangle inequality): filtering with it leaves nth_element ~k candidates
-      // instead of the whole radius.
-      const float* previous = nullptr;
-      float previous_kth = 0;
+      if (shared) sq_block.resize(m);
       for (size_t j = runs[r]; j < runs[r + 1]; ++j) {
         const float* q = query(j);
         const int64_t i = begin + order[j];
@@ -92,26 +87,12 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
           const float clear = grid.clearance(block, q);
           const float clear_sq = clear > 0 ? clear * clear : -1.0f;
           float bound = std::min(max_sq, clear_sq);
-          if (previous) {
-            const float step = std::sqrt((q[0] - previous[0]) * (q[0] - previous[0]) +
-                                         (q[1] - previous[1]) * (q[1] - previous[1]) +
-                                         (q[2] - previous[2]) * (q[2] - previous[2]));
-            const float reach = (previous_kth + step) * (1 + 1e-5f);
-            bound = std::min(bound, reach * reach);
-          }
           auto count_within = [&](float limit) {
             size_t c = 0;
             for (size_t t = 0; t < m; ++t) c += d2[t] <= limit;  // vectorised
             return c;
           };
-          auto collect = [&](float limit) {
-            keys.clear();
-            for (size_t t = 0; t < m; ++t)
-              if (d2[t] <= limit) keys.push_back(pack_candidate(d2[t], block.index[t]));
-          };
-          const float widest = std::min(max_sq, clear_sq);
           size_t within = count_within(bound);
-          if (within < capacity && bound < widest) within = count_within(bound = widest);  // bound from a fallback
           // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
           // vectorised pass, far cheaper than nth_element over the whole radius.
           for (float lo = 0; within > capacity + capacity / 4 + 4;) {
@@ -121,14 +102,15 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
             if (c >= capacity) bound = mid, within = c;
             else lo = mid;
           }
-          collect(bound);
-          previous = nullptr;
+          keys.clear();
+          for (size_t t = 0; t < m; ++t)
+            if (d2[t] <= bound) keys.push_back(pack_candidate(d2[t], block.index[t]));
           if (keys.size() >= capacity) {
             std::nth_element(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(capacity - 1), keys.end());
             keys.resize(capacity);
+            // The bound already keeps every candidate within the clearance; only a k-th
+            // candidate exactly on it could tie with an unscanned point of lower index.
             exact = candidate_distance(keys.back()) < clear_sq;
-            previous = q;
-            previous_kth = std::sqrt(candidate_distance(keys.back()));
           } else {
             exact = max_sq < clear_sq;
           }
