@@ -113,8 +113,10 @@ std::unique_ptr<CellGrid> CellGrid::build_for_knn(const StackedCloud& cloud, siz
   if (n == 0) return nullptr;
   // Cells of ~k/4 points: the k-th neighbour lies one to two cells away, and the shells a
   // search adds are cheap to scan (measured on 3DMatch fragments: k/2 or k/9 cost 5-20 %
-  // more instructions for normals and kNN).
-  const double wanted = std::max(1.0, static_cast<double>(k) / 4.0);
+  // more instructions for normals and kNN). At least 4 points: the queries of a cell share
+  // one gathered block, and for k = 1 (upsampling, ICP) cells of one point gathered it for
+  // too few queries (k = 1 between aligned 3DMatch fragments: 1.3x faster with 4).
+  const double wanted = std::max(4.0, static_cast<double>(k) / 4.0);
   const Box box = bounding_box(cloud.point(static_cast<size_t>(cloud.offsets[b])), n, num_threads);
   const double edge = std::min(edge_for_occupancy(box, n, wanted), max_edge);
   std::unique_ptr<CellGrid> grid = build(cloud, b, edge, num_threads);

@@ -2,6 +2,10 @@
 // Template machinery behind neighbors.hpp: one search loop for every index type.
 
 #include <algorithm>
+#include <cmath>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 #include <limits>
 #include <type_traits>
 
@@ -21,6 +25,61 @@ size_t search_one(const Index& index, ResultSet& result, const float* query, uin
   for (size_t m = 0; m < count; ++m) {
     idx[m] = result.index(m);
     sq[m] = result.sq_distance(m);
+  }
+  return count;
+}
+
+// Moves the `keep` smallest of keys[0..count) to the front (sorted when `sorted`) and returns
+// how many that is. Keys are distinct (they carry the point index). Short lists are ranked by
+// counting, a branch-free O(count^2) pass that vectorises and also leaves them sorted; longer
+// ones go through nth_element.
+constexpr size_t kRankSelectMax = 96;
+
+inline size_t select_nearest(uint64_t* keys, size_t count, size_t keep, bool sorted) {
+  if (count <= kRankSelectMax) {
+    uint64_t ranked[kRankSelectMax];
+    for (size_t i = 0; i < count; ++i) {
+      const uint64_t key = keys[i];
+      uint64_t rank = 0;
+      for (size_t j = 0; j < count; ++j) rank += keys[j] < key;
+      if (rank < keep) ranked[rank] = key;
+    }
+    const size_t kept = std::min(count, keep);
+    std::copy(ranked, ranked + kept, keys);
+    return kept;
+  }
+  if (count > keep) std::nth_element(keys, keys + keep - 1, keys + count);
+  const size_t kept = std::min(count, keep);
+  if (sorted) std::sort(keys, keys + kept);
+  return kept;
+}
+
+// Writes pack_candidate(d2[t], index[t]) for every t < m with d2[t] <= bound to keys, in
+// order, and returns the count; keys needs room for m + kCompactSlack. Whether a candidate
+// qualifies is a coin flip, so a branch would mispredict often: AVX-512 compresses 8 keys at
+// once, other targets store every key and advance by the test.
+constexpr size_t kCompactSlack = 8;
+
+inline size_t pack_within(const float* d2, const uint32_t* index, size_t m, float bound, uint64_t* keys) {
+  size_t count = 0;
+  size_t t = 0;
+#if defined(__AVX512F__)
+  const __m256 limit = _mm256_set1_ps(bound);
+  for (; t + 8 <= m; t += 8) {
+    const __m256 d = _mm256_loadu_ps(d2 + t);
+    const __mmask8 keep = _mm256_cmp_ps_mask(d, limit, _CMP_LE_OQ);
+    if (!keep) continue;
+    // The zero-masked forms: GCC 12 warns (wrongly) on the unmasked ones' undefined source.
+    const __m512i hi = _mm512_maskz_slli_epi64(0xFF, _mm512_maskz_cvtepu32_epi64(0xFF, _mm256_castps_si256(d)), 32);
+    const __m512i lo =
+        _mm512_maskz_cvtepu32_epi64(0xFF, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t)));
+    _mm512_storeu_si512(keys + count, _mm512_maskz_compress_epi64(keep, _mm512_or_si512(hi, lo)));
+    count += static_cast<size_t>(__builtin_popcount(keep));
+  }
+#endif
+  for (; t < m; ++t) {
+    keys[count] = pack_candidate(d2[t], index[t]);
+    count += d2[t] <= bound;
   }
   return count;
 }
@@ -52,6 +111,9 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
     runs.push_back(n);
   }
   const size_t max_shared = 64 * capacity + 1024;
+  // A radius no longer than a cell is covered by the 3 x 3 x 3 block (about a third of the
+  // candidates of the 5 x 5 x 5 one on a surface).
+  const int64_t ring = std::sqrt(static_cast<double>(max_sq)) <= grid.cell_edge() ? 1 : kSharedRing;
   const int64_t num_runs = static_cast<int64_t>(runs.size()) - 1;
 #pragma omp parallel num_threads(num_threads)
   {
@@ -63,10 +125,11 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
     std::vector<float> sq(capacity);
 #pragma omp for schedule(dynamic, 8)
     for (int64_t r = 0; r < num_runs; ++r) {
-      grid.gather_block(query(runs[r]), kSharedRing, block);
+      grid.gather_block(query(runs[r]), ring, block);
       const size_t m = block.index.size();
       const bool shared = m <= max_shared;
       if (shared) sq_block.resize(m);
+      float hint = -1.0f;
       for (size_t j = runs[r]; j < runs[r + 1]; ++j) {
         const float* q = query(j);
         const int64_t i = begin + order[j];
@@ -95,28 +158,29 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
           size_t within = count_within(bound);
           // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
           // vectorised pass, far cheaper than nth_element over the whole radius.
-          for (float lo = 0; within > capacity + capacity / 4 + 4;) {
-            const float mid = 0.5f * (lo + bound);
+          // The previous query of the cell (a close neighbour) gives the first guess.
+          float guess = hint > 0 ? hint : -1.0f;
+          for (float lo = 0; within > capacity + capacity / 8 + 2;) {
+            const float mid = guess > lo && guess < bound ? guess : 0.5f * (lo + bound);
+            guess = -1.0f;
             if (!(mid > lo && mid < bound)) break;
             const size_t c = count_within(mid);
             if (c >= capacity) bound = mid, within = c;
             else lo = mid;
           }
-          keys.clear();
-          for (size_t t = 0; t < m; ++t)
-            if (d2[t] <= bound) keys.push_back(pack_candidate(d2[t], block.index[t]));
-          if (keys.size() >= capacity) {
-            std::nth_element(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(capacity - 1), keys.end());
-            keys.resize(capacity);
+          if (keys.size() < m + kCompactSlack) keys.resize(m + kCompactSlack);
+          const size_t within_count = pack_within(d2, block.index.data(), m, bound, keys.data());
+          const size_t selected = select_nearest(keys.data(), within_count, capacity, kSorted);
+          if (within_count >= capacity) {
+            hint = next_float_up(candidate_distance(keys[capacity - 1]) * 1.1f);
             // The bound already keeps every candidate within the clearance; only a k-th
             // candidate exactly on it could tie with an unscanned point of lower index.
-            exact = candidate_distance(keys.back()) < clear_sq;
+            exact = candidate_distance(keys[capacity - 1]) < clear_sq;
           } else {
             exact = max_sq < clear_sq;
           }
           if (exact) {
-            if (kSorted) std::sort(keys.begin(), keys.end());
-            count = keys.size();
+            count = selected;
             for (size_t t = 0; t < count; ++t) {
               idx[t] = static_cast<uint32_t>(keys[t]);
               sq[t] = candidate_distance(keys[t]);
