@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
+#include <type_traits>
 #include <vector>
 
 #include <mutex>
@@ -27,6 +28,13 @@ inline int64_t floor_to_int(float x) {
   const int64_t i = static_cast<int64_t>(clamped);
   return i - (clamped < static_cast<float>(i));
 }
+
+// Result sets that take a scanned run of candidates at once, add_run(sq, indices, count),
+// rather than point by point (those that keep most of what they are offered).
+template <class R, class = void>
+struct TakesRuns : std::false_type {};
+template <class R>
+struct TakesRuns<R, std::void_t<decltype(&R::add_run)>> : std::true_type {};
 
 class CellGrid {
  public:
@@ -123,8 +131,12 @@ void CellGrid::scan_run(ResultSet& result, const float* query, int64_t row, int6
       const float dx = xs[j] - qx, dy = ys[j] - qy, dz = zs[j] - qz;
       sq[j] = dx * dx + dy * dy + dz * dz;
     }
-    for (uint32_t j = 0; j < count; ++j)
-      if (sq[j] < result.worstDist()) result.addPoint(sq[j], original_[begin + j]);
+    if constexpr (TakesRuns<ResultSet>::value) {
+      result.add_run(sq, original_.data() + begin, count);
+    } else {
+      for (uint32_t j = 0; j < count; ++j)
+        if (sq[j] < result.worstDist()) result.addPoint(sq[j], original_[begin + j]);
+    }
   }
 }
 

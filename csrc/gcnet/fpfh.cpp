@@ -15,30 +15,40 @@ constexpr int kBins = 11;
 constexpr int kDims = 3 * kBins;
 constexpr float kPi = 3.14159265358979323846f;
 
-struct Neighbor {
-  uint32_t index;
-  float sq_distance;
-};
+// A neighbour as pack_candidate(squared distance, index).
+using Neighbor = uint64_t;
 
-// Collects every point within the radius, unsorted (the unbounded case needs no order).
+// Collects every point within the radius, unsorted (the unbounded case needs no order). Grid
+// runs arrive whole and are compacted without branches; finish() trims the list.
 class CollectWithinResultSet {
  public:
   using DistanceType = float;
   using IndexType = uint32_t;
   CollectWithinResultSet(std::vector<Neighbor>& out, float max_sq)
-      : out_(out), max_sq_(max_sq), worst_(next_float_up(max_sq)) {
-    out_.clear();
-  }
-  size_t size() const { return out_.size(); }
+      : out_(out), max_sq_(max_sq), worst_(next_float_up(max_sq)) {}
+  size_t size() const { return size_; }
   bool full() const { return true; }
   float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t index) {
-    if (d <= max_sq_) out_.push_back({index, d});
+    if (d <= max_sq_) {
+      make_room(1);
+      out_[size_++] = pack_candidate(d, index);
+    }
     return true;
   }
+  void add_run(const float* sq, const uint32_t* index, size_t count) {
+    make_room(count);
+    size_ += pack_within(sq, index, count, max_sq_, out_.data() + size_);
+  }
+  void finish() { out_.resize(size_); }
 
  private:
+  void make_room(size_t count) {
+    const size_t needed = size_ + count + kCompactSlack;
+    if (out_.size() < needed) out_.resize(std::max(2 * out_.size(), needed));
+  }
   std::vector<Neighbor>& out_;
+  size_t size_ = 0;
   float max_sq_;
   float worst_;
 };
@@ -52,13 +62,14 @@ class NeighborhoodSearch {
     if (cap_ == 0) {
       CollectWithinResultSet result(out, max_sq_);
       index_.with_cloud(0, [&](const auto& i) { i.search(result, query); });
+      result.finish();
       return;
     }
     NearestWithinResultSet result(cap_, max_sq_);
     index_.with_cloud(0, [&](const auto& i) { i.search(result, query); });
     result.finish();
     out.resize(result.size());
-    for (size_t j = 0; j < result.size(); ++j) out[j] = {result.index(j), result.sq_distance(j)};
+    for (size_t j = 0; j < result.size(); ++j) out[j] = pack_candidate(result.sq_distance(j), result.index(j));
   }
 
  private:
@@ -188,11 +199,11 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
   for (size_t start = 0; start < nbrs.size();) {
     size_t m = 0;  // gather the next batch of neighbours within the largest radius
     for (; start < nbrs.size() && m < kBatch; ++start) {
-      const Neighbor& nb = nbrs[start];
-      const size_t levels = nb.index == self ? 0 : levels_reached(radii_sq_desc, nb.sq_distance);
+      const Neighbor nb = nbrs[start];
+      const size_t levels = candidate_index(nb) == self ? 0 : levels_reached(radii_sq_desc, candidate_distance(nb));
       if (levels == 0) continue;
-      const float* q = pts + 3 * nb.index;
-      const float* qn = normals + 3 * nb.index;
+      const float* q = pts + 3 * candidate_index(nb);
+      const float* qn = normals + 3 * candidate_index(nb);
       x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
       reached[m++] = static_cast<uint8_t>(levels);
     }
@@ -232,12 +243,12 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
                  std::vector<float>& scratch) {
   const size_t L = radii_sq_desc.size();
   scratch.assign(L * (kDims + 1), 0.0f);  // per level: 33 sums, then the neighbour count
-  for (const Neighbor& nb : nbrs) {
-    const size_t reached = nb.index == self ? 0 : levels_reached(radii_sq_desc, nb.sq_distance);
-    const float w = nb.sq_distance > 0 ? 1.0f / nb.sq_distance : 0.0f;  // a duplicate counts, adds nothing
+  for (const Neighbor nb : nbrs) {
+    const size_t reached = candidate_index(nb) == self ? 0 : levels_reached(radii_sq_desc, candidate_distance(nb));
+    const float w = candidate_distance(nb) > 0 ? 1.0f / candidate_distance(nb) : 0.0f;  // a duplicate counts, adds nothing
     for (size_t l = 0; l < reached; ++l) {
       float* __restrict acc = scratch.data() + l * (kDims + 1);
-      const float* __restrict h = spfh_of(l, nb.index);
+      const float* __restrict h = spfh_of(l, candidate_index(nb));
       for (int b = 0; b < kDims; ++b) acc[b] += w * h[b];
       acc[kDims] += 1;
     }
@@ -304,7 +315,7 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
     for (int64_t k = 0; k < static_cast<int64_t>(most ? 0 : num_keys); ++k) {
       search(pts + 3 * keys[k], nbrs);
       needed[keys[k]].store(1, std::memory_order_relaxed);
-      for (const Neighbor& nb : nbrs) needed[nb.index].store(1, std::memory_order_relaxed);
+      for (const Neighbor nb : nbrs) needed[candidate_index(nb)].store(1, std::memory_order_relaxed);
       cache.offer(static_cast<size_t>(keys[k]), nbrs);
     }
   }

@@ -12,6 +12,7 @@
 
 #include <nanoflann.hpp>
 
+#include "gcnet/candidates.hpp"
 #include "gcnet/stacked_cloud.hpp"
 
 namespace gcnet {
@@ -31,20 +32,6 @@ inline float next_float_up(float v) {
   bits = v == 0.0f ? 1u : bits + 1u;
   std::memcpy(&v, &bits, sizeof bits);
   return v;
-}
-
-// A candidate as one 64-bit key: the bits of a non-negative float sort like the float, so
-// (squared distance, index) pairs order by distance, then index, with one integer compare.
-inline uint64_t pack_candidate(float sq_distance, uint32_t index) {
-  uint32_t bits;
-  std::memcpy(&bits, &sq_distance, sizeof bits);
-  return (static_cast<uint64_t>(bits) << 32) | index;
-}
-inline float candidate_distance(uint64_t key) {
-  const uint32_t bits = static_cast<uint32_t>(key >> 32);
-  float d;
-  std::memcpy(&d, &bits, sizeof d);
-  return d;
 }
 
 // Forwards a result set's candidates with their index mapped through `map` (e.g. from a
