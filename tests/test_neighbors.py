@@ -244,12 +244,13 @@ def test_knn_first_neighbour_of_a_support_is_itself_or_a_duplicate(points):
     np.testing.assert_array_equal(idx[:, 0], first_copy)
 
 
-@pytest.mark.parametrize("k", [1, 8, 30])
+@pytest.mark.parametrize("k", [1, 8, 30, 120])
 def test_knn_and_capped_radius_exact_with_dense_and_sparse_parts(k):
     """Queries of one grid cell share one candidate block; a sparse point's k-th neighbour lies
     far outside its block (the cells are sized for the dense part), so it must take the full
     search. Integer coordinates make the distances exact, so ties are true ties and must go to
-    the lower index."""
+    the lower index. Short candidate lists are ranked by counting, long ones (k = 120) by
+    nth_element: both must break ties the same way."""
     rng = np.random.default_rng(k)
     dense = rng.integers(0, 12, size=(3000, 3))           # a dense cube with many duplicates
     plane = np.c_[rng.integers(0, 60, size=(1500, 2)), np.full(1500, 20)]
