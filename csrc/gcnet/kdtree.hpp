@@ -156,7 +156,7 @@ class NearestWithinResultSet {
   void finish() {
     if (count_ < capacity_) std::sort(keys_.begin(), keys_.begin() + count_);
   }
-  uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
+  uint32_t index(size_t j) const { return candidate_index(keys_[j]); }
   float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
  private:
@@ -210,7 +210,7 @@ class NearestSetResultSet {
   void finish() {
     if (count_ > capacity_) cut();
   }
-  uint32_t index(size_t j) const { return static_cast<uint32_t>(keys_[j]); }
+  uint32_t index(size_t j) const { return candidate_index(keys_[j]); }
   float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
  private:

@@ -149,7 +149,7 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
           if (exact) {
             count = selected;
             for (size_t t = 0; t < count; ++t) {
-              idx[t] = static_cast<uint32_t>(keys[t]);
+              idx[t] = candidate_index(keys[t]);
               sq[t] = candidate_distance(keys[t]);
             }
           }
