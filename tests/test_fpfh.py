@@ -179,6 +179,24 @@ def test_keypoints_use_neighbours_from_whole_cloud(fragment):
     assert np.linalg.norm(only_keys - ref) / np.linalg.norm(ref) > 0.05
 
 
+@pytest.mark.parametrize("max_neighbors", [None, 100])
+def test_sparse_cloud_matches_open3d(fragment, max_neighbors):
+    """Two copies of the fragment 350 m apart leave the dense search grid too large, so the
+    search falls back to a k-d tree (and the internal reordering follows another path): the
+    copies never meet, and each keypoint's descriptor is its copy's Open3D descriptor."""
+    points, normals = fragment
+    shifted = points + 200.0
+    cloud = np.concatenate([points, shifted])
+    both = np.concatenate([normals, normals])
+    rng = np.random.default_rng(3)
+    keys = rng.choice(len(cloud), 800, replace=False)
+    (ours,) = fpfh(cloud, both, 0.25, keypoints=keys, max_neighbors=max_neighbors)
+    ref = o3d_fpfh(points, normals, 0.25, max_neighbors)
+    # Re-centred, the coordinates sit ~170 m from the origin, where float32 steps are 15 um:
+    # more rounding than on the fragment alone, hence the looser bounds.
+    assert_descriptors_close(ours, ref[keys % len(points)], rel_total=3e-3, rel_row=1e-2, row_fraction=0.98)
+
+
 @pytest.mark.parametrize("keypoints", [[], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int32)])
 def test_empty_keypoints(fragment, keypoints):
     points, normals = fragment

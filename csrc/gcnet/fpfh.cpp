@@ -173,11 +173,18 @@ void pair_feature_bins(const float* p1, const float* n1, const float* __restrict
   }
 }
 
-// How many of the descending radii a neighbour at squared distance `sq` lies within.
-inline size_t levels_reached(const std::vector<float>& radii_sq_desc, float sq) {
-  size_t levels = 0;
-  for (float r : radii_sq_desc) levels += sq <= r;  // no early exit: branch-free
-  return levels;
+// How many of the descending squared radii each of `count` (<= kBatch) neighbours lies
+// within, 0 for the point `self`. Radius by radius, so every loop vectorises.
+inline void levels_reached(const Neighbor* nbrs, size_t count, uint32_t self, const std::vector<float>& radii_sq_desc,
+                           int32_t* __restrict levels) {
+  alignas(64) float sq[kBatch];
+  for (size_t j = 0; j < count; ++j) {
+    sq[j] = candidate_distance(nbrs[j]);
+    levels[j] = 0;
+  }
+  for (const float r : radii_sq_desc)
+    for (size_t j = 0; j < count; ++j) levels[j] += sq[j] <= r;
+  for (size_t j = 0; j < count; ++j) levels[j] = candidate_index(nbrs[j]) == self ? 0 : levels[j];
 }
 
 // Histogram counts go to kCopies interleaved copies, summed at the end: neighbouring pairs
@@ -195,36 +202,41 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
   scratch.assign(L * stride, 0.0f);
   alignas(64) float x[kBatch], y[kBatch], z[kBatch], nx[kBatch], ny[kBatch], nz[kBatch];
   alignas(64) int32_t theta[kBatch], alpha[kBatch], phi[kBatch];
-  uint8_t reached[kBatch];
-  for (size_t start = 0; start < nbrs.size();) {
-    size_t m = 0;  // gather the next batch of neighbours within the largest radius
-    for (; start < nbrs.size() && m < kBatch; ++start) {
-      const Neighbor nb = nbrs[start];
-      const size_t levels = candidate_index(nb) == self ? 0 : levels_reached(radii_sq_desc, candidate_distance(nb));
-      if (levels == 0) continue;
-      const float* q = pts + 3 * candidate_index(nb);
-      const float* qn = normals + 3 * candidate_index(nb);
+  alignas(64) int32_t levels[kBatch], reached[kBatch];
+  for (size_t start = 0; start < nbrs.size(); start += kBatch) {
+    const size_t count = std::min(kBatch, nbrs.size() - start);
+    levels_reached(nbrs.data() + start, count, self, radii_sq_desc, levels);
+    size_t m = 0;  // gather the neighbours within the largest radius
+    for (size_t j = 0; j < count; ++j) {
+      if (levels[j] == 0) continue;
+      const uint32_t index = candidate_index(nbrs[start + j]);
+      const float* q = pts + 3 * index;
+      const float* qn = normals + 3 * index;
       x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
-      reached[m++] = static_cast<uint8_t>(levels);
+      reached[m++] = levels[j];
     }
     pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, theta, alpha, phi);
     for (size_t j = 0; j < m; ++j) {
-      float* copy = scratch.data() + (j % kCopies) * kDims;
-      for (size_t l = 0; l < reached[j]; ++l, copy += stride) {
-        ++copy[theta[j]];
-        ++copy[alpha[j]];
-        ++copy[phi[j]];
-      }
+      float* copy = scratch.data() + (reached[j] - 1) * stride + (j % kCopies) * kDims;
+      ++copy[theta[j]];
+      ++copy[alpha[j]];
+      ++copy[phi[j]];
     }
   }
-  for (size_t l = 0; l < L; ++l) {
+  // A pair is counted once, in the shell of the smallest radius it reaches; a radius's
+  // histogram is the sum of its shell and every smaller one's. Counts are small integers, so
+  // the sums are exact.
+  for (size_t l = L; l-- > 0;) {
     const float* copies = scratch.data() + l * stride;
     float* h = hist + l * kDims;
     for (size_t b = 0; b < kDims; ++b) {
-      float total = 0;
+      float total = l + 1 < L ? h[kDims + b] : 0.0f;
       for (size_t c = 0; c < kCopies; ++c) total += copies[c * kDims + b];
       h[b] = total;
     }
+  }
+  for (size_t l = 0; l < L; ++l) {
+    float* h = hist + l * kDims;
     // Every pair adds one count to each sub-histogram: the first one's total is the pairs'.
     float pairs = 0;
     for (int b = 0; b < kBins; ++b) pairs += h[b];
@@ -237,31 +249,56 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
 // neighbours' (other than `self`) spfh_of(l, j) weighted by 1 / squared distance, each of the
 // three sub-histograms of the weighted sum scaled to 100 (as Open3D does). One pass over the
 // neighbours serves every level. Leaves dst[l] alone when no neighbour is within radius l.
-template <class SpfhOf>
+template <size_t Len>
+inline void add_scaled(float* __restrict acc, float w, const float* __restrict h) {
+  for (size_t b = 0; b < Len; ++b) acc[b] += w * h[b];
+}
+
 void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t self,
-                 const std::vector<float>& radii_sq_desc, SpfhOf&& spfh_of, float* const* dst,
-                 std::vector<float>& scratch) {
+                 const std::vector<float>& radii_sq_desc, const float* spfh, float* const* dst,
+                 std::vector<float>& scratch, std::vector<uint32_t>& counts) {
   const size_t L = radii_sq_desc.size();
-  scratch.assign(L * (kDims + 1), 0.0f);  // per level: 33 sums, then the neighbour count
-  for (const Neighbor nb : nbrs) {
-    const size_t reached = candidate_index(nb) == self ? 0 : levels_reached(radii_sq_desc, candidate_distance(nb));
-    const float w = candidate_distance(nb) > 0 ? 1.0f / candidate_distance(nb) : 0.0f;  // a duplicate counts, adds nothing
-    for (size_t l = 0; l < reached; ++l) {
-      float* __restrict acc = scratch.data() + l * (kDims + 1);
-      const float* __restrict h = spfh_of(l, candidate_index(nb));
-      for (int b = 0; b < kDims; ++b) acc[b] += w * h[b];
-      acc[kDims] += 1;
+  const size_t row = L * kDims;
+  scratch.assign(row, 0.0f);  // the 33 sums of each level, level after level
+  counts.assign(L + 1, 0);    // counts[r]: neighbours reaching exactly r levels
+  float* __restrict acc = scratch.data();
+  alignas(64) int32_t levels[kBatch];
+  alignas(64) float weight[kBatch];
+  for (size_t start = 0; start < nbrs.size(); start += kBatch) {
+    const Neighbor* batch = nbrs.data() + start;
+    const size_t count = std::min(kBatch, nbrs.size() - start);
+    levels_reached(batch, count, self, radii_sq_desc, levels);
+    for (size_t j = 0; j < count; ++j) {
+      const float sq = candidate_distance(batch[j]);
+      weight[j] = sq > 0 ? 1.0f / sq : 0.0f;  // a duplicate point counts, but adds nothing
+    }
+    for (size_t j = 0; j < count; ++j) {
+      const auto reached = static_cast<size_t>(levels[j]);
+      ++counts[reached];
+      // A neighbour's SPFH rows are contiguous, largest radius first, so the levels it
+      // reaches are one prefix of its block, summed in one pass.
+      const float* h = spfh + candidate_index(batch[j]) * row;
+      switch (reached) {  // fixed lengths unroll into whole SIMD registers
+        case 0: break;
+        case 1: add_scaled<kDims>(acc, weight[j], h); break;
+        case 2: add_scaled<2 * kDims>(acc, weight[j], h); break;
+        case 3: add_scaled<3 * kDims>(acc, weight[j], h); break;
+        default:
+          for (size_t b = 0; b < reached * kDims; ++b) acc[b] += weight[j] * h[b];
+      }
     }
   }
-  for (size_t l = 0; l < L; ++l) {
-    const float* acc = scratch.data() + l * (kDims + 1);
-    if (acc[kDims] == 0) continue;
+  size_t within = 0;  // neighbours within the current radius: those reaching more levels
+  for (size_t l = L; l-- > 0;) {
+    within += counts[l + 1];
+    if (within == 0) continue;
+    const float* level_acc = acc + l * kDims;
     for (int part = 0; part < 3; ++part) {
       double sum = 0;
-      for (int b = 0; b < kBins; ++b) sum += acc[part * kBins + b];
+      for (int b = 0; b < kBins; ++b) sum += level_acc[part * kBins + b];
       const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
       for (int b = 0; b < kBins; ++b)
-        dst[l][part * kBins + b] = static_cast<float>(acc[part * kBins + b] * scale) + own[l * kDims + part * kBins + b];
+        dst[l][part * kBins + b] = static_cast<float>(level_acc[part * kBins + b] * scale) + own[l * kDims + part * kBins + b];
     }
   }
 }
@@ -293,9 +330,36 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   for (size_t l = 0; l < L; ++l) radii_sq[l] = static_cast<float>(radii[order[l]] * radii[order[l]]);
   const double largest = radii[order[0]];
 
-  const SearchIndex index = build_radius_index(cloud, largest, max_neighbors, num_threads);
+  // Everything below works on the cloud in the search grid's cell order: the points of a
+  // scanned run, and their SPFH rows, then lie next to each other in memory, and consecutive
+  // points share most neighbours. The neighbour lists come out in the same order as for the
+  // caller's cloud, so the sums, and the descriptors, are bit for bit the same.
+  const std::vector<uint32_t> perm = [&] {
+    const SearchIndex first = build_radius_index(cloud, largest, max_neighbors, num_threads);
+    std::vector<uint32_t> order;
+    first.with_cloud(0, [&](const auto& i) { order = query_order(i, cloud, 0, num_threads); });
+    return order;
+  }();
+  StackedCloud sorted{std::vector<float>(3 * n), cloud.offsets, cloud.centres};
+  std::vector<float> sorted_normals(3 * n);
+  std::vector<uint32_t> rank(n);
+  for (size_t r = 0; r < n; ++r) {
+    rank[perm[r]] = static_cast<uint32_t>(r);
+    for (int d = 0; d < 3; ++d) {
+      sorted.xyz[3 * r + d] = cloud.xyz[3 * perm[r] + d];
+      sorted_normals[3 * r + d] = normals[3 * perm[r] + d];
+    }
+  }
+  normals = sorted_normals.data();
+  for (int64_t& k : keys) k = rank[k];
+  // Keypoints in memory order too; out[] rows stay in the caller's order.
+  std::vector<uint32_t> key_order(num_keys);
+  for (size_t k = 0; k < num_keys; ++k) key_order[k] = static_cast<uint32_t>(k);
+  std::sort(key_order.begin(), key_order.end(), [&](uint32_t a, uint32_t b) { return keys[a] < keys[b]; });
+
+  const SearchIndex index = build_radius_index(sorted, largest, max_neighbors, num_threads);
   const NeighborhoodSearch search(index, largest, max_neighbors);
-  const float* pts = cloud.point(0);
+  const float* pts = sorted.point(0);
 
   // Each keypoint's neighbourhood is needed twice (its SPFH, then the weighted sum), so the
   // first search keeps it for the second, within a memory budget.
@@ -312,11 +376,12 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   {
     std::vector<Neighbor> nbrs;
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t k = 0; k < static_cast<int64_t>(most ? 0 : num_keys); ++k) {
-      search(pts + 3 * keys[k], nbrs);
-      needed[keys[k]].store(1, std::memory_order_relaxed);
+    for (int64_t o = 0; o < static_cast<int64_t>(most ? 0 : num_keys); ++o) {
+      const int64_t key = keys[key_order[o]];
+      search(pts + 3 * key, nbrs);
+      needed[key].store(1, std::memory_order_relaxed);
       for (const Neighbor nb : nbrs) needed[candidate_index(nb)].store(1, std::memory_order_relaxed);
-      cache.offer(static_cast<size_t>(keys[k]), nbrs);
+      cache.offer(static_cast<size_t>(key), nbrs);
     }
   }
 
@@ -343,13 +408,15 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
+    std::vector<uint32_t> counts;
     std::vector<float*> dst(L);
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t k = 0; k < static_cast<int64_t>(num_keys); ++k) {
+    for (int64_t o = 0; o < static_cast<int64_t>(num_keys); ++o) {
+      const size_t k = key_order[o];
       const auto i = static_cast<uint32_t>(keys[k]);
       const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
       for (size_t l = 0; l < L; ++l) dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
-      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh_of, dst.data(), scratch);
+      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh.data(), dst.data(), scratch, counts);
     }
   }
   return out;
