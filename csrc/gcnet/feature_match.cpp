@@ -11,11 +11,18 @@ namespace gcnet {
 namespace {
 
 // Tile shapes of the brute-force search. Refs are packed transposed (dim x lanes) so one
-// SIMD register holds one dimension of kLanes refs; each query of a tile keeps kLanes
-// running sums in registers; a chunk of kChunk refs (dim x kChunk floats) stays in L2 while
-// every query tile of a block streams over it.
+// SIMD register holds one dimension of kLanes refs; a tile of kTile queries x kTileGroups
+// groups of kLanes refs keeps its running sums in registers; a chunk of kChunk refs (dim x
+// kChunk floats) stays in L2 while every query tile of a block streams over it. AVX-512 has
+// 32 vector registers, room for a tile of 8 x 2 registers of sums; others keep 4 x 1.
 constexpr size_t kLanes = 16;
+#if defined(__AVX512F__)
+constexpr size_t kTile = 8;
+constexpr size_t kTileGroups = 2;
+#else
 constexpr size_t kTile = 4;
+constexpr size_t kTileGroups = 1;
+#endif
 constexpr size_t kChunk = 512;
 constexpr size_t kQueryBlock = 64;
 
@@ -55,23 +62,32 @@ struct LaneBest {
   }
 };
 
-// Squared distances of the kTile queries q to the kLanes refs of group g (packed dim x
-// kLanes), folded into the first `rows` lane bests. Each distance is a plain sum of squares
-// in dimension order, so equal refs score exactly alike and the lower index wins the tie.
-void scan_group(const float* const* q, size_t rows, const float* packed, size_t dim, int32_t g, LaneBest* best) {
-  static_assert(kTile == 4, "the tile's four queries are written out below");
-  Lanes a0 = {}, a1 = {}, a2 = {}, a3 = {};
-  const float *q0 = q[0], *q1 = q[1], *q2 = q[2], *q3 = q[3];
-  for (size_t d = 0; d < dim; ++d) {
-    const Lanes r = load_lanes(packed + d * kLanes);
-    const Lanes d0 = q0[d] - r, d1 = q1[d] - r, d2 = q2[d] - r, d3 = q3[d] - r;
-    a0 += d0 * d0;
-    a1 += d1 * d1;
-    a2 += d2 * d2;
-    a3 += d3 * d3;
+// Squared distances of Rows queries q to the kLanes refs of each of Groups consecutive
+// groups from g (packed dim x kLanes, group after group), folded into the first `rows` lane
+// bests. Rows x Groups sums stay in registers, so each loaded ref and each query value serve
+// several independent sums (one chain per sum would wait on the adder's latency). Each
+// distance is a plain sum of squares in dimension order, so equal refs score exactly alike and
+// the lower index wins the tie.
+template <size_t Rows, size_t Groups>
+void scan_groups(const float* const* q, size_t rows, const float* packed, size_t dim, int32_t g, LaneBest* best) {
+  Lanes sum[Rows][Groups] = {};
+  const float* group = packed;
+  for (size_t d = 0; d < dim; ++d, group += kLanes) {
+    Lanes r[Groups];
+#pragma GCC unroll 8
+    for (size_t j = 0; j < Groups; ++j) r[j] = load_lanes(group + j * dim * kLanes);
+#pragma GCC unroll 8
+    for (size_t t = 0; t < Rows; ++t) {
+      const float value = q[t][d];
+#pragma GCC unroll 8
+      for (size_t j = 0; j < Groups; ++j) {
+        const Lanes diff = value - r[j];
+        sum[t][j] += diff * diff;
+      }
+    }
   }
-  const Lanes sums[kTile] = {a0, a1, a2, a3};
-  for (size_t t = 0; t < rows; ++t) best[t].fold(sums[t], g);
+  for (size_t t = 0; t < rows; ++t)
+    for (size_t j = 0; j < Groups; ++j) best[t].fold(sum[t][j], g + static_cast<int32_t>(j));
 }
 
 }  // namespace
@@ -106,8 +122,12 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
           const size_t rows = std::min(kTile, qn - t0);
           const float* q[kTile];
           for (size_t t = 0; t < kTile; ++t) q[t] = queries + (q0 + t0 + std::min(t, rows - 1)) * dim;
-          for (size_t g = g0; g < g1; ++g)
-            scan_group(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g), best.data() + t0);
+          size_t g = g0;
+          for (; g + kTileGroups <= g1; g += kTileGroups)
+            scan_groups<kTile, kTileGroups>(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g),
+                                            best.data() + t0);
+          for (; g < g1; ++g)
+            scan_groups<kTile, 1>(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g), best.data() + t0);
         }
       }
       for (size_t i = 0; i < qn; ++i) {
