@@ -145,11 +145,6 @@ VotingResult consistent_voting(const std::vector<FeatureLevel>& levels, size_t n
                                   std::to_string(levels.size()));
   require(std::isfinite(distance) && distance > 0, "distance must be a positive finite number");
   const size_t L = levels.size();
-  std::vector<std::vector<int64_t>> match(L, std::vector<int64_t>(num_source));
-  for (size_t l = 0; l < L; ++l)
-    nearest_features(levels[l].source, num_source, levels[l].target, num_target, levels[l].dim, match[l].data(),
-                     nullptr, num_threads);
-
   const float limit_sq = static_cast<float>(distance * distance);
   auto agree = [&](int64_t a, int64_t b) {
     const float* p = target_points + 3 * a;
@@ -157,11 +152,31 @@ VotingResult consistent_voting(const std::vector<FeatureLevel>& levels, size_t n
     const float dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
     return dx * dx + dy * dy + dz * dz < limit_sq;
   };
+  std::vector<std::vector<int64_t>> match(L, std::vector<int64_t>(num_source, -1));
+  for (size_t l = 0; l < 2; ++l)
+    nearest_features(levels[l].source, num_source, levels[l].target, num_target, levels[l].dim, match[l].data(),
+                     nullptr, num_threads);
+  // A source point that the first two levels already agree on is fixed by the first level
+  // whatever the later levels say, so later levels search only for the others.
+  std::vector<int64_t> open;
+  for (size_t i = 0; i < num_source; ++i)
+    if (!agree(match[0][i], match[1][i])) open.push_back(static_cast<int64_t>(i));
+  std::vector<float> queries;
+  std::vector<int64_t> found(open.size());
+  for (size_t l = 2; l < L; ++l) {
+    const size_t dim = levels[l].dim;
+    queries.resize(open.size() * dim);
+    for (size_t k = 0; k < open.size(); ++k)
+      std::memcpy(queries.data() + k * dim, levels[l].source + open[k] * dim, dim * sizeof(float));
+    nearest_features(queries.data(), open.size(), levels[l].target, num_target, dim, found.data(), nullptr,
+                     num_threads);
+    for (size_t k = 0; k < open.size(); ++k) match[l][open[k]] = found[k];
+  }
   VotingResult out;
   for (size_t i = 0; i < num_source; ++i) {
     for (size_t a = 0; a + 1 < L; ++a) {
       bool fixed = false;
-      for (size_t b = a + 1; b < L && !fixed; ++b) fixed = agree(match[a][i], match[b][i]);
+      for (size_t b = a + 1; b < L && !fixed && match[b][i] >= 0; ++b) fixed = agree(match[a][i], match[b][i]);
       if (fixed) {
         out.source.push_back(static_cast<int64_t>(i));
         out.target.push_back(match[a][i]);
