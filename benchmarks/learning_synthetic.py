@@ -7,7 +7,8 @@
 
 1. generalise: the ``small`` configuration (0.55 M parameters, Adam) is trained for 42 epochs
    on 60 pairs (``gcnet synth --camera-frames --seed 100``: 3DMatch's convention, each
-   fragment in its camera's frame), then continued on 180 (120 more, seed 400), with 6
+   fragment in its camera's frame), then continued for 10 epochs on 180 (120 more, seed 400)
+   and for 14 on 300 (120 more, seed 500), with 6
    validation pairs (seed 300) choosing the checkpoint, then
    ``gcnet eval`` compares ``--method gcnet --weights best.pt`` with ``--method fpfh-gc`` on
    20 held-out pairs (seed 200). Compared: the inlier ratio of each method's putative
@@ -40,23 +41,35 @@ def summary(folder: Path) -> dict:
     return json.loads((folder / "summary.json").read_text())
 
 
-def generalise(work: Path, threads: str, epochs: int, more_epochs: int) -> None:
-    for name, seed, pairs in (("train", 100, 60), ("more", 400, 120), ("val", 300, 6), ("test", 200, 20)):
+def _union(work: Path, names: list[str]) -> Path:
+    """A folder of links to the pairs of the named folders (no copies)."""
+    if len(names) == 1:
+        return work / names[0]
+    both = work / "+".join(names)
+    both.mkdir(exist_ok=True)
+    for name in names:
+        for folder in (work / name).iterdir():
+            if not (both / folder.name).exists():
+                (both / folder.name).symlink_to(folder.resolve())
+    return both
+
+
+def generalise(work: Path, threads: str, epochs: int, more_epochs: int, final_epochs: int) -> None:
+    for name, seed, pairs in (("train", 100, 60), ("more", 400, 120), ("more2", 500, 120), ("val", 300, 6),
+                              ("test", 200, 20)):
         if not (work / name).is_dir():
             gcnet("synth", "--pairs", str(pairs), "--seed", str(seed), "--camera-frames", "--out", str(work / name),
                   "--no-progress")
     common = ["--val-data", str(work / "val"), "--config", "small", "--set", "max_points=10000",
               "--set", "augment_rotation=15", "--out", str(work / "run-small"), "--resume", "auto", "--quiet",
               "--threads", threads]
-    # Stage 1: the 60 pairs. Stage 2: the same run continued on 180 pairs (the validation loss
-    # had stopped improving on 60, while the training loss kept falling).
-    gcnet("train", "--data", str(work / "train"), "--epochs", str(epochs), *common)
-    both = work / "train+more"
-    both.mkdir(exist_ok=True)
-    for folder in [*(work / "train").iterdir(), *(work / "more").iterdir()]:
-        if not (both / folder.name).exists():
-            (both / folder.name).symlink_to(folder.resolve())
-    gcnet("train", "--data", str(both), "--epochs", str(epochs + more_epochs), *common)
+    # One run, its data grown twice: on 60 pairs the validation loss stopped improving after
+    # about 20 epochs while the training loss kept falling; 180 and then 300 pairs lifted the
+    # validation inlier ratio again.
+    stages = ((["train"], epochs), (["train", "more"], epochs + more_epochs),
+              (["train", "more", "more2"], epochs + more_epochs + final_epochs))
+    for names, until in stages:
+        gcnet("train", "--data", str(_union(work, names)), "--epochs", str(until), *common)
     gcnet("eval", "--data", str(work / "test"), "--method", "gcnet", "--weights", str(work / "run-small" / "best.pt"),
           "--out", str(work / "eval-gcnet"), "--threads", threads, "--quiet")
     gcnet("eval", "--data", str(work / "test"), "--method", "fpfh-gc", "--out", str(work / "eval-fpfh-gc"),
@@ -111,13 +124,14 @@ def main() -> int:
     parser.add_argument("--threads", default="2")
     parser.add_argument("--epochs", type=int, default=None, help="default: 42 (generalise, on 60 pairs) / 60 (overfit)")
     parser.add_argument("--more-epochs", type=int, default=10, help="generalise: epochs continued on 180 pairs")
+    parser.add_argument("--final-epochs", type=int, default=14, help="generalise: epochs continued on 300 pairs")
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     if args.only in (None, "overfit"):
         overfit(work, args.threads, args.epochs or 60)
     if args.only in (None, "generalise"):
-        generalise(work, args.threads, args.epochs or 42, args.more_epochs)
+        generalise(work, args.threads, args.epochs or 42, args.more_epochs, args.final_epochs)
     return 0
 
 
