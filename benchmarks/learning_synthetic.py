@@ -1,18 +1,18 @@
 #!/usr/bin/env python
 """Does GCNet learn on a CPU? Two checks on ray-cast synthetic indoor pairs (issue 5).
 
-    python benchmarks/learning_synthetic.py --work /tmp/gcnet-learning            # both checks (~2 h, 2 cores)
+    python benchmarks/learning_synthetic.py --work /tmp/gcnet-learning            # both checks (~3 h, 2 cores)
     python benchmarks/learning_synthetic.py --work DIR --only overfit              # ~10 min
     python benchmarks/learning_synthetic.py --work DIR --only generalise
 
 1. generalise: the ``small`` configuration (0.55 M parameters, Adam) is trained for 42 epochs
    on 60 pairs (``gcnet synth --camera-frames --seed 100``: 3DMatch's convention, each
    fragment in its camera's frame), then continued for 10 epochs on 180 (120 more, seed 400)
-   and for 14 on 300 (120 more, seed 500), with 6
-   validation pairs (seed 300) choosing the checkpoint, then
-   ``gcnet eval`` compares ``--method gcnet --weights best.pt`` with ``--method fpfh-gc`` on
-   20 held-out pairs (seed 200). Compared: the inlier ratio of each method's putative
-   correspondences (|T_gt x - y| < 0.10 m) and the registration success.
+   and for 13 on 300 (120 more, seed 500), with 6 validation pairs (seed 300) choosing the
+   checkpoint; then ``gcnet eval`` compares ``--method gcnet --weights best.pt`` with
+   ``--method fpfh-gc`` on 20 held-out pairs (seed 200) and on 60 more (seed 600). Compared:
+   the inlier ratio of each method's putative correspondences (|T_gt x - y| < 0.10 m) and the
+   registration success.
 2. overfit: the ``tiny`` configuration on one fixed pair (4,000 points per cloud, no
    augmentation, the same clouds at every step), reporting the
    validation inlier ratio of feature nearest neighbours from 1,000 random source points
@@ -56,7 +56,7 @@ def _union(work: Path, names: list[str]) -> Path:
 
 def generalise(work: Path, threads: str, epochs: int, more_epochs: int, final_epochs: int) -> None:
     for name, seed, pairs in (("train", 100, 60), ("more", 400, 120), ("more2", 500, 120), ("val", 300, 6),
-                              ("test", 200, 20)):
+                              ("test", 200, 20), ("test600", 600, 60)):
         if not (work / name).is_dir():
             gcnet("synth", "--pairs", str(pairs), "--seed", str(seed), "--camera-frames", "--out", str(work / name),
                   "--no-progress")
@@ -70,12 +70,15 @@ def generalise(work: Path, threads: str, epochs: int, more_epochs: int, final_ep
               (["train", "more", "more2"], epochs + more_epochs + final_epochs))
     for names, until in stages:
         gcnet("train", "--data", str(_union(work, names)), "--epochs", str(until), *common)
-    gcnet("eval", "--data", str(work / "test"), "--method", "gcnet", "--weights", str(work / "run-small" / "best.pt"),
-          "--out", str(work / "eval-gcnet"), "--threads", threads, "--quiet")
-    gcnet("eval", "--data", str(work / "test"), "--method", "fpfh-gc", "--out", str(work / "eval-fpfh-gc"),
-          "--threads", threads, "--quiet")
-    for method in ("gcnet", "fpfh-gc"):
-        print(method, json.dumps(summary(work / f"eval-{method}"), indent=1)[:2000])
+    # Two held-out sets: the 20 pairs used from the start, and 60 drawn after training.
+    for test in ("test", "test600"):
+        gcnet("eval", "--data", str(work / test), "--method", "gcnet", "--weights",
+              str(work / "run-small" / "best.pt"), "--out", str(work / f"eval-gcnet-{test}"), "--threads", threads,
+              "--quiet")
+        gcnet("eval", "--data", str(work / test), "--method", "fpfh-gc", "--out", str(work / f"eval-fpfh-gc-{test}"),
+              "--threads", threads, "--quiet")
+        for method in ("gcnet", "fpfh-gc"):
+            print(test, method, json.dumps(summary(work / f"eval-{method}-{test}"), indent=1)[:2000])
 
 
 def _fixed_pair(source_folder: Path, out: Path, points: int = 4000) -> Path:
@@ -124,7 +127,7 @@ def main() -> int:
     parser.add_argument("--threads", default="2")
     parser.add_argument("--epochs", type=int, default=None, help="default: 42 (generalise, on 60 pairs) / 60 (overfit)")
     parser.add_argument("--more-epochs", type=int, default=10, help="generalise: epochs continued on 180 pairs")
-    parser.add_argument("--final-epochs", type=int, default=14, help="generalise: epochs continued on 300 pairs")
+    parser.add_argument("--final-epochs", type=int, default=13, help="generalise: epochs continued on 300 pairs")
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
