@@ -336,9 +336,9 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   // caller's cloud, so the sums, and the descriptors, are bit for bit the same.
   const std::vector<uint32_t> perm = [&] {
     const SearchIndex first = build_radius_index(cloud, largest, max_neighbors, num_threads);
-    std::vector<uint32_t> order;
-    first.with_cloud(0, [&](const auto& i) { order = query_order(i, cloud, 0, num_threads); });
-    return order;
+    std::vector<uint32_t> by_cell;
+    first.with_cloud(0, [&](const auto& i) { by_cell = query_order(i, cloud, 0, num_threads); });
+    return by_cell;
   }();
   StackedCloud sorted{std::vector<float>(3 * n), cloud.offsets, cloud.centres};
   std::vector<float> sorted_normals(3 * n);
