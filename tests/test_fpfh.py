@@ -182,8 +182,9 @@ def test_keypoints_use_neighbours_from_whole_cloud(fragment):
 @pytest.mark.parametrize("max_neighbors", [None, 100])
 def test_sparse_cloud_matches_open3d(fragment, max_neighbors):
     """Two copies of the fragment 350 m apart leave the dense search grid too large, so the
-    search falls back to a k-d tree (and the internal reordering follows another path): the
-    copies never meet, and each keypoint's descriptor is its copy's Open3D descriptor."""
+    search falls back to a k-d tree (and the kernel keeps the caller's point order, having no
+    grid to sort by): the copies never meet, and each keypoint's descriptor is its copy's
+    Open3D descriptor."""
     points, normals = fragment
     shifted = points + 200.0
     cloud = np.concatenate([points, shifted])

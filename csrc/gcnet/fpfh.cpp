@@ -245,22 +245,23 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
   }
 }
 
-// FPFH of one point at each descending squared radius: its own SPFH (own, L x 33) plus its
-// neighbours' (other than `self`) spfh_of(l, j) weighted by 1 / squared distance, each of the
-// three sub-histograms of the weighted sum scaled to 100 (as Open3D does). One pass over the
-// neighbours serves every level. Leaves dst[l] alone when no neighbour is within radius l.
 template <size_t Len>
 inline void add_scaled(float* __restrict acc, float w, const float* __restrict h) {
   for (size_t b = 0; b < Len; ++b) acc[b] += w * h[b];
 }
 
+// FPFH of one point at each descending squared radius: its own SPFH (own, L x 33) plus its
+// neighbours' (other than `self`) SPFH at that radius (rows of `spfh`, L x 33 per point)
+// weighted by 1 / squared distance, each of the three sub-histograms of the weighted sum
+// scaled to 100 (as Open3D does). One pass over the neighbours serves every level. Leaves
+// dst[l] alone when no neighbour is within radius l.
 void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t self,
                  const std::vector<float>& radii_sq_desc, const float* spfh, float* const* dst,
-                 std::vector<float>& scratch, std::vector<uint32_t>& counts) {
+                 std::vector<float>& scratch) {
   const size_t L = radii_sq_desc.size();
   const size_t row = L * kDims;
   scratch.assign(row, 0.0f);  // the 33 sums of each level, level after level
-  counts.assign(L + 1, 0);    // counts[r]: neighbours reaching exactly r levels
+  size_t deepest = 0;         // the most levels any neighbour reaches
   float* __restrict acc = scratch.data();
   alignas(64) int32_t levels[kBatch];
   alignas(64) float weight[kBatch];
@@ -274,7 +275,7 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
     }
     for (size_t j = 0; j < count; ++j) {
       const auto reached = static_cast<size_t>(levels[j]);
-      ++counts[reached];
+      deepest = std::max(deepest, reached);
       // A neighbour's SPFH rows are contiguous, largest radius first, so the levels it
       // reaches are one prefix of its block, summed in one pass.
       const float* h = spfh + candidate_index(batch[j]) * row;
@@ -288,10 +289,7 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
       }
     }
   }
-  size_t within = 0;  // neighbours within the current radius: those reaching more levels
-  for (size_t l = L; l-- > 0;) {
-    within += counts[l + 1];
-    if (within == 0) continue;
+  for (size_t l = 0; l < deepest; ++l) {
     const float* level_acc = acc + l * kDims;
     for (int part = 0; part < 3; ++part) {
       double sum = 0;
@@ -408,7 +406,6 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
-    std::vector<uint32_t> counts;
     std::vector<float*> dst(L);
 #pragma omp for schedule(dynamic, 32)
     for (int64_t o = 0; o < static_cast<int64_t>(num_keys); ++o) {
@@ -416,7 +413,7 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
       const auto i = static_cast<uint32_t>(keys[k]);
       const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
       for (size_t l = 0; l < L; ++l) dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
-      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh.data(), dst.data(), scratch, counts);
+      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh.data(), dst.data(), scratch);
     }
   }
   return out;
