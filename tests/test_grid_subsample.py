@@ -45,6 +45,44 @@ def test_generic_grid_matches_oracle(points, voxel):
     assert_matches_oracle(result, points, voxel)
 
 
+def test_voxel_is_defined_by_the_division_not_the_product():
+    """1.75 / 0.07 rounds to just under 25 but 1.75 * (1 / 0.07) to exactly 25: the voxel is 24."""
+    assert np.floor(1.75 / 0.07) == 24 and np.floor(1.75 * (1 / 0.07)) == 25
+    points = np.array([[1.75, 0.0, 0.0], [24.5 * 0.07, 0.0, 0.0]])
+    result = geometry.grid_subsample(points, 0.07)
+    assert len(result.points) == 1  # both in voxel 24
+    np.testing.assert_allclose(result.points[0], points.mean(axis=0), rtol=0, atol=1e-15)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 400),
+    voxel=st.sampled_from([0.07, 0.03, 0.05, 0.3, 0.011]) | st.floats(0.01, 3.0),
+    dtype=st.sampled_from([np.float32, np.float64]),
+    nudge=st.sampled_from([-1, 0, 1]),
+)
+def test_points_on_voxel_faces_match_oracle(seed, n, voxel, dtype, nudge):
+    """Coordinates at (or one ulp off) multiples of the voxel size, as a TSDF mesh's vertices are."""
+    cells = np.random.default_rng(seed).integers(-5000, 5000, (n, 3))
+    points = (cells * voxel).astype(dtype)
+    if nudge:
+        points = np.nextafter(points, dtype(np.inf) * nudge)
+    result = geometry.grid_subsample(points, voxel)
+    assert_matches_oracle(result, points, voxel)
+
+
+def test_points_on_voxel_faces_match_oracle_threaded():
+    """Enough points for the multi-threaded path, a third of them on voxel faces."""
+    rng = np.random.default_rng(5)
+    voxel = 0.07
+    on_faces = rng.integers(-400, 400, (40_000, 3)) * voxel
+    inside = rng.uniform(-28, 28, (80_000, 3))
+    points = np.concatenate([on_faces, inside])[rng.permutation(120_000)]
+    for threads in (1, 2):
+        result = geometry.grid_subsample(points, voxel, num_threads=threads)
+        assert_matches_oracle(result, points, voxel)
+
+
 @given(points=clouds(exact=True, min_points=1, max_points=50), voxel=st.sampled_from(POW2_VOXELS))
 def test_output_sorted_by_zyx_and_one_row_per_voxel(points, voxel):
     result = geometry.grid_subsample(points, voxel)
@@ -179,9 +217,11 @@ def test_dtype_preserved_and_offsets(dtype):
 
 def test_threads_bitwise_identical():
     rng = np.random.default_rng(3)
-    points = rng.normal(size=(60_000, 3)) * [5, 3, 1] + [1e5, -2e5, 30]
-    lengths = [25_000, 0, 35_000]
-    feats = rng.normal(size=(60_000, 3)).astype(np.float32)
+    # The first cloud is large enough for every stage to split across threads (radix sort
+    # included); the last one stays on the single-threaded path.
+    points = rng.normal(size=(175_000, 3)) * [5, 3, 1] + [1e5, -2e5, 30]
+    lengths = [140_000, 0, 35_000]
+    feats = rng.normal(size=(175_000, 3)).astype(np.float32)
     one = geometry.grid_subsample(points, 0.05, lengths=lengths, features=feats, num_threads=1)
     two = geometry.grid_subsample(points, 0.05, lengths=lengths, features=feats, num_threads=2)
     assert one.points.tobytes() == two.points.tobytes()

@@ -1,72 +1,132 @@
 #include "gcnet/radix_sort.hpp"
 
 #include <algorithm>
-#include <numeric>
 
 #include <omp.h>
 
 namespace gcnet {
 namespace {
-constexpr int kDigitBits = 11;
-constexpr size_t kBuckets = size_t{1} << kDigitBits;
-constexpr size_t kSmall = 2048;  // below this, a comparison sort is faster than histogramming
+constexpr int kMaxDigitBits = 11;  // 2048 counters per lane
+constexpr size_t kSmall = 2048;    // below this, a comparison sort is faster than histogramming
+// Fewer items per thread than this and waking a second thread costs more than it saves.
+constexpr size_t kItemsPerThread = size_t{1} << 16;
+// Each thread sorts its share as this many contiguous lanes with their own counters, stepping
+// through them side by side. Neighbouring items often share a digit (points arrive in scan
+// order), and one counter array would then chain every increment through the same memory
+// word; four lanes give four independent chains.
+constexpr int kLanesPerThread = 4;
+
+struct KeyValue {
+  uint64_t key;
+  uint32_t value;
+};
+
+// Stable LSD radix sort of `items` by key_of(item) < 2^key_bits, in passes of equal digits.
+// Lane l holds items [n*l/L, n*(l+1)/L) of a pass's input; the prefix sums run over (bucket,
+// lane), so within a bucket lane l's items land after those of lanes < l: the sort is stable
+// and its output does not depend on the number of lanes or threads.
+template <class Item, class Buffer, class KeyOf>
+void lsd_radix_sort(Buffer& items, int key_bits, int num_threads, KeyOf key_of) {
+  const size_t n = items.size();
+  if (n < 2 || key_bits <= 0) return;
+  if (n < kSmall) {
+    std::stable_sort(items.begin(), items.end(), [&](const Item& a, const Item& b) { return key_of(a) < key_of(b); });
+    return;
+  }
+  const int passes = (key_bits + kMaxDigitBits - 1) / kMaxDigitBits;
+  const int digit_bits = (key_bits + passes - 1) / passes;
+  const size_t buckets = size_t{1} << digit_bits;
+  const uint64_t mask = buckets - 1;
+  const int threads = std::max(1, std::min<int>(num_threads, static_cast<int>(n / kItemsPerThread)));
+  const int lanes = threads * kLanesPerThread;
+  // 32-bit counters: the callers' indices are 32-bit, so n < 2^32.
+  Buffer sorted(n);
+  std::vector<uint32_t> counters(static_cast<size_t>(lanes) * buckets);
+  std::vector<size_t> lane_begin(lanes + 1);
+  for (int l = 0; l <= lanes; ++l) lane_begin[l] = n * l / lanes;
+  bool skip = false;
+
+  for (int p = 0; p < passes; ++p) {
+    const int shift = p * digit_bits;
+    const Item* in = items.data();
+    Item* out = sorted.data();
+#pragma omp parallel num_threads(threads)
+    {
+      const int first_lane = omp_get_thread_num() * kLanesPerThread;
+      uint32_t* h[kLanesPerThread];
+      const Item* src[kLanesPerThread];
+      size_t len[kLanesPerThread];
+      for (int k = 0; k < kLanesPerThread; ++k) {
+        h[k] = counters.data() + static_cast<size_t>(first_lane + k) * buckets;
+        std::fill(h[k], h[k] + buckets, 0u);
+        src[k] = in + lane_begin[first_lane + k];
+        len[k] = lane_begin[first_lane + k + 1] - lane_begin[first_lane + k];
+      }
+      // Lanes differ in length by at most one item: step through the common length together.
+      const size_t common = *std::min_element(len, len + kLanesPerThread);
+      for (size_t i = 0; i < common; ++i)
+        for (int k = 0; k < kLanesPerThread; ++k) ++h[k][(key_of(src[k][i]) >> shift) & mask];
+      for (int k = 0; k < kLanesPerThread; ++k)
+        for (size_t i = common; i < len[k]; ++i) ++h[k][(key_of(src[k][i]) >> shift) & mask];
+#pragma omp barrier
+#pragma omp single
+      {
+        uint32_t running = 0;
+        uint32_t widest = 0;
+        for (size_t b = 0; b < buckets; ++b) {
+          const uint32_t bucket_begin = running;
+          for (int l = 0; l < lanes; ++l) {
+            uint32_t& slot = counters[static_cast<size_t>(l) * buckets + b];
+            const uint32_t count = slot;
+            slot = running;
+            running += count;
+          }
+          widest = std::max(widest, running - bucket_begin);
+        }
+        skip = widest == n;  // every key shares this digit: the order stays as it is
+      }
+      if (!skip) {
+        for (size_t i = 0; i < common; ++i)
+          for (int k = 0; k < kLanesPerThread; ++k) {
+            const Item item = src[k][i];
+            out[h[k][(key_of(item) >> shift) & mask]++] = item;
+          }
+        for (int k = 0; k < kLanesPerThread; ++k)
+          for (size_t i = common; i < len[k]; ++i) {
+            const Item item = src[k][i];
+            out[h[k][(key_of(item) >> shift) & mask]++] = item;
+          }
+      }
+    }
+    if (!skip) items.swap(sorted);
+  }
+}
+
 }  // namespace
+
+void radix_sort_packed(PackedWords& words, int key_bits, int num_threads) {
+  lsd_radix_sort<uint64_t>(words, key_bits, num_threads, [](uint64_t w) { return packed_key(w); });
+}
 
 void radix_sort_pairs(std::vector<uint64_t>& keys, std::vector<uint32_t>& values, int key_bits,
                       int num_threads) {
   const size_t n = keys.size();
-  if (n < 2 || key_bits <= 0) return;
-  if (n < kSmall) {
-    std::vector<uint32_t> order(n);
-    std::iota(order.begin(), order.end(), 0u);
-    std::stable_sort(order.begin(), order.end(), [&](uint32_t a, uint32_t b) { return keys[a] < keys[b]; });
-    std::vector<uint64_t> k(n);
-    std::vector<uint32_t> v(n);
+  if (key_bits <= 64 - kPackedIndexBits) {
+    PackedWords words(n);
+    for (size_t i = 0; i < n; ++i) words[i] = pack_key_index(keys[i], values[i]);
+    radix_sort_packed(words, key_bits, num_threads);
     for (size_t i = 0; i < n; ++i) {
-      k[i] = keys[order[i]];
-      v[i] = values[order[i]];
+      keys[i] = packed_key(words[i]);
+      values[i] = packed_index(words[i]);
     }
-    keys.swap(k);
-    values.swap(v);
     return;
   }
-
-  const int threads = std::max(1, std::min<int>(num_threads, static_cast<int>(n / kSmall) + 1));
-  std::vector<uint64_t> keys_tmp(n);
-  std::vector<uint32_t> values_tmp(n);
-  std::vector<size_t> histogram(static_cast<size_t>(threads) * kBuckets);
-
-  for (int shift = 0; shift < key_bits; shift += kDigitBits) {
-    std::fill(histogram.begin(), histogram.end(), 0);
-#pragma omp parallel num_threads(threads)
-    {
-      const int t = omp_get_thread_num();
-      const int nt = omp_get_num_threads();
-      const size_t begin = n * t / nt, end = n * (t + 1) / nt;
-      size_t* h = histogram.data() + static_cast<size_t>(t) * kBuckets;
-      for (size_t i = begin; i < end; ++i) ++h[(keys[i] >> shift) & (kBuckets - 1)];
-#pragma omp barrier
-#pragma omp single
-      {
-        // Exclusive prefix over (bucket, thread): thread t writes its bucket-b items after
-        // those of threads < t, which is what keeps the sort stable.
-        size_t running = 0;
-        for (size_t b = 0; b < kBuckets; ++b)
-          for (int u = 0; u < nt; ++u) {
-            size_t& slot = histogram[static_cast<size_t>(u) * kBuckets + b];
-            const size_t count = slot;
-            slot = running;
-            running += count;
-          }
-      }
-      for (size_t i = begin; i < end; ++i) {
-        const size_t pos = h[(keys[i] >> shift) & (kBuckets - 1)]++;
-        keys_tmp[pos] = keys[i];
-        values_tmp[pos] = values[i];
-      }
-    }
-    keys.swap(keys_tmp);
-    values.swap(values_tmp);
+  UninitVector<KeyValue> items(n);
+  for (size_t i = 0; i < n; ++i) items[i] = {keys[i], values[i]};
+  lsd_radix_sort<KeyValue>(items, key_bits, num_threads, [](const KeyValue& kv) { return kv.key; });
+  for (size_t i = 0; i < n; ++i) {
+    keys[i] = items[i].key;
+    values[i] = items[i].value;
   }
 }
 

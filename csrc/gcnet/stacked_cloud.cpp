@@ -4,6 +4,8 @@
 #include <cmath>
 #include <limits>
 
+#include <omp.h>
+
 #include "gcnet/errors.hpp"
 
 namespace gcnet {
@@ -28,26 +30,74 @@ std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_
   return offsets;
 }
 
+namespace {
+
+// Bounds of points [begin, end) in their own type. 16 points (48 values) a step: lane k always
+// holds axis k % 3, so the fixed-size lane arrays vectorise and fold into three axes at the
+// end. v - v is 0 for a finite v and NaN otherwise, and NaN never wins a comparison, so the
+// sums of v - v flag non-finite values without a branch.
 template <class T>
-Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads) {
+Bounds bounds_of_range(const T* __restrict points, int64_t begin, int64_t end) {
+  constexpr int kPoints = 16, kLanes = 3 * kPoints;
+  T lo[kLanes], hi[kLanes], nonfinite[kLanes];
+  for (int k = 0; k < kLanes; ++k) {
+    lo[k] = std::numeric_limits<T>::infinity();
+    hi[k] = -std::numeric_limits<T>::infinity();
+    nonfinite[k] = 0;
+  }
+  const int64_t blocked_end = begin + (end - begin) / kPoints * kPoints;
+  for (int64_t i = begin; i < blocked_end; i += kPoints) {
+    const T* p = points + 3 * i;
+    for (int k = 0; k < kLanes; ++k) {
+      const T v = p[k];
+      lo[k] = v < lo[k] ? v : lo[k];
+      hi[k] = v > hi[k] ? v : hi[k];
+      nonfinite[k] += v - v;
+    }
+  }
+  for (int64_t i = blocked_end; i < end; ++i)
+    for (int d = 0; d < 3; ++d) {
+      const T v = points[3 * i + d];
+      lo[d] = v < lo[d] ? v : lo[d];
+      hi[d] = v > hi[d] ? v : hi[d];
+      nonfinite[d] += v - v;
+    }
   Bounds b;
+  b.finite = true;
   for (int d = 0; d < 3; ++d) {
     b.lo[d] = std::numeric_limits<double>::infinity();
     b.hi[d] = -std::numeric_limits<double>::infinity();
   }
-  double* lo = b.lo;
-  double* hi = b.hi;
-  bool finite = true;
-#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) \
-    reduction(&& : finite) schedule(static)
-  for (int64_t i = begin; i < end; ++i)
+  for (int k = 0; k < kLanes; ++k) {
+    b.lo[k % 3] = std::min(b.lo[k % 3], static_cast<double>(lo[k]));
+    b.hi[k % 3] = std::max(b.hi[k % 3], static_cast<double>(hi[k]));
+    b.finite = b.finite && nonfinite[k] == 0;
+  }
+  return b;
+}
+
+}  // namespace
+
+template <class T>
+Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads) {
+  std::vector<Bounds> parts(std::max(1, num_threads));
+  int used = 1;
+#pragma omp parallel num_threads(num_threads)
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const int64_t n = end - begin;
+    parts[t] = bounds_of_range(points, begin + n * t / nt, begin + n * (t + 1) / nt);
+#pragma omp single
+    used = nt;
+  }
+  Bounds b = parts[0];
+  for (int t = 1; t < used; ++t) {
     for (int d = 0; d < 3; ++d) {
-      const double v = static_cast<double>(points[3 * i + d]);
-      finite = finite && std::isfinite(v);
-      lo[d] = std::min(lo[d], v);
-      hi[d] = std::max(hi[d], v);
+      b.lo[d] = std::min(b.lo[d], parts[t].lo[d]);
+      b.hi[d] = std::max(b.hi[d], parts[t].hi[d]);
     }
-  b.finite = finite;
+    b.finite = b.finite && parts[t].finite;
+  }
   return b;
 }
 
