@@ -41,6 +41,9 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   # their rounding) and is bound by arithmetic: a fused multiply-add per term is 1.5x faster.
   # (-Wno-psabi: its SIMD values never cross a library boundary, so the ABI note is moot.)
   set_source_files_properties(csrc/gcnet/feature_match.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast;-Wno-psabi")
+  # Voxel keys are a long vectorised loop of float64 conversions: on AVX-512 CPUs, 8 lanes
+  # instead of 4 take ~20 % off it (the flag is a no-op elsewhere).
+  set_source_files_properties(csrc/gcnet/grid.cpp PROPERTIES COMPILE_OPTIONS "-mprefer-vector-width=512")
 endif()
 
 # The C++ core: no Python, usable on its own.

@@ -1,3 +1,5 @@
+#include <type_traits>
+
 #include "conversions.hpp"
 #include "gcnet/grid.hpp"
 #include "gcnet/stacked_cloud.hpp"
@@ -21,18 +23,24 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
     num_features = static_cast<size_t>(feats.shape(1));
   }
   const auto lens = to_lengths(lengths);
-  gcnet::GridResult result = with_points(points, "points", [&](const auto* data, size_t n) {
+  // Barycentres come back in the points' dtype, rounded once from their float64 sums.
+  return with_points(points, "points", [&](const auto* data, size_t n) -> py::tuple {
+    using T = std::remove_cv_t<std::remove_pointer_t<decltype(data)>>;
     const auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
-    py::gil_scoped_release release;
-    return gcnet::grid_subsample(data, offsets, voxel_size, num_features ? feats.data() : nullptr, num_features,
-                                 threads);
+    gcnet::GridResultOf<T> result;
+    {
+      py::gil_scoped_release release;
+      result = gcnet::grid_subsample<T>(data, offsets, voxel_size, num_features ? feats.data() : nullptr,
+                                        num_features, threads);
+    }
+    const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
+    const auto b = static_cast<py::ssize_t>(result.lengths.size());
+    py::object out_features = py::none();
+    if (with_features)
+      out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
+    return py::make_tuple(to_numpy(std::move(result.points), {m, 3}), to_numpy(std::move(result.lengths), {b}),
+                          out_features);
   });
-  const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
-  const auto b = static_cast<py::ssize_t>(result.lengths.size());
-  py::object out_features = py::none();
-  if (with_features) out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
-  return py::make_tuple(to_numpy(std::move(result.points), {m, 3}), to_numpy(std::move(result.lengths), {b}),
-                        out_features);
 }
 
 }  // namespace

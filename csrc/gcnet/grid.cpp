@@ -133,9 +133,9 @@ void voxel_keys(const T* points, int64_t n, double voxel_size, const VoxelGrid& 
 // j -> (key_at(j), index_at(j)) to `result`; returns the number of voxels. One thread sums a
 // voxel's points in sorted order, which the stable sort makes their input order: any thread
 // count gives the same bits.
-template <class T, class KeyAt, class IndexAt>
+template <class T, class Out, class KeyAt, class IndexAt>
 int64_t average_voxels(const T* points, const double* features, size_t num_features, int64_t n, KeyAt key_at,
-                       IndexAt index_at, GridResult& result, int num_threads) {
+                       IndexAt index_at, GridResultOf<Out>& result, int num_threads) {
   // Thread t takes the runs that start in [share[t], share[t + 1]).
   std::vector<int64_t> share(num_threads + 1, n), voxels_before(num_threads + 1, 0);
   for (int t = 0; t < num_threads; ++t) {
@@ -157,7 +157,7 @@ int64_t average_voxels(const T* points, const double* features, size_t num_featu
   result.features.resize(num_features * (out_begin + m));
 #pragma omp parallel for num_threads(num_threads) schedule(static, 1)
   for (int t = 0; t < num_threads; ++t) {
-    double* out_point = result.points.data() + 3 * (out_begin + voxels_before[t]);
+    Out* out_point = result.points.data() + 3 * (out_begin + voxels_before[t]);
     double* out_feature = result.features.data() + num_features * (out_begin + voxels_before[t]);
     for (int64_t j = share[t], end = share[t + 1]; j < end; out_point += 3, out_feature += num_features) {
       const uint64_t key = key_at(j);
@@ -168,7 +168,7 @@ int64_t average_voxels(const T* points, const double* features, size_t num_featu
         for (int d = 0; d < 3; ++d) sum[d] += static_cast<double>(p[d]);
       }
       const double count = static_cast<double>(j - first);
-      for (int d = 0; d < 3; ++d) out_point[d] = sum[d] / count;
+      for (int d = 0; d < 3; ++d) out_point[d] = static_cast<Out>(sum[d] / count);
       if (num_features) {
         std::fill(out_feature, out_feature + num_features, 0.0);
         for (int64_t k = first; k < j; ++k) {
@@ -184,12 +184,12 @@ int64_t average_voxels(const T* points, const double* features, size_t num_featu
 
 }  // namespace
 
-template <class T>
-GridResult grid_subsample(const T* points, const std::vector<int64_t>& offsets, double voxel_size,
-                          const double* features, size_t num_features, int num_threads) {
+template <class Out, class T>
+GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& offsets, double voxel_size,
+                                 const double* features, size_t num_features, int num_threads) {
   require(std::isfinite(voxel_size) && voxel_size > 0, "voxel_size must be a positive finite number");
   const size_t num_clouds = offsets.size() - 1;
-  GridResult result;
+  GridResultOf<Out> result;
   result.lengths.assign(num_clouds, 0);
 
   for (size_t b = 0; b < num_clouds; ++b) {
@@ -226,7 +226,11 @@ GridResult grid_subsample(const T* points, const std::vector<int64_t>& offsets, 
   return result;
 }
 
-template GridResult grid_subsample<float>(const float*, const std::vector<int64_t>&, double, const double*, size_t, int);
-template GridResult grid_subsample<double>(const double*, const std::vector<int64_t>&, double, const double*, size_t, int);
+template GridResultOf<float> grid_subsample<float, float>(const float*, const std::vector<int64_t>&, double,
+                                                          const double*, size_t, int);
+template GridResultOf<double> grid_subsample<double, float>(const float*, const std::vector<int64_t>&, double,
+                                                            const double*, size_t, int);
+template GridResultOf<double> grid_subsample<double, double>(const double*, const std::vector<int64_t>&, double,
+                                                             const double*, size_t, int);
 
 }  // namespace gcnet

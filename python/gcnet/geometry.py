@@ -86,7 +86,7 @@ def grid_subsample(points, voxel_size: float, lengths=None, features=None, *, nu
         out_features = out_features.astype(feats.dtype, copy=False)
         if feats.ndim == 1:
             out_features = out_features[:, 0]
-    return GridSubsampleResult(out_points.astype(pts.dtype, copy=False), out_lengths, out_features)
+    return GridSubsampleResult(out_points, out_lengths, out_features)  # out_points has pts.dtype
 
 
 def _search_inputs(queries, supports, query_lengths, support_lengths):
