@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import assume, given
@@ -229,6 +233,23 @@ def test_threads_bitwise_identical():
     np.testing.assert_array_equal(one.lengths, two.lengths)
     # and it is the right answer, not just a reproducible one
     assert_matches_oracle(one, points, 0.05, lengths=lengths, features=feats)
+
+
+def test_runtime_granting_fewer_threads_than_asked(tmp_path):
+    """OpenMP may give a parallel region fewer threads than requested (OMP_THREAD_LIMIT, nested
+    regions): every stage must still cover all the work, with the same bits."""
+    rng = np.random.default_rng(6)
+    points = rng.uniform(-5, 5, (300_000, 3)).astype(np.float32)
+    np.save(tmp_path / "points.npy", points)
+    script = (
+        "import numpy as np, sys; from gcnet import geometry; d = sys.argv[1]; "
+        "r = geometry.grid_subsample(np.load(d + '/points.npy'), 0.02, num_threads=2); "
+        "np.save(d + '/limited.npy', r.points)"
+    )
+    env = {**os.environ, "OMP_THREAD_LIMIT": "1"}
+    subprocess.run([sys.executable, "-c", script, str(tmp_path)], env=env, check=True, timeout=120)
+    expected = geometry.grid_subsample(points, 0.02, num_threads=2).points
+    assert np.load(tmp_path / "limited.npy").tobytes() == expected.tobytes()
 
 
 @pytest.mark.parametrize(

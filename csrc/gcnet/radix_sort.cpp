@@ -21,10 +21,22 @@ struct KeyValue {
   uint32_t value;
 };
 
+// Visits the items of kLanesPerThread lanes side by side: item i of every lane, then i + 1.
+// Lanes differ in length by at most one item; the tails come last.
+template <class Item, class Visit>
+void step_through_lanes(const Item* const* src, const size_t* len, Visit visit) {
+  const size_t common = *std::min_element(len, len + kLanesPerThread);
+  for (size_t i = 0; i < common; ++i)
+    for (int k = 0; k < kLanesPerThread; ++k) visit(k, src[k][i]);
+  for (int k = 0; k < kLanesPerThread; ++k)
+    for (size_t i = common; i < len[k]; ++i) visit(k, src[k][i]);
+}
+
 // Stable LSD radix sort of `items` by key_of(item) < 2^key_bits, in passes of equal digits.
 // Lane l holds items [n*l/L, n*(l+1)/L) of a pass's input; the prefix sums run over (bucket,
 // lane), so within a bucket lane l's items land after those of lanes < l: the sort is stable
-// and its output does not depend on the number of lanes or threads.
+// and its output does not depend on the number of lanes or threads. Lanes come in groups of
+// kLanesPerThread, shared out among whatever threads the runtime provides.
 template <class Item, class Buffer, class KeyOf>
 void lsd_radix_sort(Buffer& items, int key_bits, int num_threads, KeyOf key_of) {
   const size_t n = items.size();
@@ -37,8 +49,8 @@ void lsd_radix_sort(Buffer& items, int key_bits, int num_threads, KeyOf key_of) 
   const int digit_bits = (key_bits + passes - 1) / passes;
   const size_t buckets = size_t{1} << digit_bits;
   const uint64_t mask = buckets - 1;
-  const int threads = std::max(1, std::min<int>(num_threads, static_cast<int>(n / kItemsPerThread)));
-  const int lanes = threads * kLanesPerThread;
+  const int groups = std::max(1, std::min<int>(num_threads, static_cast<int>(n / kItemsPerThread)));
+  const int lanes = groups * kLanesPerThread;
   // 32-bit counters: the callers' indices are 32-bit, so n < 2^32.
   Buffer sorted(n);
   std::vector<uint32_t> counters(static_cast<size_t>(lanes) * buckets);
@@ -48,26 +60,29 @@ void lsd_radix_sort(Buffer& items, int key_bits, int num_threads, KeyOf key_of) 
 
   for (int p = 0; p < passes; ++p) {
     const int shift = p * digit_bits;
+    auto digit = [&](const Item& item) { return (key_of(item) >> shift) & mask; };
     const Item* in = items.data();
     Item* out = sorted.data();
-#pragma omp parallel num_threads(threads)
+    // The lanes of group g: their counters, first items and lengths.
+    auto lanes_of = [&](int g, uint32_t** h, const Item** src, size_t* len) {
+      for (int k = 0; k < kLanesPerThread; ++k) {
+        const int l = g * kLanesPerThread + k;
+        h[k] = counters.data() + static_cast<size_t>(l) * buckets;
+        src[k] = in + lane_begin[l];
+        len[k] = lane_begin[l + 1] - lane_begin[l];
+      }
+    };
+#pragma omp parallel num_threads(groups)
     {
-      const int first_lane = omp_get_thread_num() * kLanesPerThread;
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
       uint32_t* h[kLanesPerThread];
       const Item* src[kLanesPerThread];
       size_t len[kLanesPerThread];
-      for (int k = 0; k < kLanesPerThread; ++k) {
-        h[k] = counters.data() + static_cast<size_t>(first_lane + k) * buckets;
-        std::fill(h[k], h[k] + buckets, 0u);
-        src[k] = in + lane_begin[first_lane + k];
-        len[k] = lane_begin[first_lane + k + 1] - lane_begin[first_lane + k];
+      for (int g = t; g < groups; g += nt) {
+        lanes_of(g, h, src, len);
+        for (int k = 0; k < kLanesPerThread; ++k) std::fill(h[k], h[k] + buckets, 0u);
+        step_through_lanes(src, len, [&](int k, const Item& item) { ++h[k][digit(item)]; });
       }
-      // Lanes differ in length by at most one item: step through the common length together.
-      const size_t common = *std::min_element(len, len + kLanesPerThread);
-      for (size_t i = 0; i < common; ++i)
-        for (int k = 0; k < kLanesPerThread; ++k) ++h[k][(key_of(src[k][i]) >> shift) & mask];
-      for (int k = 0; k < kLanesPerThread; ++k)
-        for (size_t i = common; i < len[k]; ++i) ++h[k][(key_of(src[k][i]) >> shift) & mask];
 #pragma omp barrier
 #pragma omp single
       {
@@ -85,18 +100,11 @@ void lsd_radix_sort(Buffer& items, int key_bits, int num_threads, KeyOf key_of) 
         }
         skip = widest == n;  // every key shares this digit: the order stays as it is
       }
-      if (!skip) {
-        for (size_t i = 0; i < common; ++i)
-          for (int k = 0; k < kLanesPerThread; ++k) {
-            const Item item = src[k][i];
-            out[h[k][(key_of(item) >> shift) & mask]++] = item;
-          }
-        for (int k = 0; k < kLanesPerThread; ++k)
-          for (size_t i = common; i < len[k]; ++i) {
-            const Item item = src[k][i];
-            out[h[k][(key_of(item) >> shift) & mask]++] = item;
-          }
-      }
+      if (!skip)
+        for (int g = t; g < groups; g += nt) {
+          lanes_of(g, h, src, len);
+          step_through_lanes(src, len, [&](int k, const Item& item) { out[h[k][digit(item)]++] = item; });
+        }
     }
     if (!skip) items.swap(sorted);
   }
