@@ -135,8 +135,9 @@ constexpr size_t kBatch = 64;
 // The three angle bins of the Darboux-frame pair features of (p1, n1) with each of `count`
 // neighbours (positions x/y/z, normals nx/ny/nz, structure of arrays), as indices into the 33
 // bins: theta[j] in [0, 11), alpha[j] in [11, 22), phi[j] in [22, 33). The frame sits on
-// whichever point's normal makes the smaller angle with the line joining them. A degenerate pair (coincident points, or a normal along the joining line) gets the
-// zero feature. Every branch is a select, so the compiler vectorises the loop.
+// whichever point's normal makes the smaller angle with the line joining them. A degenerate
+// pair (coincident points, or a normal along the joining line) gets the zero feature. Every
+// branch is a select, so the compiler vectorises the loop.
 void pair_feature_bins(const float* p1, const float* n1, const float* __restrict x, const float* __restrict y,
                        const float* __restrict z, const float* __restrict nx, const float* __restrict ny,
                        const float* __restrict nz, size_t count, int32_t* __restrict theta_bin,

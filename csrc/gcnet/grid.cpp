@@ -65,11 +65,14 @@ inline int64_t floor_to_int64(double q) {
   return truncated - (q < static_cast<double>(truncated));
 }
 
-inline uint64_t key_of_cell(const int64_t* cell, const VoxelGrid& grid) {
-  return static_cast<uint64_t>(cell[0] - grid.lo[0]) +
-         static_cast<uint64_t>(grid.size[0]) *
-             (static_cast<uint64_t>(cell[1] - grid.lo[1]) +
-              static_cast<uint64_t>(grid.size[1]) * static_cast<uint64_t>(cell[2] - grid.lo[2]));
+// The word voxel_keys writes for point i in cell `cell`: its key, packed above i when kPackIndex.
+template <bool kPackIndex>
+inline uint64_t word_of_cell(const int64_t* cell, const VoxelGrid& grid, int64_t i) {
+  const uint64_t key = static_cast<uint64_t>(cell[0] - grid.lo[0]) +
+                       static_cast<uint64_t>(grid.size[0]) *
+                           (static_cast<uint64_t>(cell[1] - grid.lo[1]) +
+                            static_cast<uint64_t>(grid.size[1]) * static_cast<uint64_t>(cell[2] - grid.lo[2]));
+  return kPackIndex ? pack_key_index(key, static_cast<uint32_t>(i)) : key;
 }
 
 // What voxel_keys_of_block writes for a point that lies near a voxel face. No key is this
@@ -98,9 +101,8 @@ bool voxel_keys_of_block(const T* __restrict points, int64_t begin, int64_t end,
       near_face |= (distance < slack) | (distance > 1.0 - slack);
       cell[d] = truncated - (fraction < 0);
     }
-    const uint64_t key = key_of_cell(cell, grid);
-    const uint64_t word = kPackIndex ? pack_key_index(key, static_cast<uint32_t>(i)) : key;
-    out[i] = word | (uint64_t{0} - static_cast<uint64_t>(near_face));  // kNearFace when near: no branch
+    // kNearFace when near: no branch
+    out[i] = word_of_cell<kPackIndex>(cell, grid, i) | (uint64_t{0} - static_cast<uint64_t>(near_face));
     any_near_face |= near_face;
   }
   return any_near_face;
@@ -123,8 +125,7 @@ void voxel_keys(const T* points, int64_t n, double voxel_size, const VoxelGrid& 
       int64_t cell[3];
       for (int d = 0; d < 3; ++d)
         cell[d] = floor_to_int64(static_cast<double>(points[3 * i + d]) / voxel_size);
-      const uint64_t key = key_of_cell(cell, grid);
-      out[i] = kPackIndex ? pack_key_index(key, static_cast<uint32_t>(i)) : key;
+      out[i] = word_of_cell<kPackIndex>(cell, grid, i);
     }
   }
 }
