@@ -22,7 +22,8 @@ void check_rows(const Floats& a, size_t cols, const char* name) {
 }
 
 py::array_t<float> kernel_influence(const Floats& queries, const Floats& supports, const Indices& neighbors,
-                                    const Floats& kernel_points, double sigma, int num_threads) {
+                                    const Floats& kernel_points, double sigma, int num_threads,
+                                    double eps) {
   check_rows(queries, 3, "queries");
   check_rows(supports, 3, "supports");
   check_rows(kernel_points, 3, "kernel_points");
@@ -35,7 +36,8 @@ py::array_t<float> kernel_influence(const Floats& queries, const Floats& support
   {
     py::gil_scoped_release release;
     gcnet::kernel_influence(queries.data(), m, supports.data(), supports.shape(0), neighbors.data(), k,
-                            kernel_points.data(), p, static_cast<float>(sigma), dst, threads);
+                            kernel_points.data(), p, static_cast<float>(sigma), static_cast<float>(eps), dst,
+                            threads);
   }
   return out;
 }
@@ -76,7 +78,7 @@ py::array_t<float> neighbor_max(const Floats& features, const Indices& neighbors
 
 void bind_kpconv(py::module_& m) {
   m.def("kernel_influence", &kernel_influence, py::arg("queries"), py::arg("supports"), py::arg("neighbors"),
-        py::arg("kernel_points"), py::arg("sigma"), py::arg("num_threads"));
+        py::arg("kernel_points"), py::arg("sigma"), py::arg("num_threads"), py::arg("eps") = 0.0);
   m.def("kernel_aggregate", &kernel_aggregate, py::arg("features"), py::arg("neighbors"), py::arg("weights"),
         py::arg("num_threads"));
   m.def("neighbor_max", &neighbor_max, py::arg("features"), py::arg("neighbors"), py::arg("num_threads"));

@@ -21,8 +21,10 @@ void check_indices(const int64_t* neighbors, size_t rows, size_t k, size_t n, in
 }  // namespace
 
 void kernel_influence(const float* queries, size_t m, const float* supports, size_t n, const int64_t* neighbors,
-                      size_t k, const float* kernel_points, size_t p, float sigma, float* out, int num_threads) {
+                      size_t k, const float* kernel_points, size_t p, float sigma, float eps, float* out,
+                      int num_threads) {
   if (!(sigma > 0)) throw std::invalid_argument("sigma must be > 0");
+  if (!(eps >= 0)) throw std::invalid_argument("eps must be >= 0");
   check_indices(neighbors, m, k, n, num_threads);
   const float inv_sigma = 1.0f / sigma;
 #pragma omp parallel for num_threads(num_threads) schedule(static)
@@ -39,7 +41,7 @@ void kernel_influence(const float* queries, size_t m, const float* supports, siz
       for (size_t q = 0; q < p; ++q) {
         const float ex = dx - kernel_points[3 * q], ey = dy - kernel_points[3 * q + 1],
                     ez = dz - kernel_points[3 * q + 2];
-        row[q * k + j] = std::max(0.0f, 1.0f - std::sqrt(ex * ex + ey * ey + ez * ez) * inv_sigma);
+        row[q * k + j] = std::max(0.0f, 1.0f - std::sqrt((ex * ex + ey * ey + ez * ez) + eps) * inv_sigma);
       }
     }
   }

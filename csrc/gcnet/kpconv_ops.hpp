@@ -11,10 +11,12 @@
 
 namespace gcnet {
 
-// Linear kernel-point influences: out[i, p, j] = max(0, 1 - |s_nb(i,j) - q_i - kp_p| / sigma),
-// 0 for padding. queries (M, 3), supports (N, 3), kernel_points (P, 3), out (M, P, K).
+// Linear kernel-point influences: out[i, p, j] = max(0, 1 - sqrt(|s_nb(i,j) - q_i - kp_p|^2 + eps) / sigma),
+// 0 for padding. queries (M, 3), supports (N, 3), kernel_points (P, 3), out (M, P, K). The
+// authors' GCNet adds eps = 1e-8 to the squared distance; 0 gives the plain distance.
 void kernel_influence(const float* queries, size_t m, const float* supports, size_t n, const int64_t* neighbors,
-                      size_t k, const float* kernel_points, size_t p, float sigma, float* out, int num_threads);
+                      size_t k, const float* kernel_points, size_t p, float sigma, float eps, float* out,
+                      int num_threads);
 
 // Influence-weighted neighbour sums: out[i, p, :] = sum_j w[i, p, j] * f[nb(i, j), :].
 // features (N, C), weights (M, P, K), out (M, P, C). Padding must carry zero weight.

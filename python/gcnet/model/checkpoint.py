@@ -1,12 +1,19 @@
-"""GCNet checkpoints: the weights together with everything needed to use them again.
+"""GCNet checkpoints: this project's own, and the authors' released weights.
 
-A checkpoint is a ``torch.save`` dict:
-  format      "gcnet-checkpoint", version 1
+A native checkpoint is a ``torch.save`` dict:
+  format      "gcnet-checkpoint", version 2 (version 1 held the network before it matched the
+              authors' release; its weights do not fit the current modules)
   config      GCNetConfig.to_dict(), including the calibrated ``neighbor_limits``
-  model       the network's state_dict
+  model       the network's state_dict (KPConv kernel points included)
   optimizer, scheduler, epoch, step, use_saliency, best, history   (training state, optional)
-It is loaded with ``weights_only=True``: only tensors and builtin containers are accepted, so
-a checkpoint from an untrusted source cannot run code.
+
+An authors' checkpoint (zhulf0804/GCNet) is a state dict under the release's key names,
+possibly nested (``{"model": ...}``) and possibly with a ``module.`` prefix; it carries no
+configuration, so the paper configuration is recognised from its shapes or named by the
+caller (:mod:`gcnet.model.reference_weights`).
+
+Every file is read with ``torch.load(weights_only=True)``: only tensors and builtin containers
+are accepted, so a checkpoint from an untrusted source cannot run code while it loads.
 """
 
 from __future__ import annotations
@@ -15,13 +22,14 @@ from pathlib import Path
 
 import torch
 
-from .config import GCNetConfig
+from .config import GCNetConfig, get_config
 from .gcnet import GCNet
+from .reference_weights import from_reference_state_dict, looks_like_reference, reference_config_for, unwrap_reference
 
-__all__ = ["save_checkpoint", "load_checkpoint", "load_model"]
+__all__ = ["save_checkpoint", "load_checkpoint", "load_model", "convert_reference_checkpoint"]
 
 FORMAT = "gcnet-checkpoint"
-VERSION = 1
+VERSION = 2
 
 
 def save_checkpoint(path, model: GCNet, **state) -> Path:
@@ -37,25 +45,85 @@ def save_checkpoint(path, model: GCNet, **state) -> Path:
     return path
 
 
-def load_checkpoint(path, map_location="cpu") -> dict:
-    """The checkpoint dict (see the module docstring); raises ValueError for other files."""
-    path = Path(path)
+def _read(path: Path, map_location):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types for bad files
-        raise ValueError(f"{path}: not a readable gcnet checkpoint ({exc})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a gcnet checkpoint (no 'format': {FORMAT!r} entry)")
-    if int(payload.get("version", 0)) > VERSION:
-        raise ValueError(f"{path}: checkpoint version {payload['version']} is newer than this gcnet ({VERSION})")
-    return payload
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for bad or unsafe files
+        # torch's message suggests weights_only=False, which would run the file's code: never.
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "weights_only" in str(exc) or "Unsupported global" in str(exc):
+            reason = "it holds Python objects other than tensors and containers, which are refused unloaded"
+        raise ValueError(f"{path}: not a readable gcnet checkpoint ({reason})") from exc
 
 
-def load_model(path, map_location="cpu") -> GCNet:
-    """The network of a checkpoint, weights loaded, in eval mode."""
-    payload = load_checkpoint(path, map_location)
+def _config_of(config) -> GCNetConfig | None:
+    if config is None:
+        return None
+    return config if isinstance(config, GCNetConfig) else get_config(config)
+
+
+def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
+    """The checkpoint dict of a native or an authors' checkpoint (see the module docstring).
+
+    An authors' file comes back converted: ``format``/``version`` of this project, the
+    ``config`` (``config`` if given — a preset name, YAML path, dict or GCNetConfig — else the
+    paper configuration its shapes fit), the ``model`` state dict under this project's names,
+    and ``"source": "reference"``. ``config`` given for a native checkpoint must equal its own.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not a checkpoint, unsafe content, a newer or older format, or weights whose
+            keys or shapes do not fit the configuration (the message names the keys).
+    """
+    path = Path(path)
+    payload = _read(path, map_location)
+    chosen = _config_of(config)
+    if isinstance(payload, dict) and payload.get("format") == FORMAT:
+        version = int(payload.get("version", 0))
+        if version > VERSION:
+            raise ValueError(f"{path}: checkpoint version {version} is newer than this gcnet ({VERSION})")
+        if version < VERSION:
+            raise ValueError(f"{path}: checkpoint version {version} was written for gcnet's network before it "
+                             "matched the authors' release; its weights do not fit this version: retrain it")
+        if chosen is not None and GCNetConfig.from_dict(payload["config"]) != chosen:
+            raise ValueError(f"{path}: the checkpoint's own configuration {payload['config'].get('name')!r} "
+                             f"differs from config={chosen.name!r}; leave config out for a native checkpoint")
+        return payload
+    try:
+        state = unwrap_reference(payload)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a gcnet checkpoint (no 'format': {FORMAT!r} entry) and not an authors' "
+                         f"GCNet checkpoint ({exc})") from None
+    if not looks_like_reference(state):
+        raise ValueError(f"{path}: not a gcnet checkpoint (no 'format': {FORMAT!r} entry) and its keys are not "
+                         "the authors' GCNet names (encoder_blocks.*, info_interative.*)")
+    try:
+        chosen = chosen or reference_config_for(state)
+        model_state = from_reference_state_dict(state, chosen)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return {"format": FORMAT, "version": VERSION, "config": chosen.to_dict(), "model": model_state,
+            "source": "reference"}
+
+
+def load_model(path, map_location="cpu", *, config=None) -> GCNet:
+    """The network of a native or an authors' checkpoint, weights loaded, in eval mode."""
+    payload = load_checkpoint(path, map_location, config=config)
+    model = GCNet(GCNetConfig.from_dict(payload["config"]))
+    try:
+        model.load_state_dict(payload["model"])
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: the weights do not fit the checkpoint's configuration ({exc})") from None
+    return model.to(map_location).eval()
+
+
+def convert_reference_checkpoint(source, destination, *, config=None) -> Path:
+    """Write an authors' checkpoint ``source`` as a native checkpoint ``destination``."""
+    payload = load_checkpoint(source, config=config)
+    if payload.get("source") != "reference":
+        raise ValueError(f"{source}: already a native gcnet checkpoint, nothing to convert")
     model = GCNet(GCNetConfig.from_dict(payload["config"]))
     model.load_state_dict(payload["model"])
-    return model.to(map_location).eval()
+    return save_checkpoint(destination, model, converted_from=str(source))

@@ -34,6 +34,18 @@ class GCNetConfig:
     # Per-level neighbour limits; None until calibrated on the data (80th percentile).
     neighbor_limits: list[int] | None = field(default_factory=lambda: [38, 36, 35, 38])
 
+    # Block list of the KP-FCNN (the release's ``architecture``): None derives the standard one
+    # from num_levels ("simple", "resnetb", then per strided level "resnetb_strided", "resnetb",
+    # "resnetb", then per level down "nearest_upsample", "unary", the last one "last_unary").
+    architecture: list[str] | None = None
+
+    # Instance-norm scope of the KPConv encoder and the decoder: "pair" normalises over the
+    # stacked source + target rows together, as the authors' release does (so a cloud's
+    # features depend on its partner); "cloud" normalises each cloud on its own (a batch of
+    # pairs then behaves like the pairs one by one). The geometry-guided encoding and the
+    # attention normalise per cloud in both cases, as the release does.
+    norm_scope: str = "pair"
+
     # --- network widths ---
     first_feats: int = 128  # width after the first residual block (the first KPConv has half)
     gnn_feats: int = 256  # D: superpoint feature width for GGE / attention
@@ -41,6 +53,9 @@ class GCNetConfig:
     num_heads: int = 4
 
     # --- GGE (geometry-guided encoding) ---
+    # The release's "bottleneck" switch: True halves the PPF branch ([D/2, D, D/2] instead of
+    # [D, 2D, D]) and the fused layer's input (KITTI).
+    gge_bottleneck: bool = False
     ppf_radius: float = 0.8
     ppf_k: int = 64
     edgeconv_k: int = 10
@@ -85,6 +100,16 @@ class GCNetConfig:
     ransac_threshold: float = 0.025
 
     @property
+    def blocks(self) -> list[str]:
+        """The effective KP-FCNN block list (``architecture`` or the standard one)."""
+        if self.architecture is not None:
+            return list(self.architecture)
+        strided = self.num_levels - 1
+        encoder = ["simple", "resnetb"] + ["resnetb_strided", "resnetb", "resnetb"] * strided
+        decoder = ["nearest_upsample", "unary"] * strided
+        return encoder + decoder[:-1] + ["last_unary"]
+
+    @property
     def voting_distance_m(self) -> float:
         return self.voting_distance * self.first_voxel
 
@@ -109,6 +134,8 @@ class GCNetConfig:
         values = dict(values)
         if "normal_orient" in values:
             values["normal_orient"] = tuple(float(v) for v in values["normal_orient"])
+        if values.get("architecture") is not None:
+            values["architecture"] = [str(v) for v in values["architecture"]]
         if values.get("neighbor_limits") is not None:
             values["neighbor_limits"] = [int(v) for v in values["neighbor_limits"]]
         config = cls(**values)
@@ -157,6 +184,38 @@ class GCNetConfig:
             raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         if self.safe_radius <= self.pos_radius:
             raise ValueError("safe_radius must be larger than pos_radius")
+        if self.norm_scope not in ("pair", "cloud"):
+            raise ValueError(f"norm_scope must be 'pair' or 'cloud', got {self.norm_scope!r}")
+        _validate_blocks(self.blocks, self.num_levels)
+
+
+_BLOCK_NAMES = ("simple", "resnetb", "resnetb_strided", "nearest_upsample", "unary", "last_unary")
+
+
+def _validate_blocks(blocks: list[str], num_levels: int) -> None:
+    """The block list must describe an encoder of num_levels - 1 strided levels and a decoder
+    that comes back to level 0 with unaries after every upsampling, ending in last_unary."""
+    unknown = sorted(set(blocks) - set(_BLOCK_NAMES))
+    if unknown:
+        raise ValueError(f"architecture has unknown blocks {unknown}: use {', '.join(_BLOCK_NAMES)}")
+    first_up = blocks.index("nearest_upsample") if "nearest_upsample" in blocks else len(blocks)
+    encoder, decoder = blocks[:first_up], blocks[first_up:]
+    if not encoder or encoder[0] != "simple" or "simple" in encoder[1:]:
+        raise ValueError("architecture must start with exactly one 'simple' block")
+    if any(b not in ("resnetb", "resnetb_strided") for b in encoder[1:]):
+        raise ValueError("the encoder part of architecture takes only 'resnetb' and 'resnetb_strided' after 'simple'")
+    strided, ups = encoder.count("resnetb_strided"), decoder.count("nearest_upsample")
+    if strided != num_levels - 1 or ups != num_levels - 1:
+        raise ValueError(f"architecture has {strided} strided and {ups} upsampling blocks; num_levels={num_levels} "
+                         f"needs {num_levels - 1} of each")
+    if encoder[-1] == "resnetb_strided":
+        raise ValueError("the coarsest level needs at least one 'resnetb' after its strided block")
+    if not decoder or decoder[-1] != "last_unary" or decoder.count("last_unary") != 1:
+        raise ValueError("architecture must end with one 'last_unary' block")
+    if any(b not in ("nearest_upsample", "unary", "last_unary") for b in decoder):
+        raise ValueError("the decoder part of architecture takes only 'nearest_upsample', 'unary' and 'last_unary'")
+    if any(a == b == "nearest_upsample" for a, b in zip(decoder, decoder[1:])):
+        raise ValueError("every 'nearest_upsample' must be followed by at least one unary block")
 
 
 def _threedmatch() -> GCNetConfig:
@@ -165,7 +224,7 @@ def _threedmatch() -> GCNetConfig:
 
 def _kitti() -> GCNetConfig:
     return GCNetConfig(
-        name="kitti", first_voxel=0.3, conv_radius=4.25, first_feats=256, ppf_radius=9.6,
+        name="kitti", first_voxel=0.3, conv_radius=4.25, first_feats=256, ppf_radius=9.6, gge_bottleneck=True,
         normal_radius=3.0, normal_max_nn=64, normal_orient=(0.0, 0.0, 100.0),
         pos_radius=0.21, safe_radius=0.75, overlap_radius=0.45, matchability_radius=0.3,
         num_loss_correspondences=512, lr=0.05, lr_gamma=0.99, epochs=150, augment_noise=0.01,
@@ -176,6 +235,9 @@ def _kitti() -> GCNetConfig:
 def _mvp() -> GCNetConfig:
     return GCNetConfig(
         name="mvp", num_levels=3, first_voxel=0.04, conv_radius=2.75, first_feats=512, final_feats=96,
+        architecture=["simple", "resnetb", "resnetb", "resnetb_strided", "resnetb", "resnetb", "resnetb_strided",
+                      "resnetb", "resnetb", "nearest_upsample", "unary", "unary", "nearest_upsample", "unary",
+                      "last_unary"],
         ppf_radius=0.64, normal_radius=0.2, pos_radius=0.018, safe_radius=0.06, overlap_radius=0.04,
         matchability_radius=0.04, log_scale=64.0, num_loss_correspondences=768, lr=0.01, epochs=200,
         augment_noise=0.0, augment_rotation=0.0, ransac_threshold=0.02, max_points=2048, neighbor_limits=None,

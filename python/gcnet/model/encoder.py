@@ -1,9 +1,14 @@
-"""The KP-FCNN encoder: L strided levels over the native KPConv pyramid.
+"""The KP-FCNN encoder, built from the configuration's block list as the release builds it.
 
-Widths for first_feats = 128 (3DMatch): level 0: KPConv 1 -> 64, residual 64 -> 128;
-level l >= 1: strided residual (C -> C) from level l - 1, then residual C -> 2C and 2C -> 2C.
-So 128 -> 256 -> 512 -> 1024 over four levels. Returns the feature map of every level: the
-skips the decoder needs and the coarsest ("superpoint") features.
+Walking the encoder part of ``config.blocks`` ("simple", "resnetb", "resnetb_strided"):
+"simple" is a KPConv 1 -> first_feats / 2; every "resnetb" maps the running width to the
+level's width w_l = first_feats * 2^l; "resnetb_strided" keeps the width, convolves level l
+onto level l + 1 and opens the next level (radius and width doubled). 3DMatch: 64, 128 | 128,
+256, 256 | 256, 512, 512 | 512, 1024, 1024. Level l convolves with radius
+r_l = first_voxel * conv_radius * 2^l and influence extent sigma_l = first_voxel * kp_extent * 2^l.
+
+``forward`` returns the feature map of every level (what enters each strided block, then the
+last block's output): the decoder's skips, the last one the superpoint features.
 """
 
 from __future__ import annotations
@@ -12,57 +17,58 @@ import torch
 from torch import nn
 
 from .config import GCNetConfig
-from .kpconv import KernelInfluence, ResidualBlock, SimpleBlock
+from .kpconv import ResnetBlock, SimpleBlock
 
-__all__ = ["KPFCNNEncoder", "level_influences", "encoder_widths"]
+__all__ = ["KPFCNNEncoder", "encoder_widths", "encoder_blocks"]
+
+
+def encoder_blocks(config: GCNetConfig) -> list[str]:
+    blocks = config.blocks
+    return blocks[: blocks.index("nearest_upsample")]
 
 
 def encoder_widths(config: GCNetConfig) -> list[int]:
-    """Feature width at the output of every level."""
+    """Feature width of every level's output (the decoder's skip widths)."""
     return [config.first_feats * 2**level for level in range(config.num_levels)]
-
-
-def level_influences(batch: dict, config: GCNetConfig) -> tuple[list[KernelInfluence], list[KernelInfluence]]:
-    """Kernel influences of every level's conv neighbours and every pooling list.
-
-    Level l convolves with radius r_l = first_voxel * conv_radius * 2^l and influence extent
-    sigma_l = kp_extent * first_voxel * 2^l; the strided conv into level l + 1 uses level l's."""
-    conv, pool = [], []
-    for level in range(config.num_levels):
-        voxel = config.first_voxel * 2**level
-        radius, sigma = voxel * config.conv_radius, voxel * config.kp_extent
-        pts = batch["points"][level]
-        conv.append(KernelInfluence(pts, pts, batch["neighbors"][level], radius, sigma, config.num_kernel_points))
-        if level + 1 < config.num_levels:
-            pool.append(KernelInfluence(batch["points"][level + 1], pts, batch["subsampling"][level], radius, sigma,
-                                        config.num_kernel_points))
-    return conv, pool
 
 
 class KPFCNNEncoder(nn.Module):
     def __init__(self, config: GCNetConfig):
         super().__init__()
         kp = config.num_kernel_points
-        widths = encoder_widths(config)
-        self.first = SimpleBlock(1, config.first_feats // 2, kp)
-        self.first_residual = ResidualBlock(config.first_feats // 2, widths[0], num_kernel_points=kp)
-        self.levels = nn.ModuleList()
-        for level in range(1, config.num_levels):
-            c = widths[level - 1]
-            self.levels.append(nn.ModuleList([
-                ResidualBlock(c, c, strided=True, num_kernel_points=kp),
-                ResidualBlock(c, 2 * c, num_kernel_points=kp),
-                ResidualBlock(2 * c, 2 * c, num_kernel_points=kp),
-            ]))
+        self.block_names = encoder_blocks(config)
+        self.blocks = nn.ModuleList()
+        self.levels: list[int] = []  # the level each block reads from
+        level, in_dim, out_dim = 0, 1, config.first_feats
+        for index, name in enumerate(self.block_names):
+            voxel = config.first_voxel * 2**level
+            radius, sigma = voxel * config.conv_radius, voxel * config.kp_extent
+            if name == "simple":
+                self.blocks.append(SimpleBlock(in_dim, out_dim // 2, radius, sigma, kp, rotation_seed=index))
+                in_dim = out_dim // 2
+            else:
+                strided = name == "resnetb_strided"
+                self.blocks.append(ResnetBlock(in_dim, out_dim, radius, sigma, strided=strided, num_kernel_points=kp,
+                                               rotation_seed=index))
+                in_dim = out_dim
+            self.levels.append(level)
+            if name == "resnetb_strided":
+                level, out_dim = level + 1, out_dim * 2
 
-    def forward(self, batch: dict, conv: list[KernelInfluence], pool: list[KernelInfluence]) -> list[torch.Tensor]:
-        lengths = batch["lengths"]
-        x = self.first(batch["features"], conv[0], lengths[0])
-        x = self.first_residual(x, conv[0], lengths[0], lengths[0])
-        skips = [x]
-        for level, (strided, widen, keep) in enumerate(self.levels, start=1):
-            x = strided(x, pool[level - 1], lengths[level - 1], lengths[level])
-            x = widen(x, conv[level], lengths[level], lengths[level])
-            x = keep(x, conv[level], lengths[level], lengths[level])
-            skips.append(x)
+    def forward(self, batch: dict, norm_lengths: list) -> list[torch.Tensor]:
+        """``norm_lengths[l]``: the instance-norm segments of level l (the pair, or each cloud)."""
+        points, neighbors, pools = batch["points"], batch["neighbors"], batch["subsampling"]
+        x = batch["features"]
+        skips = []
+        for name, level, block in zip(self.block_names, self.levels, self.blocks):
+            if name == "simple":
+                x = block(x, points[level], points[level], neighbors[level], norm_lengths[level])
+            elif name == "resnetb_strided":
+                skips.append(x)
+                x = block(x, points[level + 1], points[level], pools[level], norm_lengths[level],
+                          norm_lengths[level + 1])
+            else:
+                x = block(x, points[level], points[level], neighbors[level], norm_lengths[level],
+                          norm_lengths[level])
+        skips.append(x)
         return skips

@@ -1,4 +1,4 @@
-"""GCNet: KPConv encoder -> GGE -> cross-attention -> GGE -> overlap head -> PHD.
+"""GCNet: KPConv encoder -> bottleneck -> GGE -> cross-attention -> GGE -> overlap head -> PHD.
 
 ``GCNet(config)(batch)`` takes one pair as built by ``gcnet.data.collate.prepare_pair``
 (see docs/model_interfaces.md) and returns per level-0 point (rows = source then target, each
@@ -16,15 +16,17 @@ from torch import nn
 from .attention import CrossAttention
 from .config import GCNetConfig, get_config
 from .decoder import PyramidDecoder
-from .encoder import KPFCNNEncoder, encoder_widths, level_influences
-from .gge import GGE, spatial_knn
+from .encoder import KPFCNNEncoder, encoder_widths
+from .gge import GGE
 
 __all__ = ["GCNet", "build_model", "count_parameters"]
 
 
-class _OverlapHead(nn.Module):
-    """Superpoint projection + overlap score + cross-overlap score (Predator's formulation):
-    s_x = softmax(<f_x, f_y> / tau) . score_y with tau = exp(eps) + 0.03, eps learnable."""
+class OverlapHead(nn.Module):
+    """Superpoint projection, overlap score and cross-overlap score (paper section 3.2):
+    f = P(x); a = A(f); s_x = softmax(<f_x, f_y> / tau) a_y over the other cloud's superpoints,
+    with unit f (norm + 1e-8) and tau = exp(epsilon) + 0.03, epsilon learnable. Returns
+    cat(f, a, s) (N_x + N_y, D + 2), source rows first."""
 
     def __init__(self, dim: int):
         super().__init__()
@@ -32,18 +34,24 @@ class _OverlapHead(nn.Module):
         self.score = nn.Linear(dim, 1)
         self.epsilon = nn.Parameter(torch.tensor(-5.0))
 
+    @property
+    def temperature(self) -> torch.Tensor:
+        return torch.exp(self.epsilon) + 0.03
+
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        fx, fy = self.project(x), self.project(y)
-        sx, sy = self.score(fx), self.score(fy)
-        nx, ny = nn.functional.normalize(fx, dim=1), nn.functional.normalize(fy, dim=1)
-        tau = torch.exp(self.epsilon) + 0.03
-        similarity = nx @ ny.T / tau
-        cross_x = similarity.softmax(dim=1) @ sy
-        cross_y = similarity.T.softmax(dim=1) @ sx
-        return torch.cat([torch.cat([fx, sx, cross_x], 1), torch.cat([fy, sy, cross_y], 1)], 0)
+        n_x = x.shape[0]
+        f = self.project(torch.cat([x, y], 0))
+        a = self.score(f)
+        unit = f / (f.norm(dim=1, keepdim=True) + 1e-8)
+        similarity = unit[:n_x] @ unit[n_x:].T / self.temperature
+        cross = torch.cat([similarity.softmax(dim=1) @ a[n_x:], similarity.T.softmax(dim=1) @ a[:n_x]], 0)
+        return torch.cat([f, a, cross], 1)
 
 
 class GCNet(nn.Module):
+    """The network of the authors' release (``models/NgeNet.py``), block for block; see the
+    module docstring of each part for the behaviours it keeps (docs/ARCHITECTURE.md lists them)."""
+
     def __init__(self, config: GCNetConfig):
         super().__init__()
         config.validate()
@@ -52,29 +60,60 @@ class GCNet(nn.Module):
         d = config.gnn_feats
         self.encoder = KPFCNNEncoder(config)
         self.bottleneck = nn.Linear(widths[-1], d)
-        self.gge_in = GGE(d, config.edgeconv_k, geometric=config.use_gge)
-        self.attention = CrossAttention(d, config.num_heads)
-        self.gge_out = GGE(d, config.edgeconv_k, geometric=config.use_gge)
-        self.overlap_head = _OverlapHead(d)
+        self.interaction_kinds = ["gge", "cross_attn", "gge"]
+        self.interaction = nn.ModuleList([
+            GGE(d, knn=config.edgeconv_k, ppf_k=config.ppf_k, ppf_radius=config.ppf_radius,
+                bottleneck=config.gge_bottleneck, geometric=config.use_gge),
+            CrossAttention(d, config.num_heads),
+            GGE(d, knn=config.edgeconv_k, ppf_k=config.ppf_k, ppf_radius=config.ppf_radius,
+                bottleneck=config.gge_bottleneck, geometric=config.use_gge),
+        ])
+        self.overlap = OverlapHead(d)
         branches = ("h", "m", "l") if config.use_phd else ("h",)
-        self.decoder = PyramidDecoder(d + 2, widths, config.final_feats, branches=branches)
+        self.decoder = PyramidDecoder(config.blocks, d + 2, widths, config.final_feats, branches=branches)
+
+    def norm_lengths(self, batch: dict) -> list:
+        """The instance-norm segments of every level: the whole pair, or each cloud."""
+        if self.config.norm_scope == "cloud":
+            return list(batch["lengths"])
+        return [[int(lens.sum())] for lens in batch["lengths"]]
+
+    def interact(self, coords: torch.Tensor, features: torch.Tensor, normals, n_x: int):
+        """GGE, cross-attention, GGE on the superpoints; source rows [:n_x] and target rows
+        each in their own cloud. Returns (source features, target features)."""
+        fx, fy = features[:n_x], features[n_x:]
+        cx, cy = coords[:n_x], coords[n_x:]
+        nx, ny = (normals[:n_x], normals[n_x:]) if normals is not None else (None, None)
+        for kind, block in zip(self.interaction_kinds, self.interaction):
+            if kind == "gge":
+                fx, fy = block(cx, fx, nx), block(cy, fy, ny)
+            else:
+                fx, fy = block(fx, fy)
+        return fx, fy
 
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        """One pair (``docs/model_interfaces.md``) -> per level-0 point (source rows, then
+        target rows) L2-normalised "feats_h", "feats_m", "feats_l" (N_0, C) and the
+        "overlap_logits", "saliency_logits" (N_0,) (a sigmoid gives the release's scores)."""
         config = self.config
         _check_batch(batch, config)
-        conv, pool = level_influences(batch, config)
-        skips = self.encoder(batch, conv, pool)
+        norm_lengths = self.norm_lengths(batch)
+        skips = self.encoder(batch, norm_lengths)
         c = config.num_levels - 1
-        coords, lengths = batch["points"][c], batch["lengths"][c]
-        n_x = int(lengths[0])
-        knn = spatial_knn(coords, lengths, config.edgeconv_k)
-        geometry = {"ppf_neighbors": batch.get("ppf_neighbors"), "ppf": batch.get("ppf")} if config.use_gge else {}
-        x = self.bottleneck(skips[c])
-        x = self.gge_in(coords, x, lengths, knn=knn, **geometry)
-        fx, fy = self.attention(x[:n_x], x[n_x:])
-        x = self.gge_out(coords, torch.cat([fx, fy], 0), lengths, knn=knn, **geometry)
-        coarse = self.overlap_head(x[:n_x], x[n_x:])
-        return self.decoder(coarse, skips, batch["upsampling"], batch["lengths"])
+        n_x = int(batch["lengths"][c][0])
+        normals = batch.get("normals") if config.use_gge else None
+        fx, fy = self.interact(batch["points"][c], self.bottleneck(skips[c]), normals, n_x)
+        coarse = self.overlap(fx, fy)
+        raw = self.decoder(coarse, skips, batch["upsampling"], norm_lengths)
+        k = config.final_feats
+        h = raw["raw_h"]
+        return {"feats_h": _unit(h[:, :k]), "feats_m": _unit(raw["raw_m"]), "feats_l": _unit(raw["raw_l"]),
+                "overlap_logits": h[:, k], "saliency_logits": h[:, k + 1]}
+
+
+def _unit(x: torch.Tensor) -> torch.Tensor:
+    """Rows divided by their norm (the release's, no epsilon; a zero row stays finite at 0)."""
+    return x / x.norm(dim=1, keepdim=True).clamp_min(1e-30)
 
 
 def _check_batch(batch: dict, config: GCNetConfig) -> None:
@@ -90,8 +129,12 @@ def _check_batch(batch: dict, config: GCNetConfig) -> None:
             raise ValueError(f"GCNet takes one pair per batch: lengths[{level}] must have 2 entries, got {len(lens)}")
         if int(lens.min()) < 1:
             raise ValueError(f"both clouds need at least one point at level {level}, got lengths {lens.tolist()}")
-    if config.use_gge and ("ppf" not in batch or "ppf_neighbors" not in batch):
-        raise ValueError("batch has no 'ppf' / 'ppf_neighbors' but the model uses GGE")
+    if config.use_gge:
+        if "normals" not in batch:
+            raise ValueError("batch has no 'normals' (coarsest-level normals) but the model uses GGE")
+        if tuple(batch["normals"].shape) != tuple(batch["points"][-1].shape):
+            raise ValueError(f"batch['normals'] has shape {tuple(batch['normals'].shape)}, expected "
+                             f"{tuple(batch['points'][-1].shape)} (one normal per coarsest-level point)")
 
 
 def build_model(config="3dmatch", **overrides) -> GCNet:
@@ -100,5 +143,7 @@ def build_model(config="3dmatch", **overrides) -> GCNet:
     return GCNet(get_config(config, **overrides))
 
 
-def count_parameters(model: nn.Module) -> int:
-    return sum(math.prod(p.shape) for p in model.parameters() if p.requires_grad)
+def count_parameters(model: nn.Module, *, trainable_only: bool = True) -> int:
+    """Number of parameter values; ``trainable_only=False`` also counts the KPConv kernel
+    points (parameters without gradient, as in the release's count)."""
+    return sum(math.prod(p.shape) for p in model.parameters() if p.requires_grad or not trainable_only)

@@ -1,15 +1,21 @@
-"""Geometry-guided encoding (GGE, paper section 3.3) on the superpoints of both clouds.
+"""Geometry-guided encoding (GGE, paper section 3.3) of the superpoints, one cloud at a time.
 
-G: a PointNet over the point pair features of every superpoint's neighbours (within the PPF
-   radius, at most K, the superpoint itself included): input (x_i, x_j - x_i, PPF_ij),
-   10 channels, 1x1 layers [D, 2D, D], max over the neighbours. Only the real (unpadded) pairs
-   are computed; the max is a scatter-max onto their superpoint.
-H: the semantic branch, two DGCNN EdgeConvs on the k nearest superpoints (self excluded):
-   edge features cat(f_j - f_i, f_i); H = MLP(cat(f, h1, h2)).
-Output: MLP(cat(G, H)) 2D -> 2D -> D; with ``geometric=False`` (the ablation without GGE) H alone.
+Every module here sees ONE cloud (the release calls them on the source and on the target
+separately), so each instance norm is over that cloud's rows.
 
-Shapes: coords (N, 3), features (N, D), lengths (B,) superpoints per cloud; PPF inputs as in
-the batch ("ppf_neighbors" (N, K) padded with N, "ppf" (N, K, 4)).
+G (``PPFEncoder``): a PointNet over each superpoint's ball (radius ``ppf_radius``): the first
+   ``ppf_k`` neighbours in index order, the ball padded by repeating its first member (the
+   release's ball query, which does not sort by distance). Input per pair (i, j):
+   (x_i, d = x_j - x_i, angle(n_i, d), angle(n_j, d), angle(n_i, n_j), |d|), 10 channels; three
+   1x1 layers, each instance norm (over the cloud's balls, padding included) + ReLU; max over
+   the ball. Normals are used as given (the coarse normals are unnormalised averages).
+H (``GraphEncoder``): two DGCNN EdgeConvs on the k nearest other superpoints, edge input
+   cat(f_i, f_j - f_i), instance norm + LeakyReLU(0.2), max over the k; then
+   Linear(cat(f, h1, h2)) + instance norm + LeakyReLU(0.2).
+Output: two biased 1x1 layers on cat(G, H), each instance norm + LeakyReLU(0.2);
+``geometric=False`` (the ablation without GGE, the release's "gcn" layer) is H alone.
+
+Shapes: coords (N, 3) float32, features (N, D), normals (N, 3); returns (N, D).
 """
 
 from __future__ import annotations
@@ -19,108 +25,123 @@ from torch import nn
 
 from .layers import segment_instance_norm
 
-__all__ = ["GGE", "spatial_knn", "EdgeConv"]
+__all__ = ["GGE", "GraphEncoder", "PPFEncoder", "square_distances", "knn_graph", "ball_groups", "pair_angles"]
 
 
-def spatial_knn(coords: torch.Tensor, lengths, k: int) -> torch.Tensor:
-    """(N, k') int64 indices of the k nearest other points of the same cloud (k' = min(k, the
-    smallest cloud size - 1), at least 1; a cloud of one point lists itself)."""
-    sizes = [int(v) for v in lengths]
-    k_eff = max(1, min([k] + [s - 1 for s in sizes if s > 0]))
-    out, start = [], 0
-    for size in sizes:
-        if size == 0:
-            continue
-        pts = coords[start:start + size]
-        dist = torch.cdist(pts, pts)
-        if size > 1:
-            dist.fill_diagonal_(float("inf"))
-        take = min(k_eff, size)
-        idx = dist.topk(take, dim=1, largest=False).indices
-        if take < k_eff:  # a one-point cloud: repeat itself
-            idx = idx.expand(size, k_eff) if size == 1 else torch.cat([idx, idx[:, :1].expand(-1, k_eff - take)], 1)
-        out.append(idx + start)
-        start += size
-    return torch.cat(out, 0) if out else coords.new_zeros((0, k_eff), dtype=torch.long)
+def square_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(N, M) squared distances |a_i|^2 + |b_j|^2 - 2 a_i.b_j, clamped at 1e-8: the release's
+    formula, kept so that neighbour choices at near-ties fall the same way."""
+    d = (a * a).sum(-1)[:, None] + (b * b).sum(-1)[None, :]
+    d -= 2.0 * (a @ b.T)
+    return d.clamp_min_(1e-8)
 
 
-def _edge_lengths(lengths, k: int) -> list[int]:
-    return [int(v) * k for v in lengths]
+def knn_graph(coords: torch.Tensor, k: int) -> torch.Tensor:
+    """(N, min(k, N - 1)) indices of each point's nearest other points (the nearest, itself, dropped)."""
+    n = coords.shape[0]
+    return square_distances(coords, coords).topk(min(n, k + 1), dim=1, largest=False, sorted=True).indices[:, 1:]
 
 
-class EdgeConv(nn.Module):
-    """One EdgeConv: Linear(cat(f_j - f_i, f_i)) -> per-cloud instance norm -> LeakyReLU(0.2)
-    -> max over the k neighbours. The linear map is applied to f before gathering
-    (W [f_j - f_i; f_i] = W_a f_j + (W_b - W_a) f_i), so it costs N, not N k, products."""
+def ball_groups(coords: torch.Tensor, radius: float, k: int) -> torch.Tensor:
+    """(N, min(k, N)) the first k indices (ascending) within ``radius`` of each point, missing
+    slots filled with the row's first index (every point is in its own ball)."""
+    n = coords.shape[0]
+    inside = square_distances(coords, coords) <= radius * radius
+    index = torch.arange(n, device=coords.device).expand(n, n)
+    groups = torch.where(inside, index, torch.full_like(index, n)).sort(dim=1).values[:, :k]
+    return torch.where(groups == n, groups[:, :1].expand_as(groups), groups)
+
+
+def pair_angles(v1: torch.Tensor, v2: torch.Tensor) -> torch.Tensor:
+    """atan2(|v1 x v2|, v1.v2) along the last axis: 0 when either vector is zero."""
+    return torch.atan2(torch.linalg.cross(v1, v2, dim=-1).norm(dim=-1), (v1 * v2).sum(-1))
+
+
+class PPFEncoder(nn.Module):
+    """G: PointNet over the point pair features of each superpoint's ball; widths ``dims``."""
+
+    def __init__(self, dims: list[int], k: int, radius: float):
+        super().__init__()
+        self.k, self.radius = int(k), float(radius)
+        self.layers = nn.ModuleList()
+        in_dim = 10
+        for out_dim in dims:
+            self.layers.append(nn.Linear(in_dim, out_dim, bias=False))
+            in_dim = out_dim
+
+    def forward(self, coords: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        groups = ball_groups(coords, self.radius, self.k)  # (N, K)
+        n, k = groups.shape
+        d = coords[groups] - coords[:, None, :]  # (N, K, 3)
+        n_i, n_j = normals[:, None, :].expand_as(d), normals[groups]
+        ppf = torch.stack([pair_angles(n_i, d), pair_angles(n_j, d), pair_angles(n_i, n_j), d.norm(dim=-1)], -1)
+        x = torch.cat([coords[:, None, :].expand_as(d), d, ppf], dim=-1).reshape(n * k, 10)
+        for layer in self.layers:
+            x = segment_instance_norm(layer(x), [n * k], inplace=True, slope=0.0)
+        return x.reshape(n, k, -1).max(dim=1).values
+
+
+class _EdgeConv(nn.Module):
+    """Linear(cat(f_i, f_j - f_i)) -> instance norm over the cloud's edges -> LeakyReLU(0.2) ->
+    max over the k neighbours. The product is split (W [f_i; f_j - f_i] = (W_a - W_b) f_i +
+    W_b f_j) so it costs N, not N k, products."""
 
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
-        self.linear = nn.Linear(2 * in_dim, out_dim, bias=False)
         self.in_dim = in_dim
+        self.linear = nn.Linear(2 * in_dim, out_dim, bias=False)
 
-    def forward(self, features: torch.Tensor, knn: torch.Tensor, lengths) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
         w_a, w_b = self.linear.weight[:, : self.in_dim], self.linear.weight[:, self.in_dim:]
-        neighbour_part = features @ w_a.T
-        centre_part = features @ (w_b - w_a).T
-        edges = neighbour_part[knn] + centre_part[:, None, :]  # (N, k, C)
+        edges = (features @ w_b.T)[knn] + (features @ (w_a - w_b).T)[:, None, :]  # (N, k, C)
         n, k, c = edges.shape
-        edges = segment_instance_norm(edges.reshape(n * k, c), _edge_lengths(lengths, k), inplace=True, slope=0.2)
+        edges = segment_instance_norm(edges.reshape(n * k, c), [n * k], inplace=True, slope=0.2)
         return edges.reshape(n, k, c).max(dim=1).values
 
 
-class _PairPointNet(nn.Module):
-    """PointNet over the valid superpoint pairs: 10 -> D -> 2D -> D, scatter-max per superpoint."""
+class GraphEncoder(nn.Module):
+    """H: two EdgeConvs on the superpoints' k-nearest graph, then a fusing linear layer (D -> D)."""
 
-    def __init__(self, dim: int):
+    def __init__(self, dim: int, k: int):
         super().__init__()
-        self.l1 = nn.Linear(10, dim, bias=False)
-        self.l2 = nn.Linear(dim, 2 * dim, bias=False)
-        self.l3 = nn.Linear(2 * dim, dim)
+        self.k = int(k)
+        self.edge1 = _EdgeConv(dim, dim)
+        self.edge2 = _EdgeConv(dim, 2 * dim)
+        self.out = nn.Linear(4 * dim, dim, bias=False)
 
-    def forward(self, coords, lengths, ppf_neighbors, ppf) -> torch.Tensor:
-        n = coords.shape[0]
-        valid = ppf_neighbors < n
-        rows, cols = valid.nonzero(as_tuple=True)
-        j = ppf_neighbors[rows, cols]
-        pair_input = torch.cat([coords[rows], coords[j] - coords[rows], ppf[rows, cols]], dim=1)
-        # Pairs are grouped by superpoint row, and rows by cloud, so per-cloud pair counts
-        # give the instance-norm segments directly.
-        row_counts = valid.sum(1)
-        pair_lengths = [int(seg.sum()) for seg in torch.split(row_counts, [int(v) for v in lengths])]
-        x = segment_instance_norm(self.l1(pair_input), pair_lengths, inplace=True, slope=0.0)
-        x = segment_instance_norm(self.l2(x), pair_lengths, inplace=True, slope=0.0)
-        x = self.l3(x)
-        out = x.new_full((n, x.shape[1]), float("-inf"))
-        out = out.scatter_reduce(0, rows[:, None].expand_as(x), x, reduce="amax", include_self=True)
-        return torch.where(torch.isinf(out), torch.zeros_like(out), out)
+    def forward(self, coords: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        knn = knn_graph(coords, self.k)
+        h1 = self.edge1(features, knn)
+        h2 = self.edge2(h1, knn)
+        h = self.out(torch.cat([features, h1, h2], dim=1))
+        return segment_instance_norm(h, [h.shape[0]], inplace=True, slope=0.2)
 
 
 class GGE(nn.Module):
-    """Geometry-guided encoding of D-dimensional superpoint features (D in, D out)."""
+    """Geometry-guided encoding of D-dimensional superpoint features of one cloud (D in, D out).
 
-    def __init__(self, dim: int, knn: int = 10, *, geometric: bool = True):
+    ``bottleneck=True`` (the release's KITTI setting) gives G widths [D/2, D, D/2] instead of
+    [D, 2D, D]."""
+
+    def __init__(self, dim: int, *, knn: int = 10, ppf_k: int = 64, ppf_radius: float = 0.8,
+                 bottleneck: bool = False, geometric: bool = True):
         super().__init__()
-        self.k = knn
         self.geometric = geometric
-        self.edge1 = EdgeConv(dim, dim)
-        self.edge2 = EdgeConv(dim, 2 * dim)
-        self.semantic_out = nn.Linear(4 * dim, dim, bias=False)
+        self.graph = GraphEncoder(dim, knn)
         if geometric:
-            self.pointnet = _PairPointNet(dim)
-            self.fuse1 = nn.Linear(2 * dim, 2 * dim, bias=False)
-            self.fuse2 = nn.Linear(2 * dim, dim)
+            dims = [dim // 2, dim, dim // 2] if bottleneck else [dim, 2 * dim, dim]
+            self.ppf = PPFEncoder(dims, ppf_k, ppf_radius)
+            fused = dims[-1] + dim
+            self.fuse1 = nn.Linear(fused, fused)
+            self.fuse2 = nn.Linear(fused, dim)
 
-    def forward(self, coords, features, lengths, ppf_neighbors=None, ppf=None, knn=None) -> torch.Tensor:
-        if knn is None:
-            knn = spatial_knn(coords, lengths, self.k)
-        h1 = self.edge1(features, knn, lengths)
-        h2 = self.edge2(h1, knn, lengths)
-        h = self.semantic_out(torch.cat([features, h1, h2], dim=1))
-        h = segment_instance_norm(h, lengths, inplace=True, slope=0.2)
+    def forward(self, coords: torch.Tensor, features: torch.Tensor, normals: torch.Tensor | None = None):
+        h = self.graph(coords, features)
         if not self.geometric:
             return h
-        if ppf_neighbors is None or ppf is None:
-            raise ValueError("GGE with geometric encoding needs ppf_neighbors and ppf")
-        g = self.pointnet(coords, lengths, ppf_neighbors, ppf)
-        fused = segment_instance_norm(self.fuse1(torch.cat([g, h], dim=1)), lengths, inplace=True, slope=0.0)
-        return self.fuse2(fused)
+        if normals is None:
+            raise ValueError("GGE with geometric encoding needs the superpoint normals")
+        g = self.ppf(coords, normals)
+        n = h.shape[0]
+        x = segment_instance_norm(self.fuse1(torch.cat([g, h], dim=1)), [n], inplace=True, slope=0.2)
+        return segment_instance_norm(self.fuse2(x), [n], inplace=True, slope=0.2)
