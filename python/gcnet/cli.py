@@ -31,7 +31,8 @@ class _VersionAction(argparse.Action):
 
 # Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
 # `run` (a function of the parsed args returning an exit code) as the parser's default.
-COMMAND_MODULES = ["gcnet.demo", "gcnet.register_cli", "gcnet.synth_cli", "gcnet.eval_cli", "gcnet.train_cli"]
+COMMAND_MODULES = ["gcnet.demo", "gcnet.register_cli", "gcnet.synth_cli", "gcnet.eval_cli", "gcnet.train_cli",
+                   "gcnet.convert_weights_cli"]
 
 
 def build_parser() -> argparse.ArgumentParser:

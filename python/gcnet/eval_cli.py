@@ -49,7 +49,7 @@ def run(args) -> int:
 
     dataset = open_dataset(args.data, args.split, args.gt_root)
     options = {}
-    for key in ("voxel_size", "weights", "seed", "device"):
+    for key in ("voxel_size", "weights", "config", "seed", "device"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     if args.refine:
@@ -73,7 +73,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--method", default="fpfh-gc", help="a registered method (fpfh-gc, fpfh, open3d-fpfh, gcnet) "
                                                        "or module:factory")
     p.add_argument("--out", required=True, help="results folder (re-running into it resumes)")
-    p.add_argument("--weights", default=None, help="checkpoint for learned methods")
+    p.add_argument("--weights", default=None, help="checkpoint for learned methods: a native one or an authors' "
+                                                     "GCNet .pth")
+    p.add_argument("--config", default=None, help="configuration of an authors' checkpoint (3dmatch, kitti, mvp; "
+                                                    "default: recognised from its shapes)")
     p.add_argument("--voxel-size", type=float, default=None, help="working voxel (default: the method's, auto)")
     p.add_argument("--device", default=None, help="torch device of learned methods (cpu, cuda)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")

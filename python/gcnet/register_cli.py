@@ -19,6 +19,10 @@ def run(args) -> int:
     target = io.read_points(args.target)
     voxel = "auto" if args.voxel_size is None else args.voxel_size
     options = {"weights": args.weights} if args.weights else {}
+    if args.config:
+        if not args.weights:
+            raise ValueError("--config names the configuration of --weights: give --weights too")
+        options["config"] = args.config
     if args.device:
         options["device"] = args.device
     result = api.register(source, target, method=args.method, voxel_size=voxel, refine=args.refine, seed=args.seed,
@@ -59,7 +63,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("target", help="target cloud")
     p.add_argument("--method", default="fpfh-gc", help="fpfh-gc (default), fpfh, or gcnet with --weights")
     p.add_argument("--voxel-size", type=float, default=None, help="working voxel in the clouds' unit (default: auto)")
-    p.add_argument("--weights", default=None, help="checkpoint for --method gcnet")
+    p.add_argument("--weights", default=None, help="checkpoint for --method gcnet: a native one or an authors' "
+                                                     "GCNet .pth")
+    p.add_argument("--config", default=None, help="configuration of an authors' checkpoint (3dmatch, kitti, mvp; "
+                                                    "default: recognised from its shapes)")
     p.add_argument("--device", default=None, help="torch device of --method gcnet (cpu, cuda)")
     p.add_argument("--refine", action="store_true", help="polish the pose with point-to-plane ICP")
     p.add_argument("--seed", type=int, default=0)

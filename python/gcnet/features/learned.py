@@ -1,5 +1,10 @@
 """Learned registration with a trained GCNet (method ``"gcnet"``).
 
+``weights`` is a native checkpoint or one of the authors' released ``.pth`` files (their
+configuration recognised from the shapes, or named with ``config=``); see
+:mod:`gcnet.model.checkpoint`. The recipe is the authors' evaluation recipe (SPEC sections 1
+and 4), with this project's native RANSAC as the estimator.
+
 One pair: the KPConv pyramid, normals and PPF natively (``prepare_pair``), the network under
 ``torch.inference_mode``, then per cloud ``num_samples`` points drawn with probability
 proportional to overlap x saliency, consistent voting over the h / m / l descriptors and
@@ -57,7 +62,7 @@ class GCNetRegistration:
 
     def __init__(self, weights, *, device: str = "cpu", voxel_size="auto", num_samples: int | None = None,
                  max_iterations: int = 1_000_000, confidence: float = 0.999, refine: bool = False, seed: int = 0,
-                 num_threads=None, use_voting: bool | None = None):
+                 num_threads=None, use_voting: bool | None = None, config=None):
         import torch
 
         from ..model.checkpoint import load_model
@@ -65,7 +70,7 @@ class GCNetRegistration:
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"device={device!r} but torch sees no CUDA device")
         self.device = torch.device(device)
-        self.model = load_model(weights, map_location=self.device)
+        self.model = load_model(weights, map_location=self.device, config=config)
         self.config = self.model.config
         self.scale = 1.0 if voxel_size == "auto" else self.config.first_voxel / float(voxel_size)
         self.num_samples = int(num_samples or self.config.num_samples)
@@ -147,5 +152,6 @@ class GCNetRegistration:
 def make_gcnet(weights=None, **options) -> GCNetRegistration:
     """Factory of method "gcnet" (``gcnet.register(..., method="gcnet", weights=PATH)``)."""
     if weights is None:
-        raise ValueError("method 'gcnet' needs weights=PATH: a checkpoint written by `gcnet train`")
+        raise ValueError("method 'gcnet' needs weights=PATH: a checkpoint written by `gcnet train`, "
+                         "`gcnet convert-weights`, or one of the authors' released .pth files")
     return GCNetRegistration(weights, **options)

@@ -1,0 +1,23 @@
+"""``gcnet convert-weights IN.pth OUT.pt``: an authors' GCNet checkpoint as a native one."""
+
+from __future__ import annotations
+
+import sys
+
+
+def run(args) -> int:
+    from .model.checkpoint import convert_reference_checkpoint, load_checkpoint
+
+    path = convert_reference_checkpoint(args.source, args.destination, config=args.config)
+    config = load_checkpoint(path)["config"]
+    print(f"wrote {path} (configuration {config['name']!r})", file=sys.stderr)
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("convert-weights", help="convert an authors' GCNet checkpoint into a gcnet checkpoint")
+    p.add_argument("source", help="the authors' .pth (a state dict, possibly under 'model' / 'state_dict', "
+                                  "possibly with 'module.' prefixes)")
+    p.add_argument("destination", help="the gcnet checkpoint to write (.pt)")
+    p.add_argument("--config", default=None, help="3dmatch, kitti or mvp (default: recognised from the shapes)")
+    p.set_defaults(run=run)
