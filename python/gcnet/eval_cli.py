@@ -49,7 +49,7 @@ def run(args) -> int:
 
     dataset = open_dataset(args.data, args.split, args.gt_root)
     options = {}
-    for key in ("voxel_size", "weights", "config", "seed", "device"):
+    for key in ("voxel_size", "weights", "config", "estimator", "seed", "device"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     if args.refine:
@@ -79,6 +79,9 @@ def add_parser(subparsers) -> None:
                                                     "default: recognised from its shapes)")
     p.add_argument("--voxel-size", type=float, default=None, help="working voxel (default: the method's, auto)")
     p.add_argument("--device", default=None, help="torch device of learned methods (cpu, cuda)")
+    p.add_argument("--estimator", default=None, choices=["auto", "authors", "native"],
+                   help="pose estimator of --method gcnet: the authors' Open3D RANSAC, gcnet's native RANSAC, "
+                        "or auto (the authors' for their weights; the default)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--threads", type=int, default=None, help="threads per worker (default: cores / workers)")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N pairs")

@@ -25,6 +25,8 @@ def run(args) -> int:
         options["config"] = args.config
     if args.device:
         options["device"] = args.device
+    if args.estimator:
+        options["estimator"] = args.estimator
     result = api.register(source, target, method=args.method, voxel_size=voxel, refine=args.refine, seed=args.seed,
                           num_threads=args.threads, **options)
     T = result.transformation
@@ -68,6 +70,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--config", default=None, help="configuration of an authors' checkpoint (3dmatch, kitti, mvp; "
                                                     "default: recognised from its shapes)")
     p.add_argument("--device", default=None, help="torch device of --method gcnet (cpu, cuda)")
+    p.add_argument("--estimator", default=None, choices=["auto", "authors", "native"],
+                   help="pose estimator of --method gcnet: the authors' Open3D RANSAC, gcnet's native RANSAC, "
+                        "or auto (the authors' for their weights; the default)")
     p.add_argument("--refine", action="store_true", help="polish the pose with point-to-plane ICP")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)

@@ -58,19 +58,29 @@ def _torch_threads(count):
 
 
 class GCNetRegistration:
-    """A loaded GCNet and the settings of its registration pipeline (callable on a pair)."""
+    """A loaded GCNet and the settings of its registration pipeline (callable on a pair).
+
+    ``estimator``: "authors" (Open3D's feature-matching RANSAC as the release's evaluation runs
+    it, :mod:`.authors_ransac`), "native" (this project's seeded RANSAC, ``max_iterations`` /
+    ``confidence``), or "auto": the authors' for their weights (read from their .pth or
+    converted by ``gcnet convert-weights``), the native one for checkpoints trained here."""
 
     def __init__(self, weights, *, device: str = "cpu", voxel_size="auto", num_samples: int | None = None,
                  max_iterations: int = 1_000_000, confidence: float = 0.999, refine: bool = False, seed: int = 0,
-                 num_threads=None, use_voting: bool | None = None, config=None):
+                 num_threads=None, use_voting: bool | None = None, config=None, estimator: str = "auto"):
         import torch
 
-        from ..model.checkpoint import load_model
+        from ..model.checkpoint import from_authors, load_checkpoint, model_from_checkpoint
 
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"device={device!r} but torch sees no CUDA device")
         self.device = torch.device(device)
-        self.model = load_model(weights, map_location=self.device, config=config)
+        payload = load_checkpoint(weights, map_location=self.device, config=config)
+        self.model = model_from_checkpoint(payload, self.device, path=weights)
+        if estimator not in ("auto", "authors", "native"):
+            raise ValueError(f"estimator must be 'auto', 'authors' or 'native', got {estimator!r}")
+        # The authors' weights get the authors' estimator unless the caller asks for ours.
+        self.estimator = ("authors" if from_authors(payload) else "native") if estimator == "auto" else estimator
         self.config = self.model.config
         self.scale = 1.0 if voxel_size == "auto" else self.config.first_voxel / float(voxel_size)
         self.num_samples = int(num_samples or self.config.num_samples)
@@ -116,6 +126,7 @@ class GCNetRegistration:
                 "source_points": len(src.points), "target_points": len(tgt.points)}
         src_levels = [f[src_keys] for f in src.levels]
         tgt_levels = [f[tgt_keys] for f in tgt.levels]
+        fixed_by = None
         if self.use_voting:
             pairs, fixed_by = matching.consistent_voting(src_levels, tgt_levels, src.points[src_keys],
                                                          tgt.points[tgt_keys], self.config.voting_distance_m,
@@ -127,9 +138,22 @@ class GCNetRegistration:
         info["num_correspondences"] = len(correspondences)
         timer.lap("matching")
         threshold = self.config.ransac_threshold_for(self.num_samples)
-        result = estimation.ransac(src.points, tgt.points, correspondences, threshold,
-                                   max_iterations=self.max_iterations, confidence=self.confidence, seed=self.seed,
-                                   num_threads=self.num_threads)
+        if self.estimator == "authors":
+            from .authors_ransac import authors_ransac
+
+            result = authors_ransac(src.points[src_keys], tgt.points[tgt_keys], src_levels, tgt_levels,
+                                    pairs if self.use_voting else None, fixed_by, threshold, seed=self.seed,
+                                    num_threads=self.num_threads)
+            # Back to the indices of the clouds' level-0 points, as the native path reports them.
+            result.correspondences = np.stack([src_keys[result.correspondences[:, 0]],
+                                               tgt_keys[result.correspondences[:, 1]]], axis=1).astype(np.int64)
+            correspondences = result.correspondences
+            info["num_correspondences"] = len(correspondences)
+        else:
+            result = estimation.ransac(src.points, tgt.points, correspondences, threshold,
+                                       max_iterations=self.max_iterations, confidence=self.confidence, seed=self.seed,
+                                       num_threads=self.num_threads)
+        info["estimator"] = self.estimator
         timer.lap("ransac")
         T = result.transformation
         if result.converged and self.refine:

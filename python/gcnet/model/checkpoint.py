@@ -26,7 +26,8 @@ from .config import GCNetConfig, get_config
 from .gcnet import GCNet
 from .reference_weights import from_reference_state_dict, looks_like_reference, reference_config_for, unwrap_reference
 
-__all__ = ["save_checkpoint", "load_checkpoint", "load_model", "convert_reference_checkpoint"]
+__all__ = ["save_checkpoint", "load_checkpoint", "load_model", "model_from_checkpoint", "convert_reference_checkpoint",
+           "from_authors"]
 
 FORMAT = "gcnet-checkpoint"
 VERSION = 2
@@ -108,15 +109,24 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
             "source": "reference"}
 
 
-def load_model(path, map_location="cpu", *, config=None) -> GCNet:
-    """The network of a native or an authors' checkpoint, weights loaded, in eval mode."""
-    payload = load_checkpoint(path, map_location, config=config)
+def model_from_checkpoint(payload: dict, map_location="cpu", *, path="checkpoint") -> GCNet:
+    """The network of a loaded checkpoint dict, weights loaded, in eval mode."""
     model = GCNet(GCNetConfig.from_dict(payload["config"]))
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as exc:
         raise ValueError(f"{path}: the weights do not fit the checkpoint's configuration ({exc})") from None
     return model.to(map_location).eval()
+
+
+def load_model(path, map_location="cpu", *, config=None) -> GCNet:
+    """The network of a native or an authors' checkpoint, weights loaded, in eval mode."""
+    return model_from_checkpoint(load_checkpoint(path, map_location, config=config), map_location, path=path)
+
+
+def from_authors(payload: dict) -> bool:
+    """True for the authors' weights: read from their file, or converted by convert-weights."""
+    return payload.get("source") == "reference" or "converted_from" in payload
 
 
 def convert_reference_checkpoint(source, destination, *, config=None) -> Path:
