@@ -11,7 +11,7 @@ using namespace gcnet_py;
 namespace {
 
 py::tuple grid_subsample(const py::array& points, const py::object& lengths, double voxel_size,
-                         const py::object& features, int num_threads) {
+                         const py::object& features, bool kpconv_cells, int num_threads) {
   const int threads = gcnet::resolve_num_threads(num_threads);
   py::array_t<double, py::array::c_style> feats;
   size_t num_features = 0;
@@ -23,7 +23,7 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
     num_features = static_cast<size_t>(feats.shape(1));
   }
   const auto lens = to_lengths(lengths);
-  // Barycentres come back in the points' dtype, rounded once from their float64 sums.
+  // Barycentres come back in the points' dtype, rounded once from their sums.
   return with_points(points, "points", [&](const auto* data, size_t n) -> py::tuple {
     using T = std::remove_cv_t<std::remove_pointer_t<decltype(data)>>;
     const auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
@@ -31,7 +31,8 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
     {
       py::gil_scoped_release release;
       result = gcnet::grid_subsample<T>(data, offsets, voxel_size, num_features ? feats.data() : nullptr,
-                                        num_features, threads);
+                                        num_features, threads,
+                                        kpconv_cells ? gcnet::GridCells::kKPConv : gcnet::GridCells::kOrigin);
     }
     const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
     const auto b = static_cast<py::ssize_t>(result.lengths.size());
@@ -47,5 +48,5 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
 
 void bind_grid(py::module_& m) {
   m.def("grid_subsample", &grid_subsample, py::arg("points"), py::arg("lengths"), py::arg("voxel_size"),
-        py::arg("features"), py::arg("num_threads"));
+        py::arg("features"), py::arg("kpconv_cells"), py::arg("num_threads"));
 }

@@ -94,6 +94,69 @@ def grid_subsample_batch(points, voxel_size: float, lengths=None, features=None)
     return np.concatenate(out_p).reshape(-1, 3), np.asarray(out_l, dtype=np.int64), features_out
 
 
+# KPConv's cells compute on the cloud's own coordinates up to this many voxels from the origin,
+# and move a farther cloud by a whole number of voxels first (the documented rule).
+KPCONV_OWN_FRAME_VOXELS = 4096
+
+
+def kpconv_grid_subsample_cloud(points, voxel_size: float, features=None):
+    """One cloud in KPConv's float32 cells (``grid_subsample(cells="kpconv")``'s documented rule).
+
+    Cells ``floor(float32(float32(p - o) / dl))`` with ``dl = float32(voxel_size)`` and the corner
+    ``o = float32(floor(float32(min * float32(1 / dl))) * dl)``, all numpy float32 arithmetic;
+    barycentres summed in float32 in input order (``np.add.at`` adds sequentially) and scaled
+    by ``float32(1 / count)``. A cloud reaching beyond ``KPCONV_OWN_FRAME_VOXELS`` voxels is
+    first moved (in float64) by ``voxel * round(box middle / voxel)``, added back in float64.
+
+    Returns ``(barycentres (M, 3) float64, features (M, F) float64 or None, keys (M, 3) int64,
+    inverse (N,) int64 row of each input point)``, rows sorted by (iz, iy, ix).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    feats = None if features is None else _as_2d(features)
+    if len(pts) == 0:
+        f = None if feats is None else np.zeros((0, feats.shape[1]))
+        return np.zeros((0, 3)), f, np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    shift = np.zeros(3)
+    if np.abs(pts).max() > KPCONV_OWN_FRAME_VOXELS * voxel_size:
+        shift = voxel_size * np.round((pts.min(axis=0) + pts.max(axis=0)) / 2 / voxel_size)
+    local = (pts - shift).astype(np.float32)
+    dl = np.float32(voxel_size)
+    origin = np.floor(local.min(axis=0) * (np.float32(1) / dl)) * dl
+    keys = np.floor((local - origin) / dl).astype(np.int64)
+    uniq, inverse = np.unique(keys[:, ::-1], axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    m = len(uniq)
+    counts = np.bincount(inverse, minlength=m)
+    sums = np.zeros((m, 3), dtype=np.float32)
+    np.add.at(sums, inverse, local)
+    bary = (sums * (1.0 / counts).astype(np.float32)[:, None]).astype(np.float64) + shift
+    out_feats = None
+    if feats is not None:
+        out_feats = np.stack(
+            [np.bincount(inverse, weights=feats[:, c], minlength=m) for c in range(feats.shape[1])], axis=1
+        ).reshape(m, feats.shape[1]) / counts[:, None]
+    return bary, out_feats, uniq[:, ::-1].copy(), inverse
+
+
+def kpconv_grid_subsample_batch(points, voxel_size: float, lengths=None, features=None):
+    """Stacked batch in KPConv's cells: ``(barycentres, lengths (B,), features or None, inverse (N,))``,
+    ``inverse`` counting rows over the whole batch."""
+    pts = np.asarray(points, dtype=np.float64)
+    feats = None if features is None else _as_2d(features)
+    out_p, out_l, out_f, out_i = [], [], [], []
+    start = 0
+    for rows in split(np.arange(len(pts)), lengths):
+        bary, f, _, inverse = kpconv_grid_subsample_cloud(pts[rows], voxel_size, None if feats is None else feats[rows])
+        out_p.append(bary)
+        out_l.append(len(bary))
+        out_f.append(f)
+        out_i.append(inverse + start)
+        start += len(bary)
+    features_out = None if feats is None else np.concatenate(out_f).reshape(-1, feats.shape[1])
+    inverse = np.concatenate(out_i).astype(np.int64) if out_i else np.zeros(0, dtype=np.int64)
+    return np.concatenate(out_p).reshape(-1, 3), np.asarray(out_l, dtype=np.int64), features_out, inverse
+
+
 def value_tolerance(values, dtype) -> float:
     """Absolute tolerance for comparing barycentres rounded to ``dtype`` with float64 means."""
     values = np.asarray(values, dtype=np.float64)

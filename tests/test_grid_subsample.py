@@ -288,3 +288,79 @@ def test_fine_grid_uses_high_key_bits():
     for threads in (1, 2):
         result = geometry.grid_subsample(points, 1e-6, num_threads=threads)
         assert_matches_oracle(result, points, 1e-6)
+
+
+# ------------------------------------------------------------------------------ KPConv's cells
+
+
+def assert_matches_kpconv_oracle(result, points, voxel, lengths=None, features=None):
+    """KPConv's cells: the oracle takes the same float32 steps, so points match bit for bit."""
+    exp_points, exp_lengths, exp_features, _ = oracles.kpconv_grid_subsample_batch(points, voxel, lengths, features)
+    assert result.points.dtype == points.dtype
+    np.testing.assert_array_equal(result.lengths, exp_lengths)
+    np.testing.assert_array_equal(result.points, exp_points.astype(points.dtype))
+    if features is not None:
+        ftol = oracles.value_tolerance(features, np.asarray(features).dtype)
+        np.testing.assert_allclose(result.features.reshape(len(exp_features), -1), exp_features, rtol=0, atol=ftol)
+
+
+@given(batch=batches(max_points=60), voxel=st.sampled_from([0.05, 0.1, 0.07, 0.3]) | st.floats(0.01, 5.0))
+def test_kpconv_cells_match_oracle(batch, voxel):
+    points, lengths = batch
+    feats = np.arange(len(points) * 2, dtype=np.float64).reshape(-1, 2) if len(points) else None
+    result = geometry.grid_subsample(points, voxel, lengths, features=feats, cells="kpconv")
+    assert_matches_kpconv_oracle(result, points, voxel, lengths, feats)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 400),
+    voxel=st.sampled_from([0.025, 0.05, 0.1, 0.2]),
+    dtype=st.sampled_from([np.float32, np.float64]),
+)
+def test_kpconv_cells_on_a_millimetre_lattice(seed, n, voxel, dtype):
+    """Scans quantised to millimetres (3DMatch fragments) put many points on voxel faces, where
+    only the float32 steps decide the cell."""
+    points = (np.random.default_rng(seed).integers(-3000, 3000, (n, 3)) / 1000.0).astype(dtype)
+    result = geometry.grid_subsample(points, voxel, cells="kpconv")
+    assert_matches_kpconv_oracle(result, points, voxel)
+
+
+def test_kpconv_cells_known_answer():
+    """0.35 in float32 lies just below 7 x 0.05: the origin grid puts it in voxel 6 with 0.33,
+    KPConv's float32 quotient rounds up to 7, a voxel of its own."""
+    points = np.array([[0.0, 0.0, 0.0], [0.33, 0.0, 0.0], [0.35, 0.0, 0.0]], dtype=np.float32)
+    assert len(geometry.grid_subsample(points, 0.05).points) == 2
+    kpconv = geometry.grid_subsample(points, 0.05, cells="kpconv")
+    np.testing.assert_array_equal(kpconv.points, points)
+
+
+def test_kpconv_cells_of_a_far_cloud_keep_their_precision():
+    """4e5 voxels from the origin float32 holds 4 mm: the kernel moves such a cloud by whole
+    voxels first, so its cells are those of the same cloud near the origin and its
+    barycentres keep micrometres."""
+    rng = np.random.default_rng(4)
+    voxel = 0.25
+    near = rng.uniform(-3, 3, (5000, 3))
+    assert not oracles.near_voxel_boundary(near, voxel, tol=1e-5).any()
+    offset = np.array([4e5, -8e5, 1e5]) * voxel  # whole voxels
+    far = geometry.grid_subsample(near + offset, voxel, cells="kpconv")
+    here = geometry.grid_subsample(near, voxel, cells="kpconv")
+    np.testing.assert_array_equal(far.lengths, here.lengths)
+    exact, _, _ = oracles.grid_subsample_cloud(near, voxel)
+    np.testing.assert_allclose(far.points - offset, exact, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(here.points, exact, rtol=0, atol=2e-6)
+
+
+def test_kpconv_cells_threads_bitwise_identical():
+    rng = np.random.default_rng(6)
+    points = (rng.integers(-4000, 4000, (150_000, 3)) / 1000.0).astype(np.float32)
+    one = geometry.grid_subsample(points, 0.05, [100_000, 50_000], cells="kpconv", num_threads=1)
+    two = geometry.grid_subsample(points, 0.05, [100_000, 50_000], cells="kpconv", num_threads=2)
+    assert one.points.tobytes() == two.points.tobytes()
+    assert_matches_kpconv_oracle(one, points, 0.05, [100_000, 50_000])
+
+
+def test_unknown_cells_is_value_error():
+    with pytest.raises(ValueError, match="cells"):
+        geometry.grid_subsample(np.zeros((3, 3)), 0.1, cells="corner")

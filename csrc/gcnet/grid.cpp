@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <sstream>
+#include <type_traits>
 
 #include "gcnet/errors.hpp"
 #include "gcnet/radix_sort.hpp"
@@ -32,19 +33,21 @@ struct VoxelGrid {
   int key_bits;
 };
 
-VoxelGrid voxel_grid_of(const Bounds& bounds, double voxel_size, size_t cloud) {
+// The grid of one cloud whose voxel coordinates span [lo[d], hi[d]] per axis (floors, as
+// doubles); `extent` (the largest coordinate magnitude) only words the error messages.
+VoxelGrid voxel_grid_between(const double lo[3], const double hi[3], double voxel_size, double extent,
+                             size_t cloud) {
   VoxelGrid grid;
   long double cells = 1;
   for (int d = 0; d < 3; ++d) {
-    const double flo = std::floor(bounds.lo[d] / voxel_size), fhi = std::floor(bounds.hi[d] / voxel_size);
-    if (!(std::fabs(flo) < kMaxVoxelCoordinate && std::fabs(fhi) < kMaxVoxelCoordinate)) {
+    if (!(std::fabs(lo[d]) < kMaxVoxelCoordinate && std::fabs(hi[d]) < kMaxVoxelCoordinate)) {
       std::ostringstream msg;
       msg << "grid_subsample: voxel_size=" << voxel_size << " is too small for coordinates of magnitude "
-          << std::max(std::fabs(bounds.lo[d]), std::fabs(bounds.hi[d])) << " (voxel index overflows int64)";
+          << extent << " (voxel index overflows int64)";
       throw std::invalid_argument(msg.str());
     }
-    grid.lo[d] = static_cast<int64_t>(flo);
-    grid.size[d] = static_cast<int64_t>(fhi) - grid.lo[d] + 1;
+    grid.lo[d] = static_cast<int64_t>(lo[d]);
+    grid.size[d] = static_cast<int64_t>(hi[d]) - grid.lo[d] + 1;
     cells *= static_cast<long double>(grid.size[d]);
   }
   if (cells > 9.2e18L) {
@@ -56,6 +59,21 @@ VoxelGrid voxel_grid_of(const Bounds& bounds, double voxel_size, size_t cloud) {
   grid.key_bits = 0;
   while (grid.key_bits < 64 && static_cast<long double>(std::ldexp(1.0L, grid.key_bits)) < cells) ++grid.key_bits;
   return grid;
+}
+
+double magnitude_of(const Bounds& bounds) {
+  double m = 0;
+  for (int d = 0; d < 3; ++d) m = std::max({m, std::fabs(bounds.lo[d]), std::fabs(bounds.hi[d])});
+  return m;
+}
+
+VoxelGrid voxel_grid_of(const Bounds& bounds, double voxel_size, size_t cloud) {
+  double lo[3], hi[3];
+  for (int d = 0; d < 3; ++d) {
+    lo[d] = std::floor(bounds.lo[d] / voxel_size);
+    hi[d] = std::floor(bounds.hi[d] / voxel_size);
+  }
+  return voxel_grid_between(lo, hi, voxel_size, magnitude_of(bounds), cloud);
 }
 
 // floor(q) as an integer, |q| < 2^63, in a form the compiler vectorises (std::floor is not,
@@ -130,13 +148,39 @@ void voxel_keys(const T* points, int64_t n, double voxel_size, const VoxelGrid& 
   }
 }
 
+// The cell of coordinate x in GridCells::kKPConv: both steps rounded to float32, as in the
+// releases (the quotient is a float, so its floor is exact).
+inline int64_t kpconv_cell(float x, float origin, float voxel) {
+  const float q = (x - origin) / voxel;
+  return floor_to_int64(static_cast<double>(q));
+}
+
+// out[i] = the key of the kKPConv cell of float32 point i (packed above i when kPackIndex).
+template <bool kPackIndex>
+void kpconv_voxel_keys(const float* __restrict points, int64_t n, const float origin[3], float voxel,
+                       const VoxelGrid& grid, int num_threads, uint64_t* __restrict out) {
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+  for (int64_t i = 0; i < n; ++i) {
+    int64_t cell[3];
+    for (int d = 0; d < 3; ++d) cell[d] = kpconv_cell(points[3 * i + d], origin[d], voxel);
+    out[i] = word_of_cell<kPackIndex>(cell, grid, i);
+  }
+}
+
+// A voxel's barycentre from the sum of its `count` points: float64 divides, float32 (KPConv)
+// multiplies by the float32 reciprocal of the count.
+inline double mean_of(double sum, int64_t count) { return sum / static_cast<double>(count); }
+inline float mean_of(float sum, int64_t count) { return sum * static_cast<float>(1.0 / static_cast<double>(count)); }
+
 // Appends the barycentre (and mean features) of every run of equal keys in the sorted order
-// j -> (key_at(j), index_at(j)) to `result`; returns the number of voxels. One thread sums a
-// voxel's points in sorted order, which the stable sort makes their input order: any thread
-// count gives the same bits.
-template <class T, class Out, class KeyAt, class IndexAt>
-int64_t average_voxels(const T* points, const double* features, size_t num_features, int64_t n, KeyAt key_at,
-                       IndexAt index_at, GridResultOf<Out>& result, int num_threads) {
+// j -> (key_at(j), index_at(j)) to `result`; returns the number of voxels. Coordinates are summed
+// in Acc, and `shift` (null for none) is added to each barycentre. One thread sums a voxel's
+// points in sorted order, which the stable sort makes their input order: any thread count gives
+// the same bits. With `voxel_rows`, voxel_rows[i] = the result row that point i went into.
+template <class Acc, class T, class Out, class KeyAt, class IndexAt>
+int64_t average_voxels(const T* points, const double* shift, const double* features, size_t num_features, int64_t n,
+                       KeyAt key_at, IndexAt index_at, GridResultOf<Out>& result, int64_t* voxel_rows,
+                       int num_threads) {
   // Thread t takes the runs that start in [share[t], share[t + 1]).
   std::vector<int64_t> share(num_threads + 1, n), voxels_before(num_threads + 1, 0);
   for (int t = 0; t < num_threads; ++t) {
@@ -158,19 +202,25 @@ int64_t average_voxels(const T* points, const double* features, size_t num_featu
   result.features.resize(num_features * (out_begin + m));
 #pragma omp parallel for num_threads(num_threads) schedule(static, 1)
   for (int t = 0; t < num_threads; ++t) {
-    Out* out_point = result.points.data() + 3 * (out_begin + voxels_before[t]);
-    double* out_feature = result.features.data() + num_features * (out_begin + voxels_before[t]);
-    for (int64_t j = share[t], end = share[t + 1]; j < end; out_point += 3, out_feature += num_features) {
+    int64_t row = static_cast<int64_t>(out_begin) + voxels_before[t];
+    Out* out_point = result.points.data() + 3 * row;
+    double* out_feature = result.features.data() + num_features * row;
+    for (int64_t j = share[t], end = share[t + 1]; j < end; out_point += 3, out_feature += num_features, ++row) {
       const uint64_t key = key_at(j);
       const int64_t first = j;
-      double sum[3] = {0, 0, 0};
+      Acc sum[3] = {0, 0, 0};
       for (; j < end && key_at(j) == key; ++j) {
         const T* p = points + 3 * static_cast<int64_t>(index_at(j));
-        for (int d = 0; d < 3; ++d) sum[d] += static_cast<double>(p[d]);
+        for (int d = 0; d < 3; ++d) sum[d] += static_cast<Acc>(p[d]);
       }
-      const double count = static_cast<double>(j - first);
-      for (int d = 0; d < 3; ++d) out_point[d] = static_cast<Out>(sum[d] / count);
+      for (int d = 0; d < 3; ++d) {
+        const Acc mean = mean_of(sum[d], j - first);
+        out_point[d] = static_cast<Out>(shift ? static_cast<double>(mean) + shift[d] : mean);
+      }
+      if (voxel_rows)
+        for (int64_t k = first; k < j; ++k) voxel_rows[index_at(k)] = row;
       if (num_features) {
+        const double count = static_cast<double>(j - first);
         std::fill(out_feature, out_feature + num_features, 0.0);
         for (int64_t k = first; k < j; ++k) {
           const double* src = features + num_features * static_cast<int64_t>(index_at(k));
@@ -183,11 +233,72 @@ int64_t average_voxels(const T* points, const double* features, size_t num_featu
   return m;
 }
 
+// Sorts the n points of one cloud by the voxel keys write_keys(std::bool_constant<packed>,
+// out) writes and appends their voxels to `result` (see average_voxels); returns the count.
+template <class Acc, class T, class Out, class WriteKeys>
+int64_t sort_and_average(const T* points, const double* shift, const double* features, size_t num_features,
+                         int64_t n, const VoxelGrid& grid, WriteKeys write_keys, GridResultOf<Out>& result,
+                         int64_t* voxel_rows, int num_threads) {
+  if (grid.key_bits <= 64 - kPackedIndexBits) {
+    PackedWords words(n);
+    write_keys(std::true_type{}, words.data());
+    radix_sort_packed(words, grid.key_bits, num_threads);
+    return average_voxels<Acc>(
+        points, shift, features, num_features, n, [&](int64_t j) { return packed_key(words[j]); },
+        [&](int64_t j) { return packed_index(words[j]); }, result, voxel_rows, num_threads);
+  }
+  std::vector<uint64_t> keys(n);
+  std::vector<uint32_t> order(n);
+  write_keys(std::false_type{}, keys.data());
+  for (int64_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
+  radix_sort_pairs(keys, order, grid.key_bits, num_threads);
+  return average_voxels<Acc>(
+      points, shift, features, num_features, n, [&](int64_t j) { return keys[j]; },
+      [&](int64_t j) { return order[j]; }, result, voxel_rows, num_threads);
+}
+
+// One cloud in GridCells::kKPConv (see there).
+template <class T, class Out>
+int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, double voxel_size,
+                               const double* features, size_t num_features, GridResultOf<Out>& result,
+                               int64_t* voxel_rows, size_t cloud_index, int num_threads) {
+  // A far cloud moves by a whole number of voxels, so float32 keeps its millimetres.
+  double shift[3] = {0, 0, 0};
+  const bool far = magnitude_of(bounds) > kKPConvOwnFrameVoxels * voxel_size;
+  if (far)
+    for (int d = 0; d < 3; ++d) shift[d] = voxel_size * std::nearbyint(0.5 * (bounds.lo[d] + bounds.hi[d]) / voxel_size);
+  UninitVector<float> local(3 * n);
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+  for (int64_t i = 0; i < n; ++i)
+    for (int d = 0; d < 3; ++d) local[3 * i + d] = static_cast<float>(static_cast<double>(cloud[3 * i + d]) - shift[d]);
+
+  // The corner floor(min / dl) * dl, each step in float32.
+  const float voxel = static_cast<float>(voxel_size);
+  const float inverse = 1.0f / voxel;
+  const Bounds box = bounds_of(local.data(), 0, n, num_threads);
+  float origin[3];
+  double lo[3], hi[3];
+  for (int d = 0; d < 3; ++d) {
+    const float low = static_cast<float>(box.lo[d]), high = static_cast<float>(box.hi[d]);
+    origin[d] = std::floor(low * inverse) * voxel;
+    // rounding is monotonic, so the cells of the extreme coordinates bound every cell
+    lo[d] = static_cast<double>(kpconv_cell(low, origin[d], voxel));
+    hi[d] = static_cast<double>(kpconv_cell(high, origin[d], voxel));
+  }
+  const VoxelGrid grid = voxel_grid_between(lo, hi, voxel_size, magnitude_of(bounds), cloud_index);
+  auto write_keys = [&](auto packed, uint64_t* out) {
+    kpconv_voxel_keys<decltype(packed)::value>(local.data(), n, origin, voxel, grid, num_threads, out);
+  };
+  return sort_and_average<float>(local.data(), far ? shift : nullptr, features, num_features, n, grid, write_keys,
+                                 result, voxel_rows, num_threads);
+}
+
 }  // namespace
 
 template <class Out, class T>
 GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& offsets, double voxel_size,
-                                 const double* features, size_t num_features, int num_threads) {
+                                 const double* features, size_t num_features, int num_threads, GridCells cells,
+                                 int64_t* voxel_rows) {
   require(std::isfinite(voxel_size) && voxel_size > 0, "voxel_size must be a positive finite number");
   const size_t num_clouds = offsets.size() - 1;
   GridResultOf<Out> result;
@@ -202,36 +313,30 @@ GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& of
     const int threads = n < kParallelPoints ? 1 : num_threads;
     const Bounds bounds = bounds_of(points, begin, end, threads);
     require(bounds.finite, "points contains NaN or infinite coordinates");
-    const VoxelGrid grid = voxel_grid_of(bounds, voxel_size, b);
 
     const T* cloud = points + 3 * begin;
     const double* cloud_features = features ? features + num_features * begin : nullptr;
-    if (grid.key_bits <= 64 - kPackedIndexBits) {
-      PackedWords words(n);
-      voxel_keys<true>(cloud, n, voxel_size, grid, threads, words.data());
-      radix_sort_packed(words, grid.key_bits, threads);
-      result.lengths[b] = average_voxels(
-          cloud, cloud_features, num_features, n, [&](int64_t j) { return packed_key(words[j]); },
-          [&](int64_t j) { return packed_index(words[j]); }, result, threads);
-    } else {
-      std::vector<uint64_t> keys(n);
-      std::vector<uint32_t> order(n);
-      voxel_keys<false>(cloud, n, voxel_size, grid, threads, keys.data());
-      for (int64_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
-      radix_sort_pairs(keys, order, grid.key_bits, threads);
-      result.lengths[b] = average_voxels(
-          cloud, cloud_features, num_features, n, [&](int64_t j) { return keys[j]; },
-          [&](int64_t j) { return order[j]; }, result, threads);
+    int64_t* cloud_rows = voxel_rows ? voxel_rows + begin : nullptr;
+    if (cells == GridCells::kKPConv) {
+      result.lengths[b] = kpconv_subsample_cloud(cloud, n, bounds, voxel_size, cloud_features, num_features, result,
+                                                 cloud_rows, b, threads);
+      continue;
     }
+    const VoxelGrid grid = voxel_grid_of(bounds, voxel_size, b);
+    auto write_keys = [&](auto packed, uint64_t* out) {
+      voxel_keys<decltype(packed)::value>(cloud, n, voxel_size, grid, threads, out);
+    };
+    result.lengths[b] = sort_and_average<double>(cloud, nullptr, cloud_features, num_features, n, grid, write_keys,
+                                                 result, cloud_rows, threads);
   }
   return result;
 }
 
 template GridResultOf<float> grid_subsample<float, float>(const float*, const std::vector<int64_t>&, double,
-                                                          const double*, size_t, int);
+                                                          const double*, size_t, int, GridCells, int64_t*);
 template GridResultOf<double> grid_subsample<double, float>(const float*, const std::vector<int64_t>&, double,
-                                                            const double*, size_t, int);
+                                                            const double*, size_t, int, GridCells, int64_t*);
 template GridResultOf<double> grid_subsample<double, double>(const double*, const std::vector<int64_t>&, double,
-                                                             const double*, size_t, int);
+                                                             const double*, size_t, int, GridCells, int64_t*);
 
 }  // namespace gcnet

@@ -44,28 +44,41 @@ class GridSubsampleResult(NamedTuple):
     features: np.ndarray | None  # (M, F) voxel means, the features' dtype; None without features
 
 
-def grid_subsample(points, voxel_size: float, lengths=None, features=None, *, num_threads=None) -> GridSubsampleResult:
+def grid_subsample(
+    points, voxel_size: float, lengths=None, features=None, *, cells: str = "origin", num_threads=None
+) -> GridSubsampleResult:
     """Replace the points of every occupied voxel by their barycentre.
 
-    Voxels are the cells ``floor(p / voxel_size)`` of a grid anchored at the origin, so the
-    same point always falls in the same voxel whatever the rest of the cloud is. Output rows
-    are sorted by voxel index (z, then y, then x) within each cloud and are identical for any
-    thread count.
+    With ``cells="origin"`` voxels are the cells ``floor(p / voxel_size)`` of a grid anchored at
+    the origin, decided in float64, so the same point always falls in the same voxel whatever
+    the rest of the cloud is. ``cells="kpconv"`` gives the cells of KPConv's grid subsampling,
+    which the KPConv, Predator and GCNet releases build their pyramids with: counted from each
+    cloud's corner ``floor(min / dl) * dl``, every step in float32 on the cloud's coordinates
+    (``dl`` = voxel_size in float32), barycentres summed in float32 in input order and scaled by
+    the float32 reciprocal of the count. The two agree in exact arithmetic; they differ for
+    points on a voxel face, which millimetre-quantised scans have many of. A cloud farther than
+    4096 voxels from the origin (where float32 loses millimetres) is first moved by a whole
+    number of voxels, so its cells stay the exact ones and its barycentres keep their precision.
+    Output rows are sorted by voxel index (z, then y, then x) within each cloud and are
+    identical for any thread count.
 
     Args:
         points: (N, 3) float32/float64.
         voxel_size: edge of a voxel, > 0, in the points' unit.
         lengths: (B,) integer point counts of a stacked batch, or None.
-        features: (N, F) or (N,) float32/float64 per-point features, averaged per voxel.
+        features: (N, F) or (N,) float32/float64 per-point features, averaged per voxel (in float64).
+        cells: ``"origin"`` or ``"kpconv"``, see above.
         num_threads: OpenMP threads, None for the default.
 
     Returns:
         ``GridSubsampleResult(points (M, 3), lengths (B,) int64, features (M, F) or None)``.
 
     Raises:
-        ValueError: non-finite coordinates, voxel_size <= 0, lengths that do not sum to N, or
-            a voxel_size so small that the grid overflows a 64-bit voxel key.
+        ValueError: non-finite coordinates, voxel_size <= 0, lengths that do not sum to N, an
+            unknown ``cells``, or a voxel_size so small that the grid overflows a 64-bit voxel key.
     """
+    if cells not in ("origin", "kpconv"):
+        raise ValueError(f'cells must be "origin" or "kpconv", got {cells!r}')
     pts = as_points(points)
     voxel = positive_float(voxel_size, "voxel_size")
     lens = as_lengths(lengths, len(pts))
@@ -81,7 +94,9 @@ def grid_subsample(points, voxel_size: float, lengths=None, features=None, *, nu
             raise ValueError("features contains NaN or infinite values")
     else:
         feats_in = None
-    out_points, out_lengths, out_features = _native.grid_subsample(pts, lens, voxel, feats_in, thread_count(num_threads))
+    out_points, out_lengths, out_features = _native.grid_subsample(
+        pts, lens, voxel, feats_in, cells == "kpconv", thread_count(num_threads)
+    )
     if feats is not None:
         out_features = out_features.astype(feats.dtype, copy=False)
         if feats.ndim == 1:
