@@ -27,7 +27,7 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
     return gcnet::kpconv_pyramid(data, offsets, params, threads);
   });
 
-  py::list pts, lens_out, neighbors, subsampling, upsampling;
+  py::list pts, lens_out, neighbors, subsampling, upsampling, parents;
   for (size_t l = 0; l < levels.size(); ++l) {
     gcnet::PyramidLevel& level = levels[l];
     const auto n = static_cast<py::ssize_t>(level.points.size() / 3);
@@ -39,6 +39,7 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
     if (l + 1 < levels.size()) {
       subsampling.append(neighbor_indices_to_numpy(std::move(level.subsampling), next));
       upsampling.append(neighbor_indices_to_numpy(std::move(level.upsampling), n));
+      parents.append(to_numpy(std::move(level.parents), {n}));
     }
   }
   py::dict out;
@@ -47,6 +48,7 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
   out["neighbors"] = neighbors;
   out["subsampling"] = subsampling;
   out["upsampling"] = upsampling;
+  out["parents"] = parents;
   return out;
 }
 

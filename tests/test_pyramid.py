@@ -39,6 +39,7 @@ def assert_same_pyramid(p32, p64):
         np.testing.assert_array_equal(p32.lengths[l], p64.lengths[l])
         np.testing.assert_array_equal(p32.neighbors[l], p64.neighbors[l])
     for l in range(p32.num_levels - 1):
+        np.testing.assert_array_equal(p32.parents[l], p64.parents[l])
         np.testing.assert_array_equal(p32.subsampling[l], p64.subsampling[l])
         np.testing.assert_array_equal(p32.upsampling[l], p64.upsampling[l])
     assert p32.voxel_sizes == p64.voxel_sizes and p32.radii == p64.radii
@@ -67,20 +68,32 @@ def check_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits,
     np.testing.assert_allclose(pyramid.voxel_sizes, [first_voxel * 2.0**l for l in range(L)], rtol=1e-15)
     np.testing.assert_allclose(pyramid.radii, [first_voxel * conv_radius * 2.0**l for l in range(L)], rtol=1e-15)
 
+    assert len(pyramid.parents) == L - 1
     for l in range(L):
         pts, lens = pyramid.points[l], np.asarray(pyramid.lengths[l])
         assert pts.dtype == points.dtype and pts.shape[1] == 3
         assert lens.shape == (batch,) and lens.sum() == len(pts)
-        # level l == grid_subsample(level l - 1) (level 0: of the input)
+        # level 0 == grid_subsample(input) on the origin grid; level l == grid_subsample(level l - 1)
+        # in KPConv's cells
         source, source_lengths = (points, lengths) if l == 0 else (pyramid.points[l - 1], pyramid.lengths[l - 1])
         voxel = first_voxel * 2**l
-        expected = geometry.grid_subsample(source, voxel, lengths=source_lengths)
+        cells = "origin" if l == 0 else "kpconv"
+        expected = geometry.grid_subsample(source, voxel, lengths=source_lengths, cells=cells)
         np.testing.assert_array_equal(lens, expected.lengths)
         np.testing.assert_array_equal(pts, expected.points)
         # ... and the numpy oracle on the same input
-        exp_pts, exp_lens, _ = oracles.grid_subsample_batch(source, voxel, source_lengths)
+        if l == 0:
+            exp_pts, exp_lens, _ = oracles.grid_subsample_batch(source, voxel, source_lengths)
+            np.testing.assert_allclose(pts, exp_pts, rtol=0, atol=oracles.value_tolerance(source, points.dtype))
+        else:
+            # the oracle's float32 steps are the kernel's: the same bits
+            exp_pts, exp_lens, _, inverse = oracles.kpconv_grid_subsample_batch(source, voxel, source_lengths)
+            np.testing.assert_array_equal(pts, exp_pts.astype(points.dtype))
+            # parents: the voxel each finer point was averaged into
+            parents = pyramid.parents[l - 1]
+            assert parents.dtype == np.int64 and parents.shape == (len(source),)
+            np.testing.assert_array_equal(parents, inverse)
         np.testing.assert_array_equal(lens, exp_lens)
-        np.testing.assert_allclose(pts, exp_pts, rtol=0, atol=oracles.value_tolerance(source, points.dtype))
 
     for l in range(L):
         pts, lens, radius, limit = pyramid.points[l], pyramid.lengths[l], pyramid.radii[l], limits[l]

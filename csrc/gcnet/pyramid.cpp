@@ -35,9 +35,18 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
 
   for (size_t l = 0; l < levels; ++l) {
     const double voxel = std::ldexp(params.first_voxel, static_cast<int>(l));
-    GridResult grid = l == 0 ? grid_subsample(points, offsets, voxel, nullptr, 0, num_threads)
-                             : grid_subsample(pyramid[l - 1].points.data(), prefix_sums(pyramid[l - 1].lengths), voxel,
-                                              nullptr, 0, num_threads);
+    // Level 0 on the origin grid: the releases take a voxelised fragment's points as they are,
+    // which KPConv's float32 cells would not (they merge about 3 % of a 3DMatch fragment, whose
+    // points lie on the 2.5 cm planes), while the origin grid keeps every voxel of such a cloud.
+    GridResult grid;
+    if (l == 0) {
+      grid = grid_subsample(points, offsets, voxel, nullptr, 0, num_threads);
+    } else {
+      PyramidLevel& finer = pyramid[l - 1];
+      finer.parents.resize(finer.points.size() / 3);
+      grid = grid_subsample(finer.points.data(), prefix_sums(finer.lengths), voxel, nullptr, 0, num_threads,
+                            GridCells::kKPConv, finer.parents.data());
+    }
     pyramid[l].points = std::move(grid.points);
     pyramid[l].lengths = std::move(grid.lengths);
     // Every level shares level 0's centres, so searches across levels compare like with like.

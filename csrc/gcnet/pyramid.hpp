@@ -14,6 +14,8 @@ struct PyramidLevel {
   NeighborLists neighbors;        // level l -> level l within conv radius r_l
   NeighborLists subsampling;      // level l+1 -> level l within r_l (empty at the last level)
   NeighborLists upsampling;       // level l -> level l+1 within 2 r_l, nearest first (empty at the last level)
+  std::vector<int64_t> parents;   // N_l rows of level l+1: the voxel each level-l point was averaged into
+                                  // (empty at the last level)
 };
 
 struct PyramidParams {
@@ -24,9 +26,11 @@ struct PyramidParams {
   int64_t upsample_neighbors = 1;
 };
 
-// The whole pyramid in one call: level 0 is the input subsampled at first_voxel, each further
-// level subsamples the previous one at twice its voxel, and one k-d tree per level and cloud
-// serves every search against that level.
+// The whole pyramid in one call: level 0 is the input subsampled at first_voxel on the origin
+// grid (which leaves a cloud already voxelised at first_voxel as it is), each further level
+// subsamples the previous one at twice its voxel in KPConv's cells (GridCells::kKPConv, the
+// cells of the releases' pyramids), and one index per level and cloud serves every search
+// against that level.
 template <class T>
 std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int64_t>& offsets,
                                          const PyramidParams& params, int num_threads);

@@ -212,8 +212,10 @@ class KPConvPyramid:
     For level ``l`` (0 = finest): ``points[l]`` (N_l, 3) and ``lengths[l]`` (B,);
     ``neighbors[l]`` (N_l, K) level-l neighbours within ``radii[l]``. For ``l < L - 1``:
     ``subsampling[l]`` (N_{l+1}, K) level-l neighbours of each level-(l+1) point within
-    ``radii[l]`` (pooling), and ``upsampling[l]`` (N_l, K') level-(l+1) neighbours of each
-    level-l point within ``2 radii[l]``, nearest first (column 0 is the nearest coarse point).
+    ``radii[l]`` (pooling), ``upsampling[l]`` (N_l, K') level-(l+1) neighbours of each
+    level-l point within ``2 radii[l]``, nearest first (column 0 is the nearest coarse point),
+    and ``parents[l]`` (N_l,) int64: the level-(l+1) row whose voxel each level-l point was
+    averaged into (its barycentre's row; per-point values average onto level l+1 through it).
     Padding is the support count, as everywhere.
     """
 
@@ -222,6 +224,7 @@ class KPConvPyramid:
     neighbors: list[np.ndarray]
     subsampling: list[np.ndarray]
     upsampling: list[np.ndarray]
+    parents: list[np.ndarray]
     voxel_sizes: list[float]
     radii: list[float]
 
@@ -241,11 +244,14 @@ def kpconv_pyramid(
     upsample_neighbors: int = 1,
     num_threads=None,
 ) -> KPConvPyramid:
-    """Build the whole KPConv input pyramid in one native call.
+    """Build the whole KPConv input pyramid in one native call, as the KPConv-family releases do.
 
-    Level 0 is ``points`` grid-subsampled at ``first_voxel`` (idempotent for a cloud already
-    subsampled on that grid); level ``l`` subsamples level ``l - 1`` at ``first_voxel * 2^l``.
-    Conv radius of level ``l``: ``first_voxel * conv_radius * 2^l``.
+    Level 0 is ``points`` grid-subsampled at ``first_voxel`` on the origin grid
+    (``grid_subsample(cells="origin")``, which leaves a cloud already voxelised at
+    ``first_voxel`` as it is: the releases take such a fragment's points unchanged); level
+    ``l`` subsamples level ``l - 1`` at ``first_voxel * 2^l`` in KPConv's cells
+    (``grid_subsample(cells="kpconv")``), so the levels of the GCNet release are reproduced
+    point for point. Conv radius of level ``l``: ``first_voxel * conv_radius * 2^l``.
 
     Args:
         points: (N, 3) float32/float64 stacked clouds.
@@ -275,6 +281,7 @@ def kpconv_pyramid(
         neighbors=list(out["neighbors"]),
         subsampling=list(out["subsampling"]),
         upsampling=list(out["upsampling"]),
+        parents=list(out["parents"]),
         voxel_sizes=[dl * 2**level for level in range(levels)],
         radii=[dl * radius * 2**level for level in range(levels)],
     )
