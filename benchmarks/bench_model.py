@@ -8,10 +8,11 @@
 
 What is timed, per real 3DMatch pair under ``<repo>/../shared/data/pairs`` (both fragments,
 about 35k points together after the 2.5 cm grid): ``prepare_pair`` (voxelisation, normals, the
-native KPConv pyramid with the release's neighbour limits [38, 36, 35, 38], smoothed normals,
-PPF) and the network's forward pass under ``torch.inference_mode`` (``GCNet(get_config
-("3dmatch"))``, 8.7 M parameters, randomly initialised: the cost does not depend on the
-weights). 2 threads: ``torch.set_num_threads(2)`` and the native kernels' ``num_threads=2``.
+native KPConv pyramid with the release's neighbour limits [38, 36, 35, 38], the superpoint
+normals averaged up the pyramid) and the network's forward pass, its point pair features
+included, under ``torch.inference_mode`` (``GCNet(get_config("3dmatch"))``, 8.7 M parameters,
+randomly initialised: the cost does not depend on the weights). 2 threads:
+``torch.set_num_threads(2)`` and the native kernels' ``num_threads=2``.
 Median of >= 5 runs after one warm-up. Target (issue 5): pyramid + network <= 1.5 s; the
 authors' implementation was measured at 4.5-6.5 s for the forward pass of a comparable pair on
 this machine (not rerun here: their code is not part of this repository).
@@ -124,7 +125,7 @@ def main() -> int:
     print_summary(n_pass, len(totals), elapsed, 0.0, f"median over the pairs: {fmt_ms(float(np.median(totals)))}",
                   warnings)
     if not args.no_write:
-        method = [f"- Pyramid = `prepare_pair` (grid, normals, native KPConv pyramid, smoothed normals, PPF); "
+        method = [f"- Pyramid = `prepare_pair` (grid, normals, native KPConv pyramid, superpoint normals); "
                   f"network = `GCNet.forward` under inference_mode; median of {args.runs} runs after one warm-up; "
                   f"{THREADS} threads. Target: pyramid + network <= {TARGET_S} s per pair."]
         write_results_section(HERE / "RESULTS.md", "bench_model.py", "" if args.runs == 5 else f" --runs {args.runs}",

@@ -12,6 +12,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+import oracles
 from gcnet import geometry
 from gcnet.data import PairFolder
 from gcnet.data.collate import (
@@ -103,8 +104,7 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
     source, target, T = overlapping_pair(rng)
     batch = prepare_pair(source, target, cfg, T_target_source=T)
     L = cfg.num_levels
-    assert set(batch) == {*LIST_KEYS, "features", "normals", "ppf_neighbors", "ppf", "T_target_source",
-                          "correspondences"}
+    assert set(batch) == {*LIST_KEYS, "features", "normals", "T_target_source", "correspondences"}
     assert [len(batch[k]) for k in LIST_KEYS] == [L, L, L, L - 1, L - 1]
 
     # level 0 is each cloud voxelised in its own frame, source rows first
@@ -147,20 +147,12 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
     n_c = sizes[-1]
     normals = batch["normals"]
     assert normals.dtype == torch.float32 and normals.shape == (n_c, 3)
-    np.testing.assert_allclose(torch.linalg.norm(normals, dim=1).numpy(), 1.0, atol=1e-5)
-    pn, ppf = batch["ppf_neighbors"], batch["ppf"]
-    assert pn.dtype == torch.int64 and pn.shape == (n_c, cfg.ppf_k)
-    assert ppf.dtype == torch.float32 and ppf.shape == (n_c, cfg.ppf_k, 4)
-    assert 0 <= int(pn.min()) and int(pn.max()) <= n_c
-    pad = pn == n_c
-    assert torch.all(ppf[pad] == 0)
-    assert (pn == torch.arange(n_c)[:, None]).any(dim=1).all()  # self included
-    # PPF neighbours are the superpoints within ppf_radius of the same cloud
-    sp = batch["points"][-1].double()
-    dist = torch.linalg.norm(sp[pn.clamp(max=n_c - 1)] - sp[:, None], dim=2)
-    assert torch.all(dist[~pad] <= cfg.ppf_radius + 1e-5)
-    assert torch.all(ppf[..., 3][~pad].double() - dist[~pad] < 1e-4)
-    assert torch.all((ppf[..., :3] >= 0) & (ppf[..., :3] <= math.pi + 1e-6))
+    # the level-0 normals carried up level by level as plain means over each voxel (KPConv's
+    # cells of the finer level, per the oracle), not renormalised
+    expected = nested_normal_means(batch, cfg)
+    np.testing.assert_allclose(normals.numpy(), expected, rtol=0, atol=1e-6)
+    norms = np.linalg.norm(expected, axis=1)
+    assert norms.max() <= 1 + 1e-6 and norms.min() < 0.99  # some superpoints are not flat
 
     assert batch["T_target_source"].dtype == torch.float32 and batch["T_target_source"].shape == (4, 4)
     np.testing.assert_allclose(batch["T_target_source"].numpy(), T, atol=1e-6)
@@ -169,6 +161,20 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
     n_s0, n_t0 = (int(v) for v in batch["lengths"][0])
     assert 0 <= int(corr[:, 0].min()) and int(corr[:, 0].max()) < n_s0
     assert 0 <= int(corr[:, 1].min()) and int(corr[:, 1].max()) < n_t0
+
+
+def nested_normal_means(batch, cfg) -> np.ndarray:
+    """float64 (N_c, 3): level-0 normals (the public kernel, as prepare_pair estimates them)
+    averaged onto each coarser level through the oracle's KPConv cells of the finer level."""
+    p0, (n_s, _) = batch["points"][0].numpy(), batch["lengths"][0].tolist()
+    normals = np.concatenate([
+        geometry.estimate_normals(part, k=cfg.normal_max_nn, radius=cfg.normal_radius, orient_towards=cfg.normal_orient)
+        for part in (p0[:n_s], p0[n_s:])
+    ]).astype(np.float64)
+    for l in range(1, cfg.num_levels):
+        finer, lengths = batch["points"][l - 1].numpy(), batch["lengths"][l - 1].numpy()
+        _, _, normals, _ = oracles.kpconv_grid_subsample_batch(finer, cfg.first_voxel * 2**l, lengths, normals)
+    return normals
 
 
 def test_without_ground_truth_no_gt_keys(rng):

@@ -1,4 +1,4 @@
-"""GCNet input batches: one scan pair turned into the KPConv pyramid, superpoint normals and PPF.
+"""GCNet input batches: one scan pair turned into the KPConv pyramid and superpoint normals.
 
 :func:`prepare_pair` produces exactly the batch of ``docs/model_interfaces.md`` (a dict of CPU
 torch tensors, one pair per batch); :func:`batch_to_device` moves it; :func:`calibrate_neighbor_limits`
@@ -12,7 +12,8 @@ Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module on
    at ``max_points`` voxels (a random subset drawn from ``rng`` when augmenting, a fixed-seed
    subset otherwise; rows keep their voxel order);
 2. :func:`~gcnet.geometry.kpconv_pyramid` of the stacked pair with ``neighbor_limits`` (its
-   level-0 re-gridding is idempotent on voxel barycentres);
+   level-0 re-gridding is idempotent on voxel barycentres; its coarser levels are KPConv's grid
+   cells, so a fragment gets the levels the authors' release builds for it);
 3. augmentation (``augment=True``, SPEC 3): one cloud, chosen at random, is rotated about its
    frame's origin (by up to ``augment_rotation`` degrees; 180 = uniform over SO(3)) at every
    pyramid level, and ``T_target_source`` is updated to match; then uniform noise of
@@ -23,9 +24,11 @@ Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module on
 4. normals of the level-0 points (:func:`~gcnet.geometry.estimate_normals`, radius
    ``normal_radius``, at most ``normal_max_nn`` neighbours), oriented towards ``normal_orient``
    given in each cloud's own frame (the sensor position; it moves with a rotated cloud), then
-   averaged per superpoint (:func:`~gcnet.geometry.smooth_normals`);
-5. point pair features of the superpoints (:func:`~gcnet.geometry.ppf`, ``ppf_radius``, ``ppf_k``);
-6. with a known ``T_target_source``: every (source row, target index) pair of level-0 points
+   carried up the pyramid as the release does: the normal of a level-l point is the plain mean
+   of the level-(l-1) normals of its voxel (the pyramid's ``parents``), not renormalised, so
+   the superpoint normals are nested averages whose length says how flat the superpoint is.
+   The network computes its point pair features from them;
+5. with a known ``T_target_source``: every (source row, target index) pair of level-0 points
    closer than ``pos_radius`` after mapping the source by T (:func:`~gcnet.geometry.radius_neighbors`).
 """
 
@@ -143,6 +146,14 @@ def _pyramid(points: np.ndarray, lengths: np.ndarray, config: GCNetConfig, limit
     )
 
 
+def _cell_means(values: np.ndarray, parents: np.ndarray, num_cells: int) -> np.ndarray:
+    """float64 (num_cells, F): the mean of the rows of ``values`` (N, F) that ``parents`` (N,)
+    sends to each cell (every cell of a pyramid level has at least one member)."""
+    counts = np.bincount(parents, minlength=num_cells)
+    sums = [np.bincount(parents, weights=values[:, c], minlength=num_cells) for c in range(values.shape[1])]
+    return np.stack(sums, axis=1) / counts[:, None]
+
+
 def _rows(lengths: np.ndarray) -> tuple[slice, slice]:
     n_s = int(lengths[0])
     return slice(0, n_s), slice(n_s, n_s + int(lengths[1]))
@@ -187,8 +198,9 @@ def prepare_pair(
 
     Returns:
         dict with "points", "lengths", "neighbors", "subsampling", "upsampling" (lists over
-        levels), "features", "normals", "ppf_neighbors", "ppf", and with T also
-        "T_target_source" and "correspondences". Index tensors are int64, float tensors float32.
+        levels), "features", "normals" ((N_c, 3) unnormalised nested means at the coarsest
+        level), and with T also "T_target_source" and "correspondences". Index tensors are
+        int64, float tensors float32.
 
     Raises:
         ValueError: an empty cloud, a cloud with fewer than ``MIN_POINTS`` voxels, a cloud not of
@@ -231,8 +243,9 @@ def prepare_pair(
                                   orient_towards=view, num_threads=num_threads)
         for rows, view in zip(_rows(l0), views)
     ])
-    normals_c = geometry.smooth_normals(levels[c], p0, normals0, lengths[c], l0, num_threads=num_threads)
-    ppf = geometry.ppf(levels[c], normals_c, config.ppf_radius, config.ppf_k, lengths[c], num_threads=num_threads)
+    normals_c = normals0
+    for l in range(c):
+        normals_c = _cell_means(normals_c, pyr.parents[l], len(levels[l + 1]))
 
     batch: dict[str, Any] = {
         "points": [torch.from_numpy(p) for p in levels],
@@ -242,8 +255,6 @@ def prepare_pair(
         "upsampling": [_index_tensor(n[:, :1]) for n in pyr.upsampling],
         "features": torch.ones((len(p0), 1), dtype=torch.float32),
         "normals": _float_tensor(normals_c),
-        "ppf_neighbors": _index_tensor(ppf.neighbors),
-        "ppf": _float_tensor(ppf.features),
     }
     if T is not None:
         src_rows, tgt_rows = _rows(l0)
