@@ -3,12 +3,11 @@
 ``weights`` is a native checkpoint or one of the authors' released ``.pth`` files (their
 configuration recognised from the shapes, or named with ``config=``); see
 :mod:`gcnet.model.checkpoint`. The recipe is the authors' evaluation recipe (SPEC sections 1
-and 4), with this project's native RANSAC as the estimator.
-
-One pair: the KPConv pyramid, normals and PPF natively (``prepare_pair``), the network under
-``torch.inference_mode``, then per cloud ``num_samples`` points drawn with probability
-proportional to overlap x saliency, consistent voting over the h / m / l descriptors and
-RANSAC, all reused unchanged from the training-free pipeline.
+and 4): one pair's KPConv pyramid and superpoint normals natively (``prepare_pair``), the
+network under ``torch.inference_mode``, then per cloud ``num_samples`` points drawn with
+probability proportional to overlap x saliency, consistent voting over the h / m / l
+descriptors, and RANSAC: the authors' estimator for their weights, gcnet's native one for
+checkpoints trained here (``estimator=`` chooses).
 
 Scale: the network works at the voxel it was trained with (``config.first_voxel``). With an
 explicit ``voxel_size`` the clouds are scaled by ``first_voxel / voxel_size`` before the
