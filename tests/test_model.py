@@ -258,6 +258,19 @@ def test_batch_errors_name_the_problem(batch):
         model(three)
 
 
+def test_a_cloud_with_one_superpoint_is_refused_by_name(pair):
+    """An 8 cm source cloud keeps a single superpoint at the 3DMatch voxel sizes; the EdgeConvs
+    have no neighbour to link it to (the release's knn cannot either): a ValueError that says so,
+    not an IndexError from inside the graph encoder."""
+    _, tgt, _ = pair
+    small = np.random.default_rng(0).uniform(0.05, 0.13, (200, 3))
+    batch = _prepare(small, tgt)
+    assert int(batch["lengths"][-1][0]) == 1
+    for config in (TINY, TINY.replace(use_gge=False)):
+        with pytest.raises(ValueError, match="at least 2 points at the coarsest level"):
+            build_model(config)(batch)
+
+
 def test_inference_fast_paths_equal_the_differentiable_forward(batch):
     """Under inference_mode the CPU runs native KPConv loops and in-place norms; the outputs
     must be those of the autograd path."""

@@ -129,6 +129,11 @@ def _check_batch(batch: dict, config: GCNetConfig) -> None:
             raise ValueError(f"GCNet takes one pair per batch: lengths[{level}] must have 2 entries, got {len(lens)}")
         if int(lens.min()) < 1:
             raise ValueError(f"both clouds need at least one point at level {level}, got lengths {lens.tolist()}")
+    coarse = batch["lengths"][-1]
+    if int(coarse.min()) < 2:  # a lone superpoint has no neighbour for the graph encoder's EdgeConvs
+        raise ValueError(f"both clouds need at least 2 points at the coarsest level {levels - 1} (the graph encoder "
+                         f"links every superpoint to its nearest others), got lengths {coarse.tolist()}: a cloud is too "
+                         "small for this configuration's voxel size")
     if config.use_gge:
         if "normals" not in batch:
             raise ValueError("batch has no 'normals' (coarsest-level normals) but the model uses GGE")
