@@ -71,6 +71,14 @@ def init_distributed(device: str) -> bool:
     return True
 
 
+def close_distributed() -> None:
+    """Leave the process group (if any) before the interpreter exits: a gloo group left to the
+    interpreter's teardown can abort the process ("terminate called without an active
+    exception") after training has finished."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
 @torch.no_grad()
 def match_metrics(output: dict, batch: dict, config: GCNetConfig, *, num_points: int = 1000, seed: int = 0) -> dict:
     """Per level, the inlier ratio of feature nearest-neighbour matches from up to

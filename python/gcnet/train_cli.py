@@ -27,18 +27,21 @@ def _overrides(items) -> dict:
 def run(args) -> int:
     from .eval_cli import open_dataset
     from .model.config import get_config
-    from .train import TrainOptions, init_distributed, train
+    from .train import TrainOptions, close_distributed, init_distributed, train
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     init_distributed(args.device)
-    config = get_config(args.config, **_overrides(args.set))
-    train_set = open_dataset(args.data, args.split)
-    val_set = open_dataset(args.val_data, args.val_split) if args.val_data else None
-    options = TrainOptions(out_dir=args.out, epochs=args.epochs, device=args.device, seed=args.seed,
-                           workers=args.workers, steps_per_epoch=args.steps_per_epoch,
-                           max_val_pairs=args.max_val_pairs, resume=args.resume, progress=not args.quiet,
-                           num_threads=args.threads)
-    train(config, train_set, val_set, options)
+    try:
+        config = get_config(args.config, **_overrides(args.set))
+        train_set = open_dataset(args.data, args.split)
+        val_set = open_dataset(args.val_data, args.val_split) if args.val_data else None
+        options = TrainOptions(out_dir=args.out, epochs=args.epochs, device=args.device, seed=args.seed,
+                               workers=args.workers, steps_per_epoch=args.steps_per_epoch,
+                               max_val_pairs=args.max_val_pairs, resume=args.resume, progress=not args.quiet,
+                               num_threads=args.threads)
+        train(config, train_set, val_set, options)
+    finally:
+        close_distributed()
     return 0
 
 
