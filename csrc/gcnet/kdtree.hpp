@@ -48,15 +48,38 @@ struct IndexMapped {
   bool addPoint(float d, uint32_t position) { return inner.addPoint(d, map[position]); }
 };
 
-// Presents a contiguous float xyz array to nanoflann.
-struct CloudSlice {
-  const float* xyz;
+// Presents a contiguous xyz array (3 values a point) to nanoflann; the tree computes its own
+// bounding box.
+template <class T>
+struct XyzRows {
+  const T* xyz;
   size_t count;
   size_t kdtree_get_point_count() const { return count; }
-  float kdtree_get_pt(size_t i, size_t d) const { return xyz[3 * i + d]; }
+  T kdtree_get_pt(size_t i, size_t d) const { return xyz[3 * i + d]; }
   template <class BBox>
   bool kdtree_get_bbox(BBox&) const { return false; }
 };
+using CloudSlice = XyzRows<float>;
+
+// Copies the points of a built nanoflann tree into its leaf order (`ordered`, 3 per point) and
+// renumbers the tree to match, so a leaf scan reads memory in sequence instead of jumping
+// through the index array; `original[j]` is the caller's index of leaf position j. The tree
+// offers the same points in the same order, only named by position: point its dataset at
+// `ordered` and map what it reports through `original`.
+template <class Tree, class T>
+void adopt_leaf_order(Tree& tree, const T* xyz, size_t count, std::vector<T>& ordered,
+                      std::vector<uint32_t>& original) {
+#if defined(NANOFLANN_VERSION) && NANOFLANN_VERSION >= 0x150
+  auto& leaf_order = tree.vAcc_;
+#else
+  auto& leaf_order = tree.vAcc;
+#endif
+  original.assign(leaf_order.begin(), leaf_order.end());
+  ordered.resize(3 * count);
+  for (size_t j = 0; j < count; ++j)
+    for (int d = 0; d < 3; ++d) ordered[3 * j + d] = xyz[3 * original[j] + d];
+  for (size_t j = 0; j < count; ++j) leaf_order[j] = static_cast<uint32_t>(j);
+}
 
 using KDTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudSlice>, CloudSlice, 3,
                                                    uint32_t>;
@@ -78,17 +101,8 @@ class CloudTree {
     if (slice_.count == 0) return;
     tree_ = std::make_unique<KDTree>(3, slice_, nanoflann::KDTreeSingleIndexAdaptorParams(leaf_size));
     tree_->buildIndex();
-#if defined(NANOFLANN_VERSION) && NANOFLANN_VERSION >= 0x150
-    auto& leaf_order = tree_->vAcc_;
-#else
-    auto& leaf_order = tree_->vAcc;
-#endif
-    original_.assign(leaf_order.begin(), leaf_order.end());
-    ordered_.resize(3 * slice_.count);
-    for (size_t j = 0; j < slice_.count; ++j)
-      for (int d = 0; d < 3; ++d) ordered_[3 * j + d] = slice_.xyz[3 * original_[j] + d];
+    adopt_leaf_order(*tree_, slice_.xyz, slice_.count, ordered_, original_);
     slice_.xyz = ordered_.data();
-    for (size_t j = 0; j < slice_.count; ++j) leaf_order[j] = static_cast<uint32_t>(j);
   }
   size_t size() const { return slice_.count; }
   int64_t offset() const { return offset_; }
