@@ -44,6 +44,13 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   # Voxel keys are a long vectorised loop of float64 conversions: on AVX-512 CPUs, 8 lanes
   # instead of 4 take ~20 % off it (the flag is a no-op elsewhere).
   set_source_files_properties(csrc/gcnet/grid.cpp PROPERTIES COMPILE_OPTIONS "-mprefer-vector-width=512")
+  # Open3D's normals (open3d_normals.cpp) come out bit for bit only with the Eigen arithmetic of
+  # Open3D's wheels, which target the baseline x86-64: built for an AVX2 CPU, Eigen's solver
+  # rounds differently on most rows (by ~1e-15, but where the smallest eigenvalue is repeated
+  # that picks another eigenvector).
+  if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+    set_source_files_properties(csrc/gcnet/open3d_normals.cpp PROPERTIES COMPILE_OPTIONS "-march=x86-64;-mtune=generic")
+  endif()
 endif()
 
 # The C++ core: no Python, usable on its own.
@@ -55,6 +62,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/grid.cpp
   csrc/gcnet/neighbors.cpp
   csrc/gcnet/normals.cpp
+  csrc/gcnet/open3d_normals.cpp
   csrc/gcnet/pyramid.cpp
   csrc/gcnet/ransac.cpp
   csrc/gcnet/feature_match.cpp
