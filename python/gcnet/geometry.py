@@ -170,12 +170,35 @@ def knn(queries, supports, k: int, query_lengths=None, support_lengths=None, *, 
     return _native.knn(q, s, k, ql, sl, thread_count(num_threads))
 
 
-def estimate_normals(points, k: int = 30, radius: float | None = None, orient_towards=None, lengths=None, *, num_threads=None):
+def estimate_normals(
+    points,
+    k: int = 30,
+    radius: float | None = None,
+    orient_towards=None,
+    lengths=None,
+    *,
+    neighborhood: str = "fast",
+    num_threads=None,
+):
     """Unit normals by PCA of each point's neighbourhood.
 
     The neighbourhood is the ``k`` nearest points (the point itself included), limited to
-    ``radius`` when given: Open3D's hybrid search. Neighbourhoods with fewer than 3 points get
-    (0, 0, 1), as in Open3D.
+    ``radius`` when given, as Open3D's hybrid search. Two ways to compute it:
+
+    * ``neighborhood="fast"`` (default): the exact ``k`` nearest with ties at the last distance
+      broken by index, within ``radius`` inclusive, in float32 on re-centred coordinates.
+      Neighbourhoods with fewer than 3 points get (0, 0, 1).
+    * ``neighborhood="open3d"``: Open3D's own normals, ``estimate_normals(
+      KDTreeSearchParamHybrid(radius, max_nn=k), fast_normal_computation=False)`` then
+      ``orient_normals_towards_camera_location(orient_towards)`` (``KDTreeSearchParamKNN(k)``
+      without a radius). Its nanoflann k-d tree over the points as given, in float64, decides
+      which of the points tied at the k-th distance enter a neighbourhood (voxelised scans have
+      many), and the covariance and eigen solver are Open3D's, so the same neighbourhoods and
+      normals come out (to the last bit on x86-64 builds). Neighbourhoods closer than
+      ``radius`` (strictly); fewer than 3 points give Open3D's (1, 0, 0) before orientation.
+      About three times the time of the default, as long as Open3D takes.
+
+    Both give the same result at any thread count.
 
     Args:
         points: (N, 3) float32/float64.
@@ -183,11 +206,14 @@ def estimate_normals(points, k: int = 30, radius: float | None = None, orient_to
         radius: optional search radius, > 0.
         orient_towards: optional viewpoint (3,) in the points' frame (e.g. the sensor origin);
             every normal is flipped to face it. Without it the sign is arbitrary.
-        lengths: (B,) point counts of a stacked batch.
+        lengths: (B,) point counts of a stacked batch; each cloud only sees its own points.
+        neighborhood: ``"fast"`` or ``"open3d"``, see above.
 
     Returns:
         (N, 3) unit normals in the input's dtype.
     """
+    if neighborhood not in ("fast", "open3d"):
+        raise ValueError(f'neighborhood must be "fast" or "open3d", got {neighborhood!r}')
     pts = as_points(points)
     k = positive_int(k, "k")
     r = 0.0 if radius is None else positive_float(radius, "radius")
@@ -201,7 +227,8 @@ def estimate_normals(points, k: int = 30, radius: float | None = None, orient_to
             raise ValueError(f"orient_towards must be a finite 3-vector, got {orient_towards!r}")
         view = view.tolist()
     lens = as_lengths(lengths, len(pts))
-    normals = _native.estimate_normals(pts, lens, k, r, view, thread_count(num_threads))
+    native = _native.estimate_normals_open3d if neighborhood == "open3d" else _native.estimate_normals
+    normals = native(pts, lens, k, r, view, thread_count(num_threads))
     return normals.astype(pts.dtype, copy=False)
 
 
