@@ -111,8 +111,8 @@ class KPConv(nn.Module):
             gathered = gather_rows(features, neighbors)  # (M, K, C_in), zero rows for padding
             weighted = torch.bmm(weights.to(features.dtype), gathered)  # (M, P, C_in)
         out = weighted.reshape(weighted.shape[0], -1) @ self.weights.reshape(-1, self.out_dim)
-        return out.div_(_positive_rows(features, neighbors)) if not out.requires_grad else \
-            out / _positive_rows(features, neighbors)
+        counts = _positive_rows(features, neighbors)
+        return out / counts if out.requires_grad else out.div_(counts)
 
 
 def max_pool(features: torch.Tensor, neighbors: torch.Tensor) -> torch.Tensor:
