@@ -1,3 +1,4 @@
+#include <string>
 #include <type_traits>
 
 #include "conversions.hpp"
@@ -10,9 +11,17 @@ using namespace gcnet_py;
 
 namespace {
 
+gcnet::GridOrder grid_order(const std::string& order) {
+  if (order == "sorted") return gcnet::GridOrder::kSorted;
+  if (order == "first") return gcnet::GridOrder::kFirstPoint;
+  if (order == "kpconv") return gcnet::GridOrder::kKPConvHash;
+  throw std::invalid_argument("order must be \"sorted\", \"first\" or \"kpconv\", got \"" + order + "\"");
+}
+
 py::tuple grid_subsample(const py::array& points, const py::object& lengths, double voxel_size,
-                         const py::object& features, bool kpconv_cells, int num_threads) {
+                         const py::object& features, bool kpconv_cells, const std::string& order, int num_threads) {
   const int threads = gcnet::resolve_num_threads(num_threads);
+  const gcnet::GridOrder row_order = grid_order(order);
   py::array_t<double, py::array::c_style> feats;
   size_t num_features = 0;
   const bool with_features = !features.is_none();
@@ -32,7 +41,8 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
       py::gil_scoped_release release;
       result = gcnet::grid_subsample<T>(data, offsets, voxel_size, num_features ? feats.data() : nullptr,
                                         num_features, threads,
-                                        kpconv_cells ? gcnet::GridCells::kKPConv : gcnet::GridCells::kOrigin);
+                                        kpconv_cells ? gcnet::GridCells::kKPConv : gcnet::GridCells::kOrigin,
+                                        nullptr, row_order);
     }
     const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
     const auto b = static_cast<py::ssize_t>(result.lengths.size());
@@ -48,5 +58,5 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
 
 void bind_grid(py::module_& m) {
   m.def("grid_subsample", &grid_subsample, py::arg("points"), py::arg("lengths"), py::arg("voxel_size"),
-        py::arg("features"), py::arg("kpconv_cells"), py::arg("num_threads"));
+        py::arg("features"), py::arg("kpconv_cells"), py::arg("order"), py::arg("num_threads"));
 }

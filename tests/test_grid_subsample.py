@@ -312,16 +312,24 @@ def test_kpconv_cells_match_oracle(batch, voxel):
     assert_matches_kpconv_oracle(result, points, voxel, lengths, feats)
 
 
-@given(
+# Millimetre lattices (seed, point count, voxel, dtype), as lattice_points draws them.
+LATTICES = dict(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(1, 400),
     voxel=st.sampled_from([0.025, 0.05, 0.1, 0.2]),
     dtype=st.sampled_from([np.float32, np.float64]),
 )
+
+
+def lattice_points(seed, n, dtype):
+    return (np.random.default_rng(seed).integers(-3000, 3000, (n, 3)) / 1000.0).astype(dtype)
+
+
+@given(**LATTICES)
 def test_kpconv_cells_on_a_millimetre_lattice(seed, n, voxel, dtype):
     """Scans quantised to millimetres (3DMatch fragments) put many points on voxel faces, where
     only the float32 steps decide the cell."""
-    points = (np.random.default_rng(seed).integers(-3000, 3000, (n, 3)) / 1000.0).astype(dtype)
+    points = lattice_points(seed, n, dtype)
     result = geometry.grid_subsample(points, voxel, cells="kpconv")
     assert_matches_kpconv_oracle(result, points, voxel)
 
@@ -364,3 +372,111 @@ def test_kpconv_cells_threads_bitwise_identical():
 def test_unknown_cells_is_value_error():
     with pytest.raises(ValueError, match="cells"):
         geometry.grid_subsample(np.zeros((3, 3)), 0.1, cells="corner")
+
+
+# ------------------------------------------------------------------------------ row orders
+
+
+def first_point_order(inverse, m) -> np.ndarray:
+    """The rows of a sorted result put in the order of their voxels' first input points: the
+    oracle of order="first" (``inverse`` = the sorted row of each input point)."""
+    first = np.full(m, np.iinfo(np.int64).max)
+    np.minimum.at(first, inverse, np.arange(len(inverse)))
+    return np.argsort(first, kind="stable")  # within a cloud; clouds keep their block
+
+
+def assert_permutation_of_sorted(result, sorted_result):
+    """Same voxels, bit for bit (barycentre with its features), only in another order within
+    each cloud."""
+    np.testing.assert_array_equal(result.lengths, sorted_result.lengths)
+    assert result.points.dtype == sorted_result.points.dtype
+    start = 0
+    for n in np.asarray(result.lengths).tolist():
+        rows = [np.asarray(r.points[start:start + n], dtype=np.float64) for r in (result, sorted_result)]
+        if sorted_result.features is not None:
+            rows = [np.c_[p, r.features[start:start + n]] for p, r in zip(rows, (result, sorted_result))]
+        got, want = (r[np.lexsort(r.T[::-1])] for r in rows)
+        assert got.tobytes() == want.tobytes()
+        start += n
+
+
+@given(batch=batches(max_points=60, offsets=(0.0,)), voxel=st.sampled_from([0.05, 0.3, 1.0, 2.5]))
+def test_first_point_order_matches_oracle(batch, voxel):
+    """order="first", both cells: the sorted voxels, in the order of each voxel's first point."""
+    points, lengths = batch
+    feats = np.arange(len(points) * 2, dtype=np.float64).reshape(-1, 2) if len(points) else None
+    cells_to_check = ["kpconv"] + ([] if oracles.near_voxel_boundary(points, voxel).any() else ["origin"])
+    for cells in cells_to_check:
+        ordered = geometry.grid_subsample(points, voxel, lengths, features=feats, cells=cells, order="first")
+        plain = geometry.grid_subsample(points, voxel, lengths, features=feats, cells=cells)
+        if cells == "kpconv":
+            inverse = oracles.kpconv_grid_subsample_batch(points, voxel, lengths)[3]
+        else:
+            starts = np.concatenate([[0], np.cumsum(plain.lengths)[:-1]]).astype(np.int64)
+            inverse = np.concatenate([np.zeros(0, dtype=np.int64)] + [
+                start + np.unique(oracles.voxel_keys(rows, voxel)[:, ::-1], axis=0, return_inverse=True)[1].reshape(-1)
+                for rows, start in zip(oracles.split(points, lengths), starts) if len(rows)
+            ])
+        order = first_point_order(inverse, len(plain.points))
+        np.testing.assert_array_equal(ordered.lengths, plain.lengths)
+        np.testing.assert_array_equal(ordered.points, plain.points[order])
+        if feats is not None:
+            np.testing.assert_array_equal(ordered.features, plain.features[order])
+
+
+def test_first_point_order_keeps_a_voxelised_cloud_as_it_is():
+    """A cloud with one point per voxel (a voxelised fragment) comes back in its own order."""
+    rng = np.random.default_rng(11)
+    cells = rng.permutation(np.stack(np.meshgrid(*[np.arange(30)] * 3, indexing="ij"), -1).reshape(-1, 3))[:5000]
+    points = ((cells + rng.uniform(0.1, 0.9, cells.shape)) * 0.025).astype(np.float32)
+    result = geometry.grid_subsample(points, 0.025, [3000, 2000], order="first")
+    np.testing.assert_array_equal(result.points, points)
+    assert not np.array_equal(geometry.grid_subsample(points, 0.025, [3000, 2000]).points, points)
+
+
+@given(**LATTICES)
+def test_kpconv_order_is_a_permutation_of_the_sorted_voxels(seed, n, voxel, dtype):
+    """order="kpconv" (libstdc++'s hash-map order, which has no independent oracle here: the
+    release's own rows in tests/test_reference_pipeline.py are its check) gives the very voxels,
+    barycentres and features of the sorted order, bit for bit, only permuted within each cloud."""
+    points = lattice_points(seed, n, dtype)
+    lengths = [n // 3, n - n // 3]
+    feats = np.random.default_rng(seed).normal(size=(n, 3))
+    ordered = geometry.grid_subsample(points, voxel, lengths, features=feats, cells="kpconv", order="kpconv")
+    assert_permutation_of_sorted(ordered, geometry.grid_subsample(points, voxel, lengths, features=feats,
+                                                                  cells="kpconv"))
+    if n > 50:  # not the sorted order itself
+        plain = geometry.grid_subsample(points, voxel, lengths, cells="kpconv")
+        assert not np.array_equal(ordered.points, plain.points)
+
+
+def test_kpconv_order_is_the_releases_on_the_fixture():
+    """Each coarser level of the GCNet release's batch is grid_subsample(order="kpconv") of the
+    level below it, row for row (source and target clouds), with the release's barycentres."""
+    reference_fixture = pytest.importorskip("reference_fixture")
+    inputs = reference_fixture.inputs()
+    for l in range(1, reference_fixture.NUM_LEVELS):
+        finer = inputs[f"points_l{l - 1}"]
+        lengths = inputs[f"stacked_lengths_l{l - 1}"].astype(np.int64)
+        result = geometry.grid_subsample(finer, 0.025 * 2**l, lengths, cells="kpconv", order="kpconv")
+        np.testing.assert_array_equal(result.lengths, inputs[f"stacked_lengths_l{l}"])
+        np.testing.assert_array_equal(result.points, inputs[f"points_l{l}"])
+
+
+@pytest.mark.parametrize("cells, order", [("origin", "first"), ("kpconv", "first"), ("kpconv", "kpconv")])
+def test_row_orders_threads_bitwise_identical(cells, order):
+    rng = np.random.default_rng(8)
+    points = (rng.integers(-4000, 4000, (150_000, 3)) / 1000.0).astype(np.float32)
+    feats = rng.normal(size=(150_000, 2))
+    one = geometry.grid_subsample(points, 0.05, [100_000, 50_000], feats, cells=cells, order=order, num_threads=1)
+    two = geometry.grid_subsample(points, 0.05, [100_000, 50_000], feats, cells=cells, order=order, num_threads=2)
+    assert one.points.tobytes() == two.points.tobytes()
+    assert one.features.tobytes() == two.features.tobytes()
+    assert_permutation_of_sorted(one, geometry.grid_subsample(points, 0.05, [100_000, 50_000], feats, cells=cells))
+
+
+def test_bad_orders_are_value_errors():
+    with pytest.raises(ValueError, match="order"):
+        geometry.grid_subsample(np.zeros((3, 3)), 0.1, order="hash")
+    with pytest.raises(ValueError, match='cells="kpconv"'):
+        geometry.grid_subsample(np.zeros((3, 3)), 0.1, order="kpconv")

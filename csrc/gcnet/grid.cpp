@@ -5,6 +5,7 @@
 #include <limits>
 #include <sstream>
 #include <type_traits>
+#include <unordered_map>
 
 #include "gcnet/errors.hpp"
 #include "gcnet/radix_sort.hpp"
@@ -176,11 +177,12 @@ inline float mean_of(float sum, int64_t count) { return sum * static_cast<float>
 // j -> (key_at(j), index_at(j)) to `result`; returns the number of voxels. Coordinates are summed
 // in Acc, and `shift` (null for none) is added to each barycentre. One thread sums a voxel's
 // points in sorted order, which the stable sort makes their input order: any thread count gives
-// the same bits. With `voxel_rows`, voxel_rows[i] = the result row that point i went into.
+// the same bits. With `voxel_rows`, voxel_rows[i] = the result row that point i went into; with
+// `firsts`, firsts[v] = the input index of the first point of the cloud's v-th voxel.
 template <class Acc, class T, class Out, class KeyAt, class IndexAt>
 int64_t average_voxels(const T* points, const double* shift, const double* features, size_t num_features, int64_t n,
                        KeyAt key_at, IndexAt index_at, GridResultOf<Out>& result, int64_t* voxel_rows,
-                       int num_threads) {
+                       std::vector<uint32_t>* firsts, int num_threads) {
   // Thread t takes the runs that start in [share[t], share[t + 1]).
   std::vector<int64_t> share(num_threads + 1, n), voxels_before(num_threads + 1, 0);
   for (int t = 0; t < num_threads; ++t) {
@@ -200,6 +202,7 @@ int64_t average_voxels(const T* points, const double* shift, const double* featu
   const size_t out_begin = result.points.size() / 3;
   result.points.resize(3 * (out_begin + m));
   result.features.resize(num_features * (out_begin + m));
+  if (firsts) firsts->resize(m);
 #pragma omp parallel for num_threads(num_threads) schedule(static, 1)
   for (int t = 0; t < num_threads; ++t) {
     int64_t row = static_cast<int64_t>(out_begin) + voxels_before[t];
@@ -208,6 +211,7 @@ int64_t average_voxels(const T* points, const double* shift, const double* featu
     for (int64_t j = share[t], end = share[t + 1]; j < end; out_point += 3, out_feature += num_features, ++row) {
       const uint64_t key = key_at(j);
       const int64_t first = j;
+      if (firsts) (*firsts)[row - out_begin] = static_cast<uint32_t>(index_at(first));
       Acc sum[3] = {0, 0, 0};
       for (; j < end && key_at(j) == key; ++j) {
         const T* p = points + 3 * static_cast<int64_t>(index_at(j));
@@ -238,14 +242,14 @@ int64_t average_voxels(const T* points, const double* shift, const double* featu
 template <class Acc, class T, class Out, class WriteKeys>
 int64_t sort_and_average(const T* points, const double* shift, const double* features, size_t num_features,
                          int64_t n, const VoxelGrid& grid, WriteKeys write_keys, GridResultOf<Out>& result,
-                         int64_t* voxel_rows, int num_threads) {
+                         int64_t* voxel_rows, std::vector<uint32_t>* firsts, int num_threads) {
   if (grid.key_bits <= 64 - kPackedIndexBits) {
     PackedWords words(n);
     write_keys(std::true_type{}, words.data());
     radix_sort_packed(words, grid.key_bits, num_threads);
     return average_voxels<Acc>(
         points, shift, features, num_features, n, [&](int64_t j) { return packed_key(words[j]); },
-        [&](int64_t j) { return packed_index(words[j]); }, result, voxel_rows, num_threads);
+        [&](int64_t j) { return packed_index(words[j]); }, result, voxel_rows, firsts, num_threads);
   }
   std::vector<uint64_t> keys(n);
   std::vector<uint32_t> order(n);
@@ -254,14 +258,63 @@ int64_t sort_and_average(const T* points, const double* shift, const double* fea
   radix_sort_pairs(keys, order, grid.key_bits, num_threads);
   return average_voxels<Acc>(
       points, shift, features, num_features, n, [&](int64_t j) { return keys[j]; },
-      [&](int64_t j) { return order[j]; }, result, voxel_rows, num_threads);
+      [&](int64_t j) { return order[j]; }, result, voxel_rows, firsts, num_threads);
+}
+
+// The cloud's voxels (rows of the sorted order) by their first point: order[k] = the sorted row
+// that goes to place k. `firsts` are distinct input indices below n (a voxel's first point).
+std::vector<uint32_t> first_point_order(const std::vector<uint32_t>& firsts, int64_t n) {
+  constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
+  std::vector<uint32_t> voxel_of(static_cast<size_t>(n), kNone);
+  for (size_t v = 0; v < firsts.size(); ++v) voxel_of[firsts[v]] = static_cast<uint32_t>(v);
+  std::vector<uint32_t> order;
+  order.reserve(firsts.size());
+  for (uint32_t v : voxel_of)
+    if (v != kNone) order.push_back(v);
+  return order;
+}
+
+// Moves the cloud's voxel rows [out_begin, out_begin + m) so that place k holds sorted row
+// order[k], and renumbers the voxel_rows entries of its n points (null: none) to match.
+template <class Out>
+void permute_voxels(GridResultOf<Out>& result, size_t out_begin, const std::vector<uint32_t>& order,
+                    size_t num_features, int64_t* voxel_rows, int64_t n) {
+  const size_t m = order.size();
+  const std::vector<Out> points(result.points.begin() + 3 * out_begin, result.points.begin() + 3 * (out_begin + m));
+  for (size_t k = 0; k < m; ++k)
+    for (int d = 0; d < 3; ++d) result.points[3 * (out_begin + k) + d] = points[3 * order[k] + d];
+  if (num_features) {
+    const std::vector<double> features(result.features.begin() + num_features * out_begin,
+                                       result.features.begin() + num_features * (out_begin + m));
+    for (size_t k = 0; k < m; ++k)
+      std::copy_n(features.begin() + num_features * order[k], num_features,
+                  result.features.begin() + num_features * (out_begin + k));
+  }
+  if (voxel_rows) {
+    std::vector<int64_t> place(m);
+    for (size_t k = 0; k < m; ++k) place[order[k]] = static_cast<int64_t>(out_begin + k);
+    for (int64_t i = 0; i < n; ++i) voxel_rows[i] = place[static_cast<size_t>(voxel_rows[i]) - out_begin];
+  }
+}
+
+// The iteration order of a default-constructed std::unordered_map<size_t, ...> into which
+// keys[v] were inserted for v in `insertion` (GridOrder::kKPConvHash): order[k] = the voxel
+// the map visits k-th. Looking keys up does not change a map, so only the first insertion of
+// each key counts: the release's loop over all points inserts exactly these keys in this order.
+std::vector<uint32_t> unordered_map_order(const std::vector<size_t>& keys, const std::vector<uint32_t>& insertion) {
+  std::unordered_map<size_t, uint32_t> map;  // no reserve(): the release's map grows from empty
+  for (uint32_t v : insertion) map.emplace(keys[v], v);
+  std::vector<uint32_t> order;
+  order.reserve(map.size());
+  for (const auto& entry : map) order.push_back(entry.second);
+  return order;
 }
 
 // One cloud in GridCells::kKPConv (see there).
 template <class T, class Out>
 int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, double voxel_size,
                                const double* features, size_t num_features, GridResultOf<Out>& result,
-                               int64_t* voxel_rows, size_t cloud_index, int num_threads) {
+                               int64_t* voxel_rows, GridOrder row_order, size_t cloud_index, int num_threads) {
   // A far cloud moves by a whole number of voxels, so float32 keeps its millimetres.
   double shift[3] = {0, 0, 0};
   const bool far = magnitude_of(bounds) > kKPConvOwnFrameVoxels * voxel_size;
@@ -289,8 +342,31 @@ int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, 
   auto write_keys = [&](auto packed, uint64_t* out) {
     kpconv_voxel_keys<decltype(packed)::value>(local.data(), n, origin, voxel, grid, num_threads, out);
   };
-  return sort_and_average<float>(local.data(), far ? shift : nullptr, features, num_features, n, grid, write_keys,
-                                 result, voxel_rows, num_threads);
+  const size_t out_begin = result.points.size() / 3;
+  std::vector<uint32_t> firsts;
+  const int64_t m = sort_and_average<float>(local.data(), far ? shift : nullptr, features, num_features, n, grid,
+                                            write_keys, result, voxel_rows,
+                                            row_order == GridOrder::kSorted ? nullptr : &firsts, num_threads);
+  if (row_order == GridOrder::kSorted) return m;
+  std::vector<uint32_t> order = first_point_order(firsts, n);
+  if (row_order == GridOrder::kKPConvHash) {
+    // The release's key of each voxel, from its first point's cell: iX + NX * iY + NX * NY * iZ
+    // in size_t arithmetic. A cell one below the corner (float rounding can put the lowest
+    // points there) wraps, as the release's conversion of a negative float to size_t does on
+    // x86-64.
+    const size_t nx = static_cast<size_t>(static_cast<int64_t>(hi[0])) + 1;
+    const size_t ny = static_cast<size_t>(static_cast<int64_t>(hi[1])) + 1;
+    std::vector<size_t> keys(firsts.size());
+    for (size_t v = 0; v < firsts.size(); ++v) {
+      size_t cell[3];
+      for (int d = 0; d < 3; ++d)
+        cell[d] = static_cast<size_t>(kpconv_cell(local[3 * size_t{firsts[v]} + d], origin[d], voxel));
+      keys[v] = cell[0] + nx * cell[1] + nx * ny * cell[2];
+    }
+    order = unordered_map_order(keys, order);
+  }
+  permute_voxels(result, out_begin, order, num_features, voxel_rows, n);
+  return m;
 }
 
 }  // namespace
@@ -298,8 +374,10 @@ int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, 
 template <class Out, class T>
 GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& offsets, double voxel_size,
                                  const double* features, size_t num_features, int num_threads, GridCells cells,
-                                 int64_t* voxel_rows) {
+                                 int64_t* voxel_rows, GridOrder order) {
   require(std::isfinite(voxel_size) && voxel_size > 0, "voxel_size must be a positive finite number");
+  require(order != GridOrder::kKPConvHash || cells == GridCells::kKPConv,
+          "grid_subsample: the KPConv hash-map row order needs KPConv's cells");
   const size_t num_clouds = offsets.size() - 1;
   GridResultOf<Out> result;
   result.lengths.assign(num_clouds, 0);
@@ -319,24 +397,31 @@ GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& of
     int64_t* cloud_rows = voxel_rows ? voxel_rows + begin : nullptr;
     if (cells == GridCells::kKPConv) {
       result.lengths[b] = kpconv_subsample_cloud(cloud, n, bounds, voxel_size, cloud_features, num_features, result,
-                                                 cloud_rows, b, threads);
+                                                 cloud_rows, order, b, threads);
       continue;
     }
     const VoxelGrid grid = voxel_grid_of(bounds, voxel_size, b);
     auto write_keys = [&](auto packed, uint64_t* out) {
       voxel_keys<decltype(packed)::value>(cloud, n, voxel_size, grid, threads, out);
     };
+    const size_t out_begin = result.points.size() / 3;
+    std::vector<uint32_t> firsts;
     result.lengths[b] = sort_and_average<double>(cloud, nullptr, cloud_features, num_features, n, grid, write_keys,
-                                                 result, cloud_rows, threads);
+                                                 result, cloud_rows, order == GridOrder::kSorted ? nullptr : &firsts,
+                                                 threads);
+    if (order == GridOrder::kFirstPoint)
+      permute_voxels(result, out_begin, first_point_order(firsts, n), num_features, cloud_rows, n);
   }
   return result;
 }
 
 template GridResultOf<float> grid_subsample<float, float>(const float*, const std::vector<int64_t>&, double,
-                                                          const double*, size_t, int, GridCells, int64_t*);
+                                                          const double*, size_t, int, GridCells, int64_t*, GridOrder);
 template GridResultOf<double> grid_subsample<double, float>(const float*, const std::vector<int64_t>&, double,
-                                                            const double*, size_t, int, GridCells, int64_t*);
+                                                            const double*, size_t, int, GridCells, int64_t*,
+                                                            GridOrder);
 template GridResultOf<double> grid_subsample<double, double>(const double*, const std::vector<int64_t>&, double,
-                                                             const double*, size_t, int, GridCells, int64_t*);
+                                                             const double*, size_t, int, GridCells, int64_t*,
+                                                             GridOrder);
 
 }  // namespace gcnet

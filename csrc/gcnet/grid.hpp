@@ -33,13 +33,32 @@ enum class GridCells {
   kKPConv,
 };
 
+// The order of a cloud's voxels in grid_subsample's output.
+enum class GridOrder {
+  // By voxel index (z, then y, then x).
+  kSorted,
+  // By each voxel's first point in the input: a cloud whose voxels hold one point each (one
+  // already voxelised) keeps its order, as the releases take a voxelised fragment.
+  kFirstPoint,
+  // (GridCells::kKPConv only) The order in which KPConv's grid subsampling hands its voxels
+  // back: it files the points in a std::unordered_map<size_t, ...> keyed by
+  // iX + NX * iY + NX * NY * iZ (the cell counted from the cloud's corner, NX and NY the
+  // corner grid's counts), in input order, and reads the voxels out in the map's iteration
+  // order. That order is libstdc++'s for that sequence of insertions: the bucket of a key is
+  // key % bucket count (std::hash<size_t> is the identity), its growth policy the library's.
+  // The same container filled with the same keys in the same order gives it again, so built
+  // with g++ (as the releases' own extension modules are) this reproduces their rows; another
+  // standard library would give another permutation of the same voxels.
+  kKPConvHash,
+};
+
 // Up to this many voxels from the origin, float32 resolves a coordinate to 2^-12 voxel, so
 // GridCells::kKPConv computes on the caller's own coordinates, exactly as the releases do.
 constexpr double kKPConvOwnFrameVoxels = 4096;
 
 // Replaces the points of each occupied voxel by their barycentre, cloud by cloud (see
-// GridCells for which voxels). Output is sorted by voxel index (z, then y, then x) inside
-// each cloud, and is bit-identical for any thread count. Barycentres are rounded once to Out.
+// GridCells for which voxels). Output rows follow `order` inside each cloud (see GridOrder),
+// and are bit-identical for any thread count. Barycentres are rounded once to Out.
 // `features` is N x F row-major or null; their means are taken in float64. With `voxel_rows`
 // non-null (N entries), voxel_rows[i] is set to the row of the result (counted over the whole
 // batch) that input point i was averaged into. Instantiated for (T, Out) = (float, float),
@@ -47,6 +66,7 @@ constexpr double kKPConvOwnFrameVoxels = 4096;
 template <class Out = double, class T>
 GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& offsets, double voxel_size,
                                  const double* features, size_t num_features, int num_threads,
-                                 GridCells cells = GridCells::kOrigin, int64_t* voxel_rows = nullptr);
+                                 GridCells cells = GridCells::kOrigin, int64_t* voxel_rows = nullptr,
+                                 GridOrder order = GridOrder::kSorted);
 
 }  // namespace gcnet

@@ -45,7 +45,14 @@ class GridSubsampleResult(NamedTuple):
 
 
 def grid_subsample(
-    points, voxel_size: float, lengths=None, features=None, *, cells: str = "origin", num_threads=None
+    points,
+    voxel_size: float,
+    lengths=None,
+    features=None,
+    *,
+    cells: str = "origin",
+    order: str = "sorted",
+    num_threads=None,
 ) -> GridSubsampleResult:
     """Replace the points of every occupied voxel by their barycentre.
 
@@ -59,8 +66,20 @@ def grid_subsample(
     points on a voxel face, which millimetre-quantised scans have many of. A cloud farther than
     4096 voxels from the origin (where float32 loses millimetres) is first moved by a whole
     number of voxels, so its cells stay the exact ones and its barycentres keep their precision.
-    Output rows are sorted by voxel index (z, then y, then x) within each cloud and are
-    identical for any thread count.
+
+    Output rows, within each cloud, come in one of three orders (the same voxels, barycentres
+    and features in each; identical for any thread count):
+
+    * ``order="sorted"`` (default): by voxel index (z, then y, then x).
+    * ``order="first"``: by each voxel's first point in the input, so a cloud that has one point
+      per voxel (an already voxelised fragment) keeps its rows in its own order.
+    * ``order="kpconv"`` (with ``cells="kpconv"`` only): the order KPConv's grid subsampling
+      returns its voxels in, which the releases' pyramids have. It files the points in a
+      ``std::unordered_map<size_t, ...>`` keyed by ``iX + NX * iY + NX * NY * iZ`` (the cell
+      counted from the cloud's corner) in input order and reads the map out; that order is the
+      iteration order of libstdc++'s unordered_map for that sequence of insertions, which our
+      own map, filled the same way, repeats when built with g++ (as the releases' extension
+      modules are). Another C++ standard library would give another permutation.
 
     Args:
         points: (N, 3) float32/float64.
@@ -68,6 +87,7 @@ def grid_subsample(
         lengths: (B,) integer point counts of a stacked batch, or None.
         features: (N, F) or (N,) float32/float64 per-point features, averaged per voxel (in float64).
         cells: ``"origin"`` or ``"kpconv"``, see above.
+        order: ``"sorted"``, ``"first"`` or ``"kpconv"``, see above.
         num_threads: OpenMP threads, None for the default.
 
     Returns:
@@ -75,10 +95,15 @@ def grid_subsample(
 
     Raises:
         ValueError: non-finite coordinates, voxel_size <= 0, lengths that do not sum to N, an
-            unknown ``cells``, or a voxel_size so small that the grid overflows a 64-bit voxel key.
+            unknown ``cells`` or ``order``, ``order="kpconv"`` without ``cells="kpconv"``, or a
+            voxel_size so small that the grid overflows a 64-bit voxel key.
     """
     if cells not in ("origin", "kpconv"):
         raise ValueError(f'cells must be "origin" or "kpconv", got {cells!r}')
+    if order not in ("sorted", "first", "kpconv"):
+        raise ValueError(f'order must be "sorted", "first" or "kpconv", got {order!r}')
+    if order == "kpconv" and cells != "kpconv":
+        raise ValueError(f'order="kpconv" is the order of KPConv\'s cells and needs cells="kpconv", got {cells!r}')
     pts = as_points(points)
     voxel = positive_float(voxel_size, "voxel_size")
     lens = as_lengths(lengths, len(pts))
@@ -95,7 +120,7 @@ def grid_subsample(
     else:
         feats_in = None
     out_points, out_lengths, out_features = _native.grid_subsample(
-        pts, lens, voxel, feats_in, cells == "kpconv", thread_count(num_threads)
+        pts, lens, voxel, feats_in, cells == "kpconv", order, thread_count(num_threads)
     )
     if feats is not None:
         out_features = out_features.astype(feats.dtype, copy=False)
