@@ -60,6 +60,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/radix_sort.cpp
   csrc/gcnet/cell_grid.cpp
   csrc/gcnet/grid.cpp
+  csrc/gcnet/kpconv_neighbors.cpp
   csrc/gcnet/neighbors.cpp
   csrc/gcnet/normals.cpp
   csrc/gcnet/open3d_normals.cpp

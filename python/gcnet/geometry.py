@@ -11,7 +11,9 @@ Conventions shared by every function here:
   cloud ``b`` are rows ``sum(lengths[:b]) : sum(lengths[:b + 1])`` and only ever meet points of
   cloud ``b``. ``lengths=None`` means a single cloud.
 * Neighbour lists are int32 (N, K), nearest first (ties broken by index), indices into the
-  stacked supports, padded with ``len(supports)``.
+  stacked supports, padded with ``len(supports)``. The one exception is ``search="kpconv"``
+  (``radius_neighbors``, ``kpconv_pyramid``): the lists of KPConv's own search, which the
+  releases' batches hold, on the caller's coordinates in float32 and with ties in its order.
 """
 
 from __future__ import annotations
@@ -152,9 +154,25 @@ def radius_neighbors(
     support_lengths=None,
     *,
     return_distances: bool = False,
+    search: str = "fast",
     num_threads=None,
 ):
-    """Supports within ``radius`` (inclusive) of each query, nearest first.
+    """Supports within ``radius`` of each query, nearest first.
+
+    Two searches:
+
+    * ``search="fast"`` (default): within ``radius`` inclusive, ties broken by index, in float32
+      on coordinates re-centred per cloud.
+    * ``search="kpconv"``: the lists of KPConv's ``cpp_neighbors.batch_query``, with which the
+      KPConv, Predator and GCNet releases fill their batches: a nanoflann k-d tree (leaf size
+      10) over each cloud's supports as float32 in their order, a radius search strictly within
+      ``radius`` (squared in float32) on the caller's own coordinates in float32, the results
+      put in order by ``std::sort`` on the squared distance alone. The sort is not stable, so
+      points at equal distances (many, on a millimetre-quantised scan) come in the order it
+      leaves the tree's visiting order in; built with g++, this is the release's order, and
+      cutting at ``max_neighbors`` keeps the points the release keeps. A cloud farther than
+      4096 radii from the origin is first moved by a whole number of radii (float32 would
+      lose the distances' low bits there); any other gives the release's lists exactly.
 
     Args:
         queries: (Nq, 3) float32/float64.
@@ -164,16 +182,20 @@ def radius_neighbors(
             all, with K = the largest count.
         query_lengths, support_lengths: (B,) point counts of stacked batches, given together.
         return_distances: also return the Euclidean distances.
+        search: ``"fast"`` or ``"kpconv"``, see above.
 
     Returns:
         int32 (Nq, K) indices into ``supports``, padded with ``Ns``; with
         ``return_distances=True`` a tuple ``(indices, distances)`` where distances is float32
         (Nq, K), padded with +inf.
     """
+    if search not in ("fast", "kpconv"):
+        raise ValueError(f'search must be "fast" or "kpconv", got {search!r}')
     q, s, ql, sl = _search_inputs(queries, supports, query_lengths, support_lengths)
     r = positive_float(radius, "radius")
     limit = 0 if max_neighbors is None else positive_int(max_neighbors, "max_neighbors")
-    indices, distances = _native.radius_neighbors(q, s, r, limit, ql, sl, bool(return_distances), thread_count(num_threads))
+    native = _native.kpconv_radius_neighbors if search == "kpconv" else _native.radius_neighbors
+    indices, distances = native(q, s, r, limit, ql, sl, bool(return_distances), thread_count(num_threads))
     return (indices, distances) if return_distances else indices
 
 
