@@ -1,5 +1,7 @@
 #include <pybind11/stl.h>
 
+#include <string>
+
 #include "conversions.hpp"
 #include "gcnet/pyramid.hpp"
 #include "gcnet/threads.hpp"
@@ -11,8 +13,12 @@ namespace {
 
 py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, double first_voxel, int64_t num_levels,
                         double conv_radius, const std::vector<int64_t>& neighbor_limits, int64_t upsample_neighbors,
-                        int num_threads) {
+                        const std::string& row_order, const std::string& search, int num_threads) {
   if (num_levels < 1) throw std::invalid_argument("num_levels must be >= 1, got " + std::to_string(num_levels));
+  if (row_order != "sorted" && row_order != "kpconv")
+    throw std::invalid_argument("row_order must be \"sorted\" or \"kpconv\", got \"" + row_order + "\"");
+  if (search != "fast" && search != "kpconv")
+    throw std::invalid_argument("search must be \"fast\" or \"kpconv\", got \"" + search + "\"");
   const int threads = gcnet::resolve_num_threads(num_threads);
   const auto lens = to_lengths(lengths);
   gcnet::PyramidParams params;
@@ -21,6 +27,8 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
   params.conv_radius = conv_radius;
   params.neighbor_limits = neighbor_limits;
   params.upsample_neighbors = upsample_neighbors;
+  params.rows = row_order == "kpconv" ? gcnet::PyramidRows::kKPConv : gcnet::PyramidRows::kSorted;
+  params.search = search == "kpconv" ? gcnet::PyramidSearch::kKPConv : gcnet::PyramidSearch::kFast;
   std::vector<gcnet::PyramidLevel> levels = with_points(points, "points", [&](const auto* data, size_t n) {
     const auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
     py::gil_scoped_release release;
@@ -57,5 +65,5 @@ py::dict kpconv_pyramid(const py::array& points, const py::object& lengths, doub
 void bind_pyramid(py::module_& m) {
   m.def("kpconv_pyramid", &kpconv_pyramid, py::arg("points"), py::arg("lengths"), py::arg("first_voxel"),
         py::arg("num_levels"), py::arg("conv_radius"), py::arg("neighbor_limits"), py::arg("upsample_neighbors"),
-        py::arg("num_threads"));
+        py::arg("row_order"), py::arg("search"), py::arg("num_threads"));
 }

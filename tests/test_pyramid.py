@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 import oracles
 from gcnet import geometry
@@ -225,3 +226,118 @@ def test_empty_batch_of_no_clouds():
     """lengths=[] on an empty cloud is a batch of zero clouds: every level's lengths is (0,)."""
     pyramid = geometry.kpconv_pyramid(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), 0.1, 2, 2.5)
     assert [np.asarray(lens).shape for lens in pyramid.lengths] == [(0,), (0,)]
+
+
+# ------------------------------------------------------------------------------ the releases' pyramid
+
+
+def check_release_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits, upsample=1, threads=None):
+    """row_order="kpconv", search="kpconv": the composition of the public kernels in those modes
+    (grid_subsample(order="first") at level 0, grid_subsample(cells="kpconv", order="kpconv")
+    level by level, radius_neighbors(search="kpconv") for every list), bit for bit; the same
+    voxels as the default pyramid; parents naming the voxel of each finer point."""
+    pyramid = geometry.kpconv_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits,
+                                      upsample_neighbors=upsample, row_order="kpconv", search="kpconv",
+                                      num_threads=threads)
+    plain = geometry.kpconv_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits,
+                                    upsample_neighbors=upsample)
+    limits = [None] * num_levels if limits is None else [None if v in (None, 0) else v for v in limits]
+    for l in range(num_levels):
+        pts, lens = pyramid.points[l], np.asarray(pyramid.lengths[l])
+        np.testing.assert_array_equal(lens, plain.lengths[l])
+        if l == 0:
+            expected = geometry.grid_subsample(points, first_voxel, lengths, order="first")
+        else:
+            expected = geometry.grid_subsample(pyramid.points[l - 1], first_voxel * 2**l, pyramid.lengths[l - 1],
+                                               cells="kpconv", order="kpconv")
+        np.testing.assert_array_equal(pts, expected.points)
+        np.testing.assert_array_equal(lens, expected.lengths)
+        # the default pyramid's voxels (barycentres summed in another order: float rounding)
+        tol = 1e-6 * max(1.0, float(np.abs(points).max(initial=0.0)))
+        for a, b in zip(np.split(pts, np.cumsum(lens)[:-1]), np.split(plain.points[l], np.cumsum(lens)[:-1])):
+            if len(a) == 0:
+                continue
+            distance, match = cKDTree(np.asarray(b, np.float64)).query(np.asarray(a, np.float64))
+            assert distance.max() <= tol and len(np.unique(match)) == len(match)
+        r = pyramid.radii[l]
+        np.testing.assert_array_equal(
+            pyramid.neighbors[l], geometry.radius_neighbors(pts, pts, r, limits[l], lens, lens, search="kpconv"))
+        if l + 1 == num_levels:
+            continue
+        coarse, coarse_lens = pyramid.points[l + 1], pyramid.lengths[l + 1]
+        np.testing.assert_array_equal(
+            pyramid.subsampling[l],
+            geometry.radius_neighbors(coarse, pts, r, limits[l], coarse_lens, lens, search="kpconv"))
+        columns = upsample if limits[l] is None else min(upsample, limits[l])
+        np.testing.assert_array_equal(
+            pyramid.upsampling[l],
+            geometry.radius_neighbors(pts, coarse, 2 * r, columns, lens, coarse_lens, search="kpconv"))
+        # parents: each coarse row is the barycentre of the finer points sent to it
+        parents = pyramid.parents[l]
+        assert parents.dtype == np.int64 and parents.shape == (len(pts),)
+        counts = np.bincount(parents, minlength=len(coarse))
+        assert (counts > 0).all()
+        means = np.stack([np.bincount(parents, weights=np.asarray(pts, np.float64)[:, d], minlength=len(coarse))
+                          for d in range(3)], axis=1) / counts[:, None]
+        np.testing.assert_allclose(means, coarse, rtol=0, atol=tol)
+    return pyramid
+
+
+@pytest.mark.parametrize("limits", [[20, 18, 16], None, [None, 12, 0]])
+def test_release_pyramid_of_a_synthetic_batch(limits):
+    rng = np.random.default_rng(20)
+    points, lengths = synthetic_batch(rng, [6000, 0, 4000], [(0, 0, 0), (0, 0, 0), (3.0, -2.0, 1.0)])
+    check_release_pyramid(points, lengths, 0.05, 3, 2.5, limits, upsample=2)
+
+
+@given(
+    batch=batches(max_points=60, max_clouds=3, offsets=(0.0,)),
+    first_voxel=st.sampled_from([0.25, 0.5, 1.0]),
+    num_levels=st.integers(1, 4),
+    data=st.data(),
+)
+def test_small_release_pyramids(batch, first_voxel, num_levels, data):
+    points, lengths = batch
+    limits = data.draw(st.lists(st.one_of(st.none(), st.integers(1, 12)), min_size=num_levels, max_size=num_levels))
+    check_release_pyramid(points, lengths, first_voxel, num_levels, 2.5, limits, data.draw(st.integers(1, 3)))
+
+
+def test_release_pyramid_of_a_real_pair_at_any_thread_count(real_pair):
+    source, target = real_pair
+    points = np.concatenate([source, target])
+    lengths = np.array([len(source), len(target)])
+    one = check_release_pyramid(points, lengths, 0.025, 4, 2.5, [38, 36, 35, 38], threads=1)
+    two = geometry.kpconv_pyramid(points, lengths, 0.025, 4, 2.5, [38, 36, 35, 38], row_order="kpconv",
+                                  search="kpconv", num_threads=2)
+    for a, b in zip(one.points + one.neighbors + one.subsampling + one.upsampling + one.parents,
+                    two.points + two.neighbors + two.subsampling + two.upsampling + two.parents):
+        assert a.tobytes() == b.tobytes()
+    np.testing.assert_array_equal(one.points[0], points)  # a voxelised fragment keeps its file order
+
+
+def test_row_order_and_search_are_independent_options():
+    rng = np.random.default_rng(21)
+    points, lengths = synthetic_batch(rng, [3000, 2000], [(0, 0, 0), (1, 1, 0)])
+    rows = geometry.kpconv_pyramid(points, lengths, 0.05, 3, 2.5, [20, 20, 20], row_order="kpconv")
+    search = geometry.kpconv_pyramid(points, lengths, 0.05, 3, 2.5, [20, 20, 20], search="kpconv")
+    both = geometry.kpconv_pyramid(points, lengths, 0.05, 3, 2.5, [20, 20, 20], row_order="kpconv", search="kpconv")
+    plain = geometry.kpconv_pyramid(points, lengths, 0.05, 3, 2.5, [20, 20, 20])
+    for l in range(3):
+        np.testing.assert_array_equal(rows.points[l], both.points[l])
+        np.testing.assert_array_equal(search.points[l], plain.points[l])
+        np.testing.assert_array_equal(
+            search.neighbors[l],
+            geometry.radius_neighbors(plain.points[l], plain.points[l], plain.radii[l], 20, plain.lengths[l],
+                                      plain.lengths[l], search="kpconv"))
+        np.testing.assert_array_equal(
+            rows.neighbors[l],
+            geometry.radius_neighbors(rows.points[l], rows.points[l], rows.radii[l], 20, rows.lengths[l],
+                                      rows.lengths[l]))
+
+
+def test_bad_row_order_or_search_is_value_error():
+    points = np.zeros((4, 3))
+    with pytest.raises(ValueError, match="row_order"):
+        geometry.kpconv_pyramid(points, None, 0.1, 2, 2.5, row_order="hash")
+    with pytest.raises(ValueError, match="search"):
+        geometry.kpconv_pyramid(points, None, 0.1, 2, 2.5, search="nanoflann")

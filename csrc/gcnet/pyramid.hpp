@@ -18,19 +18,42 @@ struct PyramidLevel {
                                   // (empty at the last level)
 };
 
+// The order of the pyramid's rows.
+enum class PyramidRows {
+  kSorted,  // every level sorted by voxel (GridOrder::kSorted)
+  // The releases' rows: level 0 in the input's order (GridOrder::kFirstPoint, which keeps a
+  // voxelised cloud as it is), the coarser levels in the order KPConv's grid subsampling hands
+  // its voxels back (GridOrder::kKPConvHash).
+  kKPConv,
+};
+
+// How the neighbour lists are searched.
+enum class PyramidSearch {
+  // Nearest first with ties by index, within the radius inclusive, on re-centred coordinates
+  // (neighbors.hpp's grids and trees).
+  kFast,
+  // The releases' lists: KPConv's batch_query (kpconv_neighbors.hpp), ties in its order, within
+  // the radius strictly, on the caller's coordinates in float32.
+  kKPConv,
+};
+
 struct PyramidParams {
   double first_voxel = 0.025;          // grid of level 0; level l uses first_voxel * 2^l
   size_t num_levels = 4;
   double conv_radius = 2.5;            // r_l = first_voxel * conv_radius * 2^l
   std::vector<int64_t> neighbor_limits;  // one per level, <= 0 for unbounded
   int64_t upsample_neighbors = 1;
+  PyramidRows rows = PyramidRows::kSorted;
+  PyramidSearch search = PyramidSearch::kFast;
 };
 
 // The whole pyramid in one call: level 0 is the input subsampled at first_voxel on the origin
 // grid (which leaves a cloud already voxelised at first_voxel as it is), each further level
 // subsamples the previous one at twice its voxel in KPConv's cells (GridCells::kKPConv, the
-// cells of the releases' pyramids), and one index per level and cloud serves every search
-// against that level.
+// cells of the releases' pyramids), rows ordered as params.rows says, and one index per level
+// and cloud serves every search against that level. With PyramidRows::kKPConv and
+// PyramidSearch::kKPConv a voxelised cloud gets the very batch the releases' collate builds for
+// it: the same rows in the same order, the same neighbour, pooling and upsampling lists.
 template <class T>
 std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int64_t>& offsets,
                                          const PyramidParams& params, int num_threads);

@@ -316,6 +316,8 @@ def kpconv_pyramid(
     neighbor_limits: Sequence[int | None] | None = None,
     *,
     upsample_neighbors: int = 1,
+    row_order: str = "sorted",
+    search: str = "fast",
     num_threads=None,
 ) -> KPConvPyramid:
     """Build the whole KPConv input pyramid in one native call, as the KPConv-family releases do.
@@ -327,6 +329,15 @@ def kpconv_pyramid(
     (``grid_subsample(cells="kpconv")``), so the levels of the GCNet release are reproduced
     point for point. Conv radius of level ``l``: ``first_voxel * conv_radius * 2^l``.
 
+    ``row_order="kpconv"`` and ``search="kpconv"`` make it the very batch the releases' collate
+    builds for a voxelised fragment: level 0 in the input's order (``grid_subsample(
+    order="first")``, so such a fragment keeps its file order), the coarser levels in the order
+    of KPConv's subsampling (``order="kpconv"``), and every neighbour, pooling and upsampling
+    list from KPConv's own search (``radius_neighbors(search="kpconv")``: ties in its order,
+    within the radius strictly). The GCNet network takes a ball query's first neighbours in
+    index order, so the row order reaches its descriptors. The defaults sort every level by
+    voxel and break ties by index, with the faster search.
+
     Args:
         points: (N, 3) float32/float64 stacked clouds.
         lengths: (B,) point counts, or None for one cloud.
@@ -335,7 +346,13 @@ def kpconv_pyramid(
         conv_radius: conv radius in voxels (2.5 for 3DMatch).
         neighbor_limits: per level, the most conv/pooling neighbours kept (None or 0 = all).
         upsample_neighbors: columns of the upsampling lists (1 = nearest coarse point only).
+        row_order: ``"sorted"`` or ``"kpconv"``, see above.
+        search: ``"fast"`` or ``"kpconv"``, see above.
     """
+    if row_order not in ("sorted", "kpconv"):
+        raise ValueError(f'row_order must be "sorted" or "kpconv", got {row_order!r}')
+    if search not in ("fast", "kpconv"):
+        raise ValueError(f'search must be "fast" or "kpconv", got {search!r}')
     pts = as_points(points)
     lens = as_lengths(lengths, len(pts))
     dl = positive_float(first_voxel, "first_voxel")
@@ -348,7 +365,8 @@ def kpconv_pyramid(
         raise ValueError(f"neighbor_limits must have one entry per level ({levels}), got {len(neighbor_limits)}")
     limits = [0 if v is None or v == 0 else positive_int(v, "neighbor_limits") for v in neighbor_limits]
     up = positive_int(upsample_neighbors, "upsample_neighbors")
-    out = _native.kpconv_pyramid(pts, lens, dl, levels, radius, limits, up, thread_count(num_threads))
+    out = _native.kpconv_pyramid(pts, lens, dl, levels, radius, limits, up, row_order, search,
+                                 thread_count(num_threads))
     return KPConvPyramid(
         points=[p.astype(pts.dtype, copy=False) for p in out["points"]],
         lengths=list(out["lengths"]),
