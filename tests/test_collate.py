@@ -163,6 +163,54 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
     assert 0 <= int(corr[:, 1].min()) and int(corr[:, 1].max()) < n_t0
 
 
+def test_presets_choose_their_collate():
+    for name in ("3dmatch", "kitti", "mvp"):
+        assert get_config(name).collate == "release"
+    for name in ("small", "tiny"):
+        assert get_config(name).collate == "fast"
+    with pytest.raises(ValueError, match="collate"):
+        get_config("tiny", collate="kpconv")
+
+
+def test_release_collate_is_the_release_pyramid_of_the_voxels_in_input_order(rng):
+    """collate="release": level 0 = the voxels in the order of their first points, then the
+    pyramid with KPConv's row order and search, Open3D's normals averaged up its voxels, and the
+    same ground truth as "fast" on the same points."""
+    cfg = config(collate="release", neighbor_limits=[20, None, 15, 12])
+    source, target, T = overlapping_pair(rng)
+    batch = prepare_pair(source, target, cfg, T_target_source=T)
+    grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.first_voxel,
+                                   [len(source), len(target)], order="first")
+    np.testing.assert_array_equal(batch["points"][0].numpy(), grid.points.astype(np.float32))
+    pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.first_voxel, cfg.num_levels, cfg.conv_radius,
+                                  cfg.neighbor_limits, row_order="kpconv", search="kpconv")
+    for l in range(cfg.num_levels):
+        np.testing.assert_array_equal(batch["points"][l].numpy(), pyr.points[l].astype(np.float32))
+        np.testing.assert_array_equal(batch["lengths"][l].numpy(), pyr.lengths[l])
+        np.testing.assert_array_equal(batch["neighbors"][l].numpy(), pyr.neighbors[l])
+    for l in range(cfg.num_levels - 1):
+        np.testing.assert_array_equal(batch["subsampling"][l].numpy(), pyr.subsampling[l])
+        np.testing.assert_array_equal(batch["upsampling"][l].numpy(), pyr.upsampling[l][:, :1])
+    p0, n_s = batch["points"][0].numpy(), int(batch["lengths"][0][0])
+    normals = np.concatenate([
+        geometry.estimate_normals(part, k=cfg.normal_max_nn, radius=cfg.normal_radius,
+                                  orient_towards=cfg.normal_orient, neighborhood="open3d")
+        for part in (p0[:n_s], p0[n_s:])
+    ]).astype(np.float64)
+    for l in range(cfg.num_levels - 1):
+        m = len(pyr.points[l + 1])
+        sums = np.stack([np.bincount(pyr.parents[l], weights=normals[:, c], minlength=m) for c in range(3)], axis=1)
+        normals = sums / np.bincount(pyr.parents[l], minlength=m)[:, None]
+    np.testing.assert_allclose(batch["normals"].numpy(), normals, rtol=0, atol=1e-6)
+    expected, d = brute_force_correspondences(p0[:n_s], p0[n_s:], T, cfg.pos_radius)
+    got = {tuple(r) for r in batch["correspondences"].tolist()}
+    near_boundary = {(a, b) for a, b in zip(*np.nonzero(np.abs(d - cfg.pos_radius) < 1e-5))}
+    assert got - near_boundary == expected - near_boundary and len(expected) > 100
+    fast = prepare_pair(source, target, config(collate="fast", neighbor_limits=cfg.neighbor_limits),
+                        T_target_source=T)
+    assert [x.tolist() for x in fast["lengths"]] == [x.tolist() for x in batch["lengths"]]
+
+
 def nested_normal_means(batch, cfg) -> np.ndarray:
     """float64 (N_c, 3): level-0 normals (the public kernel, as prepare_pair estimates them)
     averaged onto each coarser level through the oracle's KPConv cells of the finer level."""

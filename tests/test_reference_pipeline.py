@@ -2,9 +2,15 @@
 3DMatch pair (shared/data/reference-gcnet-3dmatch, made with zhulf0804/GCNet at c010dcf; see its
 README.md and reference_inputs.json).
 
-The release's rows come in hash-map order, ours sorted by voxel, so rows are matched by their
-coordinates (per cloud) and index lists are compared as sets of the points they name. Every
-expected value is read from the fixture.
+With the paper configurations' ``collate="release"`` our batch is the release's, entry for
+entry: the same rows in the same order at every level (level 0 in the fragment's file order, the
+coarser levels in the order of KPConv's hash-map subsampling), the same neighbour, pooling and
+upsampling lists as ordered lists (ties in the order of KPConv's nanoflann search and std::sort),
+and the superpoint normals of Open3D's level-0 normals. ``collate="fast"`` (rows sorted by voxel,
+ties broken by index, our own normals) gives the same points (up to the float32 rounding of
+barycentres summed in another order) and nearly the same lists: its rows are matched to the
+release's by their coordinates (per cloud) and its lists compared as sets of the points they name.
+Every expected value is read from the fixture.
 """
 
 from __future__ import annotations
@@ -24,8 +30,9 @@ FIXTURE = DATA / "reference-gcnet-3dmatch"
 PAIR = DATA / "pairs" / "3dmatch-redkitchen-6-0"
 LEVELS = 4
 
-# Index lists may differ where distance ties at a neighbour limit were broken otherwise (the
-# fragment's millimetre lattice makes many equal distances), or at the search radius.
+# collate="fast": index lists may differ where distance ties at a neighbour limit were broken
+# otherwise (the fragment's millimetre lattice makes many equal distances), or at the search
+# radius (ours inclusive, the release's strict). Measured: 99.99 % of the level-0 conv entries.
 MIN_AGREEMENT = 0.999
 
 
@@ -40,22 +47,85 @@ def reference():
 
 
 @pytest.fixture(scope="module")
-def ours(reference):
-    source, target = np.load(PAIR / "source.npy"), np.load(PAIR / "target.npy")
-    config = get_config("3dmatch")
-    assert config.neighbor_limits == reference["neighborhood_limits"].tolist()
-    return prepare_pair(source, target, config, num_threads=2)
+def pair(reference):
+    return np.load(PAIR / "source.npy"), np.load(PAIR / "target.npy")
 
 
 @pytest.fixture(scope="module")
-def row_maps(reference, ours):
+def release(reference, pair):
+    config = get_config("3dmatch")
+    assert config.collate == "release"
+    assert config.neighbor_limits == reference["neighborhood_limits"].tolist()
+    return prepare_pair(*pair, config, num_threads=2)
+
+
+@pytest.fixture(scope="module")
+def fast(reference, pair):
+    return prepare_pair(*pair, get_config("3dmatch", collate="fast"), num_threads=2)
+
+
+# ------------------------------------------------------------------ collate="release": the release's batch
+
+
+def test_release_rows_are_the_references_in_order(reference, release):
+    """Every level's points bit for bit, row for row: level 0 is the fragments' file order."""
+    for l in range(LEVELS):
+        np.testing.assert_array_equal(release["lengths"][l].numpy(), reference[f"stacked_lengths_l{l}"])
+        points = release["points"][l].numpy()
+        assert points.dtype == np.float32
+        same = (points == reference[f"points_l{l}"]).all(axis=1)
+        assert same.all(), f"level {l}: {np.count_nonzero(~same)} of {len(same)} rows differ, first {np.argmin(same)}"
+
+
+@pytest.mark.parametrize("kind", ["neighbors", "pools", "upsamples"])
+@pytest.mark.parametrize("l", range(LEVELS))
+def test_release_lists_are_the_references_entry_for_entry(reference, release, kind, l):
+    """Conv neighbours, pooling lists and the nearest coarser point (the one column of the
+    upsampling lists the model reads) as ordered lists: 100 % of the entries, ties included."""
+    if kind != "neighbors" and l == LEVELS - 1:
+        pytest.skip("the coarsest level has no pooling or upsampling lists")
+    ours = {"neighbors": release["neighbors"], "pools": release["subsampling"], "upsamples": release["upsampling"]}
+    got = ours[kind][l].numpy()
+    expected = reference[f"{kind}_l{l}"]
+    if kind == "upsamples":
+        assert got.shape == (len(expected), 1)
+        expected = expected[:, :1]
+    assert got.dtype == expected.dtype == np.int64
+    assert got.shape == expected.shape
+    rows = (got == expected).all(axis=1)
+    assert rows.all(), (f"level {l} {kind}: {np.count_nonzero(~rows)} rows differ, e.g. row {np.argmin(rows)}: "
+                        f"{got[np.argmin(rows)].tolist()} vs {expected[np.argmin(rows)].tolist()}")
+
+
+def test_release_superpoint_normals_are_the_references(reference, release):
+    """Open3D's level-0 normals, nested plain means over the release's voxels: within float32
+    rounding of the release's own averaging (1.2e-7 measured)."""
+    got = release["normals"].numpy()
+    expected = reference[f"normals_l{LEVELS - 1}"]
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+def test_release_batch_is_the_same_at_one_thread(pair, release):
+    one = prepare_pair(*pair, get_config("3dmatch"), num_threads=1)
+    for key in ("points", "lengths", "neighbors", "subsampling", "upsampling"):
+        for a, b in zip(one[key], release[key]):
+            assert a.shape == b.shape and bool((a == b).all()), key
+    assert bool((one["normals"] == release["normals"]).all())
+
+
+# ------------------------------------------------------------------ collate="fast": the same sets
+
+
+@pytest.fixture(scope="module")
+def row_maps(reference, fast):
     """Per level, (N_l,) int64: the reference row holding each of our rows' point (nearest in the
     same cloud), and the largest distance between matched points."""
     maps = []
     for l in range(LEVELS):
-        points = ours["points"][l].numpy().astype(np.float64)
+        points = fast["points"][l].numpy().astype(np.float64)
         theirs = reference[f"points_l{l}"].astype(np.float64)
-        ours_len = ours["lengths"][l].numpy()
+        ours_len = fast["lengths"][l].numpy()
         ref_len = reference[f"stacked_lengths_l{l}"].astype(np.int64)
         if not np.array_equal(ours_len, ref_len):
             maps.append(None)
@@ -94,13 +164,13 @@ def set_agreement(ours, theirs, query_rows, support_rows):
     return float(equal_rows.mean()), float(shared.sum() / np.maximum(ours_count, their_count).sum())
 
 
-def test_level_sizes_are_the_references(reference, ours):
-    got = [ours["lengths"][l].tolist() for l in range(LEVELS)]
+def test_level_sizes_are_the_references(reference, fast):
+    got = [fast["lengths"][l].tolist() for l in range(LEVELS)]
     expected = [reference[f"stacked_lengths_l{l}"].tolist() for l in range(LEVELS)]
     assert got == expected
 
 
-def test_points_are_the_references(reference, ours, row_maps):
+def test_points_are_the_references(reference, fast, row_maps):
     for l in range(LEVELS):
         rows = level_map(row_maps, l)
         assert len(np.unique(rows)) == len(rows), f"level {l}: two of our points match one of the reference's"
@@ -108,26 +178,26 @@ def test_points_are_the_references(reference, ours, row_maps):
 
 
 @pytest.mark.parametrize("l", range(LEVELS))
-def test_conv_neighbours_agree(reference, ours, row_maps, l):
+def test_conv_neighbours_agree(reference, fast, row_maps, l):
     rows = level_map(row_maps, l)
-    neighbours = ours["neighbors"][l].numpy()
+    neighbours = fast["neighbors"][l].numpy()
     assert neighbours.shape[1] == reference[f"neighbors_l{l}"].shape[1]
     _, entries = set_agreement(neighbours, reference[f"neighbors_l{l}"], rows, rows)
     assert entries >= MIN_AGREEMENT, f"level {l}: {entries:.5f} of the neighbour entries agree"
 
 
 @pytest.mark.parametrize("l", range(LEVELS - 1))
-def test_pooling_lists_agree(reference, ours, row_maps, l):
+def test_pooling_lists_agree(reference, fast, row_maps, l):
     fine, coarse = level_map(row_maps, l), level_map(row_maps, l + 1)
-    _, entries = set_agreement(ours["subsampling"][l].numpy(), reference[f"pools_l{l}"], coarse, fine)
+    _, entries = set_agreement(fast["subsampling"][l].numpy(), reference[f"pools_l{l}"], coarse, fine)
     assert entries >= MIN_AGREEMENT, f"level {l}: {entries:.5f} of the pooling entries agree"
 
 
 @pytest.mark.parametrize("l", range(LEVELS - 1))
-def test_nearest_upsampling_agrees(reference, ours, row_maps, l):
+def test_nearest_upsampling_agrees(reference, fast, row_maps, l):
     """The model reads column 0 only: each point's nearest coarser point."""
     fine, coarse = level_map(row_maps, l), level_map(row_maps, l + 1)
-    up = ours["upsampling"][l].numpy()[:, 0]
+    up = fast["upsampling"][l].numpy()[:, 0]
     theirs = reference[f"upsamples_l{l}"][fine, 0]
     n = len(coarse)
     mapped = np.where(up < n, coarse[np.minimum(up, n - 1)], n)
@@ -135,12 +205,12 @@ def test_nearest_upsampling_agrees(reference, ours, row_maps, l):
     assert agreement >= MIN_AGREEMENT, f"level {l}: {agreement:.5f} of the nearest coarse points agree"
 
 
-def test_superpoint_normals_are_the_references_nested_means(reference, ours, row_maps):
+def test_superpoint_normals_are_the_references_nested_means(reference, fast, row_maps):
     """Ours come from our own level-0 normals, the reference's from Open3D 0.20's: they agree on
     nearly every superpoint; a handful differ where a degenerate neighbourhood's level-0 normal
     flipped or turned."""
     rows = level_map(row_maps, LEVELS - 1)
-    got = ours["normals"].numpy().astype(np.float64)
+    got = fast["normals"].numpy().astype(np.float64)
     expected = reference[f"normals_l{LEVELS - 1}"].astype(np.float64)[rows]
     assert got.shape == expected.shape
     got_norm, expected_norm = np.linalg.norm(got, axis=1), np.linalg.norm(expected, axis=1)
@@ -154,14 +224,14 @@ def test_superpoint_normals_are_the_references_nested_means(reference, ours, row
     assert (np.linalg.norm(got - expected, axis=1) > 0.05).mean() < 0.02
 
 
-def test_reference_level0_normals_average_to_its_superpoint_normals(reference, ours, row_maps):
+def test_reference_level0_normals_average_to_its_superpoint_normals(reference, fast, row_maps):
     """The reference's own level-0 normals, averaged through our pyramid's voxels (parents) level
     by level, give its superpoint normals: the same cells, the same nested plain means."""
     rows0, rows_c = level_map(row_maps, 0), level_map(row_maps, LEVELS - 1)
     config = get_config("3dmatch")
-    pyramid = geometry.kpconv_pyramid(ours["points"][0].numpy(), ours["lengths"][0].numpy(), config.first_voxel,
+    pyramid = geometry.kpconv_pyramid(fast["points"][0].numpy(), fast["lengths"][0].numpy(), config.first_voxel,
                                       LEVELS, config.conv_radius, config.neighbor_limits)
-    np.testing.assert_array_equal(pyramid.points[-1], ours["points"][-1].numpy())  # the batch's rows
+    np.testing.assert_array_equal(pyramid.points[-1], fast["points"][-1].numpy())  # the batch's rows
     normals = reference["normals_l0"].astype(np.float64)[rows0]
     for l in range(LEVELS - 1):
         parents, m = pyramid.parents[l], len(pyramid.points[l + 1])

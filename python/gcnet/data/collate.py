@@ -10,10 +10,17 @@ Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module on
 
 1. each cloud is voxelised at ``first_voxel`` (:func:`~gcnet.geometry.grid_subsample`) and capped
    at ``max_points`` voxels (a random subset drawn from ``rng`` when augmenting, a fixed-seed
-   subset otherwise; rows keep their voxel order);
+   subset otherwise; rows keep their order). With ``config.collate == "release"`` the voxels
+   come in the order of their first points, so a fragment already voxelised at ``first_voxel``
+   keeps its file order, which is the release's level 0; with ``"fast"`` they are sorted by voxel;
 2. :func:`~gcnet.geometry.kpconv_pyramid` of the stacked pair with ``neighbor_limits`` (its
    level-0 re-gridding is idempotent on voxel barycentres; its coarser levels are KPConv's grid
-   cells, so a fragment gets the levels the authors' release builds for it);
+   cells, so a fragment gets the levels the authors' release builds for it). ``"release"``
+   builds the release's very batch: the coarser levels' rows in the order of KPConv's
+   subsampling and every neighbour, pooling and upsampling list from KPConv's own search, ties
+   in its order (``row_order="kpconv", search="kpconv"``); the network's ball query takes
+   neighbours in index order, so only the same rows in the same order give the release's
+   descriptors. ``"fast"`` sorts the rows and breaks ties by index;
 3. augmentation (``augment=True``, SPEC 3): one cloud, chosen at random, is rotated about its
    frame's origin (by up to ``augment_rotation`` degrees; 180 = uniform over SO(3)) at every
    pyramid level, and ``T_target_source`` is updated to match; then uniform noise of
@@ -22,11 +29,13 @@ Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module on
    avoids re-gridding a pre-voxelised fragment in a rotated frame, which drops about a third of
    a 3DMatch fragment's points;
 4. normals of the level-0 points (:func:`~gcnet.geometry.estimate_normals`, radius
-   ``normal_radius``, at most ``normal_max_nn`` neighbours), oriented towards ``normal_orient``
-   given in each cloud's own frame (the sensor position; it moves with a rotated cloud), then
-   carried up the pyramid as the release does: the normal of a level-l point is the plain mean
-   of the level-(l-1) normals of its voxel (the pyramid's ``parents``), not renormalised, so
-   the superpoint normals are nested averages whose length says how flat the superpoint is.
+   ``normal_radius``, at most ``normal_max_nn`` neighbours; Open3D's own normals with
+   ``"release"``, as the release computes them, our PCA with ``"fast"``), oriented towards
+   ``normal_orient`` given in each cloud's own frame (the sensor position; it moves with a
+   rotated cloud), then carried up the pyramid as the release does: the normal of a level-l
+   point is the plain mean of the level-(l-1) normals of its voxel (the pyramid's ``parents``),
+   not renormalised, so the superpoint normals are nested averages whose length says how flat
+   the superpoint is.
    The network computes its point pair features from them;
 5. with a known ``T_target_source``: every (source row, target index) pair of level-0 points
    closer than ``pos_radius`` after mapping the source by T (:func:`~gcnet.geometry.radius_neighbors`).
@@ -118,7 +127,9 @@ def _level0(source: np.ndarray, target: np.ndarray, config: GCNetConfig, rng: np
     ``rng`` draws the max_points subsets; None uses the fixed seed ``_SUBSET_SEED``.
     """
     stacked = np.concatenate([source.astype(np.float64, copy=False), target.astype(np.float64, copy=False)])
-    grid = geometry.grid_subsample(stacked, config.first_voxel, [len(source), len(target)], num_threads=num_threads)
+    order = "first" if config.collate == "release" else "sorted"
+    grid = geometry.grid_subsample(stacked, config.first_voxel, [len(source), len(target)], order=order,
+                                   num_threads=num_threads)
     pick = rng if rng is not None else np.random.default_rng(_SUBSET_SEED)
     clouds, lengths = [], []
     start = 0
@@ -140,9 +151,11 @@ def _level0(source: np.ndarray, target: np.ndarray, config: GCNetConfig, rng: np
 
 def _pyramid(points: np.ndarray, lengths: np.ndarray, config: GCNetConfig, limits,
              num_threads) -> geometry.KPConvPyramid:
+    release = config.collate == "release"
     return geometry.kpconv_pyramid(
         points, lengths, config.first_voxel, config.num_levels, config.conv_radius, limits,
-        upsample_neighbors=1, num_threads=num_threads,
+        upsample_neighbors=1, row_order="kpconv" if release else "sorted", search="kpconv" if release else "fast",
+        num_threads=num_threads,
     )
 
 
@@ -238,9 +251,10 @@ def prepare_pair(
 
     c = config.num_levels - 1
     p0, l0 = levels[0], lengths[0]
+    neighborhood = "open3d" if config.collate == "release" else "fast"
     normals0 = np.concatenate([
         geometry.estimate_normals(p0[rows], k=config.normal_max_nn, radius=config.normal_radius,
-                                  orient_towards=view, num_threads=num_threads)
+                                  orient_towards=view, neighborhood=neighborhood, num_threads=num_threads)
         for rows, view in zip(_rows(l0), views)
     ])
     normals_c = normals0

@@ -33,6 +33,13 @@ class GCNetConfig:
     num_kernel_points: int = 15
     # Per-level neighbour limits; None until calibrated on the data (80th percentile).
     neighbor_limits: list[int] | None = field(default_factory=lambda: [38, 36, 35, 38])
+    # How prepare_pair builds the batch. "release": as the authors' collate does, which the
+    # network's order-dependent ball query needs to give the release's descriptors: level 0 in
+    # the cloud's own order, the coarser levels in the order of KPConv's grid subsampling, the
+    # neighbour lists of KPConv's search (ties in its order), Open3D's level-0 normals.
+    # "fast": rows sorted by voxel, neighbour ties broken by index, our own PCA normals; the
+    # same points and nearly the same lists, in about half the time.
+    collate: str = "release"
 
     # Block list of the KP-FCNN (the release's ``architecture``): None derives the standard one
     # from num_levels ("simple", "resnetb", then per strided level "resnetb_strided", "resnetb",
@@ -186,6 +193,8 @@ class GCNetConfig:
             raise ValueError("safe_radius must be larger than pos_radius")
         if self.norm_scope not in ("pair", "cloud"):
             raise ValueError(f"norm_scope must be 'pair' or 'cloud', got {self.norm_scope!r}")
+        if self.collate not in ("release", "fast"):
+            raise ValueError(f"collate must be 'release' or 'fast', got {self.collate!r}")
         _validate_blocks(self.blocks, self.num_levels)
 
 
@@ -248,13 +257,13 @@ def _mvp() -> GCNetConfig:
 def _small() -> GCNetConfig:
     """3DMatch geometry at a quarter of the widths, Adam: trainable on a CPU in minutes."""
     return GCNetConfig(name="small", first_feats=32, gnn_feats=64, final_feats=32, ppf_k=32, neighbor_limits=None,
-                       optimizer="adam", lr=0.005)
+                       optimizer="adam", lr=0.005, collate="fast")
 
 
 def _tiny() -> GCNetConfig:
     """The smallest sensible network: for tests and overfitting checks."""
     return GCNetConfig(name="tiny", first_feats=16, gnn_feats=32, final_feats=16, num_heads=4, ppf_k=16,
-                       edgeconv_k=6, neighbor_limits=None, optimizer="adam", lr=0.005)
+                       edgeconv_k=6, neighbor_limits=None, optimizer="adam", lr=0.005, collate="fast")
 
 
 PRESETS = {"3dmatch": _threedmatch, "kitti": _kitti, "mvp": _mvp, "small": _small, "tiny": _tiny}
