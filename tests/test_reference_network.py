@@ -239,3 +239,45 @@ def test_convert_weights_writes_a_native_checkpoint(tmp_path, capsys):
         torch.testing.assert_close(native["model"][key], value, rtol=0, atol=0)
     assert cli_main(["convert-weights", str(target), str(tmp_path / "again.pt")]) == 2
     assert "already a native gcnet checkpoint" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------- from raw points
+
+
+def test_whole_path_from_raw_points_matches_the_releases_descriptor_matches(run):
+    """prepare_pair on the raw pair (our own normals, our pyramid) + the release's weights:
+    matching each source point to its nearest target descriptor must pick the target point the
+    release's descriptors pick, for >= 99 % of the source points."""
+    from gcnet.data.collate import prepare_pair
+
+    model, _, _, theirs = run
+    source, target = np.load(ref.PAIR_DIR / "source.npy"), np.load(ref.PAIR_DIR / "target.npy")
+    batch = prepare_pair(source, target, "3dmatch")
+    with torch.inference_mode():
+        ours = model(batch)["feats_h"].numpy()
+    fixture_points = ref.inputs()["points_l0"]
+    n_theirs = int(ref.inputs()["stacked_lengths_l0"][0])
+    n_ours = int(batch["lengths"][0][0])
+    assert n_ours == n_theirs
+
+    def rows_by_point(points, offset):
+        return {p.tobytes(): offset + i for i, p in enumerate(np.asarray(points, np.float32))}
+
+    # Level 0 holds the raw points bit for bit, in another order: map our rows to theirs per cloud
+    # (the two fragments may share coordinates).
+    mine = batch["points"][0].numpy()
+    to_theirs = np.concatenate([
+        [index[p.tobytes()] for p in rows]
+        for index, rows in ((rows_by_point(fixture_points[:n_theirs], 0), mine[:n_ours]),
+                            (rows_by_point(fixture_points[n_theirs:], n_theirs), mine[n_ours:]))])
+    desc_theirs = theirs["output.feats_h"][:, :32]
+
+    def matches(desc, src_rows, tgt_rows):
+        d = torch.cdist(torch.from_numpy(desc[src_rows]), torch.from_numpy(desc[tgt_rows]))
+        return tgt_rows[d.argmin(dim=1).numpy()]
+
+    src_ours, tgt_ours = np.arange(n_ours), np.arange(n_ours, len(mine))
+    picked_ours = to_theirs[matches(ours, src_ours, tgt_ours)]
+    picked_theirs = matches(desc_theirs, to_theirs[src_ours], to_theirs[tgt_ours])
+    agreement = float(np.mean(picked_ours == picked_theirs))
+    assert agreement >= 0.99, f"only {100 * agreement:.2f} % of the source points pick the release's target point"
