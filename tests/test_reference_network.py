@@ -245,7 +245,8 @@ def test_convert_weights_writes_a_native_checkpoint(tmp_path, capsys):
 
 
 def test_whole_path_from_raw_points_matches_the_releases_descriptor_matches(run):
-    """prepare_pair on the raw pair (our own normals, our pyramid) + the release's weights:
+    """prepare_pair on the raw pair (gcnet's own native normals and pyramid, in the release's
+    collate mode that the paper configurations default to) + the release's weights:
     matching each source point to its nearest target descriptor must pick the target point the
     release's descriptors pick, for >= 99 % of the source points."""
     from gcnet.data.collate import prepare_pair

@@ -77,13 +77,15 @@ def test_release_rows_are_the_references_in_order(reference, release):
         assert same.all(), f"level {l}: {np.count_nonzero(~same)} of {len(same)} rows differ, first {np.argmin(same)}"
 
 
-@pytest.mark.parametrize("kind", ["neighbors", "pools", "upsamples"])
-@pytest.mark.parametrize("l", range(LEVELS))
+# Every level has conv neighbours; pooling and upsampling lists link a level to the next coarser one.
+_LISTS = [("neighbors", l) for l in range(LEVELS)] + [(kind, l) for kind in ("pools", "upsamples")
+                                                      for l in range(LEVELS - 1)]
+
+
+@pytest.mark.parametrize("kind,l", _LISTS)
 def test_release_lists_are_the_references_entry_for_entry(reference, release, kind, l):
     """Conv neighbours, pooling lists and the nearest coarser point (the one column of the
     upsampling lists the model reads) as ordered lists: 100 % of the entries, ties included."""
-    if kind != "neighbors" and l == LEVELS - 1:
-        pytest.skip("the coarsest level has no pooling or upsampling lists")
     ours = {"neighbors": release["neighbors"], "pools": release["subsampling"], "upsamples": release["upsampling"]}
     got = ours[kind][l].numpy()
     expected = reference[f"{kind}_l{l}"]

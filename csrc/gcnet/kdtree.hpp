@@ -61,6 +61,17 @@ struct XyzRows {
 };
 using CloudSlice = XyzRows<float>;
 
+// Builds a freshly constructed nanoflann tree unless its constructor already did (nanoflann 1.4
+// and later build there; older versions on request only): building twice doubled the cost.
+template <class Tree>
+void ensure_built(Tree& tree) {
+#if defined(NANOFLANN_VERSION) && NANOFLANN_VERSION >= 0x150
+  if (!tree.root_node_) tree.buildIndex();
+#else
+  if (!tree.root_node) tree.buildIndex();
+#endif
+}
+
 // Copies the points of a built nanoflann tree into its leaf order (`ordered`, 3 per point) and
 // renumbers the tree to match, so a leaf scan reads memory in sequence instead of jumping
 // through the index array; `original[j]` is the caller's index of leaf position j. The tree
@@ -100,7 +111,7 @@ class CloudTree {
       : slice_{xyz, count}, offset_(offset) {
     if (slice_.count == 0) return;
     tree_ = std::make_unique<KDTree>(3, slice_, nanoflann::KDTreeSingleIndexAdaptorParams(leaf_size));
-    tree_->buildIndex();
+    ensure_built(*tree_);
     adopt_leaf_order(*tree_, slice_.xyz, slice_.count, ordered_, original_);
     slice_.xyz = ordered_.data();
   }

@@ -212,7 +212,7 @@ inline void to_search_frame(const T* p, const std::array<double, 3>& shift, floa
 ReleaseTree::ReleaseTree(const float* xyz, size_t count) : count_(count), slice_{xyz, count} {
   if (count == 0) return;
   tree_ = std::make_unique<KDTree>(3, slice_, nanoflann::KDTreeSingleIndexAdaptorParams(kReleaseLeafSize));
-  if (!root_node_of(*tree_)) tree_->buildIndex();  // nanoflann < 1.4 builds on request only
+  ensure_built(*tree_);
   adopt_leaf_order(*tree_, xyz, count, ordered_, original_);
   slice_.xyz = ordered_.data();
   x_.resize(count);

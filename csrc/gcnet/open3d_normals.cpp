@@ -37,7 +37,7 @@ struct Open3DCloudTree {
     rows = DoubleRows{xyz, count};
     if (count == 0) return;
     tree = std::make_unique<Open3DTree>(3, rows, nanoflann::KDTreeSingleIndexAdaptorParams(kOpen3DLeafSize));
-    tree->buildIndex();
+    ensure_built(*tree);
     adopt_leaf_order(*tree, xyz, count, ordered, original);
     rows.xyz = ordered.data();  // the tree holds a reference to `rows`
   }
