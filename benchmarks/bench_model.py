@@ -7,13 +7,15 @@
     python benchmarks/bench_model.py --train-steps 10   # also time training steps (small config)
 
 What is timed, per real 3DMatch pair under ``<repo>/../shared/data/pairs`` (both fragments,
-about 35k points together after the 2.5 cm grid): ``prepare_pair`` (voxelisation, normals, the
-native KPConv pyramid with the release's neighbour limits [38, 36, 35, 38], the superpoint
+about 35k points together after the 2.5 cm grid): ``prepare_pair`` in the paper configuration's
+release collate (voxelisation, Open3D-identical normals, the native KPConv pyramid in the
+release's row order with its neighbour lists and limits [38, 36, 35, 38], the superpoint
 normals averaged up the pyramid) and the network's forward pass, its point pair features
-included, under ``torch.inference_mode`` (``GCNet(get_config("3dmatch"))``, 8.7 M parameters,
-randomly initialised: the cost does not depend on the weights). 2 threads:
+included, under ``torch.inference_mode`` (``GCNet(get_config("3dmatch"))``: the authors'
+network, 8,862,229 parameter values, randomly initialised: the cost does not depend on the
+weights). 2 threads:
 ``torch.set_num_threads(2)`` and the native kernels' ``num_threads=2``.
-Median of >= 5 runs after one warm-up. Target (issue 5): pyramid + network <= 1.5 s; the
+Median of >= 5 runs after one warm-up. Target (issues 5 and 13): pyramid + network <= 1.5 s; the
 authors' implementation was measured at 4.5-6.5 s for the forward pass of a comparable pair on
 this machine (not rerun here: their code is not part of this repository).
 """
@@ -38,6 +40,16 @@ from timing import (fmt_ms, markdown_table, measure, others_share, print_summary
 
 TARGET_S = 1.5
 PAIRS = ("3dmatch-hotel3-15-8", "3dmatch-redkitchen-5-0", "3dmatch-redkitchen-6-0")
+
+
+def _git_head() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def main() -> int:
@@ -125,7 +137,10 @@ def main() -> int:
     print_summary(n_pass, len(totals), elapsed, 0.0, f"median over the pairs: {fmt_ms(float(np.median(totals)))}",
                   warnings)
     if not args.no_write:
-        method = [f"- Pyramid = `prepare_pair` (grid, normals, native KPConv pyramid, superpoint normals); "
+        method = [f"- Model: the authors' GCNet ({count_parameters(model, trainable_only=False):,} parameter values, "
+                  f"git {_git_head()}); pyramid = `prepare_pair` in the release collate (grid, Open3D-identical "
+                  f"normals, the native KPConv pyramid in the release's row order and neighbour lists, "
+                  f"superpoint normals); "
                   f"network = `GCNet.forward` under inference_mode; median of {args.runs} runs after one warm-up; "
                   f"{THREADS} threads. Target: pyramid + network <= {TARGET_S} s per pair."]
         write_results_section(HERE / "RESULTS.md", "bench_model.py", "" if args.runs == 5 else f" --runs {args.runs}",
