@@ -282,3 +282,5 @@ def test_whole_path_from_raw_points_matches_the_releases_descriptor_matches(run)
     picked_theirs = matches(desc_theirs, to_theirs[src_ours], to_theirs[tgt_ours])
     agreement = float(np.mean(picked_ours == picked_theirs))
     assert agreement >= 0.99, f"only {100 * agreement:.2f} % of the source points pick the release's target point"
+    # The release collate rebuilds the release's batch itself, so the descriptors are the same too.
+    assert np.abs(ours - desc_theirs[to_theirs]).max() <= FINAL_ATOL
