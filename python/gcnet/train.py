@@ -74,9 +74,17 @@ def init_distributed(device: str) -> bool:
 def close_distributed() -> None:
     """Leave the process group (if any) before the interpreter exits: a gloo group left to the
     interpreter's teardown can abort the process ("terminate called without an active
-    exception") after training has finished."""
+    exception") after training has finished. The DistributedDataParallel wrapper sits in
+    reference cycles, so its reducer would otherwise be freed by a later garbage collection,
+    after the group it works on is gone: collect it first, and let every rank arrive before
+    the group goes."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
+        import gc
+
+        gc.collect()
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
+        gc.collect()
 
 
 @torch.no_grad()
