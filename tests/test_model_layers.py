@@ -23,7 +23,7 @@ from gcnet.model.encoder import KPFCNNEncoder, encoder_blocks, encoder_widths
 from gcnet.model.gge import GGE, GraphEncoder, PPFEncoder, _EdgeConv, ball_groups, knn_graph
 from gcnet.model.kernel_points import KERNEL_RATIO, kernel_points
 from gcnet.model.kpconv import INFLUENCE_EPS, KPConv, ResnetBlock, SimpleBlock, max_pool, torch_influence
-from gcnet.model.layers import Unary, gather_rows, safe_index, segment_instance_norm
+from gcnet.model.layers import Unary, gather_rows, segment_instance_norm
 
 # --------------------------------------------------------------------------------------------
 # oracles (numpy float64)
@@ -563,7 +563,7 @@ def test_segment_instance_norm_rejects_lengths_that_do_not_cover_the_rows():
         segment_instance_norm(torch.zeros(5, 2), [3, 1])
 
 
-def test_unary_gather_rows_and_safe_index():
+def test_unary_and_gather_rows():
     torch.manual_seed(0)
     x = torch.randn(12, 3)
     unary, plain = Unary(3, 4), Unary(3, 4, plain=True)
@@ -575,7 +575,6 @@ def test_unary_gather_rows_and_safe_index():
     gathered = gather_rows(x, rows, fill=-7.0)
     torch.testing.assert_close(gathered[0, 0], x[2])
     assert torch.all(gathered[0, 1] == -7.0) and torch.all(gathered[1] == -7.0)
-    assert safe_index(rows, 12).tolist() == [[2, 2], [0, 0]]
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,10 +1,9 @@
 """Small building blocks shared by every part of the network.
 
-Features are stacked point-major tensors (N, C) covering both clouds of a pair; ``lengths``
-says how many rows belong to each cloud. Normalisation is an instance norm *per cloud*
-(the releases normalise over the whole stacked pair, which makes a cloud's features depend
-on the cloud it is paired with; per cloud they do not, and a batch of several pairs behaves
-like the pairs one by one).
+Features are stacked point-major tensors (N, C) covering both clouds of a pair. Normalisation
+is an instance norm over the segments of ``lengths``: the caller decides what a segment is (the
+KPConv encoder and the decoder pass the whole stacked pair, as the release does, or each cloud
+under ``norm_scope="cloud"``; the geometry-guided encoding and the attention pass one cloud).
 """
 
 from __future__ import annotations
@@ -12,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["segment_instance_norm", "InstanceNorm", "Unary", "gather_rows", "safe_index"]
+__all__ = ["segment_instance_norm", "Unary", "gather_rows"]
 
 _EPS = 1e-5
 
@@ -49,16 +48,9 @@ def segment_instance_norm(x: torch.Tensor, lengths: torch.Tensor | list[int], *,
     return out if slope is None else nn.functional.leaky_relu(out, slope)
 
 
-class InstanceNorm(nn.Module):
-    """Per-cloud instance norm without affine parameters (the releases' choice)."""
-
-    def forward(self, x: torch.Tensor, lengths) -> torch.Tensor:
-        return segment_instance_norm(x, lengths)
-
-
 class Unary(nn.Module):
-    """Linear -> per-cloud instance norm -> LeakyReLU(0.1); ``plain=True`` gives a biased
-    Linear alone (the last layer of a branch)."""
+    """Linear -> instance norm over the segments of ``lengths`` -> LeakyReLU(0.1);
+    ``plain=True`` gives a biased Linear alone (the last layer of a branch)."""
 
     def __init__(self, in_dim: int, out_dim: int, *, plain: bool = False, slope: float = 0.1):
         super().__init__()
@@ -71,14 +63,6 @@ class Unary(nn.Module):
         if self.plain:
             return x
         return segment_instance_norm(x, lengths, inplace=True, slope=self.slope)
-
-
-def safe_index(index: torch.Tensor, num_rows: int) -> torch.Tensor:
-    """``index`` (M, K) with the padding sentinel ``num_rows`` replaced by the row's first
-    entry (its nearest neighbour), so gathers need no padding row and a max over the row is
-    unchanged. Rows without any neighbour point at row 0; callers give them zero weight."""
-    first = torch.where(index[:, :1] < num_rows, index[:, :1], torch.zeros_like(index[:, :1]))
-    return torch.where(index < num_rows, index, first)
 
 
 def gather_rows(x: torch.Tensor, index: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
