@@ -385,7 +385,10 @@ class PPFResult(NamedTuple):
 
 
 def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_threads=None) -> PPFResult:
-    """Point pair features of every point with its neighbours (GCNet's GGE input, SPEC section 2).
+    """Point pair features of every point with its nearest neighbours (SPEC section 2).
+
+    The GCNet network does not use this: it computes its own, the release's, from a ball query
+    in index order (:mod:`gcnet.model.gge`).
 
     Row ``i`` lists the at most ``k`` nearest points of the same cloud within ``radius``
     (inclusive), nearest first with ties broken by index; the point itself is among them (at
@@ -427,7 +430,10 @@ _MIN_MEAN_NORMAL = 1e-6
 def smooth_normals(
     superpoints, points, normals, superpoint_lengths=None, point_lengths=None, *, num_threads=None
 ) -> np.ndarray:
-    """Per-superpoint normals by averaging the point normals around them (GCNet's normal smoothing).
+    """Per-superpoint normals by averaging the point normals around them.
+
+    Not the GCNet batch's normals: ``prepare_pair`` carries the normals up the pyramid's voxels
+    as the release does (nested means, not renormalised).
 
     Every point is assigned to its nearest superpoint of the same cloud (ties by index); a
     superpoint's normal is the normalised mean of the normals assigned to it. A superpoint that

@@ -258,8 +258,8 @@ def prepare_pair(
         for rows, view in zip(_rows(l0), views)
     ])
     normals_c = normals0
-    for l in range(c):
-        normals_c = _cell_means(normals_c, pyr.parents[l], len(levels[l + 1]))
+    for level in range(c):
+        normals_c = _cell_means(normals_c, pyr.parents[level], len(levels[level + 1]))
 
     batch: dict[str, Any] = {
         "points": [torch.from_numpy(p) for p in levels],
