@@ -55,3 +55,9 @@ def test_too_few_voted_pairs_is_not_converged():
     src, tgt, ds, dt, _, _ = _scene(2, n=10)
     result = authors_ransac(src, tgt, [ds] * 3, [dt] * 3, np.zeros((2, 2), np.int64), np.zeros(2, np.int32), 0.02)
     assert not result.converged and "needs 3" in result.info["reason"]
+
+
+def test_voted_pairs_need_their_levels():
+    src, tgt, ds, dt, _, _ = _scene(3, n=20)
+    with pytest.raises(ValueError, match="voted and fixed_by"):
+        authors_ransac(src, tgt, [ds] * 3, [dt] * 3, np.zeros((5, 2), np.int64), None, 0.02)

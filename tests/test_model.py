@@ -225,6 +225,10 @@ def test_checkpoint_round_trip_gives_the_same_outputs(tmp_path, batch):
         a, b = model(batch), loaded(batch)
     for key in a:
         torch.testing.assert_close(a[key], b[key])
+    # config= may name a native checkpoint's configuration, whose own values (limits) then win.
+    assert load_model(path, config="tiny").config == TINY
+    with pytest.raises(ValueError, match="own configuration is 'tiny', not config='small'"):
+        load_model(path, config="small")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a readable gcnet checkpoint"):
         load_model(tmp_path / "junk.pt")

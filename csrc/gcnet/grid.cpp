@@ -297,6 +297,12 @@ void permute_voxels(GridResultOf<Out>& result, size_t out_begin, const std::vect
   }
 }
 
+// The release's binaries are built with g++, so their order is libstdc++'s; another standard
+// library iterates its maps in another order and would give other rows without any error.
+#if !defined(__GLIBCXX__)
+#warning "GridOrder::kKPConvHash follows libstdc++'s unordered_map order: this standard library differs"
+#endif
+
 // The iteration order of a default-constructed std::unordered_map<size_t, ...> into which
 // keys[v] were inserted for v in `insertion` (GridOrder::kKPConvHash): order[k] = the voxel
 // the map visits k-th. Looking keys up does not change a map, so only the first insertion of

@@ -57,6 +57,8 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
         o3d.utility.set_max_threads(int(num_threads))
     if hasattr(o3d.utility, "random"):
         o3d.utility.random.seed(int(seed) & 0x7FFFFFFF)
+    if (voted is None) != (fixed_by is None):
+        raise ValueError("voted and fixed_by go together: give both (consistent voting's output) or neither")
     src_desc, tgt_desc = np.array(src_levels[0], copy=True), np.array(tgt_levels[0], copy=True)
     if voted is None:
         keep = np.arange(len(src_points))

@@ -71,7 +71,8 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
     An authors' file comes back converted: ``format``/``version`` of this project, the
     ``config`` (``config`` if given — a preset name, YAML path, dict or GCNetConfig — else the
     paper configuration its shapes fit), the ``model`` state dict under this project's names,
-    and ``"source": "reference"``. ``config`` given for a native checkpoint must equal its own.
+    and ``"source": "reference"``. A native checkpoint keeps its own configuration; ``config``
+    given for one must carry the same name.
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -88,9 +89,12 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
         if version < VERSION:
             raise ValueError(f"{path}: checkpoint version {version} was written for gcnet's network before it "
                              "matched the authors' release; its weights do not fit this version: retrain it")
-        if chosen is not None and GCNetConfig.from_dict(payload["config"]) != chosen:
-            raise ValueError(f"{path}: the checkpoint's own configuration {payload['config'].get('name')!r} "
-                             f"differs from config={chosen.name!r}; leave config out for a native checkpoint")
+        # A native checkpoint carries its configuration (calibrated neighbour limits included),
+        # which wins; config= may only name it.
+        own = payload["config"].get("name")
+        if chosen is not None and own != chosen.name:
+            raise ValueError(f"{path}: the checkpoint's own configuration is {own!r}, not config={chosen.name!r}; "
+                             "leave config out for a native checkpoint")
         return payload
     try:
         state = unwrap_reference(payload)
