@@ -26,21 +26,11 @@ import time
 
 import numpy as np
 
+from .. import _open3d as open3d_glue
 from .._timing import StageTimer
 from ..result import RegistrationResult
 
 TUTORIAL_MAX_ITERATIONS = 100_000
-
-
-def _limit_threads(o3d, num_threads) -> None:
-    if num_threads is not None and hasattr(o3d.utility, "set_max_threads"):
-        o3d.utility.set_max_threads(int(num_threads))
-
-
-def _cloud(o3d, points: np.ndarray):
-    cloud = o3d.geometry.PointCloud()
-    cloud.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
-    return cloud
 
 
 def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
@@ -55,12 +45,11 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    if hasattr(o3d.utility, "random"):
-        o3d.utility.random.seed(int(seed) & 0x7FFFFFFF)
+    open3d_glue.seed(o3d, seed)
     timer = StageTimer()
     lap, timings = timer.lap, timer.timings
-    src = _cloud(o3d, source).voxel_down_sample(voxel_size)
-    tgt = _cloud(o3d, target).voxel_down_sample(voxel_size)
+    src = open3d_glue.cloud(o3d, source).voxel_down_sample(voxel_size)
+    tgt = open3d_glue.cloud(o3d, target).voxel_down_sample(voxel_size)
     lap("voxelize")
     info = {"method": "open3d-fpfh", "voxel_size": voxel_size, "source_points": len(src.points),
             "target_points": len(tgt.points)}
@@ -126,7 +115,7 @@ def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = 
     """
     import open3d as o3d
 
-    _limit_threads(o3d, num_threads)
+    open3d_glue.limit_threads(o3d, num_threads)
 
     def run(source, target) -> RegistrationResult:
         from ..classical import auto_voxel_size

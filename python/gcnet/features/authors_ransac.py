@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _open3d as open3d_glue
 from ..result import RegistrationResult
 
 __all__ = ["authors_ransac", "AUTHORS_MAX_ITERATIONS"]
@@ -24,12 +25,6 @@ def _feature(o3d, rows: np.ndarray):
     feature = o3d.pipelines.registration.Feature()
     feature.data = np.ascontiguousarray(rows.T, dtype=np.float64)
     return feature
-
-
-def _cloud(o3d, points: np.ndarray):
-    cloud = o3d.geometry.PointCloud()
-    cloud.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64))
-    return cloud
 
 
 def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: list[np.ndarray],
@@ -53,10 +48,8 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    if num_threads is not None and hasattr(o3d.utility, "set_max_threads"):
-        o3d.utility.set_max_threads(int(num_threads))
-    if hasattr(o3d.utility, "random"):
-        o3d.utility.random.seed(int(seed) & 0x7FFFFFFF)
+    open3d_glue.limit_threads(o3d, num_threads)
+    open3d_glue.seed(o3d, seed)
     if (voted is None) != (fixed_by is None):
         raise ValueError("voted and fixed_by go together: give both (consistent voting's output) or neither")
     src_desc, tgt_desc = np.array(src_levels[0], copy=True), np.array(tgt_levels[0], copy=True)
@@ -70,7 +63,7 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     if len(keep) < 3:
         return RegistrationResult(np.eye(4), converged=False,
                                   info={"reason": f"only {len(keep)} voted correspondences: RANSAC needs 3"})
-    src, tgt = _cloud(o3d, src_points[keep]), _cloud(o3d, tgt_points)
+    src, tgt = open3d_glue.cloud(o3d, src_points[keep]), open3d_glue.cloud(o3d, tgt_points)
     src_feat, tgt_feat = _feature(o3d, src_desc[keep]), _feature(o3d, tgt_desc)
     result = reg.registration_ransac_based_on_feature_matching(
         src, tgt, src_feat, tgt_feat, False, float(threshold), reg.TransformationEstimationPointToPoint(False), 3,

@@ -24,7 +24,7 @@ import torch
 
 from .config import GCNetConfig, get_config
 from .gcnet import GCNet
-from .reference_weights import from_reference_state_dict, looks_like_reference, reference_config_for, unwrap_reference
+from .reference_weights import convert_reference, looks_like_reference, unwrap_reference
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_model", "model_from_checkpoint", "convert_reference_checkpoint",
            "from_authors"]
@@ -105,8 +105,7 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
         raise ValueError(f"{path}: not a gcnet checkpoint (no 'format': {FORMAT!r} entry) and its keys are not "
                          "the authors' GCNet names (encoder_blocks.*, info_interative.*)")
     try:
-        chosen = chosen or reference_config_for(state)
-        model_state = from_reference_state_dict(state, chosen)
+        chosen, model_state = convert_reference(state, chosen)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     return {"format": FORMAT, "version": VERSION, "config": chosen.to_dict(), "model": model_state,

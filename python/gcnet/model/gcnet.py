@@ -17,7 +17,7 @@ from .attention import CrossAttention
 from .config import GCNetConfig, get_config
 from .decoder import PyramidDecoder
 from .encoder import KPFCNNEncoder, encoder_widths
-from .gge import GGE
+from .gge import GGE, knn_graph, ppf_inputs
 
 __all__ = ["GCNet", "build_model", "count_parameters"]
 
@@ -81,12 +81,18 @@ class GCNet(nn.Module):
     def interact(self, coords: torch.Tensor, features: torch.Tensor, normals, n_x: int):
         """GGE, cross-attention, GGE on the superpoints; source rows [:n_x] and target rows
         each in their own cloud. Returns (source features, target features)."""
+        config = self.config
         fx, fy = features[:n_x], features[n_x:]
         cx, cy = coords[:n_x], coords[n_x:]
         nx, ny = (normals[:n_x], normals[n_x:]) if normals is not None else (None, None)
+        # Both GGE blocks see the same geometry: one graph and one set of PPF inputs per cloud.
+        shared = []
+        for c, n in ((cx, nx), (cy, ny)):
+            ppf = ppf_inputs(c, n, config.ppf_radius, config.ppf_k) if n is not None else None
+            shared.append({"knn": knn_graph(c, config.edgeconv_k), "ppf_input": ppf})
         for kind, block in zip(self.interaction_kinds, self.interaction):
             if kind == "gge":
-                fx, fy = block(cx, fx, nx), block(cy, fy, ny)
+                fx, fy = block(cx, fx, nx, **shared[0]), block(cy, fy, ny, **shared[1])
             else:
                 fx, fy = block(fx, fy)
         return fx, fy

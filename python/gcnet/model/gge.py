@@ -25,7 +25,8 @@ from torch import nn
 
 from .layers import segment_instance_norm
 
-__all__ = ["GGE", "GraphEncoder", "PPFEncoder", "square_distances", "knn_graph", "ball_groups", "pair_angles"]
+__all__ = ["GGE", "GraphEncoder", "PPFEncoder", "square_distances", "knn_graph", "ball_groups", "pair_angles",
+           "ppf_inputs"]
 
 
 def square_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -57,6 +58,16 @@ def pair_angles(v1: torch.Tensor, v2: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.linalg.cross(v1, v2, dim=-1).norm(dim=-1), (v1 * v2).sum(-1))
 
 
+def ppf_inputs(coords: torch.Tensor, normals: torch.Tensor, radius: float, k: int) -> torch.Tensor:
+    """(N, K, 10) the PointNet input of every ball entry: (x_i, d = x_j - x_i, angle(n_i, d),
+    angle(n_j, d), angle(n_i, n_j), |d|), over ``ball_groups(coords, radius, k)``."""
+    groups = ball_groups(coords, radius, k)  # (N, K)
+    d = coords[groups] - coords[:, None, :]  # (N, K, 3)
+    n_i, n_j = normals[:, None, :].expand_as(d), normals[groups]
+    ppf = torch.stack([pair_angles(n_i, d), pair_angles(n_j, d), pair_angles(n_i, n_j), d.norm(dim=-1)], -1)
+    return torch.cat([coords[:, None, :].expand_as(d), d, ppf], dim=-1)
+
+
 class PPFEncoder(nn.Module):
     """G: PointNet over the point pair features of each superpoint's ball; widths ``dims``."""
 
@@ -69,13 +80,12 @@ class PPFEncoder(nn.Module):
             self.layers.append(nn.Linear(in_dim, out_dim, bias=False))
             in_dim = out_dim
 
-    def forward(self, coords: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
-        groups = ball_groups(coords, self.radius, self.k)  # (N, K)
-        n, k = groups.shape
-        d = coords[groups] - coords[:, None, :]  # (N, K, 3)
-        n_i, n_j = normals[:, None, :].expand_as(d), normals[groups]
-        ppf = torch.stack([pair_angles(n_i, d), pair_angles(n_j, d), pair_angles(n_i, n_j), d.norm(dim=-1)], -1)
-        x = torch.cat([coords[:, None, :].expand_as(d), d, ppf], dim=-1).reshape(n * k, 10)
+    def forward(self, coords: torch.Tensor, normals: torch.Tensor, inputs: torch.Tensor | None = None):
+        """``inputs``: ``ppf_inputs`` of these coords and normals, when the caller has them."""
+        if inputs is None:
+            inputs = ppf_inputs(coords, normals, self.radius, self.k)
+        n, k, _ = inputs.shape
+        x = inputs.reshape(n * k, 10)
         for layer in self.layers:
             x = segment_instance_norm(layer(x), [n * k], inplace=True, slope=0.0)
         return x.reshape(n, k, -1).max(dim=1).values
@@ -109,8 +119,10 @@ class GraphEncoder(nn.Module):
         self.edge2 = _EdgeConv(dim, 2 * dim)
         self.out = nn.Linear(4 * dim, dim, bias=False)
 
-    def forward(self, coords: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
-        knn = knn_graph(coords, self.k)
+    def forward(self, coords: torch.Tensor, features: torch.Tensor, knn: torch.Tensor | None = None):
+        """``knn``: ``knn_graph(coords, k)``, when the caller has it."""
+        if knn is None:
+            knn = knn_graph(coords, self.k)
         h1 = self.edge1(features, knn)
         h2 = self.edge2(h1, knn)
         h = self.out(torch.cat([features, h1, h2], dim=1))
@@ -135,13 +147,16 @@ class GGE(nn.Module):
             self.fuse1 = nn.Linear(fused, fused)
             self.fuse2 = nn.Linear(fused, dim)
 
-    def forward(self, coords: torch.Tensor, features: torch.Tensor, normals: torch.Tensor | None = None):
-        h = self.graph(coords, features)
+    def forward(self, coords: torch.Tensor, features: torch.Tensor, normals: torch.Tensor | None = None, *,
+                knn: torch.Tensor | None = None, ppf_input: torch.Tensor | None = None):
+        """``knn`` / ``ppf_input``: the cloud's graph and PPF inputs, which depend on geometry
+        only, so the two GGE blocks of a forward can share them (computed here when absent)."""
+        h = self.graph(coords, features, knn)
         if not self.geometric:
             return h
         if normals is None:
             raise ValueError("GGE with geometric encoding needs the superpoint normals")
-        g = self.ppf(coords, normals)
+        g = self.ppf(coords, normals, ppf_input)
         n = h.shape[0]
         x = segment_instance_norm(self.fuse1(torch.cat([g, h], dim=1)), [n], inplace=True, slope=0.2)
         return segment_instance_norm(self.fuse2(x), [n], inplace=True, slope=0.2)

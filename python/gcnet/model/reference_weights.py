@@ -23,7 +23,7 @@ from .decoder import decoder_stages
 from .encoder import encoder_blocks
 
 __all__ = ["reference_key_map", "from_reference_state_dict", "unwrap_reference", "looks_like_reference",
-           "reference_config_for", "PAPER_CONFIGS"]
+           "convert_reference", "PAPER_CONFIGS"]
 
 # The configurations the authors released weights for.
 PAPER_CONFIGS = ("3dmatch", "kitti", "mvp")
@@ -98,9 +98,7 @@ def reference_key_map(config, own_keys=None) -> dict[str, str]:
     (``own_keys``: the network's state-dict keys, when the caller has built it already)."""
     config = config if isinstance(config, GCNetConfig) else get_config(config)
     if own_keys is None:
-        from .gcnet import GCNet
-
-        own_keys = GCNet(config).state_dict().keys()
+        own_keys = _expected_state(config).keys()
     out = _encoder_keys(config)
     out.update({"bottleneck.weight": "bottleneck.weight", "bottleneck.bias": "bottleneck.bias"})
     out.update(_interaction_keys(config))
@@ -151,15 +149,22 @@ def _fit(value: torch.Tensor, shape: torch.Size) -> torch.Tensor | None:
     return value.reshape(shape) if squeezed == tuple(shape) else None
 
 
+def _expected_state(config: GCNetConfig) -> dict[str, torch.Tensor]:
+    """The network's state dict on the meta device: names, shapes and dtypes, no values (the
+    kernel points, built from numpy, come out as small CPU tensors)."""
+    from .gcnet import GCNet
+
+    with torch.device("meta"):
+        return GCNet(config).state_dict()
+
+
 def from_reference_state_dict(state: Mapping[str, torch.Tensor], config) -> dict[str, torch.Tensor]:
     """This project's state dict for ``config`` from a release state dict (already unwrapped).
 
     Raises ValueError naming the keys that are missing, unexpected or of the wrong shape for
     this configuration (the usual sign of a checkpoint for another configuration)."""
-    from .gcnet import GCNet
-
     config = config if isinstance(config, GCNetConfig) else get_config(config)
-    expected = GCNet(config).state_dict()
+    expected = _expected_state(config)
     key_map = reference_key_map(config, expected.keys())
     missing = sorted(set(key_map) - set(state))
     unexpected = sorted(set(state) - set(key_map))
@@ -183,13 +188,16 @@ def from_reference_state_dict(state: Mapping[str, torch.Tensor], config) -> dict
     return converted
 
 
-def reference_config_for(state: Mapping[str, torch.Tensor]) -> GCNetConfig:
-    """The paper configuration whose network has exactly these release keys and shapes."""
+def convert_reference(state: Mapping[str, torch.Tensor], config=None) -> tuple[GCNetConfig, dict[str, torch.Tensor]]:
+    """``(configuration, this project's state dict)`` for a release state dict: ``config`` if
+    given, else the paper configuration whose network has exactly these keys and shapes."""
+    if config is not None:
+        config = config if isinstance(config, GCNetConfig) else get_config(config)
+        return config, from_reference_state_dict(state, config)
     for name in PAPER_CONFIGS:
         try:
-            from_reference_state_dict(state, name)
+            return get_config(name), from_reference_state_dict(state, name)
         except ValueError:
             continue
-        return get_config(name)
     raise ValueError("the authors' checkpoint fits none of the paper configurations "
                      f"({', '.join(PAPER_CONFIGS)}): name one with config=")
