@@ -34,14 +34,15 @@ def test_recovers_the_transform_and_reports_sample_indices():
 
 
 def test_points_fixed_by_the_m_level_match_with_their_m_descriptors():
-    """h descriptors scrambled on half the points, m and l right: voting fixes those by m, and
-    the estimator must then match them with m descriptors (source and matched target)."""
+    """h descriptors scrambled on half the points and on their partners, m and l right: voting
+    fixes those by m, and the estimator must then match them with m descriptors on both sides."""
     src, tgt, ds, dt, T, inv = _scene(1)
     rng = np.random.default_rng(5)
     bad = rng.choice(len(src), len(src) // 2, replace=False)
-    hs = ds.copy()
+    hs, ht = ds.copy(), dt.copy()
     hs[bad] = rng.normal(size=(len(bad), ds.shape[1]))
-    levels_s, levels_t = [hs, ds, ds], [dt, dt, dt]
+    ht[inv[bad]] = rng.normal(size=(len(bad), dt.shape[1]))  # their partners' h too: only m links them
+    levels_s, levels_t = [hs, ds, ds], [ht, dt, dt]
     voted, fixed_by = matching.consistent_voting(levels_s, levels_t, src, tgt, 0.05)
     assert set(voted[fixed_by == 1, 0]) == set(bad)
     result = authors_ransac(src, tgt, levels_s, levels_t, voted, fixed_by, 0.02, seed=1)
