@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gcnet import matching
-from gcnet.features.authors_ransac import authors_ransac
+from gcnet.methods.authors_ransac import authors_ransac
 
 from registration_oracles import make_T, random_rotation
 

@@ -9,7 +9,7 @@ import torch
 import gcnet
 from gcnet.cli import main
 from gcnet.data.pair_folder import write_pair
-from gcnet.features.learned import GCNetRegistration, LearnedFeatures, make_gcnet
+from gcnet.methods.gcnet import GCNetRegistration, LearnedFeatures, make_gcnet
 from gcnet.model import build_model, get_config
 from gcnet.model.checkpoint import save_checkpoint
 

@@ -1,4 +1,5 @@
-"""Point descriptors: multi-scale FPFH (fpfh.py) and, later, learned GCNet features."""
+"""Point descriptors: multi-scale FPFH (fpfh.py). The learned GCNet descriptors come from the
+network (:mod:`gcnet.model`); the methods that use descriptors live in :mod:`gcnet.methods`."""
 
 from .fpfh import fpfh
 

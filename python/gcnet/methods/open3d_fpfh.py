@@ -106,7 +106,7 @@ def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = 
                      confidence: float = 0.999, refine: bool = False, seed: int = 0, num_threads=None, **ignored):
     """Factory of "open3d-fpfh" (see :mod:`gcnet.methods`); takes gcnet.register's options.
 
-    ``voxel_size``: a number or "auto" (:func:`gcnet.classical.auto_voxel_size`, about 6,000
+    ``voxel_size``: a number or "auto" (:func:`gcnet.methods.fpfh.auto_voxel_size`, about 6,000
     points in the larger cloud). ``num_samples`` is ignored (the recipe describes every voxel).
     ``max_iterations`` / ``confidence`` go to ``RANSACConvergenceCriteria`` (gcnet.register
     passes its own default of 1,000,000 draws; RANSAC still stops at the confidence).
@@ -118,7 +118,7 @@ def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = 
     open3d_glue.limit_threads(o3d, num_threads)
 
     def run(source, target) -> RegistrationResult:
-        from ..classical import auto_voxel_size
+        from .fpfh import auto_voxel_size
 
         src, tgt = np.asarray(source), np.asarray(target)
         voxel = auto_voxel_size(src, tgt) if voxel_size == "auto" else float(voxel_size)

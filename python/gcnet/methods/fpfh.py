@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import estimation, geometry, matching
-from .features import fpfh
-from ._timing import StageTimer
-from .result import RegistrationResult
+from .. import estimation, geometry, matching
+from ..features import fpfh
+from .._timing import StageTimer
+from ..result import RegistrationResult
 
 # Fewer voxels than this and FPFH has too little surface to describe.
 MIN_POINTS = 10

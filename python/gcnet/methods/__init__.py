@@ -13,16 +13,16 @@ from typing import Callable
 
 import numpy as np
 
-from .result import RegistrationResult
+from ..result import RegistrationResult
 
 Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
 
 # name -> "module:factory"
 _BUILTIN: dict[str, str] = {
-    "fpfh": "gcnet.classical:make_fpfh",
-    "fpfh-gc": "gcnet.classical:make_fpfh_gc",
-    "open3d-fpfh": "gcnet.evaluation.open3d_baseline:make_open3d_fpfh",
-    "gcnet": "gcnet.features.learned:make_gcnet",
+    "fpfh": "gcnet.methods.fpfh:make_fpfh",
+    "fpfh-gc": "gcnet.methods.fpfh:make_fpfh_gc",
+    "open3d-fpfh": "gcnet.methods.open3d_fpfh:make_open3d_fpfh",
+    "gcnet": "gcnet.methods.gcnet:make_gcnet",
 }
 _FACTORIES: dict[str, Callable[..., Method]] = {}
 
