@@ -42,6 +42,37 @@ class RegistrationResult:
             raise ValueError(f"transformation must be 4x4, got {self.transformation.shape}")
 
     @property
+    def T_target_source(self) -> np.ndarray:
+        """``transformation`` by the name that says its frames (the name the CLI's JSON and
+        pose files use)."""
+        return self.transformation
+
+    @property
+    def num_correspondences(self) -> int:
+        return int(len(self.correspondences))
+
+    @property
+    def num_inliers(self) -> int:
+        return int(np.count_nonzero(self.inlier_mask))
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary whose keys are this object's attribute names: T_target_source
+        (nested lists), converged, fitness, inlier_rmse, num_correspondences, num_inliers,
+        num_iterations, timings, and the scalar / string / list entries of ``info`` (arrays such
+        as the correspondence points are left out)."""
+        return {
+            "T_target_source": self.transformation.tolist(),
+            "converged": bool(self.converged),
+            "fitness": float(self.fitness),
+            "inlier_rmse": float(self.inlier_rmse),
+            "num_correspondences": self.num_correspondences,
+            "num_inliers": self.num_inliers,
+            "num_iterations": int(self.num_iterations),
+            "timings": {k: float(v) for k, v in self.timings.items()},
+            "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, list, bool))},
+        }
+
+    @property
     def rotation(self) -> np.ndarray:
         return self.transformation[:3, :3]
 
@@ -61,7 +92,7 @@ class RegistrationResult:
             f"RegistrationResult(converged={self.converged}, rotation {angle:.2f} deg, "
             f"translation [{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}], fitness {self.fitness:.3f}, "
             f"inlier_rmse {self.inlier_rmse:.4f}, {len(self.correspondences)} correspondences "
-            f"({int(np.count_nonzero(self.inlier_mask))} inliers), {self.num_iterations} iterations"
+            f"({self.num_inliers} inliers), {self.num_iterations} iterations"
             + (f"; {stages}" if stages else "")
             + ")"
         )
