@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from gcnet import cli, synth_cli
+from gcnet import cli
+from gcnet.cli import synth as synth_cli
 from gcnet.data import PairFolder, measure_overlap, synthetic
 
 
@@ -241,7 +242,7 @@ def test_synth_cli_kinds_match():
 
 def test_imports_stay_light():
     code = (
-        "import sys, gcnet, gcnet.data, gcnet.data.synthetic, gcnet.synth_cli\n"
+        "import sys, gcnet, gcnet.data, gcnet.data.synthetic, gcnet.cli.synth\n"
         "assert 'open3d' not in sys.modules, 'open3d imported'\n"
         "import gcnet.cli; gcnet.cli.build_parser()\n"
         "assert 'open3d' not in sys.modules, 'open3d imported by the parser'\n"

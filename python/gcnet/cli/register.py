@@ -13,7 +13,7 @@ def _format_matrix(T: np.ndarray) -> str:
 
 
 def run(args) -> int:
-    from . import api, io
+    from .. import api, io
 
     source = io.read_points(args.source)
     target = io.read_points(args.target)

@@ -25,9 +25,9 @@ def _overrides(items) -> dict:
 
 
 def run(args) -> int:
-    from .eval_cli import open_dataset
-    from .model.config import get_config
-    from .train import TrainOptions, close_distributed, init_distributed, train
+    from .eval import open_dataset
+    from ..model.config import get_config
+    from ..train import TrainOptions, close_distributed, init_distributed, train
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     init_distributed(args.device)

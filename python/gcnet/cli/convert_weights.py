@@ -6,7 +6,7 @@ import sys
 
 
 def run(args) -> int:
-    from .model.checkpoint import convert_reference_checkpoint, load_checkpoint
+    from ..model.checkpoint import convert_reference_checkpoint, load_checkpoint
 
     path = convert_reference_checkpoint(args.source, args.destination, config=args.config)
     config = load_checkpoint(path)["config"]

@@ -6,12 +6,12 @@ import argparse
 import importlib
 import sys
 
-from ._version import __version__
+from .._version import __version__
 
 
 def _version_text() -> str:
     try:
-        from . import _native
+        from .. import _native
 
         threads = _native.get_num_threads()
         status = f"native extension: loaded ({threads} threads by default)"
@@ -31,8 +31,8 @@ class _VersionAction(argparse.Action):
 
 # Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
 # `run` (a function of the parsed args returning an exit code) as the parser's default.
-COMMAND_MODULES = ["gcnet.demo", "gcnet.register_cli", "gcnet.synth_cli", "gcnet.eval_cli", "gcnet.train_cli",
-                   "gcnet.convert_weights_cli"]
+COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.train",
+                   "gcnet.cli.convert_weights"]
 
 
 def build_parser() -> argparse.ArgumentParser:

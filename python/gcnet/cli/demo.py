@@ -11,13 +11,13 @@ import time
 
 import numpy as np
 
-from .evaluation.metrics import relative_rotation_error, relative_translation_error
+from ..evaluation.metrics import relative_rotation_error, relative_translation_error
 
 
 def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, threads: int | None) -> int:
-    from . import api, get_num_threads
-    from .data.synthetic import indoor_pair
-    from .viz import plot_before_after
+    from .. import api, get_num_threads
+    from ..data.synthetic import indoor_pair
+    from ..viz import plot_before_after
 
     started = time.perf_counter()
     source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)

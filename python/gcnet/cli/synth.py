@@ -11,7 +11,7 @@ KINDS = ("indoor", "lidar", "object")
 
 
 def run_synth(kind: str, pairs: int, overlap, seed: int, out: str, progress: bool, camera_frames: bool = False) -> int:
-    from .data.synthetic import generate
+    from ..data.synthetic import generate
 
     start = time.perf_counter()
     folders = generate(kind, pairs, overlap, seed, out, progress=progress, camera_frames=camera_frames)

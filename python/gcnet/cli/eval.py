@@ -25,18 +25,18 @@ def open_dataset(spec: str, split: str | None = None, gt_root=None):
     prefix = prefix.lower()
     split = split or "test"
     if prefix in ("3dmatch", "3dlomatch"):
-        from .data.threedmatch import ThreeDMatch
+        from ..data.threedmatch import ThreeDMatch
 
         return ThreeDMatch(path, split, "3DMatch" if prefix == "3dmatch" else "3DLoMatch", gt_root=gt_root)
     if prefix == "kitti":
-        from .data.kitti import KITTIOdometry
+        from ..data.kitti import KITTIOdometry
 
         return KITTIOdometry(path, split)
     if prefix == "mvp":
-        from .data.mvp import MVPRG
+        from ..data.mvp import MVPRG
 
         return MVPRG(path, split)
-    from .data.pair_folder import PairFolder
+    from ..data.pair_folder import PairFolder
 
     return PairFolder(path)
 
@@ -44,8 +44,8 @@ def open_dataset(spec: str, split: str | None = None, gt_root=None):
 def run(args) -> int:
     from rich.console import Console
 
-    from .evaluation.runner import run_evaluation
-    from .evaluation.summary import pairs_table, summary_table
+    from ..evaluation.runner import run_evaluation
+    from ..evaluation.summary import pairs_table, summary_table
 
     dataset = open_dataset(args.data, args.split, args.gt_root)
     options = {}
