@@ -40,37 +40,37 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   # Except in the descriptor search, which only compares distances computed alike (whatever
   # their rounding) and is bound by arithmetic: a fused multiply-add per term is 1.5x faster.
   # (-Wno-psabi: its SIMD values never cross a library boundary, so the ABI note is moot.)
-  set_source_files_properties(csrc/gcnet/feature_match.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast;-Wno-psabi")
+  set_source_files_properties(csrc/gcnet/registration/feature_match.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast;-Wno-psabi")
   # Voxel keys are a long vectorised loop of float64 conversions: on AVX-512 CPUs, 8 lanes
   # instead of 4 take ~20 % off it (the flag is a no-op elsewhere).
-  set_source_files_properties(csrc/gcnet/grid.cpp PROPERTIES COMPILE_OPTIONS "-mprefer-vector-width=512")
+  set_source_files_properties(csrc/gcnet/sampling/grid.cpp PROPERTIES COMPILE_OPTIONS "-mprefer-vector-width=512")
   # Open3D's normals (open3d_normals.cpp) come out bit for bit only with the Eigen arithmetic of
   # Open3D's wheels, which target the baseline x86-64: built for an AVX2 CPU, Eigen's solver
   # rounds differently on most rows (by ~1e-15, but where the smallest eigenvalue is repeated
   # that picks another eigenvector).
   if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
-    set_source_files_properties(csrc/gcnet/open3d_normals.cpp PROPERTIES COMPILE_OPTIONS "-march=x86-64;-mtune=generic")
+    set_source_files_properties(csrc/gcnet/features/open3d_normals.cpp PROPERTIES COMPILE_OPTIONS "-march=x86-64;-mtune=generic")
   endif()
 endif()
 
 # The C++ core: no Python, usable on its own.
 add_library(gcnet_core STATIC
-  csrc/gcnet/threads.cpp
-  csrc/gcnet/stacked_cloud.cpp
-  csrc/gcnet/radix_sort.cpp
-  csrc/gcnet/cell_grid.cpp
-  csrc/gcnet/grid.cpp
-  csrc/gcnet/kpconv_neighbors.cpp
-  csrc/gcnet/neighbors.cpp
-  csrc/gcnet/normals.cpp
-  csrc/gcnet/open3d_normals.cpp
-  csrc/gcnet/pyramid.cpp
-  csrc/gcnet/ransac.cpp
-  csrc/gcnet/feature_match.cpp
-  csrc/gcnet/fpfh.cpp
-  csrc/gcnet/ppf.cpp
-  csrc/gcnet/kpconv_ops.cpp
-  csrc/gcnet/icp.cpp
+  csrc/gcnet/core/threads.cpp
+  csrc/gcnet/core/stacked_cloud.cpp
+  csrc/gcnet/search/cell_grid.cpp
+  csrc/gcnet/search/neighbors.cpp
+  csrc/gcnet/search/kpconv_neighbors.cpp
+  csrc/gcnet/sampling/radix_sort.cpp
+  csrc/gcnet/sampling/grid.cpp
+  csrc/gcnet/sampling/pyramid.cpp
+  csrc/gcnet/features/normals.cpp
+  csrc/gcnet/features/open3d_normals.cpp
+  csrc/gcnet/features/fpfh.cpp
+  csrc/gcnet/features/ppf.cpp
+  csrc/gcnet/registration/feature_match.cpp
+  csrc/gcnet/registration/ransac.cpp
+  csrc/gcnet/registration/icp.cpp
+  csrc/gcnet/nn/kpconv_ops.cpp
 )
 target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
 target_link_libraries(gcnet_core PUBLIC Eigen3::Eigen nanoflann::nanoflann OpenMP::OpenMP_CXX)

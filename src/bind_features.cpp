@@ -1,8 +1,8 @@
 #include <pybind11/stl.h>
 
 #include "conversions.hpp"
-#include "gcnet/fpfh.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/features/fpfh.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

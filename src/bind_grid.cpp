@@ -2,9 +2,9 @@
 #include <type_traits>
 
 #include "conversions.hpp"
-#include "gcnet/grid.hpp"
-#include "gcnet/stacked_cloud.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/sampling/grid.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

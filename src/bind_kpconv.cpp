@@ -1,8 +1,8 @@
 // KPConv inner loops for the network's inference path (gcnet.model.kpconv). The arrays come
 // from CPU torch tensors through .numpy(): contiguous float32 / int64, no copies.
 #include "conversions.hpp"
-#include "gcnet/kpconv_ops.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/nn/kpconv_ops.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

@@ -1,8 +1,8 @@
 #include <pybind11/stl.h>
 
 #include "conversions.hpp"
-#include "gcnet/feature_match.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/registration/feature_match.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

@@ -1,9 +1,9 @@
 #include <optional>
 
 #include "conversions.hpp"
-#include "gcnet/kpconv_neighbors.hpp"
-#include "gcnet/neighbors.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/search/kpconv_neighbors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

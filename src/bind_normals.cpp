@@ -5,9 +5,9 @@
 #include <pybind11/stl.h>
 
 #include "conversions.hpp"
-#include "gcnet/normals.hpp"
-#include "gcnet/open3d_normals.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/features/normals.hpp"
+#include "gcnet/features/open3d_normals.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

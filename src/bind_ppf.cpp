@@ -1,6 +1,6 @@
 #include "conversions.hpp"
-#include "gcnet/ppf.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/features/ppf.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

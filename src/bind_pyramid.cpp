@@ -3,8 +3,8 @@
 #include <string>
 
 #include "conversions.hpp"
-#include "gcnet/pyramid.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/sampling/pyramid.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

@@ -1,10 +1,10 @@
 #include <pybind11/eigen.h>
 
 #include "conversions.hpp"
-#include "gcnet/icp.hpp"
-#include "gcnet/ransac.hpp"
-#include "gcnet/rigid.hpp"
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
+#include "gcnet/registration/icp.hpp"
+#include "gcnet/registration/ransac.hpp"
+#include "gcnet/registration/rigid.hpp"
 
 namespace py = pybind11;
 using namespace gcnet_py;

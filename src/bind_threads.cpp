@@ -1,6 +1,6 @@
 #include <pybind11/pybind11.h>
 
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
 
 namespace py = pybind11;
 

@@ -12,7 +12,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
-#include "gcnet/neighbors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet_py {
 namespace py = pybind11;

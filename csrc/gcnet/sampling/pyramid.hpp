@@ -3,7 +3,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "gcnet/neighbors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 

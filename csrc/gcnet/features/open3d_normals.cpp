@@ -1,4 +1,4 @@
-#include "gcnet/open3d_normals.hpp"
+#include "gcnet/features/open3d_normals.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -9,8 +9,8 @@
 #include <Eigen/Eigenvalues>
 #include <nanoflann.hpp>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/kdtree.hpp"  // SearchParams and adopt_leaf_order
+#include "gcnet/core/errors.hpp"
+#include "gcnet/search/kdtree.hpp"  // SearchParams and adopt_leaf_order
 
 namespace gcnet {
 namespace {

@@ -1,12 +1,12 @@
-#include "gcnet/fpfh.hpp"
+#include "gcnet/features/fpfh.hpp"
 
 #include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <limits>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/neighbors.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 namespace {

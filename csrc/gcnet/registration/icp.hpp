@@ -5,7 +5,7 @@
 
 #include <Eigen/Core>
 
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
 
 namespace gcnet {
 

@@ -6,7 +6,7 @@
 #include <limits>
 #include <type_traits>
 
-#include "gcnet/neighbors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 namespace detail {

@@ -1,9 +1,9 @@
-#include "gcnet/cell_grid.hpp"
+#include "gcnet/search/cell_grid.hpp"
 
 #include <algorithm>
 #include <limits>
 
-#include "gcnet/radix_sort.hpp"
+#include "gcnet/sampling/radix_sort.hpp"
 
 namespace gcnet {
 namespace {

@@ -1,11 +1,11 @@
-#include "gcnet/ransac.hpp"
+#include "gcnet/registration/ransac.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/rigid.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/registration/rigid.hpp"
 
 namespace gcnet {
 namespace {

@@ -4,9 +4,9 @@
 #include <memory>
 #include <vector>
 
-#include "gcnet/cell_grid.hpp"
-#include "gcnet/kdtree.hpp"
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/search/cell_grid.hpp"
+#include "gcnet/search/kdtree.hpp"
 
 namespace gcnet {
 
@@ -67,4 +67,4 @@ void for_each_neighborhood(const StackedCloud& cloud, size_t max_neighbors, doub
 
 }  // namespace gcnet
 
-#include "gcnet/neighbors_impl.hpp"
+#include "gcnet/search/neighbors_impl.hpp"

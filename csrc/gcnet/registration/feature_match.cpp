@@ -1,11 +1,11 @@
-#include "gcnet/feature_match.hpp"
+#include "gcnet/registration/feature_match.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
 
-#include "gcnet/errors.hpp"
+#include "gcnet/core/errors.hpp"
 
 namespace gcnet {
 namespace {

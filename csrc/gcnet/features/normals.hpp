@@ -4,8 +4,8 @@
 
 #include <Eigen/Core>
 
-#include "gcnet/neighbors.hpp"
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 

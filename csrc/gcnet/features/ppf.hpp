@@ -7,8 +7,8 @@
 #include <cstddef>
 #include <vector>
 
-#include "gcnet/neighbors.hpp"
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 

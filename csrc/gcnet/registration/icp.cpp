@@ -1,12 +1,12 @@
-#include "gcnet/icp.hpp"
+#include "gcnet/registration/icp.hpp"
 
 #include <cmath>
 
 #include <Eigen/Dense>
 #include <Eigen/Geometry>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/neighbors.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 namespace {

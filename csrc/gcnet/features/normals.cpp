@@ -1,11 +1,11 @@
-#include "gcnet/normals.hpp"
+#include "gcnet/features/normals.hpp"
 
 #include <cmath>
 #include <limits>
 
 #include <Eigen/Eigenvalues>
 
-#include "gcnet/errors.hpp"
+#include "gcnet/core/errors.hpp"
 
 namespace gcnet {
 

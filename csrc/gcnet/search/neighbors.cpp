@@ -1,10 +1,10 @@
-#include "gcnet/neighbors.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
-#include "gcnet/errors.hpp"
+#include "gcnet/core/errors.hpp"
 
 namespace gcnet {
 

@@ -1,4 +1,4 @@
-#include "gcnet/grid.hpp"
+#include "gcnet/sampling/grid.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -7,10 +7,10 @@
 #include <type_traits>
 #include <unordered_map>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/radix_sort.hpp"
-#include "gcnet/stacked_cloud.hpp"
-#include "gcnet/uninitialized.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/core/uninitialized.hpp"
+#include "gcnet/sampling/radix_sort.hpp"
 
 namespace gcnet {
 namespace {

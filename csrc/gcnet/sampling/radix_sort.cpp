@@ -1,4 +1,4 @@
-#include "gcnet/radix_sort.hpp"
+#include "gcnet/sampling/radix_sort.hpp"
 
 #include <algorithm>
 

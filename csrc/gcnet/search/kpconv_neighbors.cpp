@@ -1,14 +1,14 @@
-#include "gcnet/kpconv_neighbors.hpp"
+#include "gcnet/search/kpconv_neighbors.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <utility>
 
-#include "gcnet/candidates.hpp"
-#include "gcnet/errors.hpp"
-#include "gcnet/stacked_cloud.hpp"
-#include "gcnet/uninitialized.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/core/uninitialized.hpp"
+#include "gcnet/search/candidates.hpp"
 
 namespace gcnet {
 namespace {

@@ -25,4 +25,4 @@ struct DensePairs {
 
 }  // namespace gcnet
 
-#include "gcnet/rigid_impl.hpp"
+#include "gcnet/registration/rigid_impl.hpp"

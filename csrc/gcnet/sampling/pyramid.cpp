@@ -1,11 +1,11 @@
-#include "gcnet/pyramid.hpp"
+#include "gcnet/sampling/pyramid.hpp"
 
 #include <algorithm>
 #include <cmath>
 
-#include "gcnet/errors.hpp"
-#include "gcnet/grid.hpp"
-#include "gcnet/kpconv_neighbors.hpp"
+#include "gcnet/core/errors.hpp"
+#include "gcnet/sampling/grid.hpp"
+#include "gcnet/search/kpconv_neighbors.hpp"
 
 namespace gcnet {
 namespace {

@@ -1,4 +1,4 @@
-#include "gcnet/threads.hpp"
+#include "gcnet/core/threads.hpp"
 
 #include <atomic>
 #include <stdexcept>

@@ -2,7 +2,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "gcnet/uninitialized.hpp"
+#include "gcnet/core/uninitialized.hpp"
 
 namespace gcnet {
 

@@ -1,4 +1,4 @@
-#include "gcnet/kpconv_ops.hpp"
+#include "gcnet/nn/kpconv_ops.hpp"
 
 #include <algorithm>
 #include <cmath>

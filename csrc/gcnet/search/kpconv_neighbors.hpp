@@ -25,8 +25,8 @@
 #include <memory>
 #include <vector>
 
-#include "gcnet/kdtree.hpp"
-#include "gcnet/neighbors.hpp"
+#include "gcnet/search/kdtree.hpp"
+#include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
 

@@ -1,4 +1,4 @@
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -6,7 +6,7 @@
 
 #include <omp.h>
 
-#include "gcnet/errors.hpp"
+#include "gcnet/core/errors.hpp"
 
 namespace gcnet {
 

@@ -12,8 +12,8 @@
 
 #include <nanoflann.hpp>
 
-#include "gcnet/candidates.hpp"
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/search/candidates.hpp"
 
 namespace gcnet {
 

@@ -17,8 +17,8 @@
 
 #include <mutex>
 
-#include "gcnet/kdtree.hpp"
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
+#include "gcnet/search/kdtree.hpp"
 
 namespace gcnet {
 

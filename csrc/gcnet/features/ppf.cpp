@@ -1,9 +1,9 @@
-#include "gcnet/ppf.hpp"
+#include "gcnet/features/ppf.hpp"
 
 #include <cmath>
 #include <string>
 
-#include "gcnet/errors.hpp"
+#include "gcnet/core/errors.hpp"
 
 namespace gcnet {
 namespace {

@@ -6,7 +6,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "gcnet/stacked_cloud.hpp"
+#include "gcnet/core/stacked_cloud.hpp"
 
 namespace gcnet {
 
