@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import gcnet
 import numpy as np
+import pytest
 from gcnet import cli
 
 
@@ -59,3 +61,75 @@ def test_main_demo_reports_the_true_error(capsys, tmp_path):
     angle = np.degrees(Rotation.from_matrix(T[:3, :3] @ T_gt[:3, :3].T).magnitude())
     assert abs(printed - angle) < 0.01
     assert angle < 15
+
+
+# -------------------------------------------------------------------------------- register --json
+
+
+def numpy_typed_result(source, target):
+    """A result whose fields hold numpy scalars, as methods built on numpy produce them."""
+    from gcnet.result import RegistrationResult
+
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -1.0, 2.0]
+    return RegistrationResult(
+        transformation=T, fitness=np.float32(0.75), inlier_rmse=np.float64(0.01),
+        correspondences=np.array([[0, 1], [1, 2], [2, 0]], np.int64), inlier_mask=np.array([True, False, True]),
+        num_iterations=np.int64(42), converged=np.bool_(True), timings={"ransac": np.float32(0.5)},
+        info={"voxel_size": 0.05, "points": np.zeros((2, 3)), "method": "numpy-typed"})
+
+
+@pytest.fixture
+def cloud_files(tmp_path, rng):
+    source = rng.random((200, 3))
+    np.save(tmp_path / "source.npy", source)
+    np.save(tmp_path / "target.npy", source + [0.5, -1.0, 2.0])
+    return str(tmp_path / "source.npy"), str(tmp_path / "target.npy")
+
+
+def check_json_is_the_result(printed: str, result) -> None:
+    payload = json.loads(printed)
+    for key, value in payload.items():
+        assert hasattr(result, key), f"JSON key {key!r} is not a RegistrationResult attribute"
+        expected = getattr(result, key)
+        if key == "info":  # arrays are left out of the JSON; the rest is the attribute's
+            expected = {k: v for k, v in expected.items() if not isinstance(v, np.ndarray)}
+        if isinstance(expected, np.ndarray):
+            np.testing.assert_array_equal(np.asarray(value), expected)
+        else:  # JSON round-trips floats exactly
+            assert value == expected, key
+    assert {"T_target_source", "converged", "num_inliers", "num_correspondences"} <= set(payload)
+
+
+def test_register_json_keys_are_result_attributes_with_their_values(cloud_files, capsys):
+    from gcnet import methods
+
+    returned = []
+
+    def factory(**options):
+        def method(source, target):
+            returned.append(numpy_typed_result(source, target))
+            return returned[-1]
+        return method
+
+    methods.register_method("numpy-typed", factory)
+    try:
+        assert cli.main(["register", *cloud_files, "--method", "numpy-typed", "--json"]) == 0, capsys.readouterr().err
+    finally:
+        methods.unregister_method("numpy-typed")
+    check_json_is_the_result(capsys.readouterr().out, returned[0])
+
+
+def test_register_json_of_a_real_run(cloud_files, capsys, monkeypatch):
+    from gcnet import api
+
+    returned = []
+    real_register = api.register
+
+    def spy(*args, **kwargs):
+        returned.append(real_register(*args, **kwargs))
+        return returned[-1]
+
+    monkeypatch.setattr(api, "register", spy)
+    assert cli.main(["register", *cloud_files, "--json", "--seed", "3"]) in (0, 1)
+    check_json_is_the_result(capsys.readouterr().out, returned[0])

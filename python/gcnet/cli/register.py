@@ -35,18 +35,9 @@ def run(args) -> int:
     if args.save_aligned:
         io.write_points(args.save_aligned, source @ T[:3, :3].T + T[:3, 3])
     if args.json:
-        payload = {
-            "T_target_source": T.tolist(),
-            "converged": result.converged,
-            "fitness": result.fitness,
-            "inlier_rmse": result.inlier_rmse,
-            "num_correspondences": int(len(result.correspondences)),
-            "num_inliers": int(np.count_nonzero(result.inlier_mask)),
-            "num_iterations": result.num_iterations,
-            "timings": result.timings,
-            "info": {k: v for k, v in result.info.items() if isinstance(v, (int, float, str, list, bool))},
-        }
-        print(json.dumps(payload, indent=2))
+        # The result's own summary: its keys are RegistrationResult attribute names, and its
+        # values plain Python (a method's numpy scalars would not serialise).
+        print(json.dumps(result.to_dict(), indent=2))
     else:
         print("T_target_source =")
         print(_format_matrix(T))
