@@ -19,17 +19,23 @@ from ._version import __version__
 if "OMP_WAIT_POLICY" not in os.environ:
     os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
+# name -> (module, attribute of it; None: the module itself)
 _LAZY = {
     "register": ("gcnet.api", "register"),
     "RegistrationResult": ("gcnet.result", "RegistrationResult"),
     "consistent_voting": ("gcnet.matching", "consistent_voting"),
     "ransac": ("gcnet.estimation", "ransac"),
-    "geometry": ("gcnet.geometry", None),
     "set_num_threads": ("gcnet.threads", "set_num_threads"),
     "get_num_threads": ("gcnet.threads", "get_num_threads"),
 }
+# The public submodules, so that `import gcnet; gcnet.io.read_points(...)` works as the README
+# writes it. Each loads on first access (torch only with the network or the training loop).
+_SUBMODULES = ("cli", "data", "errors", "estimation", "evaluation", "features", "geometry", "io", "matching",
+               "methods", "model", "registration", "train", "transforms", "viz")
+_LAZY.update({name: (f"gcnet.{name}", None) for name in _SUBMODULES})
 
-__all__ = ["__version__", *_LAZY]
+# Submodules stay out of __all__: `from gcnet import *` would otherwise import torch and Open3D.
+__all__ = ["__version__", *(name for name, (_, attribute) in _LAZY.items() if attribute is not None)]
 
 
 def __getattr__(name: str):

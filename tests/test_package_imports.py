@@ -1,0 +1,98 @@
+"""``import gcnet``: every public submodule is an attribute on first use, and importing the
+package (or building the command-line parser) loads neither torch nor Open3D nor the native
+extension.
+
+Each check runs in a fresh interpreter: this test process has long imported everything."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gcnet
+import pytest
+
+PACKAGE = Path(gcnet.__file__).parent
+
+# The README's entry points, one per submodule: (submodule, an attribute it must expose).
+SUBMODULES = {
+    "io": "read_points",
+    "estimation": "ransac",
+    "features": "fpfh",
+    "matching": "consistent_voting",
+    "geometry": "grid_subsample",
+    "data": "PairFolder",
+    "methods": "get_method",
+    "evaluation": "relative_rotation_error",
+    "model": "GCNetConfig",
+    "cli": "main",
+    "registration": None,  # being written; checked once its file exists
+    "transforms": None,
+}
+
+
+def existing(name: str) -> bool:
+    return (PACKAGE / f"{name}.py").exists() or (PACKAGE / name / "__init__.py").exists()
+
+
+def run_python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+
+
+HEAVY = ("torch", "open3d", "gcnet._native")
+
+
+@pytest.mark.parametrize("name", [n for n in SUBMODULES if existing(n)])
+def test_submodule_is_an_attribute_after_a_plain_import(name):
+    attribute = SUBMODULES[name]
+    probe = f"gcnet.{name}.{attribute}" if attribute else f"gcnet.{name}.__name__"
+    code = (f"import sys, types, gcnet\n"
+            f"assert 'gcnet.{name}' not in sys.modules, 'loaded before first use'\n"
+            f"module = gcnet.{name}\n"
+            f"assert isinstance(module, types.ModuleType) and module is sys.modules['gcnet.{name}']\n"
+            f"assert {probe} is not None\n")
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+
+
+def test_every_public_submodule_is_listed():
+    # An oracle independent of the table: the package's own folder.
+    public = {p.stem for p in PACKAGE.glob("*.py") if not p.stem.startswith("_")}
+    public |= {p.parent.name for p in PACKAGE.glob("*/__init__.py") if not p.parent.name.startswith("_")}
+    # api, result and threads are reached through what they define (gcnet.register, ...).
+    missing = public - set(dir(gcnet)) - {"api", "result", "threads"}
+    assert not missing, f"submodules missing from gcnet's lazy table: {sorted(missing)}"
+
+
+def test_import_gcnet_loads_nothing_heavy():
+    code = ("import sys, gcnet\n"
+            f"loaded = [m for m in {HEAVY!r} if m in sys.modules]\n"
+            "assert not loaded, loaded\n")
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+
+
+def test_the_network_imports_torch_only_when_accessed():
+    code = ("import sys, gcnet\n"
+            "assert 'torch' not in sys.modules\n"
+            "assert callable(gcnet.model.build_model)\n"
+            "assert 'torch' in sys.modules\n")
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+
+
+def test_building_the_parser_loads_nothing_heavy():
+    # `gcnet --version` must run when the native extension is broken, so building the parser
+    # (every sub-command's options, help and choices) may not load it.
+    code = ("import sys, gcnet.cli\n"
+            "gcnet.cli.build_parser()\n"
+            f"loaded = [m for m in {HEAVY!r} if m in sys.modules]\n"
+            "assert not loaded, loaded\n")
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+
+
+def test_unknown_attribute_is_an_attribute_error():
+    with pytest.raises(AttributeError, match="no_such_thing"):
+        gcnet.no_such_thing
