@@ -207,7 +207,7 @@ def test_data_specs_open_each_dataset_and_mvp_gets_its_losses(pairs_dir, tmp_pat
 
     from gcnet.data.kitti import KITTIOdometry
     from gcnet.data.mvp import MVPRG
-    from gcnet.cli.eval import open_dataset
+    from gcnet.data import open_dataset
 
     write_threedmatch(tmp_path / "3dm", rng, benchmark="3DLoMatch")
     (tmp_path / "kitti" / "sequences").mkdir(parents=True)

@@ -4,7 +4,8 @@
                [--weights CKPT] [--voxel-size V] [--workers N] [--limit N] --out results/
 
 The progress bar goes to stderr, the summary table (and, for up to 20 pairs, one row per pair)
-to stdout; files under ``--out`` are described in :mod:`gcnet.evaluation.runner`.
+to stdout; files under ``--out`` are described in :mod:`gcnet.evaluation.runner`; ``--data``
+is read by :func:`gcnet.data.open_dataset`.
 """
 
 from __future__ import annotations
@@ -12,38 +13,12 @@ from __future__ import annotations
 import sys
 
 PAIR_TABLE_LIMIT = 20
-_PREFIXES = ("3dmatch", "3dlomatch", "kitti", "mvp", "pairs")
-
-
-def open_dataset(spec: str, split: str | None = None, gt_root=None):
-    """The dataset named by ``spec``: "3dmatch:ROOT" / "3dlomatch:ROOT" (ThreeDMatch),
-    "kitti:ROOT" (KITTIOdometry), "mvp:FILE" (MVPRG), "pairs:DIR" or a plain folder
-    (PairFolder). ``split`` defaults to "test"; ``gt_root`` is ThreeDMatch's."""
-    prefix, sep, path = spec.partition(":")
-    if not sep or prefix.lower() not in _PREFIXES:
-        prefix, path = "pairs", spec
-    prefix = prefix.lower()
-    split = split or "test"
-    if prefix in ("3dmatch", "3dlomatch"):
-        from ..data.threedmatch import ThreeDMatch
-
-        return ThreeDMatch(path, split, "3DMatch" if prefix == "3dmatch" else "3DLoMatch", gt_root=gt_root)
-    if prefix == "kitti":
-        from ..data.kitti import KITTIOdometry
-
-        return KITTIOdometry(path, split)
-    if prefix == "mvp":
-        from ..data.mvp import MVPRG
-
-        return MVPRG(path, split)
-    from ..data.pair_folder import PairFolder
-
-    return PairFolder(path)
 
 
 def run(args) -> int:
     from rich.console import Console
 
+    from ..data import open_dataset
     from ..evaluation.runner import run_evaluation
     from ..evaluation.summary import pairs_table, summary_table
 

@@ -25,7 +25,7 @@ def _overrides(items) -> dict:
 
 
 def run(args) -> int:
-    from .eval import open_dataset
+    from ..data import open_dataset
     from ..model.config import get_config
     from ..train import TrainOptions, close_distributed, init_distributed, train
 
