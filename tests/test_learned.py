@@ -53,21 +53,48 @@ def test_pipeline_recovers_the_pose_from_perfect_descriptors(weights, pair, monk
     T_units = T.copy()
     T_units[:3, 3] *= units
     # Every point sampled, so each source point's true match is among the target samples.
-    method = make_gcnet(weights=weights, voxel_size=TINY.first_voxel * units, num_samples=100_000)
+    method = make_gcnet(weights=weights, voxel_size=TINY.inputs.first_voxel * units, num_samples=100_000)
     assert method.scale == pytest.approx(1 / units)
     monkeypatch.setattr(GCNetRegistration, "describe", _oracle_describe(T))
     result = method(src * units, tgt * units)
     assert result.converged
     np.testing.assert_allclose(result.transformation[:3, :3], T[:3, :3], atol=1e-5)
     np.testing.assert_allclose(result.transformation[:3, 3], T_units[:3, 3], atol=1e-5 * units)
-    assert result.info["method"] == "gcnet" and result.info["voxel_size"] == pytest.approx(TINY.first_voxel * units)
+    assert result.info["method"] == "gcnet" and result.info["voxel_size"] == pytest.approx(TINY.inputs.first_voxel * units)
     assert sum(result.info["voting_levels"]) == result.info["num_correspondences"] > 0
+
+
+def test_fitness_and_rmse_mean_what_they_mean_for_every_method(weights, pair, monkeypatch):
+    """"gcnet" used to report RANSAC's inlier fraction of its correspondences as fitness and its
+    inlier RMSE in the network's scaled units. Now both come from the back end's evaluation of
+    the level-0 source against the target, in the caller's unit: the same scene in centimetres
+    gives the same fitness and 100x the RMSE, and fitness is the k-d tree's fraction."""
+    from scipy.spatial import cKDTree
+
+    src, tgt, T = pair
+    rng = np.random.default_rng(3)
+    keep = np.arange(len(tgt)) < 0.6 * len(tgt)  # 60 % overlap, 2 mm noise on the target
+    tgt = tgt[keep] + rng.normal(scale=0.002, size=(int(keep.sum()), 3))
+    monkeypatch.setattr(GCNetRegistration, "describe", _oracle_describe(T))
+    out = {}
+    for units in (1.0, 100.0):
+        method = make_gcnet(weights=weights, voxel_size=TINY.inputs.first_voxel * units, num_samples=100_000)
+        result = method(src * units, tgt * units)
+        assert result.converged
+        threshold = TINY.inference.ransac_threshold_for(100_000) * units
+        d, _ = cKDTree(tgt * units).query((src * units) @ result.transformation[:3, :3].T + result.transformation[:3, 3])
+        assert result.fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
+        out[units] = result
+    assert 0.55 < out[1.0].fitness < 0.8  # 60 % of the target kept; its neighbours cover a little more
+    assert out[100.0].fitness == pytest.approx(out[1.0].fitness, abs=2e-3)
+    assert out[100.0].inlier_rmse == pytest.approx(100 * out[1.0].inlier_rmse, rel=0.02)
+    assert 0.001 < out[1.0].inlier_rmse < 0.015  # metres: noise and point spacing, under the 0.025 threshold
 
 
 def test_scaling_the_clouds_with_the_voxel_gives_the_same_descriptors(weights, pair):
     src, tgt, _ = pair
     plain = make_gcnet(weights=weights)
-    scaled = make_gcnet(weights=weights, voxel_size=TINY.first_voxel * 4)
+    scaled = make_gcnet(weights=weights, voxel_size=TINY.inputs.first_voxel * 4)
     a, b = plain.describe(src, tgt)[0], scaled.describe(src * 4, tgt * 4)[0]
     np.testing.assert_allclose(a.points, b.points, atol=1e-5)
     for x, y in zip(a.levels, b.levels):
@@ -88,7 +115,7 @@ def test_register_front_door_with_an_untrained_model(weights, pair):
     src, tgt, _ = pair
     result = gcnet.register(src, tgt, method="gcnet", weights=str(weights), num_samples=400)
     assert result.transformation.shape == (4, 4)
-    assert {"pyramid", "network", "sampling", "matching", "ransac"} <= set(result.timings)
+    assert {"pyramid", "network", "sampling", "voting", "ransac", "evaluate"} <= set(result.timings)
     assert result.correspondences.ndim == 2 and result.correspondences.shape[1] == 2
 
 

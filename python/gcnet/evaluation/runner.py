@@ -44,41 +44,6 @@ _worker_threshold = 0.10
 # ---------------------------------------------------------------------------- the method
 
 
-def method_spec(name: str) -> str:
-    """An importable "module:attribute" path to the factory of method ``name``, so that a
-    spawned worker can register and build it. Raises ValueError for a factory registered in
-    this process that a fresh process cannot import (a lambda, a closure)."""
-    if name in methods._BUILTIN and (name not in methods._FACTORIES or _is_builtin(name)):
-        return methods._BUILTIN[name]
-    factory = methods._FACTORIES.get(name)
-    if factory is None:
-        if ":" in name:
-            return name
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(methods.available_methods())}")
-    spec = f"{factory.__module__}:{factory.__qualname__}"
-    if _resolve(spec) is not factory:
-        raise ValueError(f"method {name!r} cannot be rebuilt in a worker process: its factory {spec} is not importable; "
-                         "register it by its 'module:attribute' path or use workers=1")
-    return spec
-
-
-def _resolve(spec: str):
-    import importlib
-
-    module_name, _, attribute = spec.partition(":")
-    try:
-        value = importlib.import_module(module_name)
-        for part in attribute.split("."):
-            value = getattr(value, part)
-    except (ImportError, AttributeError):
-        return None
-    return value
-
-
-def _is_builtin(name: str) -> bool:
-    return _resolve(methods._BUILTIN[name]) is methods._FACTORIES[name]
-
-
 def build_method(name: str, options: dict, threads: int | None):
     """The method ``name`` built with ``options`` (and ``num_threads=threads`` when set); a
     "module:attribute" name is registered on the fly."""
@@ -217,7 +182,7 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
     local = build_method(method, options, threads)  # fails here, before any pair, on bad options
     pool = None
     if workers > 1 and len(todo) > 1:
-        initargs = (method, method_spec(method), options, threads, inlier_threshold)
+        initargs = (method, methods.method_spec(method), options, threads, inlier_threshold)
         pool = _pool(min(workers, len(todo)), initargs, threads)
     counts = collections.Counter()
     try:

@@ -3,50 +3,142 @@
 A method is built by a factory ``factory(**options) -> callable`` and the callable maps
 ``(source (N, 3), target (M, 3))`` float arrays to a :class:`~gcnet.result.RegistrationResult`
 (or a bare 4x4 ``T_target_source``). Built-in methods are listed by import path so that
-looking one up imports only what it needs (no torch or Open3D for the classical pipeline).
+looking one up imports only what it needs (no torch or Open3D for the classical ones):
+
+* ``fpfh``, ``fpfh-gc``: :mod:`gcnet.methods.fpfh` (training-free, numpy and the native core);
+* ``gcnet``: :mod:`gcnet.methods.gcnet` (a trained GCNet; needs torch, ``pip install .[learned]``);
+* ``open3d-fpfh``: :mod:`gcnet.methods.open3d_fpfh` (Open3D's recipe, the baseline; ``.[open3d]``).
+
+Every method ends in the one back end, :func:`gcnet.registration.register_descriptors`.
 """
 
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from ..result import RegistrationResult
 
-Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
+__all__ = ["MethodInfo", "as_result", "available_methods", "describe_method", "get_method", "method_spec",
+           "register_method",
+           "unregister_method"]
 
-# name -> "module:factory"
-_BUILTIN: dict[str, str] = {
+Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
+Factory = Callable[..., Method]
+
+_BUILTIN_SPECS = {
     "fpfh": "gcnet.methods.fpfh:make_fpfh",
     "fpfh-gc": "gcnet.methods.fpfh:make_fpfh_gc",
-    "open3d-fpfh": "gcnet.methods.open3d_fpfh:make_open3d_fpfh",
     "gcnet": "gcnet.methods.gcnet:make_gcnet",
+    "open3d-fpfh": "gcnet.methods.open3d_fpfh:make_open3d_fpfh",
 }
-_FACTORIES: dict[str, Callable[..., Method]] = {}
+_SUMMARIES = {
+    "fpfh": "single-scale FPFH (5 voxels) + mutual matching + RANSAC, training-free",
+    "fpfh-gc": "FPFH at 15, 10 and 5 voxels + GCNet's consistent voting + RANSAC, training-free (the default)",
+    "gcnet": "a trained GCNet (weights=PATH): learned h/m/l descriptors + consistent voting + RANSAC",
+    "open3d-fpfh": "Open3D's global-registration recipe (FPFH + feature-matching RANSAC), the peer baseline",
+}
+# name -> a factory or its "module:attribute" path; resolved on every lookup, never cached, so
+# that registering a name again takes effect at once.
+_registry: dict[str, Factory | str] = dict(_BUILTIN_SPECS)
+_summaries: dict[str, str] = dict(_SUMMARIES)
 
 
-def register_method(name: str, factory: Callable[..., Method] | str) -> None:
-    """Make ``factory`` (or a "module:attribute" path to it) available under ``name``."""
-    if isinstance(factory, str):
-        _BUILTIN[name] = factory
+@dataclass(frozen=True)
+class MethodInfo:
+    """What :func:`describe_method` tells about one method."""
+
+    name: str
+    summary: str
+    spec: str | None  # "module:attribute" a fresh process can import, or None (a lambda, a closure)
+    builtin: bool  # one of gcnet's own, as shipped (not re-registered)
+
+
+def _resolve(spec: str):
+    module_name, sep, attribute = spec.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(f"a method path must look like 'module:attribute', got {spec!r}")
+    value = importlib.import_module(module_name)
+    for part in attribute.split("."):
+        value = getattr(value, part)
+    return value
+
+
+def _importable_spec(factory) -> str | None:
+    spec = f"{getattr(factory, '__module__', '')}:{getattr(factory, '__qualname__', '')}"
+    try:
+        return spec if _resolve(spec) is factory else None
+    except (ImportError, AttributeError, ValueError):
+        return None
+
+
+def register_method(name: str, factory: Factory | str, summary: str = "") -> None:
+    """Make ``factory`` (or a "module:attribute" path to it) available under ``name``,
+    replacing any method of that name (built-in ones included) from the next lookup on."""
+    if not isinstance(name, str) or not name:
+        raise ValueError("a method name must be a non-empty string")
+    if not (callable(factory) or isinstance(factory, str)):
+        raise TypeError(f"factory must be callable or a 'module:attribute' string, got {type(factory).__name__}")
+    _registry[name] = factory
+    _summaries[name] = summary or (factory if isinstance(factory, str) else getattr(factory, "__doc__", "") or "")
+
+
+def unregister_method(name: str) -> None:
+    """Remove method ``name``; a built-in one returns to gcnet's own factory."""
+    _check_known(name)
+    if name in _BUILTIN_SPECS:
+        _registry[name], _summaries[name] = _BUILTIN_SPECS[name], _SUMMARIES[name]
     else:
-        _FACTORIES[name] = factory
+        del _registry[name]
+        _summaries.pop(name, None)
 
 
 def available_methods() -> list[str]:
-    return sorted(set(_BUILTIN) | set(_FACTORIES))
+    """The registered method names, sorted."""
+    return sorted(_registry)
+
+
+def _check_known(name: str) -> None:
+    if name not in _registry:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods()) or 'none'}")
+
+
+def describe_method(name: str) -> MethodInfo:
+    """Name, one-line summary, importable path and origin of method ``name``."""
+    _check_known(name)
+    entry = _registry[name]
+    spec = entry if isinstance(entry, str) else _importable_spec(entry)
+    builtin = entry == _BUILTIN_SPECS.get(name)
+    summary = (_summaries.get(name) or "").strip().splitlines()
+    return MethodInfo(name, summary[0] if summary else "", spec, builtin)
+
+
+def method_spec(name: str) -> str:
+    """An importable "module:attribute" path to the factory of ``name`` (for worker processes,
+    which rebuild the method from it). A "module:attribute" name not registered is its own path.
+
+    Raises:
+        ValueError: the name is unknown, or its factory is not importable by path (a lambda,
+            a closure): register it by its path instead.
+    """
+    if name not in _registry and ":" in name:
+        return name
+    info = describe_method(name)
+    if info.spec is None:
+        raise ValueError(f"method {name!r} cannot be rebuilt in another process: its factory is not importable "
+                         "by a 'module:attribute' path; register it by that path or run in one process")
+    return info.spec
 
 
 def get_method(name: str, **options) -> Method:
     """Build the method called ``name`` with ``options`` (e.g. voxel_size, weights)."""
-    if name not in _FACTORIES:
-        if name not in _BUILTIN:
-            raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods()) or 'none'}")
-        module_name, attribute = _BUILTIN[name].split(":")
-        _FACTORIES[name] = getattr(importlib.import_module(module_name), attribute)
-    return _FACTORIES[name](**options)
+    _check_known(name)
+    entry = _registry[name]
+    factory = _resolve(entry) if isinstance(entry, str) else entry
+    return factory(**options)
 
 
 def as_result(output) -> RegistrationResult:

@@ -1,5 +1,6 @@
-"""The training-free pipeline: voxelise, normals, multi-scale FPFH, matching or consistent
-voting, RANSAC, optional point-to-plane ICP (methods "fpfh" and "fpfh-gc")."""
+"""The training-free methods "fpfh" and "fpfh-gc": voxelise, normals, FPFH at one or several
+radii, then the shared back end (:func:`gcnet.registration.register_descriptors`): mutual
+matching or consistent voting, RANSAC, optional point-to-plane ICP, evaluation."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import estimation, geometry, matching
-from ..features import fpfh
+from .. import geometry
 from .._timing import StageTimer
+from ..features import fpfh
+from ..registration import register_descriptors
 from ..result import RegistrationResult
 
 # Fewer voxels than this and FPFH has too little surface to describe.
@@ -103,40 +105,13 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
     tgt_levels = _describe(tgt, tgt_normals, tgt_keys, config, voxel_size)
     lap("fpfh")
 
-    if config.voting and len(src_levels) >= 2:
-        pairs, fixed_by = matching.consistent_voting(src_levels, tgt_levels, src[src_keys], tgt[tgt_keys],
-                                                     config.voting_distance * voxel_size, num_threads=threads)
-        info["voting_levels"] = np.bincount(fixed_by, minlength=len(src_levels)).tolist()
-        lap("voting")
-    else:
-        pairs = matching.match_features(src_levels[-1], tgt_levels[-1], mutual=True, num_threads=threads)
-        lap("matching")
-    correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1)
-    info["num_correspondences"] = len(correspondences)
-
-    threshold = config.inlier_threshold * voxel_size
-    result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=config.max_iterations,
-                               confidence=config.confidence, seed=config.seed, num_threads=threads)
-    result.info.update(src_corr_points=src[correspondences[:, 0]], tgt_corr_points=tgt[correspondences[:, 1]])
-    lap("ransac")
-    transformation = result.transformation
-    if result.converged and config.refine:
-        refined = estimation.icp_point_to_plane(src, tgt, tgt_normals, transformation, max_distance=threshold,
-                                                num_threads=threads)
-        transformation = refined["transformation"]
-        info["icp_iterations"] = refined["iterations"]
-        lap("icp")
-
-    # Fitness and RMSE of the whole voxelised source, as Open3D reports them.
-    moved = src @ transformation[:3, :3].T + transformation[:3, 3]
-    _, dist = geometry.knn(moved, tgt, 1, num_threads=threads)
-    close = dist[:, 0] < threshold
-    result.transformation = transformation
-    result.fitness = float(close.mean())
-    result.inlier_rmse = float(np.sqrt(np.mean(dist[close, 0] ** 2))) if close.any() else float("inf")
-    result.timings = timings
+    result = register_descriptors(
+        src, tgt, src_levels, tgt_levels, inlier_threshold=config.inlier_threshold * voxel_size,
+        source_keys=src_keys, target_keys=tgt_keys,
+        voting_distance=config.voting_distance * voxel_size if config.voting else None, mutual=True,
+        max_iterations=config.max_iterations, confidence=config.confidence, seed=config.seed,
+        refine=config.refine, target_normals=tgt_normals, num_threads=threads, timer=timer)
     result.info.update(info)
-    lap("evaluate")
     return result
 
 

@@ -9,10 +9,11 @@ probability proportional to overlap x saliency, consistent voting over the h / m
 descriptors, and RANSAC: the authors' estimator for their weights, gcnet's native one for
 checkpoints trained here (``estimator=`` chooses).
 
-Scale: the network works at the voxel it was trained with (``config.first_voxel``). With an
+Scale: the network works at the voxel it was trained with (``config.inputs.first_voxel``). With an
 explicit ``voxel_size`` the clouds are scaled by ``first_voxel / voxel_size`` before the
-network and the translation is scaled back, so a model trained on metres can register data
-in other units or densities.
+network, and the pose is estimated and evaluated back in the caller's unit (by the shared back
+end, :func:`gcnet.registration.register_descriptors`), so a model trained on metres can register
+data in other units or densities.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import estimation, matching
 from .._timing import StageTimer
+from ..registration import register_descriptors
 from ..result import RegistrationResult
 
 __all__ = ["GCNetRegistration", "LearnedFeatures", "make_gcnet"]
@@ -81,18 +82,18 @@ class GCNetRegistration:
         # The authors' weights get the authors' estimator unless the caller asks for ours.
         self.estimator = ("authors" if from_authors(payload) else "native") if estimator == "auto" else estimator
         self.config = self.model.config
-        self.scale = 1.0 if voxel_size == "auto" else self.config.first_voxel / float(voxel_size)
-        self.num_samples = int(num_samples or self.config.num_samples)
+        self.scale = 1.0 if voxel_size == "auto" else self.config.inputs.first_voxel / float(voxel_size)
+        self.num_samples = int(num_samples or self.config.inference.num_samples)
         self.max_iterations, self.confidence = int(max_iterations), float(confidence)
         self.refine, self.seed, self.num_threads = bool(refine), int(seed), num_threads
-        self.use_voting = self.config.use_voting if use_voting is None else bool(use_voting)
+        self.use_voting = self.config.inference.use_voting if use_voting is None else bool(use_voting)
 
     def describe(self, source: np.ndarray, target: np.ndarray, timer: StageTimer | None = None):
         """Run the network on a pair: ``(LearnedFeatures source, LearnedFeatures target)``
         in the scaled frames."""
         import torch
 
-        from ..data.collate import batch_to_device, prepare_pair
+        from ..model.inputs import batch_to_device, prepare_pair
 
         timer = timer or StageTimer()
         batch = prepare_pair(np.asarray(source, np.float64) * self.scale, np.asarray(target, np.float64) * self.scale,
@@ -115,60 +116,43 @@ class GCNetRegistration:
         p = features.scores.astype(np.float64) + 1e-12
         return np.sort(rng.choice(n, self.num_samples, replace=False, p=p / p.sum()))
 
+    def _estimator(self):
+        """The authors' Open3D RANSAC as the back end's estimator, or None for the native one."""
+        if self.estimator != "authors":
+            return None
+        from .authors_ransac import authors_ransac
+
+        def estimate(src_points, tgt_points, src_levels, tgt_levels, voted, fixed_by, threshold):
+            return authors_ransac(src_points, tgt_points, src_levels, tgt_levels, voted, fixed_by, threshold,
+                                  seed=self.seed, num_threads=self.num_threads)
+
+        return estimate
+
     def __call__(self, source, target) -> RegistrationResult:
         timer = StageTimer()
         src, tgt = self.describe(source, target, timer)
         rng = np.random.default_rng(self.seed)
         src_keys, tgt_keys = self._sample(src, rng), self._sample(tgt, rng)
         timer.lap("sampling")
-        info = {"method": "gcnet", "voxel_size": self.config.first_voxel / self.scale,
-                "source_points": len(src.points), "target_points": len(tgt.points)}
-        src_levels = [f[src_keys] for f in src.levels]
-        tgt_levels = [f[tgt_keys] for f in tgt.levels]
-        fixed_by = None
-        if self.use_voting:
-            pairs, fixed_by = matching.consistent_voting(src_levels, tgt_levels, src.points[src_keys],
-                                                         tgt.points[tgt_keys], self.config.voting_distance_m,
-                                                         num_threads=self.num_threads)
-            info["voting_levels"] = np.bincount(fixed_by, minlength=3).tolist()
-        else:
-            pairs = matching.match_features(src_levels[0], tgt_levels[0], num_threads=self.num_threads)
-        correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
-        info["num_correspondences"] = len(correspondences)
-        timer.lap("matching")
-        threshold = self.config.ransac_threshold_for(self.num_samples)
-        if self.estimator == "authors":
-            from .authors_ransac import authors_ransac
-
-            result = authors_ransac(src.points[src_keys], tgt.points[tgt_keys], src_levels, tgt_levels,
-                                    pairs if self.use_voting else None, fixed_by, threshold, seed=self.seed,
-                                    num_threads=self.num_threads)
-            # Back to the indices of the clouds' level-0 points, as the native path reports them.
-            result.correspondences = np.stack([src_keys[result.correspondences[:, 0]],
-                                               tgt_keys[result.correspondences[:, 1]]], axis=1).astype(np.int64)
-            correspondences = result.correspondences
-            info["num_correspondences"] = len(correspondences)
-        else:
-            result = estimation.ransac(src.points, tgt.points, correspondences, threshold,
-                                       max_iterations=self.max_iterations, confidence=self.confidence, seed=self.seed,
-                                       num_threads=self.num_threads)
-        info["estimator"] = self.estimator
-        timer.lap("ransac")
-        T = result.transformation
-        if result.converged and self.refine:
+        target_normals = None
+        if self.refine:
             from .. import geometry
 
-            normals = geometry.estimate_normals(tgt.points, k=self.config.normal_max_nn,
-                                                radius=self.config.normal_radius, num_threads=self.num_threads)
-            T = estimation.icp_point_to_plane(src.points, tgt.points, normals, T, max_distance=threshold,
-                                              num_threads=self.num_threads)["transformation"]
-            timer.lap("icp")
-        T = T.copy()
-        T[:3, 3] /= self.scale  # back to the caller's unit
-        result.transformation = T
-        result.info.update(info, src_corr_points=src.points[correspondences[:, 0]] / self.scale,
-                           tgt_corr_points=tgt.points[correspondences[:, 1]] / self.scale)
-        result.timings = timer.timings
+            target_normals = geometry.estimate_normals(tgt.points, k=self.config.inputs.normal_max_nn,
+                                                       radius=self.config.inputs.normal_radius, num_threads=self.num_threads)
+        # The network ran on clouds scaled to its voxel; the pose is estimated and evaluated back
+        # in the caller's unit, so fitness and inlier_rmse mean what they mean for every method.
+        result = register_descriptors(
+            src.points / self.scale, tgt.points / self.scale, [f[src_keys] for f in src.levels],
+            [f[tgt_keys] for f in tgt.levels],
+            inlier_threshold=self.config.inference.ransac_threshold_for(self.num_samples) / self.scale,
+            source_keys=src_keys, target_keys=tgt_keys,
+            voting_distance=self.config.voting_distance_m / self.scale if self.use_voting else None,
+            match_level=0, mutual=False, max_iterations=self.max_iterations, confidence=self.confidence,
+            seed=self.seed, refine=self.refine, target_normals=target_normals, estimator=self._estimator(),
+            num_threads=self.num_threads, timer=timer)
+        result.info.update(method="gcnet", estimator=self.estimator, voxel_size=self.config.inputs.first_voxel / self.scale,
+                           source_points=len(src.points), target_points=len(tgt.points))
         return result
 
 

@@ -1,0 +1,204 @@
+"""The one registration back end: descriptors in, a verified pose out.
+
+Every method (the classical FPFH ones, the learned GCNet one, a user's own descriptor) ends in
+:func:`register_descriptors`: match the descriptors (consistent voting over several levels, or
+nearest neighbours on one), estimate the pose robustly (RANSAC), optionally refine it
+(point-to-plane ICP), and judge it with :func:`evaluate_registration`, so that ``fitness`` and
+``inlier_rmse`` mean the same thing whatever the method.
+
+Bring your own descriptor::
+
+    levels_s = [my_descriptor(source)]          # (N, C) per level, coarsest first
+    levels_t = [my_descriptor(target)]
+    result = gcnet.registration.register_descriptors(source, target, levels_s, levels_t,
+                                                     inlier_threshold=0.05)
+
+Frames: every pose is ``T_target_source`` (4x4 float64, ``p_target = R @ p_source + t``) in the
+frames and unit of the points passed in.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from . import estimation, geometry, matching
+from ._timing import StageTimer
+from ._validation import as_points, positive_float
+from .result import RegistrationResult
+
+__all__ = ["evaluate_registration", "register_descriptors", "Estimator"]
+
+# estimator(source_key_points, target_key_points, source_levels, target_levels, voted_pairs,
+#           fixed_by, inlier_threshold) -> RegistrationResult whose correspondences index the key
+# points: a pose estimator other than the native RANSAC (the authors' Open3D RANSAC is one).
+Estimator = Callable[..., RegistrationResult]
+
+
+def evaluate_registration(source, target, transformation, threshold: float, *, num_threads=None) -> dict:
+    """How well ``transformation`` aligns ``source`` onto ``target`` (Open3D's definition).
+
+    Every source point is moved by ``transformation`` and paired with its nearest target point;
+    the pairs closer than ``threshold`` are the inliers.
+
+    Args:
+        source: (N, 3) source points; target: (M, 3) target points (float32/float64, the
+            caller's frames). transformation: 4x4 T_target_source. threshold: inlier distance
+            in the points' unit.
+
+    Returns:
+        dict with ``fitness`` (inliers / N), ``inlier_rmse`` (RMS distance of the inlier pairs,
+        inf when there are none) and ``correspondence_set`` ((K, 2) int64 (source index,
+        target index) of the inlier pairs).
+    """
+    src = as_points(source, "source")
+    tgt = as_points(target, "target")
+    T = np.asarray(transformation, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"transformation must be a finite 4x4 matrix, got shape {T.shape}")
+    threshold = positive_float(threshold, "threshold")
+    if len(src) == 0 or len(tgt) == 0:
+        return {"fitness": 0.0, "inlier_rmse": float("inf"), "correspondence_set": np.zeros((0, 2), np.int64)}
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    index, dist = geometry.knn(moved, tgt, 1, num_threads=num_threads)
+    close = dist[:, 0] < threshold
+    return {
+        "fitness": float(close.mean()),
+        "inlier_rmse": float(np.sqrt(np.mean(dist[close, 0] ** 2))) if close.any() else float("inf"),
+        "correspondence_set": np.stack([np.flatnonzero(close), index[close, 0]], axis=1).astype(np.int64),
+    }
+
+
+def _key_indices(keys, count: int, name: str) -> np.ndarray:
+    if keys is None:
+        return np.arange(count)
+    keys = np.asarray(keys)
+    if keys.ndim != 1 or (keys.size and not np.issubdtype(keys.dtype, np.integer)):
+        raise ValueError(f"{name} must be a 1-D integer array of point indices")
+    if keys.size and (keys.min() < 0 or keys.max() >= count):
+        raise ValueError(f"{name} indexes outside its cloud of {count} points")
+    return keys
+
+
+def _levels(levels, rows: int, name: str) -> list[np.ndarray]:
+    if isinstance(levels, np.ndarray) and levels.ndim == 2:
+        levels = [levels]
+    levels = list(levels)
+    if not levels:
+        raise ValueError(f"{name} must hold at least one (N, C) descriptor array")
+    for i, level in enumerate(levels):
+        if np.ndim(level) != 2 or len(level) != rows:
+            raise ValueError(f"{name}[{i}] must be ({rows}, C), one row per key point; got shape {np.shape(level)}")
+    return levels
+
+
+def register_descriptors(
+    source,
+    target,
+    source_levels,
+    target_levels,
+    *,
+    inlier_threshold: float,
+    source_keys=None,
+    target_keys=None,
+    voting_distance: float | None = None,
+    match_level: int = -1,
+    mutual: bool = True,
+    max_iterations: int = 1_000_000,
+    confidence: float = 0.999,
+    seed: int = 0,
+    refine: bool = False,
+    target_normals=None,
+    estimator: Estimator | None = None,
+    num_threads=None,
+    timer: StageTimer | None = None,
+) -> RegistrationResult:
+    """Register two clouds from per-point descriptors.
+
+    Args:
+        source: (N, 3) and target: (M, 3) points (float32/float64, each in its own frame): the
+            clouds the pose is estimated on and evaluated against.
+        source_levels, target_levels: the descriptors of the key points, a list of levels
+            (each (Ns, C_l) / (Nt, C_l), float32 or float64, coarsest first) or one (N, C) array.
+        inlier_threshold: RANSAC's inlier distance, ICP's correspondence distance and the
+            evaluation's inlier distance, in the points' unit.
+        source_keys, target_keys: (Ns,) / (Nt,) indices of the described points in
+            ``source`` / ``target`` (None: every point is described).
+        voting_distance: with two or more levels, match by GCNet's consistent voting (SPEC 4)
+            with this geometric consistency distance; None matches one level instead.
+        match_level: the level matched without voting (default the last, the finest).
+        mutual: keep only mutual nearest neighbours when matching one level.
+        max_iterations, confidence, seed: the native RANSAC's draw limit, stopping confidence
+            and seed (the same seed gives the same pose at any thread count).
+        refine: polish the pose with point-to-plane ICP against ``target_normals`` ((M, 3),
+            required then); the inlier mask is then recomputed at the refined pose.
+        estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
+        timer: a StageTimer whose stages this call extends ("voting" or "matching",
+            "ransac", "icp", "evaluate"); the result's ``timings`` are its stages.
+
+    Returns:
+        RegistrationResult: ``transformation`` T_target_source; ``correspondences`` (K, 2) int64
+        (source index, target index) into ``source`` / ``target``; ``inlier_mask`` (K,) at the
+        final pose; ``fitness`` / ``inlier_rmse`` from :func:`evaluate_registration` over the
+        whole ``source``; ``info`` with ``num_correspondences``, ``voting_levels`` (when voting)
+        and the matched points (``src_corr_points`` / ``tgt_corr_points``).
+    """
+    timer = timer or StageTimer()
+    src = as_points(source, "source")
+    tgt = as_points(target, "target")
+    src_keys = _key_indices(source_keys, len(src), "source_keys")
+    tgt_keys = _key_indices(target_keys, len(tgt), "target_keys")
+    src_levels = _levels(source_levels, len(src_keys), "source_levels")
+    tgt_levels = _levels(target_levels, len(tgt_keys), "target_levels")
+    if len(src_levels) != len(tgt_levels):
+        raise ValueError(f"source_levels has {len(src_levels)} levels but target_levels {len(tgt_levels)}")
+    threshold = positive_float(inlier_threshold, "inlier_threshold")
+    if refine and target_normals is None:
+        raise ValueError("refine=True needs target_normals (one unit normal per target point)")
+    info: dict = {}
+
+    fixed_by = None
+    if voting_distance is not None and len(src_levels) >= 2:
+        pairs, fixed_by = matching.consistent_voting(src_levels, tgt_levels, src[src_keys], tgt[tgt_keys],
+                                                     positive_float(voting_distance, "voting_distance"),
+                                                     num_threads=num_threads)
+        info["voting_levels"] = np.bincount(fixed_by, minlength=len(src_levels)).tolist()
+        timer.lap("voting")
+    else:
+        pairs = matching.match_features(src_levels[match_level], tgt_levels[match_level], mutual=mutual,
+                                        num_threads=num_threads)
+        timer.lap("matching")
+
+    if estimator is None:
+        correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
+        result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=max_iterations,
+                                   confidence=confidence, seed=seed, num_threads=num_threads)
+    else:
+        result = estimator(src[src_keys], tgt[tgt_keys], src_levels, tgt_levels,
+                           pairs if fixed_by is not None else None, fixed_by, threshold)
+        # The estimator's correspondences index the key points: back to the clouds' indices.
+        key_pairs = np.asarray(result.correspondences, dtype=np.int64).reshape(-1, 2)
+        result.correspondences = np.stack([src_keys[key_pairs[:, 0]], tgt_keys[key_pairs[:, 1]]], axis=1).astype(np.int64)
+        correspondences = result.correspondences
+    info["num_correspondences"] = len(correspondences)
+    timer.lap("ransac")
+
+    transformation = result.transformation
+    if result.converged and refine:
+        refined = estimation.icp_point_to_plane(src, tgt, target_normals, transformation, max_distance=threshold,
+                                                num_threads=num_threads)
+        transformation = refined.transformation
+        info["icp_iterations"] = refined.num_iterations
+        moved = src[correspondences[:, 0]] @ transformation[:3, :3].T + transformation[:3, 3]
+        result.inlier_mask = np.linalg.norm(moved - tgt[correspondences[:, 1]], axis=1) < threshold
+        timer.lap("icp")
+
+    evaluation = evaluate_registration(src, tgt, transformation, threshold, num_threads=num_threads)
+    result.transformation = transformation
+    result.fitness = evaluation["fitness"]
+    result.inlier_rmse = evaluation["inlier_rmse"]
+    result.info.update(info, src_corr_points=src[correspondences[:, 0]], tgt_corr_points=tgt[correspondences[:, 1]])
+    timer.lap("evaluate")
+    result.timings = timer.timings
+    return result
