@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import registration_oracles as ro
+import gcnet
 from gcnet.estimation import fit_rigid, icp_point_to_plane, ransac
 
 # --------------------------------------------------------------------------------------------
@@ -407,7 +408,7 @@ def test_icp_converges_from_small_perturbation(wavy_surface, seed, offset):
     initial = dT @ T_true
     assert ro.rre_deg(initial[:3, :3], T_true[:3, :3]) == pytest.approx(5.0)
     out = icp_point_to_plane(source, target, normals, initial, max_distance=0.3, max_iterations=60)
-    E = out["transformation"]
+    E = out.transformation
     assert E.shape == (4, 4)
     assert_proper_rotation(E)
     assert ro.rre_deg(E[:3, :3], T_true[:3, :3]) < 0.1
@@ -415,19 +416,19 @@ def test_icp_converges_from_small_perturbation(wavy_surface, seed, offset):
     assert np.abs(ro.apply(E, source) - (surface_samples + offset)).max() < 1e-3
     if offset == 0.0:  # 10 km away, |t - t_true| is dominated by the lever arm of the offset
         assert ro.rte(E[:3, 3], T_true[:3, 3]) < 1e-3
-    assert out["fitness"] > 0.99
-    assert 1 <= out["iterations"] <= 60
+    assert out.fitness > 0.99
+    assert 1 <= out.num_iterations <= 60
     # fitness as documented, recomputed with a k-d tree at the returned pose
     d, _ = cKDTree(target).query(ro.apply(E, source), distance_upper_bound=0.3)
-    assert out["fitness"] == pytest.approx(np.mean(d < 0.3), abs=1e-3)
+    assert out.fitness == pytest.approx(np.mean(d < 0.3), abs=1e-3)
 
 
 def test_icp_identical_clouds(wavy_surface):
     target, normals, _ = wavy_surface
     out = icp_point_to_plane(target, target, normals, np.eye(4), max_distance=0.05)
-    assert out["fitness"] == pytest.approx(1.0)
-    assert out["inlier_rmse"] < 1e-5
-    np.testing.assert_allclose(out["transformation"], np.eye(4), atol=1e-6)
+    assert out.fitness == pytest.approx(1.0)
+    assert out.inlier_rmse < 1e-5
+    np.testing.assert_allclose(out.transformation, np.eye(4), atol=1e-6)
 
 
 def test_icp_fitness_counts_only_points_within_max_distance(wavy_surface):
@@ -437,9 +438,9 @@ def test_icp_fitness_counts_only_points_within_max_distance(wavy_surface):
     lifted = source[:, 0] > 0.0
     source[lifted, 2] += 1.0
     out = icp_point_to_plane(source, target, normals, np.eye(4), max_distance=0.05, max_iterations=10)
-    d, _ = cKDTree(target).query(ro.apply(out["transformation"], source), distance_upper_bound=0.05)
-    assert out["fitness"] == pytest.approx(np.mean(d < 0.05), abs=1e-3)
-    assert out["fitness"] == pytest.approx(np.mean(~lifted), abs=0.02)
+    d, _ = cKDTree(target).query(ro.apply(out.transformation, source), distance_upper_bound=0.05)
+    assert out.fitness == pytest.approx(np.mean(d < 0.05), abs=1e-3)
+    assert out.fitness == pytest.approx(np.mean(~lifted), abs=0.02)
 
 
 def test_icp_bad_input(wavy_surface):
@@ -452,3 +453,12 @@ def test_icp_bad_input(wavy_surface):
         icp_point_to_plane(samples, target, normals, np.full((4, 4), np.nan))
     with pytest.raises(ValueError, match="max_distance"):
         icp_point_to_plane(samples, target, normals, max_distance=0.0)
+
+
+def test_icp_returns_a_registration_result_that_says_when_nothing_was_close(wavy_surface):
+    target, normals, samples = wavy_surface
+    near = icp_point_to_plane(samples, target, normals, np.eye(4), max_distance=0.05)
+    assert isinstance(near, gcnet.RegistrationResult) and near.converged and near.num_iterations >= 1
+    far = icp_point_to_plane(samples + 100.0, target, normals, np.eye(4), max_distance=0.05)
+    assert not far.converged and far.fitness == 0.0 and far.inlier_rmse == float("inf")
+    assert "max_distance" in far.info["reason"]

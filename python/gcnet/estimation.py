@@ -136,12 +136,21 @@ def icp_point_to_plane(
     max_iterations: int = 30,
     *,
     num_threads=None,
-) -> dict:
+) -> RegistrationResult:
     """Refine ``initial`` T_target_source by point-to-plane ICP.
 
+    Args:
+        source: (N, 3) source points; target: (M, 3) target points and ``target_normals``
+            (M, 3) their unit normals, all float32/float64 in the caller's frames.
+        initial: 4x4 starting T_target_source (None: identity).
+        max_distance: correspondences farther apart than this (in the clouds' unit) are ignored.
+
     Returns:
-        dict with ``transformation`` (4x4), ``fitness`` (fraction of source points with a
-        target point within max_distance at the end), ``inlier_rmse`` and ``iterations``.
+        RegistrationResult: ``transformation`` (4x4 float64 T_target_source), ``fitness``
+        (fraction of source points with a target point within ``max_distance`` at the end),
+        ``inlier_rmse`` (RMS point distance of those), ``num_iterations``, ``converged``
+        (False when no source point ended within ``max_distance``: the pose is then the last
+        iterate, not a refinement).
     """
     s = as_points(source, "source")
     t = as_points(target, "target")
@@ -157,5 +166,10 @@ def icp_point_to_plane(
     out = _native.icp_point_to_plane(_recentred(s, cs), _recentred(t, ct), np.ascontiguousarray(n, np.float32), T_rel,
                                      positive_float(max_distance, "max_distance"), positive_int(max_iterations, "max_iterations"),
                                      thread_count(num_threads))
-    out["transformation"] = _to_caller_frame(out["transformation"], cs, ct)
-    return out
+    fitness = float(out["fitness"])
+    result = RegistrationResult(_to_caller_frame(out["transformation"], cs, ct), fitness=fitness,
+                                inlier_rmse=float(out["inlier_rmse"]) if fitness > 0 else float("inf"),
+                                num_iterations=int(out["iterations"]), converged=fitness > 0)
+    if not result.converged:
+        result.info["reason"] = f"no source point ended within max_distance={max_distance:g} of the target"
+    return result
