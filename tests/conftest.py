@@ -7,6 +7,8 @@ checkers) and ``strategies.py`` (hypothesis point-cloud generators). pytest puts
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import os
 from pathlib import Path
 
@@ -26,6 +28,37 @@ settings.register_profile(
 settings.register_profile("gcnet-quick", parent=settings.get_profile("gcnet"), max_examples=15)
 settings.register_profile("gcnet-thorough", parent=settings.get_profile("gcnet"), max_examples=500)
 settings.load_profile(os.environ.get("GCNET_HYPOTHESIS_PROFILE", "gcnet"))
+
+# Without an optional extra (a plain `pip install .`), the test modules that import it at the
+# top (torch: the model, training, the learned method) are not collected; the header says so.
+_EXTRA_OF = {"torch": "learned", "open3d": "open3d"}
+_MISSING = {module for module in _EXTRA_OF if importlib.util.find_spec(module) is None}
+_NEEDS_TORCH = ("gcnet.model", "gcnet.train")
+
+
+def _top_level_needs(path: Path) -> set[str]:
+    needs = set()
+    for node in ast.parse(path.read_text()).body:
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+        for name in names:
+            root = name.split(".")[0]
+            if root in _EXTRA_OF:
+                needs.add(root)
+            if name.startswith(_NEEDS_TORCH):
+                needs.add("torch")
+    return needs
+
+
+collect_ignore = sorted(p.name for p in Path(__file__).parent.glob("test_*.py") if _top_level_needs(p) & _MISSING)
+
+
+def pytest_report_header(config):
+    if collect_ignore:
+        extras = ", ".join(sorted(f"{m} (pip install '.[{_EXTRA_OF[m]}]')" for m in _MISSING))
+        return f"not installed: {extras}; not collected: {', '.join(collect_ignore)}"
+    return None
+
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 # The shared data folder sits beside the checkout: <repo>/../shared/data.

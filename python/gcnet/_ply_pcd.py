@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import FileFormatError
+from .extras import require
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -59,7 +60,8 @@ def _columns(table: np.ndarray, names, dtype) -> np.ndarray:
 
 
 def _with_open3d(path, expected: int) -> np.ndarray:
-    import open3d as o3d  # only here: `import gcnet` and the common formats never load Open3D
+    # only here: `import gcnet` and the common formats never load Open3D
+    o3d = require("open3d", f"reading {path} (list properties or compression)")
 
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         cloud = o3d.t.io.read_point_cloud(str(path))

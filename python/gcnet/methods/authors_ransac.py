@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _open3d as open3d_glue
+from ..extras import require
 from ..result import RegistrationResult
 
 __all__ = ["authors_ransac", "AUTHORS_MAX_ITERATIONS"]
@@ -45,7 +46,7 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     feature matches Open3D drew its hypotheses from) and whose ``fitness`` / ``inlier_rmse``
     are Open3D's (over the kept source samples).
     """
-    import open3d as o3d
+    o3d = require("open3d", "the authors' RANSAC (estimator='authors')")
 
     reg = o3d.pipelines.registration
     open3d_glue.limit_threads(o3d, num_threads)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._timing import StageTimer
+from ..extras import require
 from ..registration import register_descriptors
 from ..result import RegistrationResult
 
@@ -68,7 +69,7 @@ class GCNetRegistration:
     def __init__(self, weights, *, device: str = "cpu", voxel_size="auto", num_samples: int | None = None,
                  max_iterations: int = 1_000_000, confidence: float = 0.999, refine: bool = False, seed: int = 0,
                  num_threads=None, use_voting: bool | None = None, config=None, estimator: str = "auto"):
-        import torch
+        torch = require("learned", "method 'gcnet'")
 
         from ..model.checkpoint import from_authors, load_checkpoint, model_from_checkpoint
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import _open3d as open3d_glue
 from .._timing import StageTimer
+from ..extras import require
 from ..result import RegistrationResult
 
 TUTORIAL_MAX_ITERATIONS = 100_000
@@ -113,7 +114,7 @@ def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = 
     ``num_threads`` caps Open3D's threads with ``open3d.utility.set_max_threads`` (process-wide,
     when this Open3D has it). Other keyword options (``weights``, ...) are ignored.
     """
-    import open3d as o3d
+    o3d = require("open3d", "method 'open3d-fpfh'")
 
     open3d_glue.limit_threads(o3d, num_threads)
 

@@ -1,0 +1,40 @@
+"""The optional extras: which feature needs which package, and the one error when it is missing.
+
+``pip install .`` gives the classical registration, the command line (register, synth, eval,
+demo) and every kernel with numpy alone. Two layers need more:
+
+* ``learned`` (torch): the GCNet model, ``method="gcnet"``, ``gcnet train`` and
+  ``gcnet convert-weights``;
+* ``open3d`` (Open3D): the ``open3d-fpfh`` baseline, the authors' RANSAC for their weights,
+  PLY/PCD files with list properties or compression;
+* ``all``: both.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+__all__ = ["EXTRAS", "MissingExtraError", "require"]
+
+# extra -> (module, pip command, what it installs)
+EXTRAS = {
+    "learned": ("torch", "pip install 'gcnet[learned]'",
+                "CPU-only machines: pip install torch --index-url https://download.pytorch.org/whl/cpu first"),
+    "open3d": ("open3d", "pip install 'gcnet[open3d]'", "Open3D also needs the system library libusb-1.0-0"),
+}
+
+
+class MissingExtraError(ImportError):
+    """A feature needs an optional extra that is not installed (the message names the pip command)."""
+
+
+def require(extra: str, feature: str) -> ModuleType:
+    """Import the module behind ``extra`` for ``feature`` (e.g. "method 'gcnet'"), or raise
+    :class:`MissingExtraError` saying what to install."""
+    module_name, command, note = EXTRAS[extra]
+    try:
+        return importlib.import_module(module_name)
+    except ImportError as exc:
+        raise MissingExtraError(f"{feature} needs {module_name}, which is not installed: {command} "
+                                f"(or pip install '.[{extra}]' from a clone; {note})") from exc
