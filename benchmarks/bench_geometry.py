@@ -8,15 +8,17 @@ Run from anywhere (the package must be importable; nothing is built or installed
     python benchmarks/bench_geometry.py --no-write   # print only, leave RESULTS.md alone
     python benchmarks/bench_geometry.py --wait-idle 60   # on a shared machine: wait (<= 60 s) for idle CPUs
                                                      # before timing each implementation
+    python benchmarks/bench_geometry.py --threads 4  # another thread count for every library (default 2)
 
+The plumbing (threads, load monitoring, version header, tables, RESULTS.md) is benchmarks/timing.py.
 With 2 cores and 2 threads per library, any other busy process distorts the timings (gcnet's
-OpenMP barriers suffer most): the script measures the CPU time other processes took during each
-group (``others' CPU`` column) and flags the run as disturbed when it exceeds 5 %.
+OpenMP barriers suffer most): the CPU time other processes took during each group is measured
+(``others' CPU`` column) and the run is flagged as disturbed when it exceeds 5 %.
 
-What is compared (every library on 2 threads: gcnet ``num_threads=2``,
-``open3d.utility.set_max_threads(2)`` since Open3D's TBB threads ignore OMP_NUM_THREADS,
-small_gicp ``num_threads=2``, scipy ``workers=2``, pykdtree through ``OMP_NUM_THREADS=2`` set
-below before anything is imported):
+What is compared (every library on ``--threads`` threads, 2 by default: gcnet ``num_threads``,
+``open3d.utility.set_max_threads`` since Open3D's TBB threads ignore OMP_NUM_THREADS,
+small_gicp ``num_threads``, scipy ``workers``, pykdtree through ``OMP_NUM_THREADS`` set
+before anything is imported):
 
 * ``grid_subsample`` vs Open3D legacy ``PointCloud.voxel_down_sample`` and
   ``small_gicp.voxelgrid_sampling`` (2.5 cm on the LiDAR scan and the 300k / 1M clouds, 5 cm on
@@ -36,12 +38,13 @@ an Open3D legacy ``PointCloud`` (its ``Vector3dVector`` conversion is timed sepa
 information). Each timing is the median of >= 5 runs (more for fast calls, ~1 s of runs) after
 one warm-up run. Ratios are peer / gcnet: > 1 means gcnet is faster.
 
-Inputs, read from ``<repo>/../shared/data`` (inputs that are absent are skipped):
+Inputs (absent shared inputs are skipped):
 
-* ``pairs/3dmatch-*``: real 3DMatch fragment pairs at 2.5 cm. "merged" = the source mapped into
-  the target frame with the ground truth, stacked on the target (about 35k-43k points; the
-  searches and normals use the largest, hotel3, 42,950 points).
-* ``pairs/lidar-outdoor-small_gicp/source.npy``: a real Velodyne scan, 69,792 points.
+* ``<repo>/../shared/data/pairs/3dmatch-*`` (through ``gcnet.data.PairFolder``): real 3DMatch
+  fragment pairs at 2.5 cm. "merged" = the source mapped into the target frame with the ground
+  truth, stacked on the target (about 35k-43k points; the searches and normals use the largest,
+  hotel3, 42,950 points).
+* ``pairs/lidar-outdoor-small_gicp``: its source, a real Velodyne scan, 69,792 points.
 * ``room-300k`` / ``room-1M``: synthetic, generated here deterministically (fixed seeds): the
   surfaces of a 7 x 5 x 2.8 m room (floor, ceiling, four walls) with five box-shaped pieces of
   furniture and two cylinders, sampled uniformly by area, 3 mm Gaussian noise, shuffled.
@@ -51,41 +54,26 @@ Inputs, read from ``<repo>/../shared/data`` (inputs that are absent are skipped)
 
 from __future__ import annotations
 
-import os
+import sys
+import time
+from dataclasses import dataclass, field
 
-THREADS = 2
-os.environ["OMP_NUM_THREADS"] = str(THREADS)  # pykdtree (and any other OpenMP user) reads it at load
+import timing
 
-import argparse  # noqa: E402
-import importlib.metadata  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
+THREADS = timing.threads_from_argv()  # sets OMP_NUM_THREADS before pykdtree (or numpy) loads
 
 import numpy as np  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-DATA = REPO.parent / "shared" / "data"
-sys.path.insert(0, str(HERE))
-
-import timing  # noqa: E402
-
-import gcnet  # noqa: E402
+gcnet = timing.import_gcnet()
 from gcnet import geometry as g  # noqa: E402
 
 import open3d as o3d  # noqa: E402
 import pykdtree.kdtree  # noqa: E402
-import scipy  # noqa: E402
 import small_gicp  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 o3c = o3d.core
-o3d.utility.set_max_threads(THREADS)
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-gcnet.set_num_threads(THREADS)
 
 # KPConv settings of GCNet / GeoTransformer on 3DMatch.
 KP_FIRST_VOXEL = 0.025
@@ -98,34 +86,14 @@ KP_LIMITS = [38, 36, 35, 38]
 # Inputs
 
 
-def load_pairs() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """name -> (source, target, T_target_source) for every 3dmatch-* pair present."""
-    pairs = {}
-    root = DATA / "pairs"
-    if not root.is_dir():
-        return pairs
-    for d in sorted(root.glob("3dmatch-*")):
-        try:
-            src = np.load(d / "source.npy").astype(np.float32, copy=False)
-            tgt = np.load(d / "target.npy").astype(np.float32, copy=False)
-            T = np.loadtxt(d / "T_target_source.txt")
-        except OSError:
-            continue
-        pairs[d.name] = (np.ascontiguousarray(src), np.ascontiguousarray(tgt), T)
-    return pairs
-
-
 def merged(src: np.ndarray, tgt: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The pair as one scene: source mapped into the target frame, stacked on the target."""
     moved = (src.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     return np.ascontiguousarray(np.concatenate([moved, tgt]))
 
 
-def load_lidar() -> np.ndarray | None:
-    p = DATA / "pairs" / "lidar-outdoor-small_gicp" / "source.npy"
-    if not p.exists():
-        return None
-    return np.ascontiguousarray(np.load(p).astype(np.float32, copy=False))
+def as_f32(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float32)
 
 
 def make_room(n: int, seed: int, yaw_deg: float = 0.0, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -190,89 +158,44 @@ class Impl:
 
 
 @dataclass
-class Row:
-    kernel: str
-    input: str
-    n: int
-    impl: str
-    ours: bool
-    median_ms: float
-    runs: int
-    ratio: float | None  # peer / ours; None for ours
-    output: str
-    note: str = ""
-    others: float | None = None  # share of the machine's CPU used by other processes meanwhile
-
-
-@dataclass
-class Target:
-    text: str
-    kernel: str
-    input: str
-    peer: str
-    need: float  # required ratio peer/ours
-    strict: bool = False  # ratio must be > need rather than >=
-
-
-@dataclass
 class Bench:
+    session: timing.Session
     cfg: dict
-    rows: list[Row] = field(default_factory=list)
-    targets: list[Target] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-    waited_s: float = 0.0
-    timed_wall_s: float = 0.0  # wall time spent measuring (waits excluded)
-    others_cpu_s: float = 0.0  # CPU time other processes (and hypervisor steal) took meanwhile
-    load_known: bool = True
-
-    def others_share(self, others_cpu_s=None, wall_s=None):
-        return timing.load_share(self.others_cpu_s if others_cpu_s is None else others_cpu_s,
-                                 self.timed_wall_s if wall_s is None else wall_s, self.load_known)
+    rows: list[timing.Row] = field(default_factory=list)
+    verdicts: list[timing.Verdict] = field(default_factory=list)
 
     def group(self, kernel, input_name, n, impls, describe, check=None, skip=()):
         """Time every implementation on one input; ``describe(result)`` sums up an output.
 
-        ``skip``: names of peers not to run (their sanity checks are skipped too).
+        ``skip``: names of peers not to run (their sanity checks are skipped too). Returns the
+        rows' key, (kernel, input, points).
         """
         impls = [im for im in impls if im.ours or im.name not in skip]
-        results, timings = {}, {}
-        g_others, g_wall = 0.0, 0.0
+        results, samples = {}, {}
         for im in impls:
-            self.waited_s += timing.wait_for_idle(self.cfg["wait_idle_s"])
-            mon = timing.CpuMonitor()
-            t = timing.measure(im.fn, setup=im.setup, min_runs=self.cfg["min_runs"], max_runs=self.cfg["max_runs"], budget_s=self.cfg["budget_s"])
-            rep = mon.report()
-            if rep is None:
-                self.load_known = False
-            else:
-                g_others += rep["others_cpu_s"] + rep["steal_s"]
-                g_wall += rep["wall_s"]
-            timings[im.name] = t
-            results[im.name] = t.result
-            t.result = None
-        self.others_cpu_s += g_others
-        self.timed_wall_s += g_wall
-        others = self.others_share(g_others, g_wall)
-        ours = next(im for im in impls if im.ours)
-        base = timings[ours.name].median_ms
+            s = self.session.load.measure(im.fn, setup=im.setup, min_runs=self.cfg["min_runs"],
+                                          max_runs=self.cfg["max_runs"], budget_s=self.cfg["budget_s"])
+            samples[im.name] = s
+            results[im.name] = s.timing.result
+            s.timing.result = None
+        others = timing.combined_share(list(samples.values()))
+        key = (kernel, input_name, f"{n:,}")
         for im in impls:
-            t = timings[im.name]
-            ratio = None if im.ours else t.median_ms / base
-            self.rows.append(Row(kernel, input_name, n, im.name, im.ours, t.median_ms, t.runs, ratio, describe(im.name, results[im.name]), im.note, others))
-        line = "; ".join(f"{im.name} {timing.fmt_ms(timings[im.name].median_ms)}" for im in impls)
+            self.rows.append(timing.Row(key, im.name, im.ours, samples[im.name].timing.times, others,
+                                        {"output": describe(im.name, results[im.name])}, im.note))
+        line = "; ".join(f"{im.name} {timing.fmt_ms(samples[im.name].timing.median_ms)}" for im in impls)
         busy = "" if others is None else f"  [other processes: {others:.0%} of the CPUs]"
         print(f"  {kernel} / {input_name}: {line} (ms){busy}", flush=True)
         if check is not None:
             for msg in check(results):
-                self.warnings.append(f"{kernel} / {input_name}: {msg}")
-                print(f"    SANITY WARNING: {msg}", flush=True)
+                self.session.warn(f"{kernel} / {input_name}: {msg}")
         del results
+        return key
 
-    def ratio_of(self, kernel, input_name, peer):
-        for r in self.rows:
-            if r.kernel == kernel and r.input == input_name and r.impl == peer:
-                return r.ratio
-        return None
+    def target(self, text, key, peer, need, strict=False):
+        v = timing.ratio_verdict(self.rows, text, key[1], key, peer, need, strict)
+        if v is not None:
+            self.verdicts.append(v)
 
 
 def ballpark(name_a, a, name_b, b, tol):
@@ -319,7 +242,7 @@ def bench_grid(b: Bench, input_name: str, x: np.ndarray, voxel: float):
         out += ballpark("gcnet voxels", n_ours, "small_gicp voxels", count(SG_VOXEL, res[SG_VOXEL]), 0.15)
         return out
 
-    b.group("grid_subsample", input_name, len(x), impls, lambda name, r: f"{count(name, r)} pts", check)
+    return b.group("grid_subsample", input_name, len(x), impls, lambda name, r: f"{count(name, r)} pts", check)
 
 
 GC_RADIUS = "gcnet radius_neighbors"
@@ -353,7 +276,7 @@ def bench_radius(b: Bench, input_name: str, x: np.ndarray, radius=0.0625, limit=
         m = mean_count(GC_RADIUS, res[GC_RADIUS])
         return [w for peer in (O3D_HYBRID, SCIPY) if peer in res for w in ballpark("gcnet mean count", m, f"{peer} mean count", mean_count(peer, res[peer]), 0.02)]
 
-    b.group("radius_neighbors", input_name, len(x), impls, lambda name, r: f"{mean_count(name, r):.1f} nbrs/pt", check, skip)
+    return b.group("radius_neighbors", input_name, len(x), impls, lambda name, r: f"{mean_count(name, r):.1f} nbrs/pt", check, skip)
 
 
 GC_KNN = "gcnet knn"
@@ -376,7 +299,7 @@ def bench_knn(b: Bench, input_name: str, x: np.ndarray, k=16, skip=()):
         m = kth(GC_KNN, res[GC_KNN])
         return [w for peer in (PYKD, SCIPY) if peer in res for w in ballpark("gcnet mean k-th dist", m, peer, kth(peer, res[peer]), 1e-3)]
 
-    b.group("knn", input_name, len(x), impls, lambda name, r: f"k-th {kth(name, r) * 100:.2f} cm", check, skip)
+    return b.group("knn", input_name, len(x), impls, lambda name, r: f"k-th {kth(name, r) * 100:.2f} cm", check, skip)
 
 
 GC_NORMALS = "gcnet estimate_normals"
@@ -423,7 +346,7 @@ def bench_normals(b: Bench, input_name: str, x: np.ndarray, k=30, radius=0.1, sk
                 out.append(f"median |cos| between gcnet and {peer} normals is {agree:.3f} (< 0.99)")
         return out
 
-    b.group("estimate_normals", input_name, len(x), impls, lambda name, r: f"{len(normals(name, r))} normals", check, skip)
+    return b.group("estimate_normals", input_name, len(x), impls, lambda name, r: f"{len(normals(name, r))} normals", check, skip)
 
 
 GC_KP = "gcnet kpconv_pyramid"
@@ -486,67 +409,33 @@ def bench_kpconv(b: Bench, input_name: str, clouds: list[np.ndarray]):
         out += ballpark("gcnet level-0 conv nbrs", conv_mean(GC_KP, res[GC_KP], 0), "open3d", conv_mean(O3D_KP, res[O3D_KP], 0), 0.1)
         return out
 
-    b.group("kpconv_pyramid", input_name, len(stacked), impls, lambda name, r: "levels " + "/".join(map(str, level_sizes(name, r))), check)
+    return b.group("kpconv_pyramid", input_name, len(stacked), impls, lambda name, r: "levels " + "/".join(map(str, level_sizes(name, r))), check)
 
 
 # --------------------------------------------------------------------------------------------
-# Report
-
-
-def verdicts(b: Bench):
-    out = []
-    for t in b.targets:
-        ratio = b.ratio_of(t.kernel, t.input, t.peer)
-        if ratio is None:
-            continue
-        ok = ratio > t.need if t.strict else ratio >= t.need
-        need = f"{'>' if t.strict else '>='} {t.need:g}x"
-        out.append([t.text, t.input, f"{ratio:.2f}x", need, "PASS" if ok else "FAIL"])
-    return out
-
-
-def versions() -> dict[str, str]:
-    def v(dist, module=None):
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return getattr(module, "__version__", "?")
-
-    return {
-        "gcnet": f"{gcnet.__version__} (git {timing.git_revision(REPO)})",
-        "open3d": o3d.__version__,
-        "small_gicp": v("small_gicp", small_gicp),
-        "scipy": scipy.__version__,
-        "pykdtree": v("pykdtree", pykdtree),
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-    }
+# The run
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer runs and inputs (no 1M cloud, one 3DMatch pair)")
-    ap.add_argument("--no-write", action="store_true", help="do not update benchmarks/RESULTS.md")
-    ap.add_argument(
-        "--wait-idle", type=float, default=0.0, metavar="SECONDS",
-        help="before timing each implementation, wait up to SECONDS for other processes to leave the CPUs "
-        "(< 10%% busy); for shared machines. Default 0: do not wait",
-    )
+    ap = timing.argument_parser(__doc__, quick="fewer runs and inputs (no 1M cloud, one 3DMatch pair)")
     args = ap.parse_args(argv)
 
     cfg = dict(min_runs=5, max_runs=30, budget_s=1.0)
     if args.quick:
         cfg = dict(min_runs=3, max_runs=10, budget_s=0.3)
-    cfg["wait_idle_s"] = args.wait_idle
-    b = Bench(cfg)
-    t_start = time.perf_counter()
+    session = timing.Session(__file__, args, "gcnet geometry benchmark", argv=argv,
+                             packages=("small_gicp", "scipy", "pykdtree"),
+                             thread_notes=("small_gicp `num_threads`", "scipy `workers`", "pykdtree `OMP_NUM_THREADS`"))
+    b = Bench(session, cfg)
 
-    pairs = load_pairs()
+    pairs = {p.metadata["name"]: (as_f32(p.source), as_f32(p.target), p.T_target_source)
+             for p in timing.shared_pairs(("3dmatch-",))}
     if args.quick and pairs:
         name = "3dmatch-hotel3-15-8" if "3dmatch-hotel3-15-8" in pairs else next(iter(pairs))
         pairs = {name: pairs[name]}
     merged_clouds = {name: merged(*p) for name, p in pairs.items()}
-    lidar = load_lidar()
+    lidar = [as_f32(p.source) for p in timing.shared_pairs(("lidar-outdoor-small_gicp",))]
+    lidar = lidar[0] if lidar else None
     room300 = make_room(300_000, seed=300_001)
     room300b = make_room(300_000, seed=300_002, yaw_deg=25.0, shift=(0.3, -0.2, 0.05))
     room1m = None if args.quick else make_room(1_000_000, seed=1_000_000)
@@ -556,11 +445,9 @@ def main(argv=None) -> int:
         search_cloud = merged_clouds[search_name]
         search_name = f"{search_name.removeprefix('3dmatch-')} merged"
 
-    usable = timing.core_counts()[0]
-    print(f"gcnet geometry benchmark: {THREADS} threads each, {usable} usable cores; "
-          f"median of >= {cfg['min_runs']} runs after 1 warm-up; ratio = peer / gcnet")
+    print(f"median of >= {cfg['min_runs']} runs after 1 warm-up; ratio = peer / gcnet")
     if not pairs:
-        print(f"  (no 3DMatch pairs under {DATA / 'pairs'}: skipping those inputs)")
+        print(f"  (no 3DMatch pairs under {timing.SHARED_DATA / 'pairs'}: skipping those inputs)")
     if lidar is None:
         print("  (no LiDAR pair: skipping it)")
 
@@ -574,25 +461,24 @@ def main(argv=None) -> int:
     for name, x in merged_clouds.items():
         grid_inputs.append((f"{name.removeprefix('3dmatch-')} merged, 5 cm", x, 0.05))
     for name, x, voxel in grid_inputs:
-        bench_grid(b, name, x, voxel)
-        b.targets.append(Target("grid_subsample >= small_gicp", "grid_subsample", name, SG_VOXEL, 1.0))
-        b.targets.append(Target("grid_subsample >= 3x open3d legacy", "grid_subsample", name, O3D_VOXEL, 3.0))
+        key = bench_grid(b, name, x, voxel)
+        b.target("grid_subsample >= small_gicp", key, SG_VOXEL, 1.0)
+        b.target("grid_subsample >= 3x open3d legacy", key, O3D_VOXEL, 3.0)
 
     # searches and normals on the ~45k merged 3DMatch cloud
     if search_cloud is not None:
-        bench_radius(b, search_name, search_cloud)
-        b.targets.append(Target("radius_neighbors >= 1.5x open3d hybrid", "radius_neighbors", search_name, O3D_HYBRID, 1.5))
-        bench_knn(b, search_name, search_cloud)
-        b.targets.append(Target("knn >= pykdtree", "knn", search_name, PYKD, 1.0))
-        bench_normals(b, search_name, search_cloud)
-        b.targets.append(Target("normals >= 2x open3d legacy", "estimate_normals", search_name, O3D_NORMALS, 2.0))
-        b.targets.append(Target("normals faster than open3d.t", "estimate_normals", search_name, O3DT_NORMALS, 1.0, strict=True))
+        key = bench_radius(b, search_name, search_cloud)
+        b.target("radius_neighbors >= 1.5x open3d hybrid", key, O3D_HYBRID, 1.5)
+        key = bench_knn(b, search_name, search_cloud)
+        b.target("knn >= pykdtree", key, PYKD, 1.0)
+        key = bench_normals(b, search_name, search_cloud)
+        b.target("normals >= 2x open3d legacy", key, O3D_NORMALS, 2.0)
+        b.target("normals faster than open3d.t", key, O3DT_NORMALS, 1.0, strict=True)
 
     # kpconv_pyramid on the 3DMatch pairs (source + target stacked), then the 300k pair (info)
     for name, (src, tgt, _T) in pairs.items():
-        label = f"{name.removeprefix('3dmatch-')} pair"
-        bench_kpconv(b, label, [src, tgt])
-        b.targets.append(Target("kpconv_pyramid <= 0.25x open3d.t", "kpconv_pyramid", label, O3D_KP, 4.0))
+        key = bench_kpconv(b, f"{name.removeprefix('3dmatch-')} pair", [src, tgt])
+        b.target("kpconv_pyramid <= 0.25x open3d.t", key, O3D_KP, 4.0)
     if not args.quick:
         bench_kpconv(b, "room-300k pair (info)", [room300, room300b])
 
@@ -604,52 +490,17 @@ def main(argv=None) -> int:
         bench_normals(b, "room-1M (info)", room1m, skip={O3DT_NORMALS})
         bench_kpconv(b, "room-1M (info)", [room1m])
 
-    elapsed = time.perf_counter() - t_start
-    share = b.others_share()
-    load_line = "CPU used by other processes while timing: unknown (no /proc/stat)"
-    if share is not None:
-        load_line = (
-            f"CPU used by other processes (and hypervisor steal) while timing: {b.others_cpu_s:.1f} CPU-s, "
-            f"{share:.0%} of the machine"
-            + (" -- TIMINGS DISTURBED, rerun on an idle machine (see --wait-idle)" if share > 0.05 else "")
-        )
-
-    headers = ["kernel", "input", "points", "implementation", "median ms", "runs", "peer/ours", "output", "others' CPU", "note"]
-    rows = [
-        [
-            r.kernel, r.input, f"{r.n:,}", r.impl, timing.fmt_ms(r.median_ms), str(r.runs),
-            "ours" if r.ratio is None else f"{r.ratio:.2f}x", r.output,
-            "?" if r.others is None else f"{r.others:.0%}", r.note,
-        ]
-        for r in b.rows
+    table = timing.comparison_table(b.rows, ["kernel", "input", "points"], column_headers=["output"], key_align="llr")
+    method_lines = [
+        f"- Timing: median of >= {cfg['min_runs']} runs (up to {cfg['max_runs']}, about {cfg['budget_s']:g} s of runs) "
+        "after one warm-up; inputs converted to each library's type outside the timed region; "
+        "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster). Others' CPU per group.",
+        "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
+        "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
+        "fixed seeds; see the script's docstring).",
     ]
-    table = timing.markdown_table(headers, rows, align="llrlrrrlrl")
-    vrows = verdicts(b)
-    vtable = timing.markdown_table(["target", "input", "peer/ours", "required", "verdict"], vrows, align="llrrl")
-    n_pass = sum(r[-1] == "PASS" for r in vrows)
-    print()
-    print(table)
-    print()
-    print(vtable)
-    timing.print_summary(n_pass, len(vrows), elapsed, b.waited_s, load_line, b.warnings,
-                         "SANITY WARNINGS (peers may not compute comparable things):")
-
-    if not args.no_write:
-        flags = (" --quick" if args.quick else "") + (f" --wait-idle {args.wait_idle:g}" if args.wait_idle else "")
-        method_lines = [
-            f"- Threads: {THREADS} for every library (gcnet `num_threads`, `open3d.utility.set_max_threads`, "
-            "small_gicp `num_threads`, scipy `workers`, pykdtree `OMP_NUM_THREADS`)",
-            f"- Timing: median of >= {cfg['min_runs']} runs (up to {cfg['max_runs']}, about {cfg['budget_s']:g} s of runs) "
-            "after one warm-up; inputs converted to each library's type outside the timed region; "
-            "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster).",
-            f"- Load: {load_line} (per group in the `others' CPU` column)",
-            "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
-            "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
-            "fixed seeds; see the script's docstring).",
-        ]
-        timing.write_results_section(HERE / "RESULTS.md", "bench_geometry.py", flags, args.quick, elapsed, b.waited_s,
-                                     versions(), method_lines, [table, vtable], n_pass, len(vrows), b.warnings)
-    return 0
+    return session.finish([table], b.verdicts, method_lines, quick=args.quick, measured_header="peer/ours",
+                          warnings_title="SANITY WARNINGS (peers may not compute comparable things):")
 
 
 if __name__ == "__main__":
