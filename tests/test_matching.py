@@ -326,14 +326,14 @@ def test_consistent_voting_bad_input(voting_inputs):
         consistent_voting([src[0], src[1][:, :4], src[2]], tgt, sp, tp, 0.1)
     bad = src[1].copy()
     bad[3, 3] = np.nan
-    with pytest.raises(ValueError, match=r"src_levels\[1\]"):
+    with pytest.raises(ValueError, match=r"source_levels\[1\]"):
         consistent_voting([src[0], bad, src[2]], tgt, sp, tp, 0.1)
     bad = tgt[2].copy()
     bad[0, 0] = np.inf
-    with pytest.raises(ValueError, match=r"tgt_levels\[2\]"):
+    with pytest.raises(ValueError, match=r"target_levels\[2\]"):
         consistent_voting(src, [tgt[0], tgt[1], bad], sp, tp, 0.1)
     for distance in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="distance"):
             consistent_voting(src, tgt, sp, tp, distance)
-    with pytest.raises(ValueError, match="tgt_points"):
+    with pytest.raises(ValueError, match="target_points"):
         consistent_voting(src, tgt, sp, tp[:, :2], 0.1)

@@ -42,7 +42,7 @@ def nearest_features(queries, refs, *, num_threads=None) -> tuple[np.ndarray, np
     return indices, np.sqrt(sq)
 
 
-def match_features(src_features, tgt_features, *, mutual: bool = False, num_threads=None) -> np.ndarray:
+def match_features(source_features, target_features, *, mutual: bool = False, num_threads=None) -> np.ndarray:
     """Putative correspondences: each source descriptor with its nearest target descriptor.
 
     With ``mutual=True`` only pairs that are each other's nearest neighbour are kept.
@@ -50,21 +50,21 @@ def match_features(src_features, tgt_features, *, mutual: bool = False, num_thre
     Returns:
         int64 (M, 2) array of (source index, target index).
     """
-    forward, _ = nearest_features(src_features, tgt_features, num_threads=num_threads)
+    forward, _ = nearest_features(source_features, target_features, num_threads=num_threads)
     source = np.arange(len(forward), dtype=np.int64)
     if mutual and len(forward):
-        backward, _ = nearest_features(tgt_features, src_features, num_threads=num_threads)
+        backward, _ = nearest_features(target_features, source_features, num_threads=num_threads)
         keep = backward[forward] == source
         source, forward = source[keep], forward[keep]
     return np.stack([source, forward], axis=1)
 
 
 def consistent_voting(
-    src_levels: Sequence,
-    tgt_levels: Sequence,
-    src_points,
-    tgt_points,
-    distance: float,
+    source_levels: Sequence,
+    target_levels: Sequence,
+    source_points,
+    target_points,
+    voting_distance: float,
     *,
     num_threads=None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -72,36 +72,36 @@ def consistent_voting(
 
     Each source sample is matched to its nearest target sample in every level. Scanning the
     levels in the order given (coarsest first, as h, m, l), the first level whose match lies
-    within ``distance`` of the match of some later level fixes the correspondence; samples
+    within ``voting_distance`` of the match of some later level fixes the correspondence; samples
     without such agreement are dropped as outliers. For three levels this is the released
     rule: keep_h = (h agrees with m or l), keep_m = (m agrees with l).
 
     Args:
-        src_levels: L arrays (Ns, D_l), the source samples' descriptors per level.
-        tgt_levels: L arrays (Nt, D_l).
-        src_points: (Ns, 3) source sample positions; tgt_points: (Nt, 3) target positions.
-        distance: agreement distance in the target frame (2 x voxel size in the paper).
+        source_levels: L arrays (Ns, D_l), the source samples' descriptors per level.
+        target_levels: L arrays (Nt, D_l).
+        source_points: (Ns, 3) source sample positions; target_points: (Nt, 3) target positions.
+        voting_distance: agreement distance in the target frame (2 x voxel size in the paper).
 
     Returns:
         ``(correspondences, levels)``: int64 (M, 2) (source index, target index) and int32
         (M,) the level that fixed each correspondence.
     """
-    if len(src_levels) != len(tgt_levels):
-        raise ValueError(f"src_levels and tgt_levels must hold the same number of levels "
-                         f"({len(src_levels)} vs {len(tgt_levels)})")
-    if len(src_levels) < 2:
-        raise ValueError(f"consistent voting needs at least 2 feature levels, got {len(src_levels)}")
-    src = [_features(f, f"src_levels[{i}]") for i, f in enumerate(src_levels)]
-    tgt = [_features(f, f"tgt_levels[{i}]") for i, f in enumerate(tgt_levels)]
-    sp = as_points(src_points, "src_points")
-    tp = as_points(tgt_points, "tgt_points")
+    if len(source_levels) != len(target_levels):
+        raise ValueError(f"source_levels and target_levels must hold the same number of levels "
+                         f"({len(source_levels)} vs {len(target_levels)})")
+    if len(source_levels) < 2:
+        raise ValueError(f"consistent voting needs at least 2 feature levels, got {len(source_levels)}")
+    src = [_features(f, f"source_levels[{i}]") for i, f in enumerate(source_levels)]
+    tgt = [_features(f, f"target_levels[{i}]") for i, f in enumerate(target_levels)]
+    sp = as_points(source_points, "source_points")
+    tp = as_points(target_points, "target_points")
     for i, (s, t) in enumerate(zip(src, tgt)):
         if len(s) != len(sp) or len(t) != len(tp):
-            raise ValueError(f"level {i}: src_levels must have one row per source point ({len(sp)}) and "
-                             f"tgt_levels one per target point ({len(tp)}), got {len(s)} and {len(t)}")
+            raise ValueError(f"level {i}: source_levels must have one row per source point ({len(sp)}) and "
+                             f"target_levels one per target point ({len(tp)}), got {len(s)} and {len(t)}")
         if s.shape[1] != t.shape[1]:
             raise ValueError(f"level {i}: source and target descriptors differ in dimension")
-    d = positive_float(distance, "distance")
+    d = positive_float(voting_distance, "voting_distance")
     if len(sp) == 0 or len(tp) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int32)
     # Agreement is a distance between target points: re-centre them for float32.
