@@ -51,7 +51,7 @@ def test_evaluate_registration_without_inliers_and_bad_input():
     assert out["fitness"] == 0.0 and out["inlier_rmse"] == float("inf") and out["correspondence_set"].shape == (0, 2)
     with pytest.raises(ValueError, match="transformation"):
         evaluate_registration(source, target, np.eye(3), 0.1)
-    with pytest.raises(ValueError, match="threshold"):
+    with pytest.raises(ValueError, match="inlier_threshold"):
         evaluate_registration(source, target, np.eye(4), -1.0)
 
 

@@ -36,16 +36,16 @@ __all__ = ["evaluate_registration", "register_descriptors", "Estimator"]
 Estimator = Callable[..., RegistrationResult]
 
 
-def evaluate_registration(source, target, transformation, threshold: float, *, num_threads=None) -> dict:
+def evaluate_registration(source, target, transformation, inlier_threshold: float, *, num_threads=None) -> dict:
     """How well ``transformation`` aligns ``source`` onto ``target`` (Open3D's definition).
 
     Every source point is moved by ``transformation`` and paired with its nearest target point;
-    the pairs closer than ``threshold`` are the inliers.
+    the pairs closer than ``inlier_threshold`` are the inliers.
 
     Args:
         source: (N, 3) source points; target: (M, 3) target points (float32/float64, the
-            caller's frames). transformation: 4x4 T_target_source. threshold: inlier distance
-            in the points' unit.
+            caller's frames). transformation: 4x4 T_target_source. inlier_threshold: inlier
+            distance in the points' unit.
 
     Returns:
         dict with ``fitness`` (inliers / N), ``inlier_rmse`` (RMS distance of the inlier pairs,
@@ -57,7 +57,7 @@ def evaluate_registration(source, target, transformation, threshold: float, *, n
     T = np.asarray(transformation, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"transformation must be a finite 4x4 matrix, got shape {T.shape}")
-    threshold = positive_float(threshold, "threshold")
+    threshold = positive_float(inlier_threshold, "inlier_threshold")
     if len(src) == 0 or len(tgt) == 0:
         return {"fitness": 0.0, "inlier_rmse": float("inf"), "correspondence_set": np.zeros((0, 2), np.int64)}
     moved = src @ T[:3, :3].T + T[:3, 3]
