@@ -3,8 +3,8 @@
 
 Run from anywhere (the package must be importable; nothing is built or installed here)::
 
-    python benchmarks/bench_geometry.py              # full run (~3-5 min on 2 cores), updates RESULTS.md
-    python benchmarks/bench_geometry.py --quick      # fewer runs and inputs (~1 min)
+    python benchmarks/bench_geometry.py              # full run (~4-6 min on 2 cores), updates RESULTS.md
+    python benchmarks/bench_geometry.py --quick      # fewer runs and inputs (~1.5 min)
     python benchmarks/bench_geometry.py --no-write   # print only, leave RESULTS.md alone
     python benchmarks/bench_geometry.py --wait-idle 60   # on a shared machine: wait (<= 60 s) for idle CPUs
                                                      # before timing each implementation
@@ -45,11 +45,16 @@ Inputs (absent shared inputs are skipped):
   truth, stacked on the target (about 35k-43k points; the searches and normals use the largest,
   hotel3, 42,950 points).
 * ``pairs/lidar-outdoor-small_gicp``: its source, a real Velodyne scan, 69,792 points.
-* ``room-300k`` / ``room-1M``: synthetic, generated here deterministically (fixed seeds): the
-  surfaces of a 7 x 5 x 2.8 m room (floor, ceiling, four walls) with five box-shaped pieces of
-  furniture and two cylinders, sampled uniformly by area, 3 mm Gaussian noise, shuffled.
-  300k points is about 2 cm spacing, 1M about 1.2 cm. The "room-300k pair" for kpconv_pyramid
-  is two such clouds (different seeds), the second under a rigid motion (25 deg about z).
+* ``indoor-300k`` / ``indoor-1M``: synthetic, from ``gcnet.data.synthetic.indoor_pair``: pair i
+  is ``indoor_pair(pair_seed(300001, i))`` (the pairs ``gcnet synth --seed 300001`` writes),
+  merged as above and put under a random rotation (so that no input grid lines up with the
+  kernels' 2.5 cm grid); consecutive pairs are laid 1 m apart along x until the count is reached, and
+  a fixed random subset of that count is kept, in random order. 300k points take 4-5 pairs,
+  1M about 12 (generated once per run, about 4 s a pair, not timed). ``indoor-300k`` is pairs
+  0, 1, ...; the second cloud of the "indoor-300k pair" for kpconv_pyramid is the pairs after
+  them, under a rigid motion (25 deg about z); ``indoor-1M`` is pairs 0, 1, ... again. (Until
+  2026-12 these were ``room-300k`` / ``room-1M``, boxes and cylinders sampled by area inside the
+  script: the synthetic rows are not comparable with those.)
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ KP_FIRST_VOXEL = 0.025
 KP_LEVELS = 4
 KP_CONV_RADIUS = 2.5
 KP_LIMITS = [38, 36, 35, 38]
+SYNTHETIC_SEED = 300_001
 
 
 # --------------------------------------------------------------------------------------------
@@ -96,52 +102,51 @@ def as_f32(x: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
-def make_room(n: int, seed: int, yaw_deg: float = 0.0, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """A synthetic indoor scan: n points on the surfaces of a furnished room (see module doc)."""
-    rng = np.random.default_rng(seed)
-    L, W, H = 7.0, 5.0, 2.8
-    quads = [  # (corner, edge u, edge v)
-        ((0, 0, 0), (L, 0, 0), (0, W, 0)),  # floor
-        ((0, 0, H), (L, 0, 0), (0, W, 0)),  # ceiling
-        ((0, 0, 0), (L, 0, 0), (0, 0, H)),  # walls
-        ((0, W, 0), (L, 0, 0), (0, 0, H)),
-        ((0, 0, 0), (0, W, 0), (0, 0, H)),
-        ((L, 0, 0), (0, W, 0), (0, 0, H)),
-    ]
-    boxes = [  # (min corner, size): table, cabinet, sofa, crate, desk
-        ((1.0, 1.0, 0.0), (1.6, 0.9, 0.75)),
-        ((5.8, 0.2, 0.0), (0.6, 1.8, 2.0)),
-        ((3.5, 3.6, 0.0), (2.2, 0.9, 0.8)),
-        ((0.3, 3.8, 0.0), (0.8, 0.8, 1.2)),
-        ((2.2, 0.1, 0.0), (1.4, 0.7, 0.72)),
-    ]
-    for (x, y, z), (sx, sy, sz) in boxes:  # top and four sides
-        quads += [
-            ((x, y, z + sz), (sx, 0, 0), (0, sy, 0)),
-            ((x, y, z), (sx, 0, 0), (0, 0, sz)),
-            ((x, y + sy, z), (sx, 0, 0), (0, 0, sz)),
-            ((x, y, z), (0, sy, 0), (0, 0, sz)),
-            ((x + sx, y, z), (0, sy, 0), (0, 0, sz)),
-        ]
-    cylinders = [((4.8, 2.5), 0.25, 2.8), ((1.5, 4.2), 0.2, 0.6)]  # (centre, radius, height): pillar, bin
-    quads = [tuple(np.asarray(v, dtype=np.float64) for v in q) for q in quads]
-    areas = [np.linalg.norm(np.cross(u, v)) for _, u, v in quads] + [2 * np.pi * r * h for _, r, h in cylinders]
-    counts = rng.multinomial(n, np.asarray(areas) / np.sum(areas))
-    parts = []
-    for (o, u, v), c in zip(quads, counts[: len(quads)]):
-        ab = rng.random((c, 2))
-        parts.append(o + ab[:, :1] * u + ab[:, 1:] * v)
-    for ((cx, cy), r, h), c in zip(cylinders, counts[len(quads) :]):
-        th = rng.random(c) * 2 * np.pi
-        parts.append(np.stack([cx + r * np.cos(th), cy + r * np.sin(th), rng.random(c) * h], axis=1))
-    pts = np.concatenate(parts)
-    pts += rng.normal(0.0, 0.003, pts.shape)
-    pts -= (L / 2, W / 2, 0.0)
-    pts = pts[rng.permutation(len(pts))]
-    a = np.deg2rad(yaw_deg)
-    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    pts = pts @ R.T + np.asarray(shift)
-    return np.ascontiguousarray(pts.astype(np.float32))
+class IndoorScans:
+    """Large synthetic indoor clouds from ``gcnet.data.synthetic`` (see the module docstring).
+
+    Pair i is ``indoor_pair(pair_seed(seed, i))``, merged, under a random rotation drawn from
+    ``default_rng([seed, i])``; pairs are generated on first use and kept.
+    """
+
+    def __init__(self, seed: int):
+        self.seed = seed
+        self.generated_s = 0.0
+        self._merged: list[np.ndarray] = []
+
+    def merged(self, i: int) -> np.ndarray:
+        from gcnet.data import synthetic
+
+        while len(self._merged) <= i:
+            t0 = time.perf_counter()
+            i_new = len(self._merged)
+            src, tgt, T, _meta = synthetic.indoor_pair(synthetic.pair_seed(self.seed, i_new))
+            # Each fragment is already on a 2.5 cm grid of its own frame: unrotated, a 2.5 cm grid
+            # aligned with it (ours, at the origin) keeps almost every point while Open3D's (at the
+            # cloud's corner) merges many, 6-23 % fewer voxels; rotated, both agree within 0.3 %.
+            R = timing.random_rotation(np.random.default_rng([self.seed, i_new]))
+            self._merged.append(as_f32(merged(src, tgt, T).astype(np.float64) @ R.T))
+            self.generated_s += time.perf_counter() - t0
+        return self._merged[i]
+
+    def cloud(self, n: int, first: int = 0, yaw_deg: float = 0.0, shift=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, int]:
+        """``n`` points of pairs ``first``, ``first + 1``, ... laid 1 m apart along x, a fixed random
+        subset in random order, then rotated by ``yaw_deg`` about z and shifted. Returns the (n, 3)
+        float32 cloud and the index of the first pair it did not use."""
+        parts, total, i, x_end = [], 0, first, None
+        while total < n:
+            p = self.merged(i).astype(np.float64)
+            if x_end is not None:
+                p[:, 0] += x_end + 1.0 - p[:, 0].min()
+            x_end = p[:, 0].max()
+            parts.append(p)
+            total += len(p)
+            i += 1
+        pts = np.concatenate(parts)
+        pts = pts[np.random.default_rng(n).permutation(len(pts))[:n]]
+        a = np.deg2rad(yaw_deg)
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        return as_f32(pts @ R.T + np.asarray(shift)), i
 
 
 # --------------------------------------------------------------------------------------------
@@ -436,9 +441,11 @@ def main(argv=None) -> int:
     merged_clouds = {name: merged(*p) for name, p in pairs.items()}
     lidar = [as_f32(p.source) for p in timing.shared_pairs(("lidar-outdoor-small_gicp",))]
     lidar = lidar[0] if lidar else None
-    room300 = make_room(300_000, seed=300_001)
-    room300b = make_room(300_000, seed=300_002, yaw_deg=25.0, shift=(0.3, -0.2, 0.05))
-    room1m = None if args.quick else make_room(1_000_000, seed=1_000_000)
+    indoor = IndoorScans(SYNTHETIC_SEED)
+    indoor300, after300 = indoor.cloud(300_000)
+    indoor300b = None if args.quick else indoor.cloud(300_000, after300, yaw_deg=25.0, shift=(0.3, -0.2, 0.05))[0]
+    indoor1m = None if args.quick else indoor.cloud(1_000_000)[0]
+    print(f"  synthetic inputs: {len(indoor._merged)} indoor pairs generated in {indoor.generated_s:.0f} s (not timed)")
     search_name, search_cloud = None, None
     if merged_clouds:
         search_name = max(merged_clouds, key=lambda k: len(merged_clouds[k]))
@@ -455,9 +462,9 @@ def main(argv=None) -> int:
     grid_inputs = []
     if lidar is not None:
         grid_inputs.append(("lidar source, 2.5 cm", lidar, 0.025))
-    grid_inputs.append(("room-300k, 2.5 cm", room300, 0.025))
-    if room1m is not None:
-        grid_inputs.append(("room-1M, 2.5 cm", room1m, 0.025))
+    grid_inputs.append(("indoor-300k, 2.5 cm", indoor300, 0.025))
+    if indoor1m is not None:
+        grid_inputs.append(("indoor-1M, 2.5 cm", indoor1m, 0.025))
     for name, x in merged_clouds.items():
         grid_inputs.append((f"{name.removeprefix('3dmatch-')} merged, 5 cm", x, 0.05))
     for name, x, voxel in grid_inputs:
@@ -479,16 +486,16 @@ def main(argv=None) -> int:
     for name, (src, tgt, _T) in pairs.items():
         key = bench_kpconv(b, f"{name.removeprefix('3dmatch-')} pair", [src, tgt])
         b.target("kpconv_pyramid <= 0.25x open3d.t", key, O3D_KP, 4.0)
-    if not args.quick:
-        bench_kpconv(b, "room-300k pair (info)", [room300, room300b])
+    if indoor300b is not None:
+        bench_kpconv(b, "indoor-300k pair (info)", [indoor300, indoor300b])
 
     # every kernel on the 1M cloud, for information (grid_subsample is above)
     # (against the target's peer only: scipy and open3d.t normals take 5-15 s a call at 1M points)
-    if room1m is not None:
-        bench_radius(b, "room-1M (info)", room1m, skip={SCIPY})
-        bench_knn(b, "room-1M (info)", room1m, skip={SCIPY})
-        bench_normals(b, "room-1M (info)", room1m, skip={O3DT_NORMALS})
-        bench_kpconv(b, "room-1M (info)", [room1m])
+    if indoor1m is not None:
+        bench_radius(b, "indoor-1M (info)", indoor1m, skip={SCIPY})
+        bench_knn(b, "indoor-1M (info)", indoor1m, skip={SCIPY})
+        bench_normals(b, "indoor-1M (info)", indoor1m, skip={O3DT_NORMALS})
+        bench_kpconv(b, "indoor-1M (info)", [indoor1m])
 
     table = timing.comparison_table(b.rows, ["kernel", "input", "points"], column_headers=["output"], key_align="llr")
     method_lines = [
@@ -496,8 +503,8 @@ def main(argv=None) -> int:
         "after one warm-up; inputs converted to each library's type outside the timed region; "
         "tree/index builds inside it. Ratio = peer / gcnet (> 1: gcnet faster). Others' CPU per group.",
         "- Inputs: real 3DMatch pairs at 2.5 cm (`merged` = source mapped by the ground truth + target), "
-        "the small_gicp Velodyne scan, and synthetic furnished-room clouds (300k, 1M points, 3 mm noise, "
-        "fixed seeds; see the script's docstring).",
+        "the small_gicp Velodyne scan, and synthetic indoor clouds (300k, 1M points) from "
+        f"`gcnet.data.synthetic.indoor_pair` (seed {SYNTHETIC_SEED}; see the script's docstring).",
     ]
     return session.finish([table], b.verdicts, method_lines, quick=args.quick, measured_header="peer/ours",
                           warnings_title="SANITY WARNINGS (peers may not compute comparable things):")
