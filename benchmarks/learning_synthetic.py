@@ -20,6 +20,9 @@
 
 Every step runs through the command line a user would type (``gcnet synth``, ``gcnet train``,
 ``gcnet eval``); the training curves (``curve.png``) and ``history.json`` stay in ``--work``.
+``--threads`` (default 2) goes to every ``gcnet train`` / ``gcnet eval``. The version header is
+benchmarks/timing.py's; the smallest run that checks the script end to end is
+``--only overfit --epochs 1`` (~2 min).
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import timing
 
 
 def gcnet(*args: str) -> None:
@@ -59,7 +64,7 @@ def generalise(work: Path, threads: str, epochs: int, more_epochs: int, final_ep
                               ("test", 200, 20), ("test600", 600, 60)):
         if not (work / name).is_dir():
             gcnet("synth", "--pairs", str(pairs), "--seed", str(seed), "--camera-frames", "--out", str(work / name),
-                  "--no-progress")
+                  "--quiet")
     common = ["--val-data", str(work / "val"), "--config", "small", "--set", "max_points=10000",
               "--set", "augment_rotation=15", "--out", str(work / "run-small"), "--resume", "auto", "--quiet",
               "--threads", threads]
@@ -88,7 +93,7 @@ def _fixed_pair(source_folder: Path, out: Path, points: int = 4000) -> Path:
     import numpy as np
 
     from gcnet import geometry
-    from gcnet.data.pair_folder import read_pair, write_pair
+    from gcnet.data import read_pair, write_pair
 
     source, target, T, _ = read_pair(source_folder)
     rng = np.random.default_rng(0)
@@ -102,7 +107,7 @@ def _fixed_pair(source_folder: Path, out: Path, points: int = 4000) -> Path:
 
 def overfit(work: Path, threads: str, epochs: int) -> None:
     if not (work / "one").is_dir():
-        gcnet("synth", "--pairs", "1", "--seed", "1", "--out", str(work / "one"), "--no-progress")
+        gcnet("synth", "--pairs", "1", "--seed", "1", "--out", str(work / "one"), "--quiet")
     fixed = _fixed_pair(next((work / "one").iterdir()), work / "one-fixed" / "pair")
     # The fixed pair repeated 16 times per epoch (links, not copies).
     repeated = work / "one-x16"
@@ -124,17 +129,21 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", required=True, help="folder for the data, runs and evaluations")
     parser.add_argument("--only", choices=("overfit", "generalise"), default=None)
-    parser.add_argument("--threads", default="2")
+    timing.add_threads_argument(parser)
     parser.add_argument("--epochs", type=int, default=None, help="default: 42 (generalise, on 60 pairs) / 60 (overfit)")
     parser.add_argument("--more-epochs", type=int, default=10, help="generalise: epochs continued on 180 pairs")
     parser.add_argument("--final-epochs", type=int, default=13, help="generalise: epochs continued on 300 pairs")
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    print(f"GCNet learning check (learning_synthetic.py, {timing.today()})")
+    print("  " + ", ".join(f"{k} {v}" for k, v in timing.versions().items()))
+    print(f"  {timing.machine_line().replace('`', '')}; {args.threads} threads", flush=True)
+    threads = str(args.threads)
     if args.only in (None, "overfit"):
-        overfit(work, args.threads, args.epochs or 60)
+        overfit(work, threads, args.epochs or 60)
     if args.only in (None, "generalise"):
-        generalise(work, args.threads, args.epochs or 42, args.more_epochs, args.final_epochs)
+        generalise(work, threads, args.epochs or 42, args.more_epochs, args.final_epochs)
     return 0
 
 
