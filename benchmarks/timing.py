@@ -744,7 +744,7 @@ class Session:
                 print(f"  - {w}")
         if getattr(self.args, "no_write", True):
             return 0
-        busy = self.load.busy_warning()
+        busy = self.load.busy_warning() is not None
         command = " ".join(["python", f"benchmarks/{self.script}", *map(shlex.quote, self.argv)])
         lines = [
             f"- Command: `{command}` ({elapsed:.0f} s in all"
@@ -753,7 +753,7 @@ class Session:
             "- Versions: " + ", ".join(f"{k} {v}" for k, v in self.versions.items()),
             self.threads_line(),
             *method_lines,
-            "- Load: " + "; ".join(load_lines) + (f" (WARNING: {busy})" if busy else ""),
+            "- Load: " + "; ".join(load_lines) + (" -- the machine was busy before timing" if busy else ""),
         ]
         for block in blocks:
             lines += ["", block]
