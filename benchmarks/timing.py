@@ -413,7 +413,7 @@ class LoadTracker:
         measurements when ``kept`` is given) and the load averages before and after."""
         share = self.share()
         if share is None:
-            line = "CPU used by other processes while timing: unknown (no /proc/stat)"
+            line = "CPU used by other processes while timing: unknown (nothing measured, or no /proc/stat)"
         else:
             judged = share if kept is None else kept
             line = (f"CPU used by other processes (and hypervisor steal) while timing: {self.others_cpu_s:.1f} CPU-s, "
