@@ -27,7 +27,9 @@ SUBMODULES = {
     "evaluation": "relative_rotation_error",
     "model": "GCNetConfig",
     "cli": "main",
-    "registration": None,  # being written; checked once its file exists
+    "errors": "FileFormatError",
+    "extras": None,  # these three are being written; each is checked once its file exists
+    "registration": None,
     "transforms": None,
 }
 
@@ -36,11 +38,17 @@ def existing(name: str) -> bool:
     return (PACKAGE / f"{name}.py").exists() or (PACKAGE / name / "__init__.py").exists()
 
 
-def run_python(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-
-
 HEAVY = ("torch", "open3d", "gcnet._native")
+
+
+def run_fresh(code: str) -> None:
+    """Run ``code`` in a fresh interpreter; its assertions fail the test."""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+
+
+def assert_nothing_heavy_after(code: str) -> None:
+    run_fresh(f"import sys\n{code}\nloaded = [m for m in {HEAVY!r} if m in sys.modules]\nassert not loaded, loaded\n")
 
 
 @pytest.mark.parametrize("name", [n for n in SUBMODULES if existing(n)])
@@ -52,8 +60,7 @@ def test_submodule_is_an_attribute_after_a_plain_import(name):
             f"module = gcnet.{name}\n"
             f"assert isinstance(module, types.ModuleType) and module is sys.modules['gcnet.{name}']\n"
             f"assert {probe} is not None\n")
-    result = run_python(code)
-    assert result.returncode == 0, result.stderr
+    run_fresh(code)
 
 
 def test_every_public_submodule_is_listed():
@@ -66,31 +73,20 @@ def test_every_public_submodule_is_listed():
 
 
 def test_import_gcnet_loads_nothing_heavy():
-    code = ("import sys, gcnet\n"
-            f"loaded = [m for m in {HEAVY!r} if m in sys.modules]\n"
-            "assert not loaded, loaded\n")
-    result = run_python(code)
-    assert result.returncode == 0, result.stderr
+    assert_nothing_heavy_after("import gcnet")
 
 
 def test_the_network_imports_torch_only_when_accessed():
-    code = ("import sys, gcnet\n"
-            "assert 'torch' not in sys.modules\n"
-            "assert callable(gcnet.model.build_model)\n"
-            "assert 'torch' in sys.modules\n")
-    result = run_python(code)
-    assert result.returncode == 0, result.stderr
+    run_fresh("import sys, gcnet\n"
+              "assert 'torch' not in sys.modules\n"
+              "assert callable(gcnet.model.build_model)\n"
+              "assert 'torch' in sys.modules\n")
 
 
 def test_building_the_parser_loads_nothing_heavy():
     # `gcnet --version` must run when the native extension is broken, so building the parser
     # (every sub-command's options, help and choices) may not load it.
-    code = ("import sys, gcnet.cli\n"
-            "gcnet.cli.build_parser()\n"
-            f"loaded = [m for m in {HEAVY!r} if m in sys.modules]\n"
-            "assert not loaded, loaded\n")
-    result = run_python(code)
-    assert result.returncode == 0, result.stderr
+    assert_nothing_heavy_after("import gcnet.cli\ngcnet.cli.build_parser()")
 
 
 def test_unknown_attribute_is_an_attribute_error():
