@@ -2,7 +2,7 @@
 
 Every expected value comes from the oracles in this file (float64, explicit loops, no gcnet
 code) or from a hand computation. Batches are built here as plain dicts with the keys of
-docs/model_interfaces.md; nothing depends on the collate module.
+docs/model_interfaces.md; nothing depends on gcnet.model.inputs.
 """
 
 from __future__ import annotations
@@ -140,14 +140,14 @@ def oracle_forward(out, batch, config, use_saliency, corr=None):
     for level in "hml":
         f = out[f"feats_{level}"].detach().numpy().astype(np.float64)
         feat = np.array([[np.linalg.norm(f[i] - f[n_s + j]) for _, j in corr] for i, _ in corr]).reshape(coord.shape)
-        res[f"circle_{level}"] = oracle_circle(coord, feat, config.pos_radius, config.safe_radius,
-                                               config.pos_margin, config.neg_margin, config.log_scale)
-        res[f"recall_{level}"] = oracle_recall(coord, feat, config.pos_radius)
-    (src_ov, _), (tgt_ov, _) = oracle_overlap(src, tgt, config.overlap_radius)
+        res[f"circle_{level}"] = oracle_circle(coord, feat, config.loss.pos_radius, config.loss.safe_radius,
+                                               config.loss.pos_margin, config.loss.neg_margin, config.loss.log_scale)
+        res[f"recall_{level}"] = oracle_recall(coord, feat, config.loss.pos_radius)
+    (src_ov, _), (tgt_ov, _) = oracle_overlap(src, tgt, config.loss.overlap_radius)
     ov_logits = out["overlap_logits"].detach().numpy()
     res["overlap"] = oracle_balanced_bce(ov_logits, np.concatenate([src_ov, tgt_ov]))
     fh = out["feats_h"].detach().numpy().astype(np.float64)
-    s_lab, t_lab = oracle_saliency(src, tgt, fh[:n_s], fh[n_s:], src_ov, tgt_ov, config.matchability_radius)
+    s_lab, t_lab = oracle_saliency(src, tgt, fh[:n_s], fh[n_s:], src_ov, tgt_ov, config.loss.matchability_radius)
     sal_logits = out["saliency_logits"].detach().numpy()
     rows = [i for i in range(n_s) if src_ov[i]] + [n_s + j for j in range(n_t) if tgt_ov[j]]
     res["saliency"] = oracle_balanced_bce(sal_logits[rows], np.concatenate([s_lab, t_lab]))
@@ -483,7 +483,7 @@ def test_sampling_uses_the_seeded_subset():
     rng = np.random.default_rng(7)
     src, tgt, T, corr = make_pair(rng, n_s=80, n_overlap=60, n_extra=10, noise=0.001)
     cfg = config(num_loss_correspondences=12)
-    assert len(corr) > 3 * cfg.num_loss_correspondences
+    assert len(corr) > 3 * cfg.loss.num_loss_correspondences
     batch = make_batch(src, tgt, T, corr)
     out = make_output(rng, len(src) + len(tgt))
     a = GCNetLoss(cfg, seed=1)(out, batch, True)

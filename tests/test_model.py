@@ -4,11 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from gcnet.data.collate import prepare_pair
 from gcnet.model import build_model, get_config
 from gcnet.model.checkpoint import VERSION, load_checkpoint, load_model, save_checkpoint
-from gcnet.model.config import GCNetConfig
 from gcnet.model.gcnet import count_parameters
+from gcnet.model.inputs import prepare_pair
 from gcnet.model.kpconv import KPConv
 from gcnet.model.loss import GCNetLoss
 
@@ -64,7 +63,7 @@ def test_output_shapes_and_unit_descriptors(batch):
     n0 = batch["points"][0].shape[0]
     for name in ("h", "m", "l"):
         feats = out[f"feats_{name}"]
-        assert feats.shape == (n0, TINY.final_feats) and feats.dtype == torch.float32
+        assert feats.shape == (n0, TINY.network.final_feats) and feats.dtype == torch.float32
         torch.testing.assert_close(feats.norm(dim=1), torch.ones(n0), rtol=1e-5, atol=1e-5)
     assert out["overlap_logits"].shape == (n0,) and out["saliency_logits"].shape == (n0,)
     assert all(torch.isfinite(v).all() for v in out.values())
@@ -95,7 +94,7 @@ def test_kernel_points_are_stored_per_layer_and_travel_with_the_weights():
     keys = [k for k in state if k.endswith("kernel_points")]
     assert len(keys) == len(convs)
     first, second = convs[0].kernel_points, convs[1].kernel_points  # same level and radius
-    assert first.shape == (TINY.num_kernel_points, 3) and not first.requires_grad
+    assert first.shape == (TINY.network.num_kernel_points, 3) and not first.requires_grad
     assert not torch.allclose(first, second)  # each layer its own disposition
     torch.testing.assert_close(first.norm(dim=1), second.norm(dim=1))  # a rotation of the same one
     other = build_model(TINY)
@@ -135,7 +134,7 @@ def test_cloud_scope_encoder_of_a_stacked_pair_equals_each_cloud_alone(same_sour
     encoder never mixes the clouds of a pair."""
     stacked, alone = same_source_two_partners
     skips = _encoder_skips(TINY.replace(norm_scope="cloud"), (stacked, alone))
-    for level in range(TINY.num_levels):
+    for level in range(TINY.inputs.num_levels):
         n = int(stacked["lengths"][level][0])
         assert n == int(alone["lengths"][level][0])
         assert int(stacked["lengths"][level][1]) != int(alone["lengths"][level][1])
@@ -146,9 +145,9 @@ def test_pair_scope_encoder_features_depend_on_the_partner(same_source_two_partn
     """The default norm_scope="pair" normalises over the stacked pair as the authors' release
     does: the same source gets other encoder features with another target."""
     stacked, alone = same_source_two_partners
-    assert TINY.norm_scope == "pair"
+    assert TINY.network.norm_scope == "pair"
     skips = _encoder_skips(TINY, (stacked, alone))
-    for level in range(TINY.num_levels):
+    for level in range(TINY.inputs.num_levels):
         n = int(stacked["lengths"][level][0])
         assert (skips[0][level][:n] - skips[1][level][:n]).abs().max() > 1e-2
 
@@ -195,22 +194,6 @@ def test_gge_uses_the_normals(batch):
         torch.testing.assert_close(no_gge(batch)["feats_h"], no_gge(flipped)["feats_h"])
 
 
-def test_presets_yaml_round_trip_and_bad_keys(tmp_path):
-    for name in ("3dmatch", "kitti", "mvp", "small", "tiny"):
-        config = get_config(name)
-        config.save_yaml(tmp_path / f"{name}.yaml")
-        assert get_config(tmp_path / f"{name}.yaml") == config
-    assert get_config("kitti").first_voxel == 0.3 and get_config("mvp").num_levels == 3
-    (tmp_path / "partial.yaml").write_text("preset: kitti\nepochs: 3\n")
-    assert get_config(tmp_path / "partial.yaml") == get_config("kitti", epochs=3)
-    with pytest.raises(ValueError, match="unknown GCNet config keys: bogus"):
-        GCNetConfig.from_dict({"bogus": 1})
-    with pytest.raises(ValueError, match="unknown GCNet config"):
-        get_config("nope")
-    with pytest.raises(ValueError, match="divisible"):
-        get_config("tiny", gnn_feats=30)
-
-
 def test_checkpoint_round_trip_gives_the_same_outputs(tmp_path, batch):
     torch.manual_seed(3)
     model = build_model(TINY).eval()
@@ -240,7 +223,7 @@ def test_checkpoint_round_trip_gives_the_same_outputs(tmp_path, batch):
 
 
 def test_checkpoints_of_other_versions_are_refused(tmp_path):
-    assert VERSION == 2
+    assert VERSION == 3
     model = build_model(TINY)
     payload = torch.load(save_checkpoint(tmp_path / "m.pt", model), weights_only=True)
     for version, message in ((1, "retrain"), (VERSION + 1, "newer")):
@@ -251,6 +234,24 @@ def test_checkpoints_of_other_versions_are_refused(tmp_path):
     torch.save(dict(payload, config=TINY.replace(gnn_feats=64).to_dict()), tmp_path / "wrong.pt")
     with pytest.raises(ValueError, match="do not fit"):
         load_model(tmp_path / "wrong.pt")
+
+
+def test_version_2_checkpoints_with_their_flat_config_still_load(tmp_path, batch):
+    """Version 2 stored the same weights with the config as one flat dict (the form the
+    literal table of test_model_config.py holds): it loads into the same network."""
+    from test_model_config import V2_PRESETS
+
+    torch.manual_seed(4)
+    model = build_model(TINY).eval()
+    payload = torch.load(save_checkpoint(tmp_path / "m.pt", model), weights_only=True)
+    flat = dict(V2_PRESETS["tiny"], neighbor_limits=[12, 16, 16, 16], max_points=3000)
+    torch.save(dict(payload, version=2, config=flat), tmp_path / "v2.pt")
+    loaded = load_model(tmp_path / "v2.pt")
+    assert loaded.config == TINY
+    with torch.inference_mode():
+        a, b = model(batch), loaded(batch)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
 
 
 def test_batch_errors_name_the_problem(batch):

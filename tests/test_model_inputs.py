@@ -1,6 +1,6 @@
-"""gcnet.data.collate: the GCNet batch of docs/model_interfaces.md, checked against numpy
-oracles (brute-force correspondences, hand-computed percentiles) and closed-form geometry
-(rigidly moved clouds, planes with a known sensor)."""
+"""gcnet.model.inputs and gcnet.model.training_pairs: the GCNet batch of docs/model_interfaces.md,
+checked against numpy oracles (brute-force correspondences, hand-computed percentiles) and
+closed-form geometry (rigidly moved clouds, planes with a known sensor)."""
 
 from __future__ import annotations
 
@@ -15,15 +15,9 @@ from scipy.spatial.transform import Rotation
 import oracles
 from gcnet import geometry
 from gcnet.data import PairFolder
-from gcnet.data.collate import (
-    MIN_POINTS,
-    GCNetPairs,
-    batch_to_device,
-    calibrate_neighbor_limits,
-    collate_single,
-    prepare_pair,
-)
 from gcnet.model.config import get_config
+from gcnet.model.inputs import MIN_POINTS, batch_to_device, calibrate_neighbor_limits, prepare_pair
+from gcnet.model.training_pairs import GCNetPairs, collate_single
 
 LIST_KEYS = ("points", "lengths", "neighbors", "subsampling", "upsampling")
 
@@ -103,18 +97,19 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
     cfg = config(neighbor_limits=[20, None, 15, 12])
     source, target, T = overlapping_pair(rng)
     batch = prepare_pair(source, target, cfg, T_target_source=T)
-    L = cfg.num_levels
+    L = cfg.inputs.num_levels
     assert set(batch) == {*LIST_KEYS, "features", "normals", "T_target_source", "correspondences"}
     assert [len(batch[k]) for k in LIST_KEYS] == [L, L, L, L - 1, L - 1]
 
     # level 0 is each cloud voxelised in its own frame, source rows first
-    grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.first_voxel,
+    grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.inputs.first_voxel,
                                    [len(source), len(target)])
     np.testing.assert_allclose(batch["points"][0].numpy(), grid.points, atol=1e-6)
     np.testing.assert_array_equal(batch["lengths"][0].numpy(), grid.lengths)
 
     # everything equals the native pyramid of that level 0 (limits honoured, None = no limit)
-    pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.first_voxel, L, cfg.conv_radius, cfg.neighbor_limits)
+    pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.inputs.first_voxel, L, cfg.inputs.conv_radius,
+                                  cfg.inputs.neighbor_limits)
     sizes = [len(p) for p in batch["points"]]
     for l in range(L):
         pts, lens, nb = batch["points"][l], batch["lengths"][l], batch["neighbors"][l]
@@ -123,7 +118,7 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
         assert nb.dtype == torch.int64 and nb.shape[0] == sizes[l]
         np.testing.assert_array_equal(nb.numpy(), pyr.neighbors[l])
         np.testing.assert_allclose(pts.numpy(), pyr.points[l], atol=1e-6)
-        limit = cfg.neighbor_limits[l]
+        limit = cfg.inputs.neighbor_limits[l]
         assert limit is None or nb.shape[1] <= limit
         assert int(nb.max()) == sizes[l]  # the sentinel appears (rows of unequal length)
         assert int(nb.min()) >= 0
@@ -165,9 +160,9 @@ def test_keys_shapes_dtypes_and_sentinels(rng):
 
 def test_presets_choose_their_collate():
     for name in ("3dmatch", "kitti", "mvp"):
-        assert get_config(name).collate == "release"
+        assert get_config(name).inputs.collate == "release"
     for name in ("small", "tiny"):
-        assert get_config(name).collate == "fast"
+        assert get_config(name).inputs.collate == "fast"
     with pytest.raises(ValueError, match="collate"):
         get_config("tiny", collate="kpconv")
 
@@ -179,34 +174,34 @@ def test_release_collate_is_the_release_pyramid_of_the_voxels_in_input_order(rng
     cfg = config(collate="release", neighbor_limits=[20, None, 15, 12])
     source, target, T = overlapping_pair(rng)
     batch = prepare_pair(source, target, cfg, T_target_source=T)
-    grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.first_voxel,
+    grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.inputs.first_voxel,
                                    [len(source), len(target)], order="first")
     np.testing.assert_array_equal(batch["points"][0].numpy(), grid.points.astype(np.float32))
-    pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.first_voxel, cfg.num_levels, cfg.conv_radius,
-                                  cfg.neighbor_limits, row_order="kpconv", search="kpconv")
-    for l in range(cfg.num_levels):
+    pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.inputs.first_voxel, cfg.inputs.num_levels,
+                                  cfg.inputs.conv_radius, cfg.inputs.neighbor_limits, row_order="kpconv", search="kpconv")
+    for l in range(cfg.inputs.num_levels):
         np.testing.assert_array_equal(batch["points"][l].numpy(), pyr.points[l].astype(np.float32))
         np.testing.assert_array_equal(batch["lengths"][l].numpy(), pyr.lengths[l])
         np.testing.assert_array_equal(batch["neighbors"][l].numpy(), pyr.neighbors[l])
-    for l in range(cfg.num_levels - 1):
+    for l in range(cfg.inputs.num_levels - 1):
         np.testing.assert_array_equal(batch["subsampling"][l].numpy(), pyr.subsampling[l])
         np.testing.assert_array_equal(batch["upsampling"][l].numpy(), pyr.upsampling[l][:, :1])
     p0, n_s = batch["points"][0].numpy(), int(batch["lengths"][0][0])
     normals = np.concatenate([
-        geometry.estimate_normals(part, k=cfg.normal_max_nn, radius=cfg.normal_radius,
-                                  orient_towards=cfg.normal_orient, neighborhood="open3d")
+        geometry.estimate_normals(part, k=cfg.inputs.normal_max_nn, radius=cfg.inputs.normal_radius,
+                                  orient_towards=cfg.inputs.normal_orient, neighborhood="open3d")
         for part in (p0[:n_s], p0[n_s:])
     ]).astype(np.float64)
-    for l in range(cfg.num_levels - 1):
+    for l in range(cfg.inputs.num_levels - 1):
         m = len(pyr.points[l + 1])
         sums = np.stack([np.bincount(pyr.parents[l], weights=normals[:, c], minlength=m) for c in range(3)], axis=1)
         normals = sums / np.bincount(pyr.parents[l], minlength=m)[:, None]
     np.testing.assert_allclose(batch["normals"].numpy(), normals, rtol=0, atol=1e-6)
-    expected, d = brute_force_correspondences(p0[:n_s], p0[n_s:], T, cfg.pos_radius)
+    expected, d = brute_force_correspondences(p0[:n_s], p0[n_s:], T, cfg.loss.pos_radius)
     got = {tuple(r) for r in batch["correspondences"].tolist()}
-    near_boundary = {(a, b) for a, b in zip(*np.nonzero(np.abs(d - cfg.pos_radius) < 1e-5))}
+    near_boundary = {(a, b) for a, b in zip(*np.nonzero(np.abs(d - cfg.loss.pos_radius) < 1e-5))}
     assert got - near_boundary == expected - near_boundary and len(expected) > 100
-    fast = prepare_pair(source, target, config(collate="fast", neighbor_limits=cfg.neighbor_limits),
+    fast = prepare_pair(source, target, config(collate="fast", neighbor_limits=cfg.inputs.neighbor_limits),
                         T_target_source=T)
     assert [x.tolist() for x in fast["lengths"]] == [x.tolist() for x in batch["lengths"]]
 
@@ -216,12 +211,13 @@ def nested_normal_means(batch, cfg) -> np.ndarray:
     averaged onto each coarser level through the oracle's KPConv cells of the finer level."""
     p0, (n_s, _) = batch["points"][0].numpy(), batch["lengths"][0].tolist()
     normals = np.concatenate([
-        geometry.estimate_normals(part, k=cfg.normal_max_nn, radius=cfg.normal_radius, orient_towards=cfg.normal_orient)
+        geometry.estimate_normals(part, k=cfg.inputs.normal_max_nn, radius=cfg.inputs.normal_radius,
+                                  orient_towards=cfg.inputs.normal_orient)
         for part in (p0[:n_s], p0[n_s:])
     ]).astype(np.float64)
-    for l in range(1, cfg.num_levels):
+    for l in range(1, cfg.inputs.num_levels):
         finer, lengths = batch["points"][l - 1].numpy(), batch["lengths"][l - 1].numpy()
-        _, _, normals, _ = oracles.kpconv_grid_subsample_batch(finer, cfg.first_voxel * 2**l, lengths, normals)
+        _, _, normals, _ = oracles.kpconv_grid_subsample_batch(finer, cfg.inputs.first_voxel * 2**l, lengths, normals)
     return normals
 
 
@@ -264,10 +260,10 @@ def test_correspondences_match_brute_force(seed):
         n_s = int(batch["lengths"][0][0])
         p0 = batch["points"][0].numpy()
         T_b = batch["T_target_source"].numpy().astype(np.float64)
-        expected, d = brute_force_correspondences(p0[:n_s], p0[n_s:], T_b, cfg.pos_radius)
+        expected, d = brute_force_correspondences(p0[:n_s], p0[n_s:], T_b, cfg.loss.pos_radius)
         got = {tuple(r) for r in batch["correspondences"].tolist()}
         assert len(got) == len(batch["correspondences"])  # no duplicates
-        near_boundary = {(a, b) for a, b in zip(*np.nonzero(np.abs(d - cfg.pos_radius) < 1e-5))}
+        near_boundary = {(a, b) for a, b in zip(*np.nonzero(np.abs(d - cfg.loss.pos_radius) < 1e-5))}
         assert got - near_boundary == expected - near_boundary
         assert len(expected) > 100
         # sorted by source row
@@ -306,10 +302,10 @@ def test_augmentation_keeps_ground_truth_consistent(seed):
         assert len(corr) == n
         assert sorted(corr[:, 0].tolist()) == list(range(n)) and sorted(corr[:, 1].tolist()) == list(range(n))
         # the rotated cloud's coarse levels moved with it (pyramid rows stay in one frame per cloud)
-        for l in range(1, cfg.num_levels):
+        for l in range(1, cfg.inputs.num_levels):
             pts, (n_s, _) = batch["points"][l].numpy(), batch["lengths"][l].tolist()
             d_l = np.linalg.norm(move(T_aug, pts[:n_s])[:, None] - pts[None, n_s:], axis=2).min(axis=1)
-            assert np.median(d_l) < cfg.first_voxel * 2**l
+            assert np.median(d_l) < cfg.inputs.first_voxel * 2**l
 
 
 def rotation_angle_deg(R) -> float:
@@ -401,11 +397,12 @@ def test_determinism_for_a_fixed_seed(rng):
 
 
 def by_hand_limits(pairs, cfg, percentile):
-    pooled = [[] for _ in range(cfg.num_levels)]
+    pooled = [[] for _ in range(cfg.inputs.num_levels)]
     for source, target, _, _ in pairs:
-        grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.first_voxel,
+        grid = geometry.grid_subsample(np.concatenate([source, target]).astype(np.float64), cfg.inputs.first_voxel,
                                        [len(source), len(target)])
-        pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.first_voxel, cfg.num_levels, cfg.conv_radius)
+        pyr = geometry.kpconv_pyramid(grid.points, grid.lengths, cfg.inputs.first_voxel, cfg.inputs.num_levels,
+                                      cfg.inputs.conv_radius)
         for l, nb in enumerate(pyr.neighbors):
             pooled[l].extend((nb < len(nb)).sum(axis=1).tolist())
     limits = []
@@ -423,7 +420,7 @@ def test_calibrate_neighbor_limits_matches_hand_percentile():
         got = calibrate_neighbor_limits(pairs, cfg, num_pairs=10, percentile=percentile)
         assert got == by_hand_limits(pairs, cfg, percentile)
         assert all(isinstance(v, int) for v in got)
-    assert got == [max(by_hand_limits([p], cfg, 100)[l] for p in pairs) for l in range(cfg.num_levels)]
+    assert got == [max(by_hand_limits([p], cfg, 100)[l] for p in pairs) for l in range(cfg.inputs.num_levels)]
     # a sample of one pair is the hand value of one of the pairs, the same for the same rng
     singles = [by_hand_limits([p], cfg, 80) for p in pairs]
     assert singles[0] != singles[1]
@@ -541,12 +538,12 @@ def test_real_3dmatch_pair(data_dir):
     cfg = get_config("3dmatch")
     batch = prepare_pair(source, target, cfg, T_target_source=T)
     assert batch["lengths"][0].tolist() == [len(source), len(target)]  # fragments are voxelised at 2.5 cm already
-    assert [nb.shape[1] for nb in batch["neighbors"]] == cfg.neighbor_limits
+    assert [nb.shape[1] for nb in batch["neighbors"]] == cfg.inputs.neighbor_limits
     corr = batch["correspondences"].numpy()
     n_s = len(source)
     p0 = batch["points"][0].numpy()
     d = np.linalg.norm(move(T, p0[corr[:, 0]]) - p0[n_s + corr[:, 1]], axis=1)
-    assert d.max() < cfg.pos_radius
+    assert d.max() < cfg.loss.pos_radius
     overlap = len(np.unique(corr[:, 0])) / n_s
     assert 0.3 < overlap < 0.8  # meta.json: 52 % at 10 cm
     aug = prepare_pair(source, target, cfg, T_target_source=T, augment=True, rng=0)

@@ -438,15 +438,15 @@ def test_encoder_follows_the_block_list(name):
     encoder = KPFCNNEncoder(config)
     names = encoder_blocks(config)
     assert names == config.blocks[: config.blocks.index("nearest_upsample")]
-    assert encoder_widths(config) == [config.first_feats * 2**l for l in range(config.num_levels)]
-    level, width, running = 0, config.first_feats, 1
+    assert encoder_widths(config) == [config.network.first_feats * 2**l for l in range(config.inputs.num_levels)]
+    level, width, running = 0, config.network.first_feats, 1
     for index, (block_name, block) in enumerate(zip(names, encoder.blocks)):
-        voxel = config.first_voxel * 2**level
+        voxel = config.inputs.first_voxel * 2**level
         assert encoder.levels[index] == level
-        assert block.conv.radius == pytest.approx(voxel * config.conv_radius)
-        assert block.conv.sigma == pytest.approx(voxel * config.kp_extent)
+        assert block.conv.radius == pytest.approx(voxel * config.inputs.conv_radius)
+        assert block.conv.sigma == pytest.approx(voxel * config.network.kp_extent)
         radii = block.conv.kernel_points.norm(dim=1)
-        assert float(radii.max()) == pytest.approx(KERNEL_RATIO * voxel * config.conv_radius, rel=1e-5)
+        assert float(radii.max()) == pytest.approx(KERNEL_RATIO * voxel * config.inputs.conv_radius, rel=1e-5)
         if block_name == "simple":
             assert isinstance(block, SimpleBlock) and (block.conv.in_dim, block.conv.out_dim) == (1, width // 2)
             running = width // 2
@@ -470,7 +470,8 @@ def test_encoder_follows_the_block_list(name):
 def test_decoder_widths_are_the_releases():
     config = get_config("3dmatch")
     assert decoder_stages(config.blocks) == [["unary"], ["unary"], ["last_unary"]]
-    decoder = PyramidDecoder(config.blocks, config.gnn_feats + 2, encoder_widths(config), config.final_feats)
+    decoder = PyramidDecoder(config.blocks, config.network.gnn_feats + 2, encoder_widths(config),
+                             config.network.final_feats)
 
     def shapes(branch):
         return [(u.linear.in_features, u.linear.out_features, u.plain) for u in decoder.branches[branch].steps]

@@ -40,15 +40,16 @@ def test_the_configurations_carry_the_releases_defining_values():
     for name in ("3dmatch", "kitti", "mvp"):
         theirs = ref.shapes(name)["config"]
         ours = get_config(name)
+        inputs, net = ours.inputs, ours.network
         assert ours.blocks == theirs["architecture"]
-        assert (ours.num_levels, ours.first_voxel, ours.conv_radius, ours.first_feats, ours.final_feats) == (
+        assert (inputs.num_levels, inputs.first_voxel, inputs.conv_radius, net.first_feats, net.final_feats) == (
             theirs["num_layers"], theirs["first_subsampling_dl"], theirs["conv_radius"], theirs["first_feats_dim"],
             theirs["final_feats_dim"])
-        assert (ours.gnn_feats, ours.edgeconv_k, ours.num_heads, ours.ppf_k, ours.gge_bottleneck) == (
+        assert (net.gnn_feats, net.edgeconv_k, net.num_heads, net.ppf_k, net.gge_bottleneck) == (
             theirs["gnn_feats_dim"], theirs["dgcnn_k"], theirs["num_head"], theirs["ppf_k"], theirs["bottleneck"])
-        assert ours.ppf_radius == pytest.approx(theirs["first_subsampling_dl"] * theirs["radius_mul"])
-        assert ours.num_kernel_points == theirs["num_kernel_points"] and ours.kp_extent == theirs["KP_extent"]
-        assert ours.norm_scope == "pair"  # the release's instance norm over the stacked pair
+        assert net.ppf_radius == pytest.approx(theirs["first_subsampling_dl"] * theirs["radius_mul"])
+        assert net.num_kernel_points == theirs["num_kernel_points"] and net.kp_extent == theirs["KP_extent"]
+        assert net.norm_scope == "pair"  # the release's instance norm over the stacked pair
 
 
 def _reference_model():
@@ -131,7 +132,7 @@ def _comparisons(model, calls, out, theirs):
         if match:
             module = key_map[f"{match[1]}.{match[2]}.mlp.weight"].rsplit(".linear.weight", 1)[0]
             items.append((key, stored_rows(calls[module][0])))
-    c = model.config.final_feats
+    c = model.config.network.final_feats
     h = torch.cat([out["feats_h"], torch.sigmoid(out["overlap_logits"])[:, None],
                    torch.sigmoid(out["saliency_logits"])[:, None]], 1)
     items += [("output.feats_h", h.numpy()), ("output.feats_m", out["feats_m"].numpy()),
@@ -249,7 +250,7 @@ def test_whole_path_from_raw_points_matches_the_releases_descriptor_matches(run)
     collate mode that the paper configurations default to) + the release's weights:
     matching each source point to its nearest target descriptor must pick the target point the
     release's descriptors pick, for >= 99 % of the source points."""
-    from gcnet.data.collate import prepare_pair
+    from gcnet.model.inputs import prepare_pair
 
     model, _, _, theirs = run
     source, target = np.load(ref.PAIR_DIR / "source.npy"), np.load(ref.PAIR_DIR / "target.npy")

@@ -22,8 +22,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from gcnet import geometry
-from gcnet.data.collate import prepare_pair
 from gcnet.model.config import get_config
+from gcnet.model.inputs import prepare_pair
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 FIXTURE = DATA / "reference-gcnet-3dmatch"
@@ -54,8 +54,8 @@ def pair(reference):
 @pytest.fixture(scope="module")
 def release(reference, pair):
     config = get_config("3dmatch")
-    assert config.collate == "release"
-    assert config.neighbor_limits == reference["neighborhood_limits"].tolist()
+    assert config.inputs.collate == "release"
+    assert config.inputs.neighbor_limits == reference["neighborhood_limits"].tolist()
     return prepare_pair(*pair, config, num_threads=2)
 
 
@@ -231,8 +231,8 @@ def test_reference_level0_normals_average_to_its_superpoint_normals(reference, f
     by level, give its superpoint normals: the same cells, the same nested plain means."""
     rows0, rows_c = level_map(row_maps, 0), level_map(row_maps, LEVELS - 1)
     config = get_config("3dmatch")
-    pyramid = geometry.kpconv_pyramid(fast["points"][0].numpy(), fast["lengths"][0].numpy(), config.first_voxel,
-                                      LEVELS, config.conv_radius, config.neighbor_limits)
+    pyramid = geometry.kpconv_pyramid(fast["points"][0].numpy(), fast["lengths"][0].numpy(), config.inputs.first_voxel,
+                                      LEVELS, config.inputs.conv_radius, config.inputs.neighbor_limits)
     np.testing.assert_array_equal(pyramid.points[-1], fast["points"][-1].numpy())  # the batch's rows
     normals = reference["normals_l0"].astype(np.float64)[rows0]
     for l in range(LEVELS - 1):

@@ -58,8 +58,9 @@ def test_train_writes_checkpoints_history_and_resumes(pairs, tmp_path):
     record = state["history"][0]
     assert record["steps"] == 2 and np.isfinite(record["train_loss"]) and 0 <= record["val_ir_h"] <= 1
     # Calibrated neighbour limits travel with the weights.
-    limits = state["config"]["neighbor_limits"]
-    assert limits is not None and len(limits) == TINY.num_levels and load_model(tmp_path / "best.pt").config.neighbor_limits == limits
+    limits = state["config"]["inputs"]["neighbor_limits"]
+    assert limits is not None and len(limits) == TINY.inputs.num_levels
+    assert load_model(tmp_path / "best.pt").config.inputs.neighbor_limits == limits
     for key, value in model.state_dict().items():
         torch.testing.assert_close(value, state["model"][key])
     assert (tmp_path / "curve.png").stat().st_size > 0
@@ -69,8 +70,8 @@ def test_train_writes_checkpoints_history_and_resumes(pairs, tmp_path):
                                                    progress=False))
     state = load_checkpoint(tmp_path / "last.pt")
     assert state["epoch"] == 1 and [h["epoch"] for h in state["history"]] == [1, 2]
-    assert state["config"]["neighbor_limits"] == limits  # the checkpoint's config wins on resume
-    assert resumed.config.neighbor_limits == limits
+    assert state["config"]["inputs"]["neighbor_limits"] == limits  # the checkpoint's config wins on resume
+    assert resumed.config.inputs.neighbor_limits == limits
 
 
 def test_train_rejects_bad_setups(pairs, tmp_path):

@@ -23,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .data.collate import GCNetPairs, batch_to_device, calibrate_neighbor_limits, collate_single
+from .model.inputs import batch_to_device, calibrate_neighbor_limits
 from .model.checkpoint import load_checkpoint, save_checkpoint
 from .model.config import GCNetConfig, get_config
 from .model.gcnet import GCNet
 from .model.loss import GCNetLoss, feature_nearest
+from .model.training_pairs import GCNetPairs, collate_single
 
 __all__ = ["TrainOptions", "train", "match_metrics"]
 
@@ -38,7 +39,7 @@ LEVELS = ("h", "m", "l")
 @dataclass
 class TrainOptions:
     out_dir: str | os.PathLike = "runs/gcnet"
-    epochs: int | None = None  # None: config.epochs
+    epochs: int | None = None  # None: config.training.epochs
     device: str = "cpu"
     seed: int = 0
     workers: int = 0  # DataLoader worker processes
@@ -104,9 +105,9 @@ def match_metrics(output: dict, batch: dict, config: GCNetConfig, *, num_points:
         src, tgt = feats[rows], feats[n_src:]
         nearest = feature_nearest(src, tgt)
         dist = (moved - points[n_src:][nearest]).norm(dim=1)
-        ir = float((dist < config.eval_inlier_threshold).double().mean()) if len(dist) else 0.0
+        ir = float((dist < config.training.eval_inlier_threshold).double().mean()) if len(dist) else 0.0
         out[f"ir_{name}"] = ir
-        out[f"fmr_{name}"] = float(ir > config.fmr_ratio)
+        out[f"fmr_{name}"] = float(ir > config.training.fmr_ratio)
     return out
 
 
@@ -208,20 +209,21 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
     state = load_checkpoint(resume, map_location="cpu") if resume else None
     if state is not None:
         config = GCNetConfig.from_dict(state["config"])
-    elif config.neighbor_limits is None:
+    elif config.inputs.neighbor_limits is None:
         # Every rank draws the same calibration pairs, so all agree without communicating.
-        config = config.replace(neighbor_limits=calibrate_neighbor_limits(
+        config = config.replace(inputs={"neighbor_limits": calibrate_neighbor_limits(
             train_set, config, num_pairs=options.calibration_pairs, rng=options.seed,
-            num_threads=options.num_threads))
-        log.info("calibrated neighbour limits: %s", config.neighbor_limits)
+            num_threads=options.num_threads)})
+        log.info("calibrated neighbour limits: %s", config.inputs.neighbor_limits)
 
     model = GCNet(config).to(device)
-    if config.optimizer == "adam":
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = config.training
+    if schedule.optimizer == "adam":
+        optimizer = torch.optim.Adam(model.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
     else:
-        optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
-                                    weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_gamma)
+        optimizer = torch.optim.SGD(model.parameters(), lr=schedule.lr, momentum=schedule.momentum,
+                                    weight_decay=schedule.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=schedule.lr_gamma)
     start_epoch, history, use_saliency, best = 0, [], False, -math.inf
     if state is not None:
         model.load_state_dict(state["model"])
@@ -236,7 +238,7 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
     loss_fn = GCNetLoss(config)
     pairs = GCNetPairs(train_set, config, augment=True, seed=options.seed, num_threads=options.num_threads)
     loader = _loader(pairs, True, options.seed, options.workers, world, rank)
-    epochs = int(options.epochs or config.epochs)
+    epochs = int(options.epochs or schedule.epochs)
 
     for epoch in range(start_epoch, epochs):
         pairs.set_epoch(epoch)
@@ -276,7 +278,7 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
         if rank == 0:
             if val_set is not None and len(val_set):
                 record.update(_validate(model, loss_fn, val_set, config, options, use_saliency, device))
-                if not use_saliency and record["val_fmr_h"] > config.saliency_switch_recall:
+                if not use_saliency and record["val_fmr_h"] > schedule.saliency_switch_recall:
                     decision = [True]
             history.append(record)
             metric = record.get("val_ir_h", -record["train_loss"])

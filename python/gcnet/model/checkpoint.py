@@ -1,9 +1,11 @@
 """GCNet checkpoints: this project's own, and the authors' released weights.
 
 A native checkpoint is a ``torch.save`` dict:
-  format      "gcnet-checkpoint", version 2 (version 1 held the network before it matched the
-              authors' release; its weights do not fit the current modules)
-  config      GCNetConfig.to_dict(), including the calibrated ``neighbor_limits``
+  format      "gcnet-checkpoint", version 3 (version 2 holds the same weights with the config
+              as one flat dict, which GCNetConfig.from_dict still reads; version 1 held the
+              network before it matched the authors' release, and its weights fit no current module)
+  config      GCNetConfig.to_dict() (nested: name + one mapping per section), including the
+              calibrated ``inputs.neighbor_limits``
   model       the network's state_dict (KPConv kernel points included)
   optimizer, scheduler, epoch, step, use_saliency, best, history   (training state, optional)
 
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from .config import GCNetConfig, get_config
+from .config import GCNetConfig, as_config
 from .gcnet import GCNet
 from .reference_weights import convert_reference, looks_like_reference, unwrap_reference
 
@@ -30,7 +32,9 @@ __all__ = ["save_checkpoint", "load_checkpoint", "load_model", "model_from_check
            "from_authors"]
 
 FORMAT = "gcnet-checkpoint"
-VERSION = 2
+VERSION = 3
+# The oldest version whose weights fit the current modules (its config is flat; from_dict reads it).
+OLDEST_VERSION = 2
 
 
 def save_checkpoint(path, model: GCNet, **state) -> Path:
@@ -62,7 +66,7 @@ def _read(path: Path, map_location):
 def _config_of(config) -> GCNetConfig | None:
     if config is None:
         return None
-    return config if isinstance(config, GCNetConfig) else get_config(config)
+    return as_config(config)
 
 
 def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
@@ -72,7 +76,8 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
     ``config`` (``config`` if given — a preset name, YAML path, dict or GCNetConfig — else the
     paper configuration its shapes fit), the ``model`` state dict under this project's names,
     and ``"source": "reference"``. A native checkpoint keeps its own configuration; ``config``
-    given for one must carry the same name.
+    given for one must carry the same name. ``config`` of a version-2 checkpoint is the flat
+    dict it was saved with (:meth:`GCNetConfig.from_dict` reads both forms).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -86,7 +91,7 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
         version = int(payload.get("version", 0))
         if version > VERSION:
             raise ValueError(f"{path}: checkpoint version {version} is newer than this gcnet ({VERSION})")
-        if version < VERSION:
+        if version < OLDEST_VERSION:
             raise ValueError(f"{path}: checkpoint version {version} was written for gcnet's network before it "
                              "matched the authors' release; its weights do not fit this version: retrain it")
         # A native checkpoint carries its configuration (calibrated neighbour limits included),

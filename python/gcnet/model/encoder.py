@@ -29,20 +29,20 @@ def encoder_blocks(config: GCNetConfig) -> list[str]:
 
 def encoder_widths(config: GCNetConfig) -> list[int]:
     """Feature width of every level's output (the decoder's skip widths)."""
-    return [config.first_feats * 2**level for level in range(config.num_levels)]
+    return [config.network.first_feats * 2**level for level in range(config.inputs.num_levels)]
 
 
 class KPFCNNEncoder(nn.Module):
     def __init__(self, config: GCNetConfig):
         super().__init__()
-        kp = config.num_kernel_points
+        kp = config.network.num_kernel_points
         self.block_names = encoder_blocks(config)
         self.blocks = nn.ModuleList()
         self.levels: list[int] = []  # the level each block reads from
-        level, in_dim, out_dim = 0, 1, config.first_feats
+        level, in_dim, out_dim = 0, 1, config.network.first_feats
         for index, name in enumerate(self.block_names):
-            voxel = config.first_voxel * 2**level
-            radius, sigma = voxel * config.conv_radius, voxel * config.kp_extent
+            voxel = config.inputs.first_voxel * 2**level
+            radius, sigma = voxel * config.inputs.conv_radius, voxel * config.network.kp_extent
             if name == "simple":
                 self.blocks.append(SimpleBlock(in_dim, out_dim // 2, radius, sigma, kp, rotation_seed=index))
                 in_dim = out_dim // 2

@@ -1,6 +1,6 @@
 """GCNet: KPConv encoder -> bottleneck -> GGE -> cross-attention -> GGE -> overlap head -> PHD.
 
-``GCNet(config)(batch)`` takes one pair as built by ``gcnet.data.collate.prepare_pair``
+``GCNet(config)(batch)`` takes one pair as built by ``gcnet.model.inputs.prepare_pair``
 (see docs/model_interfaces.md) and returns per level-0 point (rows = source then target, each
 in its own frame) three L2-normalised C-dimensional descriptors and the overlap and saliency
 logits.
@@ -56,40 +56,41 @@ class GCNet(nn.Module):
         super().__init__()
         config.validate()
         self.config = config
+        net = config.network
         widths = encoder_widths(config)
-        d = config.gnn_feats
+        d = net.gnn_feats
         self.encoder = KPFCNNEncoder(config)
         self.bottleneck = nn.Linear(widths[-1], d)
         self.interaction_kinds = ["gge", "cross_attn", "gge"]
         self.interaction = nn.ModuleList([
-            GGE(d, knn=config.edgeconv_k, ppf_k=config.ppf_k, ppf_radius=config.ppf_radius,
-                bottleneck=config.gge_bottleneck, geometric=config.use_gge),
-            CrossAttention(d, config.num_heads),
-            GGE(d, knn=config.edgeconv_k, ppf_k=config.ppf_k, ppf_radius=config.ppf_radius,
-                bottleneck=config.gge_bottleneck, geometric=config.use_gge),
+            GGE(d, knn=net.edgeconv_k, ppf_k=net.ppf_k, ppf_radius=net.ppf_radius, bottleneck=net.gge_bottleneck,
+                geometric=net.use_gge),
+            CrossAttention(d, net.num_heads),
+            GGE(d, knn=net.edgeconv_k, ppf_k=net.ppf_k, ppf_radius=net.ppf_radius, bottleneck=net.gge_bottleneck,
+                geometric=net.use_gge),
         ])
         self.overlap = OverlapHead(d)
-        branches = ("h", "m", "l") if config.use_phd else ("h",)
-        self.decoder = PyramidDecoder(config.blocks, d + 2, widths, config.final_feats, branches=branches)
+        branches = ("h", "m", "l") if net.use_phd else ("h",)
+        self.decoder = PyramidDecoder(config.blocks, d + 2, widths, net.final_feats, branches=branches)
 
     def norm_lengths(self, batch: dict) -> list:
         """The instance-norm segments of every level: the whole pair, or each cloud."""
-        if self.config.norm_scope == "cloud":
+        if self.config.network.norm_scope == "cloud":
             return list(batch["lengths"])
         return [[int(lens.sum())] for lens in batch["lengths"]]
 
     def interact(self, coords: torch.Tensor, features: torch.Tensor, normals, n_x: int):
         """GGE, cross-attention, GGE on the superpoints; source rows [:n_x] and target rows
         each in their own cloud. Returns (source features, target features)."""
-        config = self.config
+        net = self.config.network
         fx, fy = features[:n_x], features[n_x:]
         cx, cy = coords[:n_x], coords[n_x:]
         nx, ny = (normals[:n_x], normals[n_x:]) if normals is not None else (None, None)
         # Both GGE blocks see the same geometry: one graph and one set of PPF inputs per cloud.
         shared = []
         for c, n in ((cx, nx), (cy, ny)):
-            ppf = ppf_inputs(c, n, config.ppf_radius, config.ppf_k) if n is not None else None
-            shared.append({"knn": knn_graph(c, config.edgeconv_k), "ppf_input": ppf})
+            ppf = ppf_inputs(c, n, net.ppf_radius, net.ppf_k) if n is not None else None
+            shared.append({"knn": knn_graph(c, net.edgeconv_k), "ppf_input": ppf})
         for kind, block in zip(self.interaction_kinds, self.interaction):
             if kind == "gge":
                 fx, fy = block(cx, fx, nx, **shared[0]), block(cy, fy, ny, **shared[1])
@@ -105,13 +106,13 @@ class GCNet(nn.Module):
         _check_batch(batch, config)
         norm_lengths = self.norm_lengths(batch)
         skips = self.encoder(batch, norm_lengths)
-        c = config.num_levels - 1
+        c = config.inputs.num_levels - 1
         n_x = int(batch["lengths"][c][0])
-        normals = batch.get("normals") if config.use_gge else None
+        normals = batch.get("normals") if config.network.use_gge else None
         fx, fy = self.interact(batch["points"][c], self.bottleneck(skips[c]), normals, n_x)
         coarse = self.overlap(fx, fy)
         raw = self.decoder(coarse, skips, batch["upsampling"], norm_lengths)
-        k = config.final_feats
+        k = config.network.final_feats
         h = raw["raw_h"]
         return {"feats_h": _unit(h[:, :k]), "feats_m": _unit(raw["raw_m"]), "feats_l": _unit(raw["raw_l"]),
                 "overlap_logits": h[:, k], "saliency_logits": h[:, k + 1]}
@@ -123,11 +124,11 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
 
 
 def _check_batch(batch: dict, config: GCNetConfig) -> None:
-    levels = config.num_levels
+    levels = config.inputs.num_levels
     for key, count in (("points", levels), ("lengths", levels), ("neighbors", levels), ("subsampling", levels - 1),
                        ("upsampling", levels - 1)):
         if key not in batch:
-            raise ValueError(f"batch is missing {key!r} (build it with gcnet.data.collate.prepare_pair)")
+            raise ValueError(f"batch is missing {key!r} (build it with gcnet.model.inputs.prepare_pair)")
         if len(batch[key]) != count:
             raise ValueError(f"batch[{key!r}] has {len(batch[key])} levels, the model expects {count}")
     for level, lens in enumerate(batch["lengths"]):
@@ -140,7 +141,7 @@ def _check_batch(batch: dict, config: GCNetConfig) -> None:
         raise ValueError(f"both clouds need at least 2 points at the coarsest level {levels - 1} (the graph encoder "
                          f"links every superpoint to its nearest others), got lengths {coarse.tolist()}: a cloud is too "
                          "small for this configuration's voxel size")
-    if config.use_gge:
+    if config.network.use_gge:
         if "normals" not in batch:
             raise ValueError("batch has no 'normals' (coarsest-level normals) but the model uses GGE")
         if tuple(batch["normals"].shape) != tuple(batch["points"][-1].shape):

@@ -2,15 +2,15 @@
 
 :func:`prepare_pair` produces exactly the batch of ``docs/model_interfaces.md`` (a dict of CPU
 torch tensors, one pair per batch); :func:`batch_to_device` moves it; :func:`calibrate_neighbor_limits`
-measures the per-level neighbour limits on a dataset; :class:`GCNetPairs` wraps any gcnet pair
-dataset (items ``(source, target, T_target_source, metadata)``) as a ``torch.utils.data.Dataset``
-of prepared batches, with :func:`collate_single` for ``DataLoader(batch_size=1)``.
+measures the per-level neighbour limits on a dataset. The training dataset of prepared batches
+is :mod:`gcnet.model.training_pairs`.
 
-Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module only orders them:
+Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module only orders them
+(the names below are fields of ``config.inputs``, except ``config.loss.pos_radius``):
 
 1. each cloud is voxelised at ``first_voxel`` (:func:`~gcnet.geometry.grid_subsample`) and capped
    at ``max_points`` voxels (a random subset drawn from ``rng`` when augmenting, a fixed-seed
-   subset otherwise; rows keep their order). With ``config.collate == "release"`` the voxels
+   subset otherwise; rows keep their order). With ``collate == "release"`` the voxels
    come in the order of their first points, so a fragment already voxelised at ``first_voxel``
    keeps its file order, which is the release's level 0; with ``"fast"`` they are sorted by voxel;
 2. :func:`~gcnet.geometry.kpconv_pyramid` of the stacked pair with ``neighbor_limits`` (its
@@ -45,23 +45,21 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from .. import geometry
 from .._validation import as_points
-from ..model.config import GCNetConfig, get_config
-from ._rigid import apply, as_transform, invert, make_transform, random_rotation
+from ..transforms import apply, as_transform, from_rotation_translation as make_transform, invert, random_rotation
+from .config import InputsConfig, as_config
 
 __all__ = [
     "MIN_POINTS",
     "prepare_pair",
     "batch_to_device",
     "calibrate_neighbor_limits",
-    "GCNetPairs",
-    "collate_single",
 ]
 
 # Fewest level-0 points (voxels) a cloud may have: a normal needs a plane through 3 points.
@@ -72,10 +70,6 @@ _SUBSET_SEED = 0
 
 
 # ------------------------------------------------------------------------------- arguments
-
-
-def _config(config) -> GCNetConfig:
-    return config if isinstance(config, GCNetConfig) else get_config(config)
 
 
 def _rng(rng) -> np.random.Generator:
@@ -120,15 +114,15 @@ def _augment_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarra
 # ------------------------------------------------------------------------------- level 0
 
 
-def _level0(source: np.ndarray, target: np.ndarray, config: GCNetConfig, rng: np.random.Generator | None,
+def _level0(source: np.ndarray, target: np.ndarray, inputs: InputsConfig, rng: np.random.Generator | None,
             num_threads) -> tuple[np.ndarray, np.ndarray]:
     """Voxelised, capped stacked pair: ``(points (n_s + n_t, 3) float64, lengths (2,) int64)``.
 
     ``rng`` draws the max_points subsets; None uses the fixed seed ``_SUBSET_SEED``.
     """
     stacked = np.concatenate([source.astype(np.float64, copy=False), target.astype(np.float64, copy=False)])
-    order = "first" if config.collate == "release" else "sorted"
-    grid = geometry.grid_subsample(stacked, config.first_voxel, [len(source), len(target)], order=order,
+    order = "first" if inputs.collate == "release" else "sorted"
+    grid = geometry.grid_subsample(stacked, inputs.first_voxel, [len(source), len(target)], order=order,
                                    num_threads=num_threads)
     pick = rng if rng is not None else np.random.default_rng(_SUBSET_SEED)
     clouds, lengths = [], []
@@ -138,22 +132,22 @@ def _level0(source: np.ndarray, target: np.ndarray, config: GCNetConfig, rng: np
         start += n
         if n < MIN_POINTS:
             raise ValueError(
-                f"{name} has {n} point(s) after voxelisation at first_voxel={config.first_voxel}: "
+                f"{name} has {n} point(s) after voxelisation at inputs.first_voxel={inputs.first_voxel}: "
                 f"at least {MIN_POINTS} are needed"
             )
-        if n > config.max_points:
-            keep = np.sort(pick.choice(n, size=config.max_points, replace=False))
+        if n > inputs.max_points:
+            keep = np.sort(pick.choice(n, size=inputs.max_points, replace=False))
             cloud = cloud[keep]
         clouds.append(cloud)
         lengths.append(len(cloud))
     return np.concatenate(clouds), np.asarray(lengths, dtype=np.int64)
 
 
-def _pyramid(points: np.ndarray, lengths: np.ndarray, config: GCNetConfig, limits,
+def _pyramid(points: np.ndarray, lengths: np.ndarray, inputs: InputsConfig, limits,
              num_threads) -> geometry.KPConvPyramid:
-    release = config.collate == "release"
+    release = inputs.collate == "release"
     return geometry.kpconv_pyramid(
-        points, lengths, config.first_voxel, config.num_levels, config.conv_radius, limits,
+        points, lengths, inputs.first_voxel, inputs.num_levels, inputs.conv_radius, limits,
         upsample_neighbors=1, row_order="kpconv" if release else "sorted", search="kpconv" if release else "fast",
         num_threads=num_threads,
     )
@@ -221,23 +215,24 @@ def prepare_pair(
             rigid transform (each message names the argument).
         TypeError: a cloud that is not floating point.
     """
-    config = _config(config)
+    config = as_config(config)
+    inputs = config.inputs
     src = _cloud(source, "source")
     tgt = _cloud(target, "target")
     T = None if T_target_source is None else as_transform(T_target_source, "T_target_source")
     generator = _rng(rng) if augment else None
 
-    points0, lengths0 = _level0(src, tgt, config, generator, num_threads)
-    pyr = _pyramid(points0, lengths0, config, config.neighbor_limits, num_threads)
+    points0, lengths0 = _level0(src, tgt, inputs, generator, num_threads)
+    pyr = _pyramid(points0, lengths0, inputs, inputs.neighbor_limits, num_threads)
     levels = [np.array(p, dtype=np.float64) for p in pyr.points]  # caller's frame, own copies
     lengths = [np.asarray(l, dtype=np.int64) for l in pyr.lengths]
 
     # Sensor position (normal orientation) of each cloud, in that cloud's frame.
-    views = [np.asarray(config.normal_orient, dtype=np.float64)] * 2
+    views = [np.asarray(inputs.normal_orient, dtype=np.float64)] * 2
     if augment:
-        if config.augment_rotation > 0:
+        if inputs.augment_rotation > 0:
             moved = int(generator.integers(2))  # 0: rotate the source, 1: the target
-            R = _augment_rotation(generator, float(config.augment_rotation))
+            R = _augment_rotation(generator, float(inputs.augment_rotation))
             for pts, lens in zip(levels, lengths):
                 rows = _rows(lens)[moved]
                 pts[rows] = pts[rows] @ R.T
@@ -245,15 +240,15 @@ def prepare_pair(
             A = make_transform(R, np.zeros(3))
             if T is not None:
                 T = T @ invert(A) if moved == 0 else A @ T
-        if config.augment_noise > 0:
-            levels[0] += generator.uniform(-config.augment_noise, config.augment_noise, size=levels[0].shape)
+        if inputs.augment_noise > 0:
+            levels[0] += generator.uniform(-inputs.augment_noise, inputs.augment_noise, size=levels[0].shape)
     levels = [p.astype(np.float32) for p in levels]  # what the batch holds; everything below uses it
 
-    c = config.num_levels - 1
+    c = inputs.num_levels - 1
     p0, l0 = levels[0], lengths[0]
-    neighborhood = "open3d" if config.collate == "release" else "fast"
+    neighborhood = "open3d" if inputs.collate == "release" else "fast"
     normals0 = np.concatenate([
-        geometry.estimate_normals(p0[rows], k=config.normal_max_nn, radius=config.normal_radius,
+        geometry.estimate_normals(p0[rows], k=inputs.normal_max_nn, radius=inputs.normal_radius,
                                   orient_towards=view, neighborhood=neighborhood, num_threads=num_threads)
         for rows, view in zip(_rows(l0), views)
     ])
@@ -274,7 +269,7 @@ def prepare_pair(
         src_rows, tgt_rows = _rows(l0)
         batch["T_target_source"] = _float_tensor(T)
         batch["correspondences"] = torch.from_numpy(
-            _correspondences(p0[src_rows], p0[tgt_rows], T, config.pos_radius, num_threads)
+            _correspondences(p0[src_rows], p0[tgt_rows], T, config.loss.pos_radius, num_threads)
         )
     return batch
 
@@ -326,7 +321,7 @@ def calibrate_neighbor_limits(
     it is built) and without neighbour limits, counts every level-l point's conv neighbours
     (itself included), and returns per level the smallest count ``v`` such that at least
     ``percentile`` % of the points, pooled over the pairs, have at most ``v`` neighbours (the
-    release's cumulative-histogram rule). ``config.neighbor_limits`` is ignored; store the
+    release's cumulative-histogram rule). ``config.inputs.neighbor_limits`` is ignored; store the
     result there (and in the checkpoint).
 
     Args:
@@ -340,7 +335,7 @@ def calibrate_neighbor_limits(
     Returns:
         ``num_levels`` ints, each >= 1.
     """
-    config = _config(config)
+    inputs = as_config(config).inputs
     if isinstance(num_pairs, bool) or not isinstance(num_pairs, numbers.Integral) or num_pairs < 1:
         raise ValueError(f"num_pairs must be a positive integer, got {num_pairs!r}")
     if isinstance(percentile, bool) or not isinstance(percentile, numbers.Real) or not 0 < percentile <= 100:
@@ -350,12 +345,12 @@ def calibrate_neighbor_limits(
         raise ValueError("dataset is empty: calibrate_neighbor_limits needs at least one pair")
     generator = _rng(rng)
     chosen = np.arange(n) if num_pairs >= n else np.sort(generator.choice(n, size=num_pairs, replace=False))
-    histograms: list[np.ndarray] = [np.zeros(1, dtype=np.int64) for _ in range(config.num_levels)]
+    histograms: list[np.ndarray] = [np.zeros(1, dtype=np.int64) for _ in range(inputs.num_levels)]
     for i in chosen.tolist():
         item = dataset[i]
         src, tgt = _cloud(item[0], "source"), _cloud(item[1], "target")
-        points0, lengths0 = _level0(src, tgt, config, None, num_threads)
-        pyr = _pyramid(points0, lengths0, config, None, num_threads)
+        points0, lengths0 = _level0(src, tgt, inputs, None, num_threads)
+        pyr = _pyramid(points0, lengths0, inputs, None, num_threads)
         for level, nb in enumerate(pyr.neighbors):
             counts = (nb < len(nb)).sum(axis=1)
             hist = np.bincount(counts)
@@ -371,83 +366,3 @@ def calibrate_neighbor_limits(
         v = int(np.searchsorted(cumulative, percentile / 100.0 * cumulative[-1], side="left"))
         limits.append(max(v, 1))
     return limits
-
-
-# ------------------------------------------------------------------------------- torch dataset
-
-
-class GCNetPairs(torch.utils.data.Dataset):
-    """Prepared GCNet batches of a pair dataset, one pair per item.
-
-    Item ``i`` is ``prepare_pair(*dataset[i][:3], config, augment=augment, rng=Generator(seed,
-    epoch, i))``: the same (seed, epoch, index) gives the same batch in any worker process.
-    Call :meth:`set_epoch` before each epoch for fresh augmentations (with
-    ``persistent_workers=True`` the workers keep the epoch they were started with).
-
-    Args:
-        dataset: any sequence of ``(source, target, T_target_source, metadata)`` items
-            (PairFolder, ThreeDMatch, KITTIOdometry, MVPRG, a list of synthetic pairs).
-        config: a GCNetConfig (or a preset name).
-        augment: SPEC 3's training augmentation.
-        seed: non-negative integer.
-        return_metadata: items become ``(batch, metadata)`` tuples (the pair's metadata dict,
-            e.g. its ``"name"``); the batch itself stays exactly the documented one.
-        num_threads: OpenMP threads per item in the main process (None: the process default).
-            Inside a DataLoader worker items use 1 thread, except in a worker started by
-            "spawn" or "forkserver" given an explicit ``num_threads``: a forked worker (Linux's
-            default start method) of a process that already ran an OpenMP kernel deadlocks in
-            libgomp as soon as it starts a team of more than one thread. A forked worker is
-            recognised by its dataset object not having gone through pickle.
-    """
-
-    def __init__(self, dataset, config, *, augment: bool = False, seed: int = 0, return_metadata: bool = False,
-                 num_threads=None):
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self.dataset = dataset
-        self.config = _config(config)
-        self.augment = bool(augment)
-        self.seed = int(seed)
-        self.return_metadata = bool(return_metadata)
-        self.num_threads = num_threads
-        self.epoch = 0
-        self._unpickled = False  # True in a spawn/forkserver worker's copy (see __getstate__)
-
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_unpickled"] = True
-        return state
-
-    def set_epoch(self, epoch: int) -> None:
-        if isinstance(epoch, bool) or not isinstance(epoch, numbers.Integral) or epoch < 0:
-            raise ValueError(f"epoch must be a non-negative integer, got {epoch!r}")
-        self.epoch = int(epoch)
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def item_rng(self, index: int) -> np.random.Generator:
-        """The generator of item ``index`` at the current epoch."""
-        return np.random.default_rng([self.seed, self.epoch, int(index)])
-
-    def __getitem__(self, index):
-        if isinstance(index, bool) or not isinstance(index, numbers.Integral):
-            raise TypeError(f"GCNetPairs index must be an int, got {type(index).__name__}")
-        n = len(self)
-        if not -n <= index < n:
-            raise IndexError(f"pair index {index} out of range for {n} pairs")
-        index = int(index) % n
-        source, target, T, metadata = self.dataset[index]
-        threads = self.num_threads
-        if torch.utils.data.get_worker_info() is not None and (threads is None or not self._unpickled):
-            threads = 1  # workers run in parallel; and a forked worker cannot start an OpenMP team
-        batch = prepare_pair(source, target, self.config, T_target_source=T, augment=self.augment,
-                             rng=self.item_rng(index), num_threads=threads)
-        return (batch, metadata) if self.return_metadata else batch
-
-
-def collate_single(items: Sequence):
-    """``collate_fn`` for ``DataLoader(GCNetPairs(...), batch_size=1)``: the one item, unchanged."""
-    if len(items) != 1:
-        raise ValueError(f"collate_single expects batch_size=1 (one pair per batch), got {len(items)} items")
-    return items[0]

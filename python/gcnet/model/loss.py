@@ -338,8 +338,8 @@ class GCNetLoss(nn.Module):
     """L = circle_h + circle_m + circle_l + overlap + [use_saliency] saliency (SPEC section 3).
 
     Args:
-        config: the GCNetConfig giving pos_radius, safe_radius, pos_margin, neg_margin,
-            log_scale, overlap_radius, matchability_radius and num_loss_correspondences.
+        config: the GCNetConfig; its ``loss`` section gives pos_radius, safe_radius, pos_margin,
+            neg_margin, log_scale, overlap_radius, matchability_radius and num_loss_correspondences.
         seed: seeds the loss's own CPU ``torch.Generator`` for the correspondence sampling;
             None draws from torch's global RNG. ``forward(..., generator=g)`` overrides both.
     """
@@ -356,7 +356,7 @@ class GCNetLoss(nn.Module):
             self.generator.manual_seed(int(seed))
 
     def _sample(self, count: int, generator: torch.Generator | None) -> Tensor:
-        limit = int(self.config.num_loss_correspondences)
+        limit = int(self.config.loss.num_loss_correspondences)
         if count <= limit:
             return torch.arange(count)
         return torch.randperm(count, generator=generator)[:limit]
@@ -369,7 +369,7 @@ class GCNetLoss(nn.Module):
         *,
         generator: torch.Generator | None = None,
     ) -> dict[str, Tensor]:
-        cfg = self.config
+        cfg = self.config.loss
         inp = _Inputs(output, batch)
         device, n_s = inp.device, inp.n_source
         generator = generator if generator is not None else self.generator

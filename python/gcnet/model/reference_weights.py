@@ -18,7 +18,7 @@ from typing import Mapping
 
 import torch
 
-from .config import GCNetConfig, get_config
+from .config import GCNetConfig, as_config, get_config
 from .decoder import decoder_stages
 from .encoder import encoder_blocks
 
@@ -58,7 +58,7 @@ def _interaction_keys(config: GCNetConfig) -> dict[str, str]:
             for theirs, ours in (("conv", "project"), ("q_conv", "q"), ("k_conv", "k"), ("v_conv", "v"),
                                  ("mlp.0", "mlp_in"), ("mlp.3", "mlp_out")):
                 out.update({f"{ref}{theirs}.{p}": f"{own}{ours}.{p}" for p in ("weight", "bias")})
-        elif not config.use_gge:  # the release's "gcn" layer: the graph branch alone
+        elif not config.network.use_gge:  # the release's "gcn" layer: the graph branch alone
             out.update(_graph_keys(ref, own))
         else:
             out.update(_graph_keys(f"{ref}gcn.", own))
@@ -75,7 +75,7 @@ def _decoder_keys(config: GCNetConfig) -> dict[str, str]:
     out = {}
     stages = decoder_stages(config.blocks)
     branches = [("h", "decoder_blocks", 0, True)]
-    if config.use_phd:
+    if config.network.use_phd:
         branches += [("m", "decoder_blocks_m", 0, False), ("l", "decoder_blocks_l", 1, False)]
     for branch, ref, start, with_upsampling in branches:
         if start >= len(stages):
@@ -96,7 +96,7 @@ def _decoder_keys(config: GCNetConfig) -> dict[str, str]:
 def reference_key_map(config, own_keys=None) -> dict[str, str]:
     """{release key: this project's key} for every tensor of the configuration's network
     (``own_keys``: the network's state-dict keys, when the caller has built it already)."""
-    config = config if isinstance(config, GCNetConfig) else get_config(config)
+    config = as_config(config)
     if own_keys is None:
         own_keys = _expected_state(config).keys()
     out = _encoder_keys(config)
@@ -163,7 +163,7 @@ def from_reference_state_dict(state: Mapping[str, torch.Tensor], config) -> dict
 
     Raises ValueError naming the keys that are missing, unexpected or of the wrong shape for
     this configuration (the usual sign of a checkpoint for another configuration)."""
-    config = config if isinstance(config, GCNetConfig) else get_config(config)
+    config = as_config(config)
     expected = _expected_state(config)
     key_map = reference_key_map(config, expected.keys())
     missing = sorted(set(key_map) - set(state))
@@ -192,7 +192,7 @@ def convert_reference(state: Mapping[str, torch.Tensor], config=None) -> tuple[G
     """``(configuration, this project's state dict)`` for a release state dict: ``config`` if
     given, else the paper configuration whose network has exactly these keys and shapes."""
     if config is not None:
-        config = config if isinstance(config, GCNetConfig) else get_config(config)
+        config = as_config(config)
         return config, from_reference_state_dict(state, config)
     for name in PAPER_CONFIGS:
         try:
