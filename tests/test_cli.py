@@ -1,15 +1,20 @@
-"""The gcnet command line: --version, demo, and main() without arguments."""
+"""The gcnet command line (gcnet/cli/): --version, demo, main() without arguments, the shared
+options (--quiet on every sub-command, help and defaults on every option, the method options
+read back as register() keywords) and register --json."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
+from importlib import metadata
 
 import gcnet
 import numpy as np
 import pytest
 from gcnet import cli
+from gcnet.cli import options
 
 
 def run_gcnet(*args, cwd, timeout=300):
@@ -133,3 +138,107 @@ def test_register_json_of_a_real_run(cloud_files, capsys, monkeypatch):
     monkeypatch.setattr(api, "register", spy)
     assert cli.main(["register", *cloud_files, "--json", "--seed", "3"]) in (0, 1)
     check_json_is_the_result(capsys.readouterr().out, returned[0])
+
+
+# -------------------------------------------------------------------------------- the parser
+
+# The arguments each sub-command requires; the test below fails when a command is added
+# without an entry here.
+MINIMAL_ARGV = {
+    "demo": [],
+    "register": ["a.ply", "b.ply"],
+    "synth": ["--out", "pairs"],
+    "eval": ["--data", "pairs", "--out", "results"],
+    "train": ["--data", "pairs"],
+    "convert-weights": ["in.pth", "out.pt"],
+}
+
+
+def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def test_every_command_is_a_module_of_the_cli_package():
+    assert set(subcommands(cli.build_parser())) == set(MINIMAL_ARGV)
+    assert all(name.startswith("gcnet.cli.") for name in cli.COMMAND_MODULES)
+
+
+def test_console_script_and_python_m_run_the_same_main():
+    (entry,) = metadata.entry_points(group="console_scripts", name="gcnet")
+    assert entry.value == "gcnet.cli:main" and entry.load() is cli.main
+
+
+@pytest.mark.parametrize("command", sorted(MINIMAL_ARGV))
+def test_quiet_is_one_spelling_on_every_command(command):
+    parser = cli.build_parser()
+    loud = parser.parse_args([command, *MINIMAL_ARGV[command]])
+    quiet = parser.parse_args([command, *MINIMAL_ARGV[command], "--quiet"])
+    assert options.progress(loud) and not options.progress(quiet)
+    with pytest.raises(SystemExit):
+        parser.parse_args([command, *MINIMAL_ARGV[command], "--no-progress"])
+
+
+def test_every_option_has_help_and_shows_its_default():
+    parser = cli.build_parser()
+    formatter = options.HelpFormatter("gcnet")
+    for name, sub in [("gcnet", parser), *subcommands(parser).items()]:
+        sub.format_help()  # renders, choices read from their owners included
+        for action in sub._actions:
+            where = f"{name} {'/'.join(action.option_strings) or action.dest}"
+            assert action.help, f"{where} has no help text"
+            takes_value = action.nargs != 0 and not isinstance(action, argparse._SubParsersAction)
+            if name != "gcnet" and action.option_strings and takes_value and not action.required:
+                assert "default" in formatter._get_help_string(action), f"{where}'s help shows no default"
+
+
+def test_shared_options_are_spelled_once():
+    # --quiet and --threads read the same everywhere; register and eval take the same method options.
+    commands = subcommands(cli.build_parser())
+
+    def flags(sub):
+        return {flag: (type(action), action.type, action.choices, action.default)
+                for action in sub._actions for flag in action.option_strings}
+
+    everywhere = [flags(sub) for sub in commands.values()]
+    assert all(f["--quiet"] == everywhere[0]["--quiet"] for f in everywhere)
+    assert len({f["--threads"] for f in everywhere if "--threads" in f}) == 1
+    register, evaluate = flags(commands["register"]), flags(commands["eval"])
+    for flag in ("--method", "--voxel-size", "--refine", "--weights", "--config", "--device", "--estimator"):
+        assert register[flag] == evaluate[flag], flag
+
+
+def test_synth_kinds_come_from_the_generators():
+    from gcnet.data import synthetic
+
+    synth = subcommands(cli.build_parser())["synth"]
+    (kind,) = [a for a in synth._actions if "--kind" in a.option_strings]
+    assert tuple(kind.choices) == synthetic.KINDS
+    with pytest.raises(SystemExit):
+        synth.parse_args(["--out", "x", "--kind", "street"])
+
+
+def test_method_options_become_register_keywords():
+    parser = cli.build_parser()
+    args = parser.parse_args(["register", "a", "b", "--weights", "w.pth", "--config", "kitti", "--device", "cpu",
+                              "--estimator", "native", "--voxel-size", "0.3", "--refine", "--seed", "5"])
+    assert options.register_options(args) == {"weights": "w.pth", "config": "kitti", "device": "cpu",
+                                              "estimator": "native", "voxel_size": 0.3, "refine": True, "seed": 5}
+    # Left out, every method keeps its own defaults (eval's seed included).
+    assert options.register_options(parser.parse_args(["register", "a", "b"])) == {"seed": 0}
+    assert options.register_options(parser.parse_args(["eval", "--data", "d", "--out", "o"])) == {}
+
+
+def test_config_without_weights_is_an_error_naming_both(cloud_files, capsys):
+    assert cli.main(["register", *cloud_files, "--config", "kitti"]) == 2
+    err = capsys.readouterr().err
+    assert "--config" in err and "--weights" in err
+
+
+def test_synth_quiet_hides_the_progress_bar(tmp_path, capsys):
+    argv = ["synth", "--kind", "object", "--pairs", "1", "--seed", "3"]
+    assert cli.main([*argv, "--out", str(tmp_path / "loud")]) == 0
+    assert "gcnet synth object" in capsys.readouterr().err
+    assert cli.main([*argv, "--out", str(tmp_path / "quiet"), "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and "wrote 1 object pairs" in captured.out

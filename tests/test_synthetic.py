@@ -203,7 +203,7 @@ def test_pair_seeds_are_independent():
 def test_synth_cli_writes_a_pair_folder(tmp_path, capsys):
     out = tmp_path / "pairs"
     argv = ["synth", "--kind", "object", "--pairs", "3", "--overlap", "0.4", "0.9", "--seed", "7",
-            "--out", str(out), "--no-progress"]
+            "--out", str(out), "--quiet"]
     assert cli.main(argv) == 0
     assert "wrote 3 object pairs" in capsys.readouterr().out
     ds = PairFolder(out)
@@ -223,7 +223,7 @@ def test_synth_cli_writes_a_pair_folder(tmp_path, capsys):
 
 def test_synth_cli_indoor(tmp_path):
     out = tmp_path / "indoor"
-    argv = ["synth", "--kind", "indoor", "--pairs", "1", "--overlap", "0.1", "0.3", "--out", str(out), "--no-progress"]
+    argv = ["synth", "--kind", "indoor", "--pairs", "1", "--overlap", "0.1", "0.3", "--out", str(out), "--quiet"]
     assert cli.main(argv) == 0
     (pair,) = list(PairFolder(out))
     assert pair.metadata["kind"] == "indoor" and 0.1 <= pair.metadata["overlap"] <= 0.3
@@ -237,7 +237,7 @@ def test_synth_cli_bad_overlap_is_an_error(tmp_path, capsys):
 
 
 def test_synth_cli_kinds_match():
-    assert synth_cli.KINDS == synthetic.KINDS
+    assert tuple(synth_cli.KINDS) == synthetic.KINDS
 
 
 def test_imports_stay_light():

@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from .._version import __version__
+from . import options
 
 
 def _version_text() -> str:
@@ -30,15 +31,18 @@ class _VersionAction(argparse.Action):
 
 
 # Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
-# `run` (a function of the parsed args returning an exit code) as the parser's default.
+# `run` (a function of the parsed args returning an exit code) as the parser's default; the
+# options several commands share come from .options.
 COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.train",
                    "gcnet.cli.convert_weights"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gcnet", description="Point cloud registration with GCNet.")
+    parser = argparse.ArgumentParser(prog="gcnet", description="Point cloud registration with GCNet.",
+                                     formatter_class=options.HelpFormatter)
     parser.add_argument("--version", action=_VersionAction)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", help="one of these (`gcnet COMMAND --help` "
+                                                                         "shows its options):")
     for name in COMMAND_MODULES:
         importlib.import_module(name).add_parser(sub)
     return parser

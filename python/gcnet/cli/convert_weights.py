@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from . import options
+
 
 def run(args) -> int:
     from ..model.checkpoint import convert_reference_checkpoint, load_checkpoint
@@ -15,9 +17,11 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("convert-weights", help="convert an authors' GCNet checkpoint into a gcnet checkpoint")
+    p = options.add_command(subparsers, "convert-weights",
+                            "convert an authors' GCNet checkpoint into a gcnet checkpoint")
     p.add_argument("source", help="the authors' .pth (a state dict, possibly under 'model' / 'state_dict', "
                                   "possibly with 'module.' prefixes)")
     p.add_argument("destination", help="the gcnet checkpoint to write (.pt)")
     p.add_argument("--config", default=None, help="3dmatch, kitti or mvp (default: recognised from the shapes)")
+    options.add_quiet(p, shows=None)
     p.set_defaults(run=run)

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from ..evaluation.metrics import relative_rotation_error, relative_translation_error
+from . import options
 
 
 def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, threads: int | None) -> int:
@@ -30,8 +29,8 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     print(f"{method} on {threads or get_num_threads()} threads: "
           f"{1000 * sum(result.timings.values()):.0f} ms  ("
           + ", ".join(f"{k} {1000 * v:.0f}" for k, v in result.timings.items()) + " ms)")
-    print(f"voxel {result.info.get('voxel_size', float('nan')):.3f} m, {len(result.correspondences)} correspondences, "
-          f"{int(np.count_nonzero(result.inlier_mask))} inliers, {result.num_iterations} RANSAC draws")
+    print(f"voxel {result.info.get('voxel_size', float('nan')):.3f} m, {result.num_correspondences} correspondences, "
+          f"{result.num_inliers} inliers, {result.num_iterations} RANSAC draws")
     print(f"rotation error {rre:.2f} deg, translation error {100 * rte:.1f} cm")
     plot_before_after(source, target, T, out, title=f"gcnet {method}: RRE {rre:.2f} deg, RTE {100 * rte:.1f} cm")
     print(f"before/after picture: {out}")
@@ -41,10 +40,12 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
 
 
 def add_parser(subparsers) -> None:
-    parser = subparsers.add_parser("demo", help="register a synthetic indoor scan pair (no data needed)")
-    parser.add_argument("--method", default="fpfh-gc", help="registration method (default fpfh-gc)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--overlap", type=float, nargs=2, default=(0.4, 0.8), metavar=("LO", "HI"))
-    parser.add_argument("--out", default="gcnet-demo.png", help="where to write the before/after PNG")
-    parser.add_argument("--threads", type=int, default=None)
-    parser.set_defaults(run=lambda a: run_demo(a.method, a.seed, tuple(a.overlap), a.out, a.threads))
+    p = options.add_command(subparsers, "demo", "register a synthetic indoor scan pair (no data needed)")
+    options.add_method(p)
+    options.add_seed(p, help="seed of the synthetic pair and of the registration")
+    p.add_argument("--overlap", type=float, nargs=2, default=(0.4, 0.8), metavar=("LO", "HI"),
+                   help="overlap range of the generated pair")
+    p.add_argument("--out", default="gcnet-demo.png", metavar="PNG", help="where to write the before/after picture")
+    options.add_threads(p)
+    options.add_quiet(p, shows=None)
+    p.set_defaults(run=lambda a: run_demo(a.method, a.seed, tuple(a.overlap), a.out, a.threads))

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import sys
 
+from . import options
+
 PAIR_TABLE_LIMIT = 20
 
 
@@ -23,15 +25,10 @@ def run(args) -> int:
     from ..evaluation.summary import pairs_table, summary_table
 
     dataset = open_dataset(args.data, args.split, args.gt_root)
-    options = {}
-    for key in ("voxel_size", "weights", "config", "estimator", "seed", "device"):
-        if getattr(args, key) is not None:
-            options[key] = getattr(args, key)
-    if args.refine:
-        options["refine"] = True
-    summary = run_evaluation(dataset, args.method, args.out, options=options, workers=args.workers, limit=args.limit,
-                             threads=args.threads, inlier_threshold=args.inlier_threshold, data_label=args.data,
-                             progress=not args.quiet)
+    summary = run_evaluation(dataset, args.method, args.out, options=options.register_options(args),
+                             workers=args.workers, limit=args.limit, threads=args.threads,
+                             inlier_threshold=args.inlier_threshold, data_label=args.data,
+                             progress=options.progress(args))
     console = Console()
     records = summary.pop("records")
     if len(records) <= PAIR_TABLE_LIMIT:
@@ -42,28 +39,19 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("eval", help="evaluate a method over a dataset (resumable; summary, plots)")
-    p.add_argument("--data", required=True,
-                   help="a folder of pair folders, or 3dmatch:ROOT, 3dlomatch:ROOT, kitti:ROOT, mvp:FILE")
-    p.add_argument("--method", default="fpfh-gc", help="a registered method (fpfh-gc, fpfh, open3d-fpfh, gcnet) "
-                                                       "or module:factory")
-    p.add_argument("--out", required=True, help="results folder (re-running into it resumes)")
-    p.add_argument("--weights", default=None, help="checkpoint for learned methods: a native one or an authors' "
-                                                     "GCNet .pth")
-    p.add_argument("--config", default=None, help="configuration of an authors' checkpoint (3dmatch, kitti, mvp; "
-                                                    "default: recognised from its shapes)")
-    p.add_argument("--voxel-size", type=float, default=None, help="working voxel (default: the method's, auto)")
-    p.add_argument("--device", default=None, help="torch device of learned methods (cpu, cuda)")
-    p.add_argument("--estimator", default=None, choices=["auto", "authors", "native"],
-                   help="pose estimator of --method gcnet: the authors' Open3D RANSAC, gcnet's native RANSAC, "
-                        "or auto (the authors' for their weights; the default)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--threads", type=int, default=None, help="threads per worker (default: cores / workers)")
-    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N pairs")
+    p = options.add_command(subparsers, "eval", "evaluate a method over a dataset (resumable; summary, plots)")
+    p.add_argument("--data", required=True, metavar="SPEC", help="the pairs to evaluate: " + options.DATA_SPEC_HELP)
+    p.add_argument("--out", required=True, metavar="DIR", help="results folder (re-running into it resumes)")
     p.add_argument("--split", default=None, help="dataset split (default: test)")
-    p.add_argument("--gt-root", default=None, help="3DMatch ground truth folder (<benchmark>/<scene>/gt.log)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--refine", action="store_true", help="ask the method to refine its pose (ICP)")
-    p.add_argument("--inlier-threshold", type=float, default=0.10, help="inlier-ratio distance (default 0.10 m)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--gt-root", default=None, metavar="DIR",
+                   help="3DMatch ground truth folder, <benchmark>/<scene>/gt.log (default: ROOT/benchmarks)")
+    p.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate only the first N pairs "
+                                                                        "(default: all)")
+    p.add_argument("--inlier-threshold", type=float, default=0.10, metavar="D",
+                   help="inlier-ratio distance in the clouds' unit")
+    options.add_method_options(p, factories=True, seed_default=None,
+                               seed_help="random seed of the method (default: the method's, 0)")
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes")
+    options.add_threads(p, help="threads per worker (default: cores / workers)")
+    options.add_quiet(p, shows="the progress bar on stderr")
     p.set_defaults(run=run)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import time
 
-# Kept here rather than imported from gcnet.data.synthetic: building the parser must not load
-# the native extension, or `gcnet --version` could not report a broken one (tests check they match).
-KINDS = ("indoor", "lidar", "object")
+from . import options
+
+# Read from gcnet.data.synthetic when first needed: importing it loads the native extension,
+# which building the parser must not (`gcnet --version` reports a broken one).
+KINDS = options.LazyChoices("gcnet.data.synthetic", "KINDS")
 
 
 def run_synth(kind: str, pairs: int, overlap, seed: int, out: str, progress: bool, camera_frames: bool = False) -> int:
@@ -25,23 +27,24 @@ def run_synth(kind: str, pairs: int, overlap, seed: int, out: str, progress: boo
 
 
 def add_parser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "synth", help="generate synthetic indoor / LiDAR / object scan pairs with exact ground truth"
-    )
-    parser.add_argument("--kind", choices=KINDS, default="indoor", help="scene and sensor (default: indoor)")
-    parser.add_argument("--pairs", type=int, default=10, help="number of pairs (default: 10)")
-    parser.add_argument(
+    p = options.add_command(subparsers, "synth",
+                            "generate synthetic indoor / LiDAR / object scan pairs with exact ground truth")
+    p.add_argument("--kind", choices=KINDS, default="indoor", metavar="KIND",
+                   help="scene and sensor: %(choices)s")
+    p.add_argument("--pairs", type=int, default=10, metavar="N", help="number of pairs")
+    p.add_argument(
         "--overlap", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
         help="overlap range: fraction of source points within 1.5 voxels of the target (0.04 for objects) "
-        "after the ground truth; e.g. 0.1 0.3 for 3DLoMatch-like pairs (default: indoor 0.3 1, lidar 0 1, object 0.3 1)",
+        "after the ground truth; e.g. 0.1 0.3 for 3DLoMatch-like pairs (default: the kind's own range, "
+        "gcnet.data.synthetic.DEFAULT_OVERLAP)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default: 0)")
-    parser.add_argument("--out", required=True, help="folder to write the pair folders into")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--camera-frames", action="store_true",
-                        help="indoor: keep both fragments in their cameras' frames (3DMatch's convention) "
-                        "instead of putting the source in a random frame")
-    parser.set_defaults(
-        run=lambda args: run_synth(args.kind, args.pairs, args.overlap, args.seed, args.out, not args.no_progress,
+    options.add_seed(p, help="dataset seed: pair i is generated from (seed, i) alone")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to write the pair folders into")
+    p.add_argument("--camera-frames", action="store_true",
+                   help="indoor: keep both fragments in their cameras' frames (3DMatch's convention) "
+                   "instead of putting the source in a random frame")
+    options.add_quiet(p, shows="the progress bar on stderr")
+    p.set_defaults(
+        run=lambda args: run_synth(args.kind, args.pairs, args.overlap, args.seed, args.out, options.progress(args),
                                    args.camera_frames)
     )

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import logging
 
+from . import options
+
 
 def _overrides(items) -> dict:
     import yaml
@@ -35,32 +37,38 @@ def run(args) -> int:
         config = get_config(args.config, **_overrides(args.set))
         train_set = open_dataset(args.data, args.split)
         val_set = open_dataset(args.val_data, args.val_split) if args.val_data else None
-        options = TrainOptions(out_dir=args.out, epochs=args.epochs, device=args.device, seed=args.seed,
-                               workers=args.workers, steps_per_epoch=args.steps_per_epoch,
-                               max_val_pairs=args.max_val_pairs, resume=args.resume, progress=not args.quiet,
-                               num_threads=args.threads)
-        train(config, train_set, val_set, options)
+        settings = TrainOptions(out_dir=args.out, epochs=args.epochs, device=args.device, seed=args.seed,
+                                workers=args.workers, steps_per_epoch=args.steps_per_epoch,
+                                max_val_pairs=args.max_val_pairs, resume=args.resume, progress=options.progress(args),
+                                num_threads=args.threads)
+        train(config, train_set, val_set, settings)
     finally:
         close_distributed()
     return 0
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train GCNet (checkpoints, validation, resume; DDP under torchrun)")
-    p.add_argument("--data", required=True, help="training pairs: DIR | 3dmatch:ROOT | kitti:ROOT | mvp:FILE")
-    p.add_argument("--split", default="train", help="split of --data (default: train)")
-    p.add_argument("--val-data", default=None, help="validation pairs (same syntax as --data)")
-    p.add_argument("--val-split", default="val", help="split of --val-data (default: val)")
+    p = options.add_command(subparsers, "train", "train GCNet (checkpoints, validation, resume; DDP under torchrun)")
+    p.add_argument("--data", required=True, metavar="SPEC", help="training pairs: " + options.DATA_SPEC_HELP)
+    p.add_argument("--split", default="train", help="split of --data")
+    p.add_argument("--val-data", default=None, metavar="SPEC",
+                   help="validation pairs, same syntax as --data (default: no validation)")
+    p.add_argument("--val-split", default="val", help="split of --val-data")
     p.add_argument("--config", default="3dmatch", help="preset (3dmatch, kitti, mvp, small, tiny) or a YAML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
-    p.add_argument("--epochs", type=int, default=None, help="default: the config's")
-    p.add_argument("--steps-per-epoch", type=int, default=None, help="cap on pairs per epoch and process")
-    p.add_argument("--max-val-pairs", type=int, default=None)
-    p.add_argument("--device", default="cpu", help="cpu (default) or cuda[:N]")
-    p.add_argument("--out", default="runs/gcnet", help="checkpoints, history.json and curve.png go here")
-    p.add_argument("--resume", default=None, help="a checkpoint, or 'auto' for OUT/last.pt when present")
-    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
-    p.add_argument("--threads", type=int, default=None, help="torch and native threads per process")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field (repeatable; default: none)")
+    p.add_argument("--epochs", type=int, default=None, metavar="N", help="epochs (default: the config's)")
+    p.add_argument("--steps-per-epoch", type=int, default=None, metavar="N",
+                   help="cap on pairs per epoch and process (default: every pair)")
+    p.add_argument("--max-val-pairs", type=int, default=None, metavar="N",
+                   help="cap on validation pairs (default: every pair)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu or cuda[:N]")
+    p.add_argument("--out", default="runs/gcnet", metavar="DIR", help="checkpoints, history.json and curve.png go here")
+    p.add_argument("--resume", default=None, metavar="CKPT",
+                   help="a checkpoint, or 'auto' for OUT/last.pt when present (default: start afresh)")
+    p.add_argument("--workers", type=int, default=0, metavar="N", help="DataLoader worker processes")
+    options.add_threads(p, help="torch and native threads per process (default: gcnet.set_num_threads's, "
+                                "all cores)")
+    options.add_seed(p, help="random seed of the initial weights, the pair order and the augmentation")
+    options.add_quiet(p, shows="the progress bars on stderr")
     p.set_defaults(run=run)
