@@ -1,8 +1,8 @@
 """Text files of poses: 4x4 matrices, 3DMatch benchmark ground truth, KITTI poses and calibration.
 
-Readers check what they read (shape, finiteness, rigidity) and name the file and line at
-fault; writers check their arguments and write every float with ``repr`` so that reading back
-gives exactly the same values. Public through :mod:`gcnet.io`.
+Readers check what they read (shape, finiteness, rigidity as :mod:`gcnet.transforms` defines
+it) and name the file and line at fault; writers check their arguments and write every float
+with ``repr`` so that reading back gives exactly the same values. Public through :mod:`gcnet.io`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import FileFormatError
-
-# Orthonormality tolerance on R^T R and det R: the official 3DMatch gt.log matrices are
-# orthonormal only to ~7e-4 (they come from a reconstruction), so 1e-3 admits them.
-RIGID_ATOL = 1e-3
+from .transforms import RIGID_ATOL, _matrix, as_transform, rigidity_problem
 
 
 class LogEntry(NamedTuple):
@@ -48,22 +45,6 @@ def _fail(path, message: str) -> FileFormatError:
     return FileFormatError(f"{path}: {message}")
 
 
-def rigidity_problem(T, atol: float = RIGID_ATOL) -> str | None:
-    """Why the (4, 4) float64 ``T`` is not a rigid transform within ``atol``, or None."""
-    if not np.isfinite(T).all():
-        return "it holds NaN or infinite values"
-    if np.abs(T[3] - (0, 0, 0, 1)).max() > atol:
-        return f"its last row is {T[3].tolist()}, not [0, 0, 0, 1]"
-    R = T[:3, :3]
-    orthogonality = float(np.abs(R.T @ R - np.eye(3)).max())
-    if orthogonality > atol:
-        return f"max |R^T R - I| = {orthogonality:.2g} exceeds the tolerance {atol:g}"
-    det = float(np.linalg.det(R))
-    if abs(det - 1) > atol:
-        return f"det R = {det:.6g} differs from 1 by more than the tolerance {atol:g}"
-    return None
-
-
 def _lines(path):
     """(line number, words) of the non-blank lines of a text file."""
     with open(path, encoding="latin1") as f:
@@ -92,23 +73,6 @@ def _fmt(row) -> str:
     return "\t".join(repr(float(v)) for v in row)  # repr: shortest text that reads back exactly
 
 
-def _as_matrix(value, shape, name: str) -> np.ndarray:
-    matrix = np.asarray(value, dtype=np.float64)
-    if matrix.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {matrix.shape}")
-    if not np.isfinite(matrix).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
-    return matrix
-
-
-def _as_rigid(value, name: str, atol: float) -> np.ndarray:
-    T = _as_matrix(value, (4, 4), name)
-    problem = rigidity_problem(T, atol)
-    if problem:
-        raise ValueError(f"{name} is not a rigid transform: {problem}")
-    return T
-
-
 # ------------------------------------------------------------------------------- single poses
 
 
@@ -129,7 +93,7 @@ def read_pose(path, atol: float = RIGID_ATOL) -> np.ndarray:
 
 def write_pose(path, T, atol: float = RIGID_ATOL) -> None:
     """Write the (4, 4) rigid transform ``T`` as 4 lines of 4 numbers (exactly re-readable)."""
-    T = _as_rigid(T, "T", atol)
+    T = as_transform(T, "T", atol)
     with open(path, "w", encoding="ascii") as f:
         f.writelines(_fmt(row) + "\n" for row in T)
 
@@ -178,7 +142,7 @@ def read_gt_log(path, atol: float = RIGID_ATOL) -> list[LogEntry]:
 
 def write_gt_log(path, entries, atol: float = RIGID_ATOL) -> None:
     """Write ``entries`` (iterable of (i, j, n, T_i_j 4x4)) in the gt.log layout."""
-    _write_pair_blocks(path, entries, 4, lambda T, name: _as_rigid(T, name, atol))
+    _write_pair_blocks(path, entries, 4, lambda T, name: as_transform(T, name, atol))
 
 
 def _symmetry_problem(info) -> str | None:
@@ -203,7 +167,7 @@ def write_gt_info(path, entries) -> None:
     """Write ``entries`` (iterable of (i, j, n, info 6x6)) in the gt.info layout."""
 
     def check(info, name):
-        info = _as_matrix(info, (6, 6), name)
+        info = _matrix(info, (6, 6), name)
         problem = _symmetry_problem(info)
         if problem:
             raise ValueError(f"{name}: {problem}")

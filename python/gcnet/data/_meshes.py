@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._rigid import euler_zyx
+from ..transforms import euler_zyx
 
 
 def _o3d():

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import _safe_pickle
-from .._pose_files import rigidity_problem
+from ..transforms import rigidity_problem
 from ..errors import FileFormatError, UnsafeFileError
 
 REQUIRED_KEYS = ("src", "tgt", "rot", "trans")

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._meshes import LocalFrame, MeshBuilder
-from ._rigid import euler_zyx
+from ..transforms import euler_zyx
 
 _Z = np.array([0.0, 0.0, 1.0])
 

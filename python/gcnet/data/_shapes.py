@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._meshes import MeshBuilder
-from ._rigid import random_rotation
+from ..transforms import random_rotation
 
 
 def make_object(rng: np.random.Generator):

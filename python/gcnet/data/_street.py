@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._meshes import LocalFrame, MeshBuilder
-from ._rigid import euler_zyx
+from ..transforms import euler_zyx
 
 _WHEEL_AXLE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # cylinder z -> y
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import io
-from .._pose_files import rigidity_problem
+from ..transforms import rigidity_problem
 from ..errors import FileFormatError
 from ._pair_dataset import PairDataset
 from .pair_folder import Pair

@@ -6,7 +6,7 @@ import numpy as np
 
 from .._validation import as_points, positive_float
 from ..geometry import radius_neighbors
-from ._rigid import apply, as_transform
+from ..transforms import apply, as_transform
 
 
 def measure_overlap(source, target, T_target_source, radius: float) -> float:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._validation import as_points
 from ..io import read_pose, write_pose
-from ._rigid import as_transform
+from ..transforms import as_transform
 
 PAIR_FILES = ("source.npy", "target.npy", "T_target_source.txt", "meta.json")
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from .._version import __version__
 from ..geometry import grid_subsample
-from ._rigid import apply, euler_zyx, invert, make_transform, random_rotation
+from ..transforms import apply, euler_zyx, from_rotation_translation as make_transform, invert, random_rotation
 from ._sensors import DepthCamera, SpinningLidar, look_at, yaw_pitch_camera
 from .overlap import measure_overlap
 

@@ -18,6 +18,10 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+# The pose errors live with the transforms; re-exported here, the benchmarks' names.
+from ..transforms import _array, _scalar_or_array, apply
+from ..transforms import relative_rotation_error, relative_translation_error, transformation_errors
+
 __all__ = [
     "relative_rotation_error",
     "relative_translation_error",
@@ -34,58 +38,9 @@ __all__ = [
 ]
 
 
-def _array(value, trailing: tuple, name: str, finite: bool = False) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape[array.ndim - len(trailing) :] != trailing or array.ndim < len(trailing):
-        expected = ", ".join(["..."] + [str(d) for d in trailing])
-        raise ValueError(f"{name} must have shape ({expected}), got {array.shape}")
-    if finite and not np.isfinite(array).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
-    return array
-
-
-def _scalar_or_array(x: np.ndarray):
-    return float(x) if x.ndim == 0 else x
-
-
 def _same_batch(a: np.ndarray, b: np.ndarray, names: str) -> None:
     if a.shape != b.shape:
         raise ValueError(f"{names} must hold the same number of pairs, got shapes {a.shape} and {b.shape}")
-
-
-# ------------------------------------------------------------------------------- pose errors
-
-
-def relative_rotation_error(R_est, R_gt):
-    """RRE in degrees: ``arccos(clip((tr(R_gt^T R_est) - 1) / 2, -1, 1))``, the angle of the
-    rotation taking one to the other; in [0, 180], symmetric in its arguments.
-
-    Args:
-        R_est, R_gt: (..., 3, 3) rotation matrices (leading axes broadcast).
-
-    Returns:
-        float for one pair, else (...,) float64. NaN where an input holds NaN.
-    """
-    R_est = _array(R_est, (3, 3), "R_est")
-    R_gt = _array(R_gt, (3, 3), "R_gt")
-    cosine = (np.einsum("...ij,...ij->...", R_gt, R_est) - 1.0) / 2.0  # tr(A^T B) = sum(A * B)
-    return _scalar_or_array(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
-
-
-def relative_translation_error(t_est, t_gt):
-    """RTE: the Euclidean distance ``|t_est - t_gt|`` between (..., 3) translations (float or (...,))."""
-    t_est = _array(t_est, (3,), "t_est")
-    t_gt = _array(t_gt, (3,), "t_gt")
-    return _scalar_or_array(np.linalg.norm(t_est - t_gt, axis=-1))
-
-
-def transformation_errors(T_est, T_gt):
-    """``(RRE degrees, RTE)`` of (..., 4, 4) poses, each a float for one pair or (...,) float64."""
-    T_est = _array(T_est, (4, 4), "T_est")
-    T_gt = _array(T_gt, (4, 4), "T_gt")
-    rre = relative_rotation_error(T_est[..., :3, :3], T_gt[..., :3, :3])
-    rte = relative_translation_error(T_est[..., :3, 3], T_gt[..., :3, 3])
-    return rre, rte
 
 
 # ----------------------------------------------------------------------------- correspondences
@@ -113,7 +68,7 @@ def inlier_ratio(src_corr_points, tgt_corr_points, T_gt, threshold: float = 0.10
         )
     if len(src) == 0:
         return 0.0
-    residual = np.linalg.norm(src @ T[:3, :3].T + T[:3, 3] - tgt, axis=1)
+    residual = np.linalg.norm(apply(T, src) - tgt, axis=1)
     return float(np.mean(residual < threshold))
 
 
@@ -245,6 +200,8 @@ def registration_rmse_sq(T_est, T_gt, info):
     T_est = _array(T_est, (4, 4), "T_est")
     T_gt = _array(T_gt, (4, 4), "T_gt", finite=True)
     info = _array(info, (6, 6), "info", finite=True)
+    # The general inverse, as the benchmark's evaluation takes it: gt.log matrices are orthonormal
+    # only to ~7e-4, so transforms.invert (the transpose) would shift the error.
     dT = np.linalg.inv(T_gt) @ T_est
     xi = np.concatenate([dT[..., :3, 3], _quaternion_wxyz(dT[..., :3, :3])[..., 1:]], axis=-1)
     return _scalar_or_array(np.einsum("...i,...ij,...j->...", xi, info, xi) / info[..., 0, 0])
@@ -321,7 +278,8 @@ def mvp_losses(T_est, T_gt, source_points: np.ndarray | Sequence[np.ndarray]) ->
     rre, rte = transformation_errors(T_est, T_gt)
     if len(source_points) != len(T_gt):
         raise ValueError(f"source_points must hold one cloud per pair ({len(T_gt)}), got {len(source_points)}")
-    # |T_est x - T_gt x| = |(R_est - R_gt) x + (t_est - t_gt)|: one matrix per pair.
+    # |T_est x - T_gt x| = |(R_est - R_gt) x + (t_est - t_gt)|: one matrix per pair (inline, not
+    # transforms.apply, which refuses a NaN matrix: here a NaN estimate makes the means NaN).
     dR = T_est[:, :3, :3] - T_gt[:, :3, :3]
     dt = T_est[:, :3, 3] - T_gt[:, :3, 3]
     distances = []
