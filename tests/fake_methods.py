@@ -17,19 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from gcnet.result import RegistrationResult
+from oracles import kabsch
 
 CALLS: list[int] = []
 RAISE_AT, GIVE_UP_AT = 150, 160
-
-
-def kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    u, _, vt = np.linalg.svd((source - cs).T @ (target - ct))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    R = vt.T @ np.diag([1, 1, d]) @ u.T
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, ct - R @ cs
-    return T
 
 
 def half_right_correspondences(n: int) -> np.ndarray:
@@ -41,7 +32,7 @@ def half_right_correspondences(n: int) -> np.ndarray:
 def _kabsch_result(source, target) -> RegistrationResult:
     source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
     corr = half_right_correspondences(len(source))
-    return RegistrationResult(kabsch(source, target), fitness=1.0, inlier_rmse=0.0, correspondences=corr,
+    return RegistrationResult(kabsch(source, target)[0], fitness=1.0, inlier_rmse=0.0, correspondences=corr,
                               inlier_mask=corr[:, 0] == corr[:, 1], num_iterations=1, converged=True,
                               timings={"kabsch": 0.0},
                               info={"src_corr_points": source[corr[:, 0]], "tgt_corr_points": target[corr[:, 1]],

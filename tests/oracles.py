@@ -421,3 +421,34 @@ def nearest_in_cloud(queries, supports, query_lengths=None, support_lengths=None
         if kk > 1:
             second[qrows] = dist[:, 1]
     return index, first, second
+
+
+# --------------------------------------------------------------------------------------------
+# rigid fits
+
+
+def _homogeneous(R, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def kabsch(src, tgt, weights=None):
+    """Weighted least-squares rigid fit ``tgt ~ R src + t`` in float64 (SVD), never a reflection:
+    the suite's one oracle for gcnet.estimation.fit_rigid and for the fake methods.
+
+    Returns ``(T, T_orthogonal)``, both (4, 4) ``T_tgt_src``: the proper rigid transform and, for
+    reference, the unconstrained orthogonal Procrustes solution (which may be a reflection).
+    """
+    s = np.asarray(src, dtype=np.float64)
+    t = np.asarray(tgt, dtype=np.float64)
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    cs = (w[:, None] * s).sum(axis=0)
+    ct = (w[:, None] * t).sum(axis=0)
+    H = ((t - ct) * w[:, None]).T @ (s - cs)
+    U, _, Vt = np.linalg.svd(H)
+    R_orth = U @ Vt
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(R_orth))])
+    R = U @ D @ Vt
+    return _homogeneous(R, ct - R @ cs), _homogeneous(R_orth, ct - R_orth @ cs)

@@ -1,27 +1,31 @@
 """Independent numpy / scipy references for the registration tests (FPFH, matching, estimation).
 
-Nothing here calls gcnet: every expected value comes from float64 numpy or a closed form.
+Every expected value comes from float64 numpy or a closed form, never from gcnet. Only the test
+inputs come from gcnet: random rotations and transforms are built by gcnet.transforms (checked
+on their own in test_transforms.py), re-exported here under the names the tests use.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gcnet.transforms import from_rotation_translation as make_T  # noqa: F401 (re-exported)
+from gcnet.transforms import random_rotation  # noqa: F401 (re-exported)
+from oracles import kabsch  # noqa: F401 (re-exported; the suite's one rigid-fit oracle)
 
 # --------------------------------------------------------------------------------------------
 # poses
 
 
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random rotation matrix (det +1) from a QR decomposition."""
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q *= np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
-
-
-def make_T(R, t) -> np.ndarray:
+def scipy_rigid(seed, translation: float = 1.0) -> np.ndarray:
+    """A (4, 4) rigid transform from scipy's uniform rotation and a translation uniform in
+    [-translation, translation]^3: for the tests of gcnet.transforms and the pose files, which
+    must not draw their inputs with the code they check."""
+    rng = np.random.default_rng(seed)
     T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
+    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    T[:3, 3] = rng.uniform(-translation, translation, 3)
     return T
 
 
@@ -48,26 +52,6 @@ def rotation_angle(R_est, R_gt) -> float:
 
 def rte(t_est, t_gt) -> float:
     return float(np.linalg.norm(np.asarray(t_est) - np.asarray(t_gt)))
-
-
-def kabsch(src, tgt, weights=None):
-    """Weighted least-squares rigid fit ``tgt ~ R src + t`` in float64, never a reflection.
-
-    Returns ``(T, T_orthogonal)``: the proper rigid transform and, for reference, the
-    unconstrained orthogonal Procrustes solution (which may be a reflection).
-    """
-    s = np.asarray(src, dtype=np.float64)
-    t = np.asarray(tgt, dtype=np.float64)
-    w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=np.float64)
-    w = w / w.sum()
-    cs = (w[:, None] * s).sum(axis=0)
-    ct = (w[:, None] * t).sum(axis=0)
-    H = ((t - ct) * w[:, None]).T @ (s - cs)
-    U, _, Vt = np.linalg.svd(H)
-    R_orth = U @ Vt
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(R_orth))])
-    R = U @ D @ Vt
-    return make_T(R, ct - R @ cs), make_T(R_orth, ct - R_orth @ cs)
 
 
 # --------------------------------------------------------------------------------------------

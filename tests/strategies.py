@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from scipy.spatial.transform import Rotation
 
 KINDS = ("random", "duplicates", "collinear", "coplanar", "clustered")
 OFFSETS = (0.0, 1e5, -1e5)
@@ -70,3 +71,16 @@ def batches(draw, max_clouds=4, **cloud_kwargs):
     members = [draw(clouds(**cloud_kwargs)) for _ in range(count)]
     lengths = np.array([len(m) for m in members], dtype=np.int64)
     return np.concatenate(members).astype(dtype).reshape(-1, 3), lengths
+
+
+@st.composite
+def rigid_transforms(draw, max_translation: float = 100.0):
+    """(4, 4) float64 rigid transforms ``T_a_b``: scipy's rotation of a drawn quaternion (not
+    gcnet's, so tests of gcnet.transforms do not feed it its own output) and a translation."""
+    q = np.array(draw(st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4)))
+    if np.linalg.norm(q) < 1e-3:
+        q = np.array([0.0, 0.0, 0.0, 1.0])  # scipy's identity (x, y, z, w)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(q).as_matrix()
+    T[:3, 3] = draw(st.tuples(*[st.floats(-max_translation, max_translation, allow_nan=False)] * 3))
+    return T

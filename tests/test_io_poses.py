@@ -7,20 +7,16 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
 
 from gcnet import io
 from gcnet.errors import FileFormatError
+from registration_oracles import scipy_rigid
 
 SUITES = {"3DMatch": 1623, "3DLoMatch": 1781}  # pairs in gt.log, data/README.md
 
 
 def rigid(seed, scale=3.0):
-    rng = np.random.default_rng(seed)
-    T = np.eye(4)
-    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
-    T[:3, 3] = rng.uniform(-scale, scale, 3)
-    return T
+    return scipy_rigid(seed, scale)
 
 
 def _numbers(a) -> str:

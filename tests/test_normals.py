@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 import oracles
 from gcnet import geometry
+from gcnet.transforms import random_rotation
 from strategies import clouds
 
 
@@ -16,12 +17,6 @@ def abs_cos(a, b) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     return np.abs(np.sum(a * b, axis=1)) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-
-
-def random_rotation(rng) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q *= np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
 
 
 def fibonacci_sphere(n: int, radius: float = 1.0) -> np.ndarray:
