@@ -116,3 +116,21 @@ def test_no_data_module_imports_the_model_or_torch():
         imported = _imported_modules(path)
         bad = sorted(n for n in imported if n == "torch" or n.startswith(("torch.", "gcnet.model", "open3d")))
         assert not bad, f"{path.name} imports {bad}"
+
+
+@pytest.mark.parametrize("argv", [["train", "--data", "x"], ["convert-weights", "a.pth", "b.pt"],
+                                  ["register", "a.npy", "b.npy", "--method", "gcnet", "--weights", "w.pt"]])
+def test_a_command_that_needs_a_missing_extra_says_which_in_one_line(argv, tmp_path):
+    import numpy as np
+
+    for name in ("a.npy", "b.npy"):
+        np.save(tmp_path / name, np.random.default_rng(0).normal(size=(100, 3)))
+    out = _run_blocked(f"""
+        import os, sys
+        os.chdir({str(tmp_path)!r})
+        from gcnet.cli import main
+        sys.exit(main({argv!r}))
+    """)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'gcnet[learned]'" in lines[0], out.stderr

@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from .._version import __version__
+from ..extras import MissingExtraError
 from . import options
 
 
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.run(args) or 0)
-    except (ValueError, TypeError, OSError) as exc:
+    except (ValueError, TypeError, OSError, MissingExtraError) as exc:
         print(f"gcnet {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

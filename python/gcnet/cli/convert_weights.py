@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import sys
 
+from ..extras import require
 from . import options
 
 
 def run(args) -> int:
+    require("learned", "gcnet convert-weights")
     from ..model.checkpoint import convert_reference_checkpoint, load_checkpoint
 
     path = convert_reference_checkpoint(args.source, args.destination, config=args.config)

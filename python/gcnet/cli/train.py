@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 
+from ..extras import require
 from . import options
 
 
@@ -27,6 +28,7 @@ def _overrides(items) -> dict:
 
 
 def run(args) -> int:
+    require("learned", "gcnet train")
     from ..data import open_dataset
     from ..model.config import get_config
     from ..train import TrainOptions, close_distributed, init_distributed, train
