@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import estimation, geometry, matching
+from . import estimation, geometry, matching, transforms
 from ._timing import StageTimer
 from ._validation import as_points, positive_float
 from .result import RegistrationResult
@@ -60,7 +60,7 @@ def evaluate_registration(source, target, transformation, inlier_threshold: floa
     threshold = positive_float(inlier_threshold, "inlier_threshold")
     if len(src) == 0 or len(tgt) == 0:
         return {"fitness": 0.0, "inlier_rmse": float("inf"), "correspondence_set": np.zeros((0, 2), np.int64)}
-    moved = src @ T[:3, :3].T + T[:3, 3]
+    moved = transforms.apply(T, src)
     index, dist = geometry.knn(moved, tgt, 1, num_threads=num_threads)
     close = dist[:, 0] < threshold
     return {
@@ -190,7 +190,7 @@ def register_descriptors(
                                                 num_threads=num_threads)
         transformation = refined.transformation
         info["icp_iterations"] = refined.num_iterations
-        moved = src[correspondences[:, 0]] @ transformation[:3, :3].T + transformation[:3, 3]
+        moved = transforms.apply(transformation, src[correspondences[:, 0]])
         result.inlier_mask = np.linalg.norm(moved - tgt[correspondences[:, 1]], axis=1) < threshold
         timer.lap("icp")
 

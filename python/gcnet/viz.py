@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .transforms import apply
+
 
 def _subsample(points: np.ndarray, limit: int, seed: int = 0) -> np.ndarray:
     if len(points) <= limit:
@@ -25,7 +27,7 @@ def plot_before_after(source, target, T_target_source, path, *, title: str = "",
     src = _subsample(np.asarray(source, np.float64), max_points, 1)
     tgt = _subsample(np.asarray(target, np.float64), max_points, 2)
     T = np.asarray(T_target_source, np.float64)
-    moved = src @ T[:3, :3].T + T[:3, 3]
+    moved = apply(T, src)
     fig, axes = plt.subplots(2, 2, figsize=(11, 9))
     for column, (label, s) in enumerate((("before", src), ("after", moved))):
         for row, (i, j, plane) in enumerate(((0, 1, "top view (x, y)"), (0, 2, "side view (x, z)"))):

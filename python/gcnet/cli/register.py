@@ -15,7 +15,7 @@ def _format_matrix(T: np.ndarray) -> str:
 
 
 def run(args) -> int:
-    from .. import api, io
+    from .. import api, io, transforms
 
     source = io.read_points(args.source)
     target = io.read_points(args.target)
@@ -25,7 +25,7 @@ def run(args) -> int:
     if args.out:
         io.write_pose(args.out, T)
     if args.save_aligned:
-        io.write_points(args.save_aligned, source @ T[:3, :3].T + T[:3, 3])
+        io.write_points(args.save_aligned, transforms.apply(T, source))
     if args.json:
         # The result's own summary: its keys are RegistrationResult attribute names, and its
         # values plain Python (a method's numpy scalars would not serialise).

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..result import RegistrationResult
+from ..transforms import apply
 from .metrics import inlier_ratio, registration_rmse_sq, transformation_errors
 
 # rule -> (RRE degrees, RTE) thresholds, both strict; "3dmatch-rmse": RMSE <= 0.2 from gt.info.
@@ -116,7 +117,7 @@ def make_record(index: int, outcome, T_gt, metadata: dict, source, seconds: floa
     if np.isfinite(T).all():
         rre, rte = transformation_errors(T, T_gt)
         x = np.asarray(source, dtype=np.float64)
-        record.update(rre=rre, rte=rte, point_error=float(np.mean(np.linalg.norm(x @ (T - T_gt)[:3, :3].T + (T - T_gt)[:3, 3], axis=1))))
+        record.update(rre=rre, rte=rte, point_error=float(np.mean(np.linalg.norm(apply(T - T_gt, x), axis=1))))
         if rule == "3dmatch-rmse":
             record["rmse"] = _rmse(T, T_gt, metadata)
     src_corr, tgt_corr = result.info.get("src_corr_points"), result.info.get("tgt_corr_points")

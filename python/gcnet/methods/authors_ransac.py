@@ -16,6 +16,7 @@ import numpy as np
 from .. import _open3d as open3d_glue
 from ..extras import require
 from ..result import RegistrationResult
+from ..transforms import apply
 
 __all__ = ["authors_ransac", "AUTHORS_MAX_ITERATIONS"]
 
@@ -73,7 +74,7 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     T = np.array(result.transformation, dtype=np.float64)
     matches = np.asarray(reg.correspondences_from_features(src_feat, tgt_feat, False), dtype=np.int64).reshape(-1, 2)
     correspondences = np.stack([keep[matches[:, 0]], matches[:, 1]], axis=1)
-    residual = np.linalg.norm(src_points[correspondences[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    residual = np.linalg.norm(apply(T, src_points[correspondences[:, 0]])
                               - tgt_points[correspondences[:, 1]], axis=1)
     converged = len(result.correspondence_set) >= 3
     info = {"estimator": "authors (Open3D feature-matching RANSAC)"}

@@ -30,6 +30,7 @@ from .. import _open3d as open3d_glue
 from .._timing import StageTimer
 from ..extras import require
 from ..result import RegistrationResult
+from ..transforms import apply
 
 TUTORIAL_MAX_ITERATIONS = 100_000
 
@@ -85,7 +86,7 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     corr = np.asarray(reg.correspondences_from_features(src_fpfh, tgt_fpfh, True), dtype=np.int64).reshape(-1, 2)
     src_pts, tgt_pts = np.asarray(src.points), np.asarray(tgt.points)
     src_corr, tgt_corr = src_pts[corr[:, 0]], tgt_pts[corr[:, 1]]
-    residual = np.linalg.norm(src_corr @ T[:3, :3].T + T[:3, 3] - tgt_corr, axis=1)
+    residual = np.linalg.norm(apply(T, src_corr) - tgt_corr, axis=1)
     info.update(num_correspondences=len(corr), src_corr_points=src_corr, tgt_corr_points=tgt_corr,
                 putative_seconds=time.perf_counter() - started)
     if not converged:

@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import geometry
+from ..transforms import apply
 from .config import GCNetConfig
 
 __all__ = [
@@ -287,7 +288,7 @@ class _Inputs:
             raise ValueError(f"batch['T_target_source'] must be a (4, 4) matrix, got shape {T.shape}")
         if not np.isfinite(T).all():
             raise ValueError("batch['T_target_source'] contains NaN or infinite values")
-        self.source_in_target = np.ascontiguousarray(xyz[:n_s] @ T[:3, :3].T + T[:3, 3])
+        self.source_in_target = np.ascontiguousarray(apply(T, xyz[:n_s]))
         self.target = np.ascontiguousarray(xyz[n_s:])
 
         corr = _tensor(_get(batch, "correspondences", "batch (the loss needs the ground truth)"),
