@@ -52,7 +52,7 @@ import torch
 
 from .. import geometry
 from .._validation import as_points
-from ..transforms import apply, as_transform, from_rotation_translation as make_transform, invert, random_rotation
+from ..transforms import apply, as_transform, compose, from_rotation_translation, invert, random_rotation, rotate
 from .config import InputsConfig, as_config
 
 __all__ = [
@@ -235,11 +235,11 @@ def prepare_pair(
             R = _augment_rotation(generator, float(inputs.augment_rotation))
             for pts, lens in zip(levels, lengths):
                 rows = _rows(lens)[moved]
-                pts[rows] = pts[rows] @ R.T
+                pts[rows] = rotate(R, pts[rows])
             views[moved] = R @ views[moved]
-            A = make_transform(R, np.zeros(3))
+            A = from_rotation_translation(R, np.zeros(3))
             if T is not None:
-                T = T @ invert(A) if moved == 0 else A @ T
+                T = compose(T, invert(A)) if moved == 0 else compose(A, T)
         if inputs.augment_noise > 0:
             levels[0] += generator.uniform(-inputs.augment_noise, inputs.augment_noise, size=levels[0].shape)
     levels = [p.astype(np.float32) for p in levels]  # what the batch holds; everything below uses it
