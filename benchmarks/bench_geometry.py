@@ -71,6 +71,7 @@ import numpy as np  # noqa: E402
 
 gcnet = timing.import_gcnet()
 from gcnet import geometry as g  # noqa: E402
+from gcnet import transforms  # noqa: E402
 
 import open3d as o3d  # noqa: E402
 import pykdtree.kdtree  # noqa: E402
@@ -94,7 +95,7 @@ SYNTHETIC_SEED = 300_001
 
 def merged(src: np.ndarray, tgt: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The pair as one scene: source mapped into the target frame, stacked on the target."""
-    moved = (src.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    moved = transforms.apply(T, src).astype(np.float32)
     return np.ascontiguousarray(np.concatenate([moved, tgt]))
 
 
@@ -124,8 +125,8 @@ class IndoorScans:
             # Each fragment is already on a 2.5 cm grid of its own frame: unrotated, a 2.5 cm grid
             # aligned with it (ours, at the origin) keeps almost every point while Open3D's (at the
             # cloud's corner) merges many, 6-23 % fewer voxels; rotated, both agree within 0.3 %.
-            R = timing.random_rotation(np.random.default_rng([self.seed, i_new]))
-            self._merged.append(as_f32(merged(src, tgt, T).astype(np.float64) @ R.T))
+            R = transforms.random_rotation(np.random.default_rng([self.seed, i_new]))
+            self._merged.append(as_f32(transforms.rotate(R, merged(src, tgt, T))))
             self.generated_s += time.perf_counter() - t0
         return self._merged[i]
 
@@ -146,7 +147,7 @@ class IndoorScans:
         pts = pts[np.random.default_rng(n).permutation(len(pts))[:n]]
         a = np.deg2rad(yaw_deg)
         R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        return as_f32(pts @ R.T + np.asarray(shift)), i
+        return as_f32(transforms.apply(transforms.from_rotation_translation(R, shift), pts)), i
 
 
 # --------------------------------------------------------------------------------------------

@@ -83,7 +83,7 @@ THREADS = timing.threads_from_argv()  # sets OMP_NUM_THREADS before any OpenMP u
 import numpy as np  # noqa: E402
 
 gcnet = timing.import_gcnet()
-from gcnet import estimation  # noqa: E402
+from gcnet import estimation, transforms  # noqa: E402
 from gcnet.evaluation.metrics import inlier_ratio, transformation_errors  # noqa: E402
 from gcnet.methods import get_method  # noqa: E402
 from gcnet.methods.fpfh import auto_voxel_size  # noqa: E402
@@ -158,14 +158,14 @@ def synthetic_correspondences(n=5000, inlier_fraction=0.10, noise=0.01, side=2.0
     """(source (n, 3), target (n, 3), T_target_source, inlier mask): row k of each is a pair."""
     rng = np.random.default_rng(seed)
     T = np.eye(4)
-    T[:3, :3] = timing.random_rotation(rng)
+    T[:3, :3] = transforms.random_rotation(rng)
     T[:3, 3] = rng.uniform(-1.0, 1.0, 3)
     src = rng.uniform(-side / 2, side / 2, (n, 3))
     inliers = np.zeros(n, bool)
     inliers[rng.choice(n, int(round(inlier_fraction * n)), replace=False)] = True
-    tgt = src @ T[:3, :3].T + T[:3, 3]
+    tgt = transforms.apply(T, src)
     tgt[inliers] += rng.normal(0.0, noise, (int(inliers.sum()), 3))
-    tgt[~inliers] = rng.uniform(-side / 2, side / 2, (int((~inliers).sum()), 3)) @ T[:3, :3].T + T[:3, 3]
+    tgt[~inliers] = transforms.apply(T, rng.uniform(-side / 2, side / 2, (int((~inliers).sum()), 3)))
     return src, tgt, T, inliers
 
 
@@ -344,7 +344,7 @@ def bench_ransac(b: Bench, input_name: str, src, tgt, T_gt, threshold, *, min_ru
     def as_run(sec, out):
         E, iterations = out
         rre, rte = transformation_errors(E, T_gt)
-        resid = np.linalg.norm(src @ E[:3, :3].T + E[:3, 3] - tgt, axis=1)
+        resid = np.linalg.norm(transforms.apply(E, src) - tgt, axis=1)
         return Run(sec, float(rre), float(rte), bool(rre < max_rre and rte < max_rte),
                    inliers=float(np.mean(resid < threshold)), iterations=iterations)
 

@@ -628,20 +628,6 @@ def verdict_table(verdicts: Sequence[Verdict], measured_header: str = "measured"
 # Inputs
 
 
-def random_rotation(rng) -> "numpy.ndarray":
-    """A (3, 3) float64 rotation, uniform on SO(3) (a normalised Gaussian quaternion) from the
-    numpy Generator ``rng``: four normal draws."""
-    import numpy as np
-
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def shared_pairs(prefixes: Sequence[str] = ()) -> list:
     """The real pairs under ``<repo>/../shared/data/pairs`` (gcnet.data.Pair tuples, in name order),
     those whose name starts with one of ``prefixes`` when given; [] when the folder is absent."""
