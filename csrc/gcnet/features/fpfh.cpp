@@ -4,9 +4,11 @@
 #include <atomic>
 #include <cmath>
 #include <limits>
+#include <memory>
 
 #include "gcnet/core/errors.hpp"
 #include "gcnet/search/neighbors.hpp"
+#include "gcnet/search/result_sets.hpp"
 
 namespace gcnet {
 namespace {
@@ -17,41 +19,6 @@ constexpr float kPi = 3.14159265358979323846f;
 
 // A neighbour as pack_candidate(squared distance, index).
 using Neighbor = uint64_t;
-
-// Collects every point within the radius, unsorted (the unbounded case needs no order). Grid
-// runs arrive whole and are compacted without branches; finish() trims the list.
-class CollectWithinResultSet {
- public:
-  using DistanceType = float;
-  using IndexType = uint32_t;
-  CollectWithinResultSet(std::vector<Neighbor>& out, float max_sq)
-      : out_(out), max_sq_(max_sq), worst_(next_float_up(max_sq)) {}
-  size_t size() const { return size_; }
-  bool full() const { return true; }
-  float worstDist() const { return worst_; }
-  bool addPoint(float d, uint32_t index) {
-    if (d <= max_sq_) {
-      make_room(1);
-      out_[size_++] = pack_candidate(d, index);
-    }
-    return true;
-  }
-  void add_run(const float* sq, const uint32_t* index, size_t count) {
-    make_room(count);
-    size_ += pack_within(sq, index, count, max_sq_, out_.data() + size_);
-  }
-  void finish() { out_.resize(size_); }
-
- private:
-  void make_room(size_t count) {
-    const size_t needed = size_ + count + kCompactSlack;
-    if (out_.size() < needed) out_.resize(std::max(2 * out_.size(), needed));
-  }
-  std::vector<Neighbor>& out_;
-  size_t size_ = 0;
-  float max_sq_;
-  float worst_;
-};
 
 // The neighbours of a point within the largest radius; with a cap, the nearest `cap`, sorted.
 class NeighborhoodSearch {
@@ -302,72 +269,68 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
   }
 }
 
-}  // namespace
+// The radii, largest first: results are written back in the caller's order through `order`.
+struct DescendingRadii {
+  std::vector<size_t> order;     // order[l]: the caller's index of the l-th largest radius
+  std::vector<float> squared;    // its square, in float32 as the searches compare
+};
 
-std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* normals,
-                                     const std::vector<int64_t>& keypoints, const std::vector<double>& radii,
-                                     size_t max_neighbors, int num_threads) {
-  require(cloud.num_clouds() == 1, "fpfh works on one cloud at a time");
-  require(!radii.empty(), "radii must hold at least one radius");
-  for (double r : radii) require(std::isfinite(r) && r > 0, "every radius must be a positive finite number");
-  const size_t n = cloud.size();
-  for (int64_t k : keypoints)
-    require(k >= 0 && static_cast<size_t>(k) < n, "keypoints must index the cloud (0 <= index < N)");
-  std::vector<int64_t> keys = keypoints;
-  if (keys.empty())
-    for (size_t i = 0; i < n; ++i) keys.push_back(static_cast<int64_t>(i));
-  const size_t num_keys = keys.size();
+DescendingRadii sort_radii(const std::vector<double>& radii) {
   const size_t L = radii.size();
-  std::vector<std::vector<float>> out(L, std::vector<float>(num_keys * kDims, 0.0f));
-  if (n == 0 || num_keys == 0) return out;
+  DescendingRadii sorted;
+  sorted.order.resize(L);
+  for (size_t l = 0; l < L; ++l) sorted.order[l] = l;
+  std::sort(sorted.order.begin(), sorted.order.end(), [&](size_t a, size_t b) { return radii[a] > radii[b]; });
+  sorted.squared.resize(L);
+  for (size_t l = 0; l < L; ++l)
+    sorted.squared[l] = static_cast<float>(radii[sorted.order[l]] * radii[sorted.order[l]]);
+  return sorted;
+}
 
-  // Radii in descending order; results are written back in the caller's order.
-  std::vector<size_t> order(L);
-  for (size_t l = 0; l < L; ++l) order[l] = l;
-  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return radii[a] > radii[b]; });
-  std::vector<float> radii_sq(L);
-  for (size_t l = 0; l < L; ++l) radii_sq[l] = static_cast<float>(radii[order[l]] * radii[order[l]]);
-  const double largest = radii[order[0]];
+// The cloud, its normals and its search index, all in the index's own spatial order: the
+// points of a scanned run, and their SPFH rows, then lie next to each other in memory, and
+// consecutive points share most neighbours. The index is built once, over the caller's
+// cloud: a grid is renamed into its cell order (CellGrid::adopt_cell_order), which is the
+// grid a build over the reordered cloud makes; where the cloud is too sparse for a grid, the
+// tree is built over the reordered cloud. Either way the neighbour lists, and so the sums and
+// descriptors, are bit for bit those of an index built over the reordered cloud.
+struct OrderedCloud {
+  StackedCloud cloud;
+  std::vector<float> normals;
+  std::vector<uint32_t> rank;  // rank[i]: the position of the caller's point i
+  SearchIndex index;
+};
 
-  // Everything below works on the cloud in the search grid's cell order: the points of a
-  // scanned run, and their SPFH rows, then lie next to each other in memory, and consecutive
-  // points share most neighbours. The neighbour lists come out in the same order as for the
-  // caller's cloud, so the sums, and the descriptors, are bit for bit the same.
-  const std::vector<uint32_t> perm = [&] {
-    const SearchIndex first = build_radius_index(cloud, largest, max_neighbors, num_threads);
-    std::vector<uint32_t> by_cell;
-    first.with_cloud(0, [&](const auto& i) { by_cell = query_order(i, cloud, 0, num_threads); });
-    return by_cell;
-  }();
-  StackedCloud sorted{std::vector<float>(3 * n), cloud.offsets, cloud.centres};
-  std::vector<float> sorted_normals(3 * n);
-  std::vector<uint32_t> rank(n);
+OrderedCloud index_in_spatial_order(const StackedCloud& cloud, const float* normals, double radius,
+                                    size_t max_neighbors, int num_threads) {
+  const size_t n = cloud.size();
+  std::unique_ptr<CellGrid> grid = build_radius_grid(cloud, 0, radius, max_neighbors, num_threads);
+  // query_order() for either index: the grid's cell order, or a coherent order for a tree.
+  const std::vector<uint32_t> perm = grid ? grid->adopt_cell_order() : coherent_order(cloud, 0, num_threads);
+  OrderedCloud out{StackedCloud{std::vector<float>(3 * n), cloud.offsets, cloud.centres}, std::vector<float>(3 * n),
+                   std::vector<uint32_t>(n), SearchIndex{}};
   for (size_t r = 0; r < n; ++r) {
-    rank[perm[r]] = static_cast<uint32_t>(r);
+    out.rank[perm[r]] = static_cast<uint32_t>(r);
     for (int d = 0; d < 3; ++d) {
-      sorted.xyz[3 * r + d] = cloud.xyz[3 * perm[r] + d];
-      sorted_normals[3 * r + d] = normals[3 * perm[r] + d];
+      out.cloud.xyz[3 * r + d] = cloud.xyz[3 * perm[r] + d];
+      out.normals[3 * r + d] = normals[3 * perm[r] + d];
     }
   }
-  normals = sorted_normals.data();
-  for (int64_t& k : keys) k = rank[k];
-  // Keypoints in memory order too; out[] rows stay in the caller's order.
-  std::vector<uint32_t> key_order(num_keys);
-  for (size_t k = 0; k < num_keys; ++k) key_order[k] = static_cast<uint32_t>(k);
-  std::sort(key_order.begin(), key_order.end(), [&](uint32_t a, uint32_t b) { return keys[a] < keys[b]; });
+  out.index.grids.resize(1);
+  out.index.trees.resize(1);
+  if (grid) out.index.grids[0] = std::move(grid);
+  else out.index.trees[0] = std::make_unique<CloudTree>(out.cloud, 0);
+  return out;
+}
 
-  const SearchIndex index = build_radius_index(sorted, largest, max_neighbors, num_threads);
-  const NeighborhoodSearch search(index, largest, max_neighbors);
-  const float* pts = sorted.point(0);
-
-  // Each keypoint's neighbourhood is needed twice (its SPFH, then the weighted sum), so the
-  // first search keeps it for the second, within a memory budget.
-  NeighborhoodCache cache(n);
-  std::vector<uint8_t> is_key(n, 0);
-  for (int64_t k : keys) is_key[k] = 1;
-
-  // Points whose SPFH some keypoint needs: the keypoints and their neighbours. When the
-  // keypoints are most of the cloud, finding out costs more than computing them all.
+// Which points' SPFH some keypoint needs: the keypoints and their neighbours (keys in
+// positions, visited in key_order). Each keypoint's list is offered to `cache` for the
+// weighting pass. When the keypoints are most of the cloud, finding out costs more than
+// computing them all, and every point is marked.
+std::vector<std::atomic<uint8_t>> mark_needed(const std::vector<int64_t>& keys, const std::vector<uint32_t>& key_order,
+                                              size_t n, const NeighborhoodSearch& search, const float* pts,
+                                              NeighborhoodCache& cache, int num_threads) {
+  const size_t num_keys = keys.size();
   const bool most = 2 * num_keys >= n;
   std::vector<std::atomic<uint8_t>> needed(n);
   for (auto& flag : needed) flag.store(most ? 1 : 0, std::memory_order_relaxed);
@@ -383,12 +346,19 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
       cache.offer(static_cast<size_t>(key), nbrs);
     }
   }
+  return needed;
+}
 
-  // Simplified point feature histograms, per level, of every needed point. With a cap the
-  // nearest max_neighbors of each radius are a prefix of the sorted list of the largest one.
+// Simplified point feature histograms, per level, of every needed point: point-major, a
+// point's levels one contiguous L x 33 block (the rows fpfh_levels reads). With a cap the
+// nearest max_neighbors of each radius are a prefix of the sorted list of the largest one.
+// A keypoint searched here (not kept by mark_needed) offers its list to `cache`.
+std::vector<float> spfh_of_needed(const std::vector<std::atomic<uint8_t>>& needed, const std::vector<uint8_t>& is_key,
+                                  const NeighborhoodSearch& search, const float* pts, const float* normals,
+                                  const std::vector<float>& radii_sq, NeighborhoodCache& cache, int num_threads) {
+  const size_t n = needed.size();
+  const size_t L = radii_sq.size();
   std::vector<float> spfh(L * n * kDims, 0.0f);
-  // Point-major: a point's levels are one contiguous L x 33 block.
-  auto spfh_of = [&](size_t level, size_t point) { return spfh.data() + (point * L + level) * kDims; };
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
@@ -398,25 +368,77 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
       if (!needed[i].load(std::memory_order_relaxed)) continue;
       const std::vector<Neighbor>& found = cache.get(static_cast<size_t>(i), search, pts, nbrs);
       spfh_levels(pts + 3 * i, normals + 3 * i, found, static_cast<uint32_t>(i), pts, normals, radii_sq,
-                  spfh_of(0, static_cast<size_t>(i)), scratch);
+                  spfh.data() + static_cast<size_t>(i) * L * kDims, scratch);
       if (is_key[i] && &found == &nbrs) cache.offer(static_cast<size_t>(i), nbrs);
     }
   }
+  return spfh;
+}
 
+// The weighting: each keypoint's FPFH at every radius from its own and its neighbours' SPFH,
+// into row k of out[radii.order[l]] (the caller's radius order and keypoint order).
+void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& key_order,
+                 const DescendingRadii& radii, const std::vector<float>& spfh, const NeighborhoodSearch& search,
+                 const float* pts, const NeighborhoodCache& cache, std::vector<std::vector<float>>& out,
+                 int num_threads) {
+  const size_t L = radii.squared.size();
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
     std::vector<float*> dst(L);
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t o = 0; o < static_cast<int64_t>(num_keys); ++o) {
+    for (int64_t o = 0; o < static_cast<int64_t>(keys.size()); ++o) {
       const size_t k = key_order[o];
       const auto i = static_cast<uint32_t>(keys[k]);
       const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
-      for (size_t l = 0; l < L; ++l) dst[l] = out[order[l]].data() + static_cast<size_t>(k) * kDims;
-      fpfh_levels(spfh_of(0, i), found, i, radii_sq, spfh.data(), dst.data(), scratch);
+      for (size_t l = 0; l < L; ++l) dst[l] = out[radii.order[l]].data() + k * kDims;
+      fpfh_levels(spfh.data() + static_cast<size_t>(i) * L * kDims, found, i, radii.squared, spfh.data(), dst.data(),
+                  scratch);
     }
   }
+}
+
+}  // namespace
+
+std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* normals,
+                                     const std::vector<int64_t>& keypoints, const std::vector<double>& radii,
+                                     size_t max_neighbors, int num_threads) {
+  require(cloud.num_clouds() == 1, "fpfh works on one cloud at a time");
+  require(!radii.empty(), "radii must hold at least one radius");
+  for (double r : radii) require(std::isfinite(r) && r > 0, "every radius must be a positive finite number");
+  const size_t n = cloud.size();
+  for (int64_t k : keypoints)
+    require(k >= 0 && static_cast<size_t>(k) < n, "keypoints must index the cloud (0 <= index < N)");
+  std::vector<int64_t> keys = keypoints;
+  if (keys.empty())
+    for (size_t i = 0; i < n; ++i) keys.push_back(static_cast<int64_t>(i));
+  const size_t num_keys = keys.size();
+  std::vector<std::vector<float>> out(radii.size(), std::vector<float>(num_keys * kDims, 0.0f));
+  if (n == 0 || num_keys == 0) return out;
+
+  const DescendingRadii sorted_radii = sort_radii(radii);
+  const double largest = radii[sorted_radii.order[0]];
+  // One index, one neighbour search per point at the largest radius, serving every radius.
+  const OrderedCloud ordered = index_in_spatial_order(cloud, normals, largest, max_neighbors, num_threads);
+  const float* pts = ordered.cloud.point(0);
+  const NeighborhoodSearch search(ordered.index, largest, max_neighbors);
+  for (int64_t& k : keys) k = ordered.rank[k];
+  // Keypoints in memory order too; out[] rows stay in the caller's order.
+  std::vector<uint32_t> key_order(num_keys);
+  for (size_t k = 0; k < num_keys; ++k) key_order[k] = static_cast<uint32_t>(k);
+  std::sort(key_order.begin(), key_order.end(), [&](uint32_t a, uint32_t b) { return keys[a] < keys[b]; });
+  std::vector<uint8_t> is_key(n, 0);
+  for (int64_t k : keys) is_key[k] = 1;
+
+  // Each keypoint's neighbourhood is needed twice (its SPFH, then the weighting), so the first
+  // search keeps it for the second, within a memory budget.
+  NeighborhoodCache cache(n);
+  const std::vector<std::atomic<uint8_t>> needed =
+      mark_needed(keys, key_order, n, search, pts, cache, num_threads);
+  const std::vector<float> spfh =
+      spfh_of_needed(needed, is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache, num_threads);
+  weight_spfh(keys, key_order, sorted_radii, spfh, search, pts, cache, out, num_threads);
   return out;
 }
 

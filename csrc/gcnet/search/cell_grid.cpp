@@ -184,6 +184,13 @@ float CellGrid::clearance(const Block& block, const float* query) const {
   return face_clearance(block.lo, block.hi, rel);
 }
 
+std::vector<uint32_t> CellGrid::adopt_cell_order() {
+  std::vector<uint32_t> order(original_.size());
+  for (size_t j = 0; j < order.size(); ++j) order[j] = static_cast<uint32_t>(j);
+  order.swap(original_);
+  return order;
+}
+
 std::vector<uint32_t> cell_order(const CellGrid& grid, const StackedCloud& queries, size_t b, int num_threads) {
   const int64_t begin = queries.offsets[b];
   const size_t n = static_cast<size_t>(queries.length(b));

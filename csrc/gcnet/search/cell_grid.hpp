@@ -12,13 +12,12 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
-#include <type_traits>
-#include <vector>
-
 #include <mutex>
+#include <vector>
 
 #include "gcnet/core/stacked_cloud.hpp"
 #include "gcnet/search/kdtree.hpp"
+#include "gcnet/search/result_sets.hpp"
 
 namespace gcnet {
 
@@ -28,13 +27,6 @@ inline int64_t floor_to_int(float x) {
   const int64_t i = static_cast<int64_t>(clamped);
   return i - (clamped < static_cast<float>(i));
 }
-
-// Result sets that take a scanned run of candidates at once, add_run(sq, indices, count),
-// rather than point by point (those that keep most of what they are offered).
-template <class R, class = void>
-struct TakesRuns : std::false_type {};
-template <class R>
-struct TakesRuns<R, std::void_t<decltype(&R::add_run)>> : std::true_type {};
 
 class CellGrid {
  public:
@@ -74,6 +66,13 @@ class CellGrid {
   // A lower bound on the distance from `query` to any point outside `block`: the distance to
   // the nearest face of the block with cells of the grid behind it (+inf: none).
   float clearance(const Block& block, const float* query) const;
+
+  // Renames the grid's points by their cell order: point j of the sorted order is reported as
+  // j from now on. Returns the local index each j had, which is cell_order() of the cloud the
+  // grid was built over. The grid is then the one a build over the cloud permuted into that
+  // order would make (the same box, cells and stable order within a cell), without a second
+  // sort. Call it before the first search.
+  std::vector<uint32_t> adopt_cell_order();
 
  private:
   CellGrid() = default;

@@ -24,16 +24,20 @@ SearchIndex build_index(const StackedCloud& supports, BuildGrid&& build_grid) {
 }
 }  // namespace
 
+std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius,
+                                            size_t max_neighbors, int num_threads) {
+  // Unbounded: cells of half the radius; the 5 x 5 x 5 block around a query covers the
+  // radius, and trimming its rows to the sphere scans far fewer points than a 3 x 3 x 3
+  // block of radius-sized cells would. Bounded: cells sized for k (at most the radius) find
+  // the k-th neighbour sooner where the cloud is dense (half-radius cells measured 20 %
+  // more instructions on the KPConv pyramid).
+  return max_neighbors == 0 ? CellGrid::build(supports, b, 0.5 * radius, num_threads)
+                            : CellGrid::build_for_knn(supports, b, max_neighbors, num_threads, radius);
+}
+
 SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads) {
-  return build_index(supports, [&](size_t b) {
-    // Unbounded: cells of half the radius; the 5 x 5 x 5 block around a query covers the
-    // radius, and trimming its rows to the sphere scans far fewer points than a 3 x 3 x 3
-    // block of radius-sized cells would. Bounded: cells sized for k (at most the radius) find
-    // the k-th neighbour sooner where the cloud is dense (half-radius cells measured 20 %
-    // more instructions on the KPConv pyramid).
-    return max_neighbors == 0 ? CellGrid::build(supports, b, 0.5 * radius, num_threads)
-                              : CellGrid::build_for_knn(supports, b, max_neighbors, num_threads, radius);
-  });
+  return build_index(supports,
+                     [&](size_t b) { return build_radius_grid(supports, b, radius, max_neighbors, num_threads); });
 }
 
 SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads) {

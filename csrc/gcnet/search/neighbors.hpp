@@ -7,6 +7,7 @@
 #include "gcnet/core/stacked_cloud.hpp"
 #include "gcnet/search/cell_grid.hpp"
 #include "gcnet/search/kdtree.hpp"
+#include "gcnet/search/result_sets.hpp"
 
 namespace gcnet {
 
@@ -35,6 +36,9 @@ struct SearchIndex {
 };
 // Tuned for searches within `radius`, keeping at most max_neighbors (0 = all).
 SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads);
+// The grid build_radius_index uses for cloud b; null where it takes a tree instead.
+std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius,
+                                            size_t max_neighbors, int num_threads);
 // Tuned for k-nearest searches.
 SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads);
 
