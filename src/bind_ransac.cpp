@@ -18,7 +18,7 @@ void check_pairs(const Points32& src, const Points32& tgt) {
 }
 
 py::dict ransac(const Points32& src, const Points32& tgt, double inlier_threshold, int64_t max_iterations,
-                double confidence, double edge_ratio, uint64_t seed, int num_threads) {
+                double confidence, double edge_ratio, uint64_t seed, int num_threads, bool polish) {
   check_pairs(src, tgt);
   if (max_iterations < 1) throw std::invalid_argument("max_iterations must be >= 1");
   gcnet::RansacParams params;
@@ -27,6 +27,7 @@ py::dict ransac(const Points32& src, const Points32& tgt, double inlier_threshol
   params.confidence = confidence;
   params.edge_ratio = edge_ratio;
   params.seed = seed;
+  params.polish = polish;
   const int threads = gcnet::resolve_num_threads(num_threads);
   gcnet::RansacResult r;
   {
@@ -85,7 +86,8 @@ py::dict icp(const Points32& source, const Points32& target, const Points32& tar
 
 void bind_ransac(py::module_& m) {
   m.def("ransac", &ransac, py::arg("src"), py::arg("tgt"), py::arg("inlier_threshold"), py::arg("max_iterations"),
-        py::arg("confidence"), py::arg("edge_ratio"), py::arg("seed"), py::arg("num_threads"));
+        py::arg("confidence"), py::arg("edge_ratio"), py::arg("seed"), py::arg("num_threads"),
+        py::arg("polish") = true);
   m.def("fit_rigid", &fit_rigid, py::arg("src"), py::arg("tgt"), py::arg("weights"));
   m.def("icp_point_to_plane", &icp, py::arg("source"), py::arg("target"), py::arg("target_normals"),
         py::arg("initial"), py::arg("max_distance"), py::arg("max_iterations"), py::arg("num_threads"));

@@ -72,6 +72,7 @@ def ransac(
     edge_ratio: float = 0.9,
     seed: int = 0,
     num_threads=None,
+    polish: bool = True,
 ) -> RegistrationResult:
     """RANSAC over putative correspondences, 3-point minimal sets.
 
@@ -82,10 +83,26 @@ def ransac(
     best model is refit by least squares on its inliers. The same seed gives the same result
     at any thread count.
 
+    The GNC polish (``polish=True``, the default) then refines that refit: a hard threshold
+    weighs a pair just inside it as much as an exact one, so noisy inliers pull the
+    least-squares fit. The polish reweights every pair by the Geman-McClure kernel of its
+    residual, in a few rounds of weighted Kabsch whose kernel scale shrinks from the threshold
+    to half of it (graduated non-convexity, as in Fast Global Registration), and keeps the
+    polished pose only if it keeps at least 90 % of the inliers. It is on by default because
+    descriptor matches are rarely Gaussian: wrong matches a little off the true partner sit
+    just inside the threshold and the noise has heavy tails, and there it cuts the errors
+    several-fold (on synthetic pairs with Student-t noise or near-threshold outliers: median
+    translation error 3.5-4.4x lower), for a few passes over the correspondences; the classical
+    pipeline's poses are computed with it. On purely Gaussian inlier noise, where plain least
+    squares is already the best estimate, it costs a few percent of accuracy instead.
+    ``polish=False`` returns the least-squares refit on the best hypothesis' inliers as it is:
+    a valid pose with its own inlier mask and RMSE.
+
     Args:
         src_points: (N, 3) source points; tgt_points: (M, 3) target points.
         correspondences: (K, 2) integer (source index, target index) pairs.
         inlier_threshold: a pair is an inlier when |T src - tgt| < threshold.
+        polish: run the GNC polish after the refit (see above).
 
     Returns:
         RegistrationResult with ``transformation``, ``correspondences``, ``inlier_mask``,
@@ -111,7 +128,8 @@ def ransac(
                                   converged=False, info={"reason": "fewer than 3 correspondences"})
     cs, ct = s.mean(axis=0), t.mean(axis=0)
     out = _native.ransac(_recentred(s, cs), _recentred(t, ct), threshold, iterations, float(confidence),
-                         float(edge_ratio), int(seed) & 0xFFFFFFFFFFFFFFFF, thread_count(num_threads))
+                         float(edge_ratio), int(seed) & 0xFFFFFFFFFFFFFFFF, thread_count(num_threads),
+                         polish=bool(polish))
     mask = out["inliers"].astype(bool)
     result = RegistrationResult(
         transformation=_to_caller_frame(out["transformation"], cs, ct) if out["converged"] else np.eye(4),

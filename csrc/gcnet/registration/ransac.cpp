@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <utility>
+#include <vector>
 
 #include "gcnet/core/errors.hpp"
 #include "gcnet/registration/rigid.hpp"
@@ -135,6 +137,166 @@ size_t required_iterations(size_t inliers, size_t n, double confidence, size_t c
   return k >= static_cast<double>(cap) ? cap : std::max<size_t>(1, static_cast<size_t>(std::ceil(k)));
 }
 
+// The thresholds every phase compares against, in float32 as the residuals are computed.
+struct Thresholds {
+  float inlier;     // |T src - tgt| below it: an inlier
+  float inlier_sq;
+  float edge_ratio;  // <= 0: no edge-length check
+};
+
+// The scoring order: a permutation of the n pairs fixed by the seed.
+std::vector<uint32_t> scoring_order(uint64_t seed, size_t n) {
+  std::vector<uint32_t> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
+  uint64_t state = splitmix64(seed ^ 0xA5A5A5A5ull);
+  for (size_t i = n - 1; i > 0; --i) {
+    state = splitmix64(state);
+    std::swap(order[i], order[static_cast<size_t>((state >> 32) * (i + 1) >> 32)]);
+  }
+  return order;
+}
+
+// Hypothesis h: its minimal set drawn and checked (edge lengths, a proper fit, each of its three
+// pairs within the threshold of the fit, Open3D's distance checker). False: not worth scoring.
+bool draw_hypothesis(const View& view, uint64_t seed, uint64_t h, size_t n, const Thresholds& thr,
+                     Eigen::Matrix4d& T) {
+  uint32_t idx[3];
+  draw_minimal_set(seed, h, n, idx);
+  if (thr.edge_ratio > 0 && !edges_consistent(view, idx, thr.edge_ratio, 2 * thr.inlier)) return false;
+  if (!fit_rigid(IndexedPairs{view, idx}, 3, T)) return false;
+  for (int k = 0; k < 3; ++k) {
+    const bool fits = (T.topLeftCorner<3, 3>().cast<float>() * view.s(idx[k]) +
+                       T.topRightCorner<3, 1>().cast<float>() - view.t(idx[k]))
+                          .squaredNorm() < thr.inlier_sq;
+    if (!fits) return false;
+  }
+  return true;
+}
+
+// The best of a set of scored hypotheses: most inliers, ties to the lowest hypothesis index
+// (so the winner does not depend on which thread scored what).
+struct Best {
+  size_t count = 0;
+  uint64_t h = std::numeric_limits<uint64_t>::max();
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  void offer(size_t c, uint64_t hyp, const Eigen::Matrix4d& model) {
+    if (c > count || (c == count && c > 0 && hyp < h)) {
+      count = c;
+      h = hyp;
+      T = model;
+    }
+  }
+};
+
+// Hypotheses [begin, end) drawn, checked and scored in parallel. Each is scored only until it
+// cannot beat floor_count (the best of earlier chunks, fixed during the chunk so the result is
+// thread-independent) or its thread's best so far.
+Best score_chunk(const View& view, const std::vector<uint32_t>& order, uint64_t seed, uint64_t begin, uint64_t end,
+                 size_t floor_count, const Thresholds& thr, int num_threads) {
+  const size_t n = order.size();
+  Best chunk;
+#pragma omp parallel num_threads(num_threads)
+  {
+    Best local;
+#pragma omp for schedule(dynamic, 64) nowait
+    for (int64_t h = static_cast<int64_t>(begin); h < static_cast<int64_t>(end); ++h) {
+      Eigen::Matrix4d T;
+      if (!draw_hypothesis(view, seed, static_cast<uint64_t>(h), n, thr, T)) continue;
+      const size_t count = count_inliers(view, order, T, thr.inlier_sq, std::max(floor_count, local.count));
+      local.offer(count, static_cast<uint64_t>(h), T);
+    }
+#pragma omp critical
+    chunk.offer(local.count, local.h, local.T);
+  }
+  return chunk;
+}
+
+// The hypothesis search: chunks of kChunk hypotheses until enough have been drawn for the
+// confidence at the best inlier count so far (or max_iterations). `drawn` gets how many.
+Best search_hypotheses(const View& view, const std::vector<uint32_t>& order, const RansacParams& params,
+                       const Thresholds& thr, int num_threads, size_t& drawn) {
+  const size_t n = order.size();
+  Best best;
+  size_t required = params.max_iterations;
+  drawn = 0;
+  while (drawn < required) {
+    const size_t chunk_end = std::min(required, drawn + kChunk);
+    const Best chunk = score_chunk(view, order, params.seed, drawn, chunk_end, best.count, thr, num_threads);
+    drawn = chunk_end;
+    if (chunk.count > best.count) {
+      best.count = chunk.count;
+      best.T = chunk.T;
+      required = std::min(params.max_iterations, std::max(drawn, required_iterations(best.count, n, params.confidence,
+                                                                                     params.max_iterations)));
+    }
+  }
+  return best;
+}
+
+// A model with its inliers: mask, count and sum of their squared residuals.
+struct Fit {
+  Eigen::Matrix4d T;
+  std::vector<uint8_t> mask;
+  size_t count = 0;
+  double sum_sq = 0;
+};
+
+Fit fit_with_inliers(const View& view, size_t n, const Eigen::Matrix4d& T, float threshold_sq) {
+  Fit fit;
+  fit.T = T;
+  fit.mask = inlier_mask(view, n, T, threshold_sq, fit.sum_sq);
+  fit.count = static_cast<size_t>(std::count(fit.mask.begin(), fit.mask.end(), 1));
+  return fit;
+}
+
+// Least-squares refit on the inliers of the best hypothesis (`count` of them), repeated while
+// it gains inliers; a refit that loses some is dropped.
+Fit refit_on_inliers(const View& view, size_t n, const Eigen::Matrix4d& T, size_t count, float threshold_sq) {
+  Fit fit;
+  fit.T = T;
+  fit.mask = inlier_mask(view, n, T, threshold_sq, fit.sum_sq);
+  fit.count = count;
+  for (int round = 0; round < 5; ++round) {
+    Eigen::Matrix4d refit;
+    if (!fit_rigid(MaskedPairs{view, fit.mask}, n, refit)) break;
+    Fit next = fit_with_inliers(view, n, refit, threshold_sq);
+    if (next.count < fit.count) break;
+    const bool gained = next.count > fit.count;
+    fit = std::move(next);
+    if (!gained) break;
+  }
+  return fit;
+}
+
+// The GNC polish. A hard threshold weighs a pair at 0.99 of it like one at 0, so noisy inliers
+// pull the fit. Iteratively reweighted least squares with the Geman-McClure kernel, its scale
+// shrinking from the threshold to half of it (graduated non-convexity, as in FGR), weighs
+// pairs smoothly by their residual. `fit` takes the polished model only if it keeps at least
+// 90 % of the inliers.
+void gnc_polish(const View& view, size_t n, double inlier_threshold, float threshold_sq, Fit& fit) {
+  Eigen::Matrix4d polished = fit.T;
+  std::vector<double> weights(n);
+  bool polish_ok = true;
+  for (double scale = inlier_threshold; polish_ok;) {
+    for (int it = 0; it < 5 && polish_ok; ++it) {
+      const Eigen::Matrix3f R = polished.topLeftCorner<3, 3>().cast<float>();
+      const Eigen::Vector3f t = polished.topRightCorner<3, 1>().cast<float>();
+      const double s2 = scale * scale;
+      for (size_t i = 0; i < n; ++i) {
+        const double r2 = (R * view.s(i) + t - view.t(i)).squaredNorm();
+        const double w = s2 / (s2 + r2);
+        weights[i] = w * w;
+      }
+      polish_ok = fit_rigid(WeightedPairs{view, weights}, n, polished);
+    }
+    if (scale <= 0.5 * inlier_threshold * 1.001) break;
+    scale = std::max(scale / 1.4, 0.5 * inlier_threshold);
+  }
+  if (!polish_ok) return;
+  Fit candidate = fit_with_inliers(view, n, polished, threshold_sq);
+  if (10 * candidate.count >= 9 * fit.count) fit = std::move(candidate);
+}
+
 }  // namespace
 
 RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacParams& params, int num_threads) {
@@ -148,129 +310,18 @@ RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacPa
   if (n < 3) return result;
 
   const View view{src, tgt};
-  // The scoring order: a permutation fixed by the seed.
-  std::vector<uint32_t> order(n);
-  for (size_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
-  uint64_t state = splitmix64(params.seed ^ 0xA5A5A5A5ull);
-  for (size_t i = n - 1; i > 0; --i) {
-    state = splitmix64(state);
-    std::swap(order[i], order[static_cast<size_t>((state >> 32) * (i + 1) >> 32)]);
-  }
   const float threshold = static_cast<float>(params.inlier_threshold);
-  const float threshold_sq = threshold * threshold;
-  const float ratio = static_cast<float>(params.edge_ratio);
+  const Thresholds thr{threshold, threshold * threshold, static_cast<float>(params.edge_ratio)};
+  const std::vector<uint32_t> order = scoring_order(params.seed, n);
+  const Best best = search_hypotheses(view, order, params, thr, num_threads, result.iterations);
+  if (best.count < 3) return result;
 
-  size_t best_count = 0;
-  Eigen::Matrix4d best_T = Eigen::Matrix4d::Identity();
-  size_t required = params.max_iterations;
-  size_t drawn = 0;
-  while (drawn < required) {
-    const size_t chunk_end = std::min(required, drawn + kChunk);
-    const size_t floor_count = best_count;  // fixed during the chunk: keeps the result thread-independent
-    size_t chunk_best = 0;
-    uint64_t chunk_best_h = std::numeric_limits<uint64_t>::max();
-    Eigen::Matrix4d chunk_T = Eigen::Matrix4d::Identity();
-#pragma omp parallel num_threads(num_threads)
-    {
-      size_t local_best = 0;
-      uint64_t local_h = std::numeric_limits<uint64_t>::max();
-      Eigen::Matrix4d local_T = Eigen::Matrix4d::Identity();
-#pragma omp for schedule(dynamic, 64) nowait
-      for (int64_t h = static_cast<int64_t>(drawn); h < static_cast<int64_t>(chunk_end); ++h) {
-        uint32_t idx[3];
-        draw_minimal_set(params.seed, static_cast<uint64_t>(h), n, idx);
-        if (ratio > 0 && !edges_consistent(view, idx, ratio, 2 * threshold)) continue;
-        Eigen::Matrix4d T;
-        if (!fit_rigid(IndexedPairs{view, idx}, 3, T)) continue;
-        // The minimal set itself must fit within the threshold (Open3D's distance checker).
-        bool fits = true;
-        for (int k = 0; k < 3 && fits; ++k)
-          fits = (T.topLeftCorner<3, 3>().cast<float>() * view.s(idx[k]) + T.topRightCorner<3, 1>().cast<float>() -
-                  view.t(idx[k]))
-                     .squaredNorm() < threshold_sq;
-        if (!fits) continue;
-        const size_t count = count_inliers(view, order, T, threshold_sq, std::max(floor_count, local_best));
-        const uint64_t hu = static_cast<uint64_t>(h);
-        if (count > local_best || (count == local_best && count > 0 && hu < local_h)) {
-          local_best = count;
-          local_h = hu;
-          local_T = T;
-        }
-      }
-#pragma omp critical
-      if (local_best > chunk_best || (local_best == chunk_best && local_best > 0 && local_h < chunk_best_h)) {
-        chunk_best = local_best;
-        chunk_best_h = local_h;
-        chunk_T = local_T;
-      }
-    }
-    drawn = chunk_end;
-    if (chunk_best > best_count) {
-      best_count = chunk_best;
-      best_T = chunk_T;
-      required = std::min(params.max_iterations, std::max(drawn, required_iterations(best_count, n, params.confidence,
-                                                                                     params.max_iterations)));
-    }
-  }
-  result.iterations = drawn;
-  if (best_count < 3) return result;
-
-  // Least-squares refit on the inliers, repeated while it gains inliers.
-  double sum_sq = 0;
-  std::vector<uint8_t> mask = inlier_mask(view, n, best_T, threshold_sq, sum_sq);
-  size_t count = best_count;
-  for (int round = 0; round < 5; ++round) {
-    Eigen::Matrix4d refit;
-    if (!fit_rigid(MaskedPairs{view, mask}, n, refit)) break;
-    double refit_sq = 0;
-    std::vector<uint8_t> refit_mask = inlier_mask(view, n, refit, threshold_sq, refit_sq);
-    const size_t refit_count = static_cast<size_t>(std::count(refit_mask.begin(), refit_mask.end(), 1));
-    if (refit_count < count) break;
-    const bool gained = refit_count > count;
-    best_T = refit;
-    mask.swap(refit_mask);
-    count = refit_count;
-    sum_sq = refit_sq;
-    if (!gained) break;
-  }
-
-  // Polish: a hard threshold weighs a pair at 0.99 of it like one at 0, so noisy inliers pull
-  // the fit. Iteratively reweighted least squares with the Geman-McClure kernel, its scale
-  // shrinking from the threshold to half of it (graduated non-convexity, as in FGR), weighs
-  // pairs smoothly by their residual. Kept only if it keeps nearly all the inliers.
-  Eigen::Matrix4d polished = best_T;
-  std::vector<double> weights(n);
-  bool polish_ok = true;
-  for (double scale = params.inlier_threshold; polish_ok;) {
-    for (int it = 0; it < 5 && polish_ok; ++it) {
-      const Eigen::Matrix3f R = polished.topLeftCorner<3, 3>().cast<float>();
-      const Eigen::Vector3f t = polished.topRightCorner<3, 1>().cast<float>();
-      const double s2 = scale * scale;
-      for (size_t i = 0; i < n; ++i) {
-        const double r2 = (R * view.s(i) + t - view.t(i)).squaredNorm();
-        const double w = s2 / (s2 + r2);
-        weights[i] = w * w;
-      }
-      polish_ok = fit_rigid(WeightedPairs{view, weights}, n, polished);
-    }
-    if (scale <= 0.5 * params.inlier_threshold * 1.001) break;
-    scale = std::max(scale / 1.4, 0.5 * params.inlier_threshold);
-  }
-  if (polish_ok) {
-    double polished_sq = 0;
-    std::vector<uint8_t> polished_mask = inlier_mask(view, n, polished, threshold_sq, polished_sq);
-    const size_t polished_count = static_cast<size_t>(std::count(polished_mask.begin(), polished_mask.end(), 1));
-    if (10 * polished_count >= 9 * count) {
-      best_T = polished;
-      mask.swap(polished_mask);
-      count = polished_count;
-      sum_sq = polished_sq;
-    }
-  }
-  result.transformation = best_T;
-  result.inliers = std::move(mask);
-  result.num_inliers = count;
-  result.inlier_rmse = std::sqrt(sum_sq / static_cast<double>(std::max<size_t>(count, 1)));
+  Fit fit = refit_on_inliers(view, n, best.T, best.count, thr.inlier_sq);
+  if (params.polish) gnc_polish(view, n, params.inlier_threshold, thr.inlier_sq, fit);
+  result.transformation = fit.T;
+  result.inliers = std::move(fit.mask);
+  result.num_inliers = fit.count;
+  result.inlier_rmse = std::sqrt(fit.sum_sq / static_cast<double>(std::max<size_t>(fit.count, 1)));
   result.converged = true;
   return result;
 }

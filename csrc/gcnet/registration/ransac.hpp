@@ -15,6 +15,10 @@ struct RansacParams {
   double confidence = 0.999;        // stop once an all-inlier draw is this likely to have happened
   double edge_ratio = 0.9;          // edge-length consistency of a minimal set; <= 0 disables
   uint64_t seed = 0;
+  // After the least-squares refit on the inliers, polish the model by graduated non-convexity
+  // (Geman-McClure reweighting, the scale shrinking from the threshold to half of it), kept
+  // only if it keeps >= 90 % of the inliers. Off: the refit is the result.
+  bool polish = true;
 };
 
 struct RansacResult {
@@ -29,7 +33,7 @@ struct RansacResult {
 // src and tgt hold the n corresponding points (3n floats each, ideally re-centred). Minimal
 // set h is drawn from a generator seeded by (seed, h) and sets are scored in fixed-size
 // chunks, so the result is the same for a seed at any thread count. The best model is refit
-// by least squares on its inliers.
+// by least squares on its inliers, then (params.polish) polished by GNC.
 RansacResult ransac(const float* src, const float* tgt, size_t n, const RansacParams& params, int num_threads);
 
 }  // namespace gcnet
