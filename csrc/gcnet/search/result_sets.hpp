@@ -49,59 +49,33 @@ struct TakesRuns : std::false_type {};
 template <class R>
 struct TakesRuns<R, std::void_t<decltype(&R::add_run)>> : std::true_type {};
 
-// The `capacity` nearest points within squared radius `max_sq` (inclusive), ordered by
-// (squared distance, index) so ties resolve the same way whatever order points are offered in.
-// Each candidate is packed into one 64-bit key (the bits of a non-negative float sort like the
-// float). Until the list is full candidates are only appended (a radius search that never
-// fills it just sorts its few keys once at the end); once full it is kept sorted by insertion,
-// so one integer compare rejects most later candidates. worstDist() is the bound a candidate
-// must beat; nanoflann offers points strictly below it, so it is the next float above ours.
-// Reusable: reset() before each query, finish() before reading the results.
-class NearestWithinResultSet {
+// What the two capped result sets share: a buffer of candidate keys, the largest key that may
+// still enter (bound_: at first any point within the radius, then the capacity-th nearest so
+// far), and the nanoflann bound derived from it. worstDist() is the distance a candidate must
+// beat; nanoflann offers points strictly below it, so it is the next float above the bound's.
+class CappedKeys {
  public:
   using DistanceType = float;
   using IndexType = uint32_t;
-
-  NearestWithinResultSet(size_t capacity, float max_sq) : capacity_(capacity), max_sq_(max_sq), keys_(capacity) {
-    reset();
-  }
 
   void reset() {
     count_ = 0;
     bound_ = pack_candidate(max_sq_, std::numeric_limits<uint32_t>::max());
     worst_ = next_float_up(max_sq_);
   }
-  size_t size() const { return count_; }
-  bool full() const { return count_ == capacity_; }
   float worstDist() const { return worst_; }
-  bool addPoint(float d, uint32_t index) {
-    const uint64_t key = pack_candidate(d, index);
-    if (key > bound_ || capacity_ == 0) return true;
-    if (count_ < capacity_) {
-      keys_[count_++] = key;
-      if (count_ == capacity_) {
-        std::sort(keys_.begin(), keys_.end());
-        tighten();
-      }
-      return true;
-    }
-    size_t i = capacity_ - 1;
-    for (; i > 0 && keys_[i - 1] > key; --i) keys_[i] = keys_[i - 1];
-    keys_[i] = key;
-    tighten();
-    return true;
-  }
-  // Sorts what a search that never filled the list collected.
-  void finish() {
-    if (count_ < capacity_) std::sort(keys_.begin(), keys_.begin() + count_);
-  }
   uint32_t index(size_t j) const { return candidate_index(keys_[j]); }
   float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
- private:
-  void tighten() {
-    bound_ = keys_[capacity_ - 1];
-    worst_ = next_float_up(candidate_distance(bound_));
+ protected:
+  // `room`: the buffer's length, at least `capacity`.
+  CappedKeys(size_t capacity, float max_sq, size_t room) : capacity_(capacity), max_sq_(max_sq), keys_(room) {
+    reset();
+  }
+  // From now on only keys up to `key` may enter.
+  void bound_by(uint64_t key) {
+    bound_ = key;
+    worst_ = next_float_up(candidate_distance(key));
   }
   size_t capacity_;
   float max_sq_;
@@ -111,27 +85,52 @@ class NearestWithinResultSet {
   float worst_ = 0;
 };
 
+// The `capacity` nearest points within squared radius `max_sq` (inclusive), ordered by
+// (squared distance, index) so ties resolve the same way whatever order points are offered in.
+// Each candidate is packed into one 64-bit key (the bits of a non-negative float sort like the
+// float). Until the list is full candidates are only appended (a radius search that never
+// fills it just sorts its few keys once at the end); once full it is kept sorted by insertion,
+// so one integer compare rejects most later candidates.
+// Reusable: reset() before each query, finish() before reading the results.
+class NearestWithinResultSet : public CappedKeys {
+ public:
+  NearestWithinResultSet(size_t capacity, float max_sq) : CappedKeys(capacity, max_sq, capacity) {}
+
+  size_t size() const { return count_; }
+  bool full() const { return count_ == capacity_; }
+  bool addPoint(float d, uint32_t index) {
+    const uint64_t key = pack_candidate(d, index);
+    if (key > bound_ || capacity_ == 0) return true;
+    if (count_ < capacity_) {
+      keys_[count_++] = key;
+      if (count_ == capacity_) {
+        std::sort(keys_.begin(), keys_.end());
+        bound_by(keys_[capacity_ - 1]);
+      }
+      return true;
+    }
+    size_t i = capacity_ - 1;
+    for (; i > 0 && keys_[i - 1] > key; --i) keys_[i] = keys_[i - 1];
+    keys_[i] = key;
+    bound_by(keys_[capacity_ - 1]);
+    return true;
+  }
+  // Sorts what a search that never filled the list collected.
+  void finish() {
+    if (count_ < capacity_) std::sort(keys_.begin(), keys_.begin() + count_);
+  }
+};
+
 // The same set as NearestWithinResultSet (the `capacity` smallest (distance, index) keys
 // within the radius) in no particular order, for consumers that only need the set (PCA
 // normals): candidates are appended and cut back by nth_element when the buffer fills,
 // which costs less than keeping them sorted. Reusable: reset() before, finish() after.
-class NearestSetResultSet {
+class NearestSetResultSet : public CappedKeys {
  public:
-  using DistanceType = float;
-  using IndexType = uint32_t;
+  NearestSetResultSet(size_t capacity, float max_sq) : CappedKeys(capacity, max_sq, 2 * capacity + 16) {}
 
-  NearestSetResultSet(size_t capacity, float max_sq)
-      : capacity_(capacity), max_sq_(max_sq), keys_(2 * capacity + 16) {
-    reset();
-  }
-  void reset() {
-    count_ = 0;
-    bound_ = pack_candidate(max_sq_, std::numeric_limits<uint32_t>::max());
-    worst_ = next_float_up(max_sq_);
-  }
   size_t size() const { return std::min(count_, capacity_); }
   bool full() const { return count_ >= capacity_; }
-  float worstDist() const { return worst_; }
   bool addPoint(float d, uint32_t index) {
     const uint64_t key = pack_candidate(d, index);
     if (key > bound_ || capacity_ == 0) return true;
@@ -139,8 +138,7 @@ class NearestSetResultSet {
     if (count_ == capacity_) {
       // The largest of the first `capacity` keys already bounds the answer: tightening now
       // keeps far candidates out long before the buffer would fill.
-      bound_ = *std::max_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_));
-      worst_ = next_float_up(candidate_distance(bound_));
+      bound_by(*std::max_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_)));
     } else if (count_ == keys_.size()) {
       cut();
     }
@@ -149,23 +147,14 @@ class NearestSetResultSet {
   void finish() {
     if (count_ > capacity_) cut();
   }
-  uint32_t index(size_t j) const { return candidate_index(keys_[j]); }
-  float sq_distance(size_t j) const { return candidate_distance(keys_[j]); }
 
  private:
   void cut() {
     std::nth_element(keys_.begin(), keys_.begin() + static_cast<std::ptrdiff_t>(capacity_ - 1),
                      keys_.begin() + static_cast<std::ptrdiff_t>(count_));
     count_ = capacity_;
-    bound_ = keys_[capacity_ - 1];
-    worst_ = next_float_up(candidate_distance(bound_));
+    bound_by(keys_[capacity_ - 1]);
   }
-  size_t capacity_;
-  float max_sq_;
-  std::vector<uint64_t> keys_;
-  size_t count_ = 0;
-  uint64_t bound_ = 0;
-  float worst_ = 0;
 };
 
 // Counts the points within squared radius `max_sq` (inclusive).
