@@ -153,9 +153,9 @@ def test_fit_rigid_bad_input():
         fit_rigid(src, src[:-1])
     bad = src.copy()
     bad[2, 1] = np.nan
-    with pytest.raises(ValueError, match="src"):
+    with pytest.raises(ValueError, match="source"):
         fit_rigid(bad, src)
-    with pytest.raises(ValueError, match="tgt"):
+    with pytest.raises(ValueError, match="target"):
         fit_rigid(src, bad)
     for w in (-np.ones(10), np.ones(9), np.full(10, np.nan)):
         with pytest.raises(ValueError, match="weights"):
@@ -299,9 +299,9 @@ def test_ransac_bad_input():
     corr = np.stack([np.arange(20), np.arange(20)], axis=1)
     bad = pts.copy()
     bad[4] = np.nan
-    with pytest.raises(ValueError, match="src_points"):
+    with pytest.raises(ValueError, match="source"):
         ransac(bad, pts, corr, 0.1)
-    with pytest.raises(ValueError, match="tgt_points"):
+    with pytest.raises(ValueError, match="target"):
         ransac(pts, bad, corr, 0.1)
     with pytest.raises(ValueError, match="correspondences"):
         ransac(pts, pts, corr + 1, 0.1)
@@ -407,7 +407,7 @@ def test_icp_converges_from_small_perturbation(wavy_surface, seed, offset):
     dT = ro.make_T(dR, centre - dR @ centre + 0.05 * shift / np.linalg.norm(shift))
     initial = dT @ T_true
     assert ro.rre_deg(initial[:3, :3], T_true[:3, :3]) == pytest.approx(5.0)
-    out = icp_point_to_plane(source, target, normals, initial, max_distance=0.3, max_iterations=60)
+    out = icp_point_to_plane(source, target, normals, initial, inlier_threshold=0.3, max_iterations=60)
     E = out.transformation
     assert E.shape == (4, 4)
     assert_proper_rotation(E)
@@ -425,19 +425,19 @@ def test_icp_converges_from_small_perturbation(wavy_surface, seed, offset):
 
 def test_icp_identical_clouds(wavy_surface):
     target, normals, _ = wavy_surface
-    out = icp_point_to_plane(target, target, normals, np.eye(4), max_distance=0.05)
+    out = icp_point_to_plane(target, target, normals, np.eye(4), inlier_threshold=0.05)
     assert out.fitness == pytest.approx(1.0)
     assert out.inlier_rmse < 1e-5
     np.testing.assert_allclose(out.transformation, np.eye(4), atol=1e-6)
 
 
-def test_icp_fitness_counts_only_points_within_max_distance(wavy_surface):
+def test_icp_fitness_counts_only_points_within_inlier_threshold(wavy_surface):
     """Half of the source lifted 1 m off the surface: fitness is the fraction still near it."""
     target, normals, samples = wavy_surface
     source = samples.copy()
     lifted = source[:, 0] > 0.0
     source[lifted, 2] += 1.0
-    out = icp_point_to_plane(source, target, normals, np.eye(4), max_distance=0.05, max_iterations=10)
+    out = icp_point_to_plane(source, target, normals, np.eye(4), inlier_threshold=0.05, max_iterations=10)
     d, _ = cKDTree(target).query(ro.apply(out.transformation, source), distance_upper_bound=0.05)
     assert out.fitness == pytest.approx(np.mean(d < 0.05), abs=1e-3)
     assert out.fitness == pytest.approx(np.mean(~lifted), abs=0.02)
@@ -451,14 +451,14 @@ def test_icp_bad_input(wavy_surface):
         icp_point_to_plane(samples, target, normals, np.eye(3))
     with pytest.raises(ValueError, match="initial"):
         icp_point_to_plane(samples, target, normals, np.full((4, 4), np.nan))
-    with pytest.raises(ValueError, match="max_distance"):
-        icp_point_to_plane(samples, target, normals, max_distance=0.0)
+    with pytest.raises(ValueError, match="inlier_threshold"):
+        icp_point_to_plane(samples, target, normals, inlier_threshold=0.0)
 
 
 def test_icp_returns_a_registration_result_that_says_when_nothing_was_close(wavy_surface):
     target, normals, samples = wavy_surface
-    near = icp_point_to_plane(samples, target, normals, np.eye(4), max_distance=0.05)
+    near = icp_point_to_plane(samples, target, normals, np.eye(4), inlier_threshold=0.05)
     assert isinstance(near, gcnet.RegistrationResult) and near.converged and near.num_iterations >= 1
-    far = icp_point_to_plane(samples + 100.0, target, normals, np.eye(4), max_distance=0.05)
+    far = icp_point_to_plane(samples + 100.0, target, normals, np.eye(4), inlier_threshold=0.05)
     assert not far.converged and far.fitness == 0.0 and far.inlier_rmse == float("inf")
-    assert "max_distance" in far.info["reason"]
+    assert "inlier_threshold" in far.info["reason"]

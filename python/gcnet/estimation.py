@@ -29,7 +29,7 @@ def _recentred(points, centre) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(points, np.float64) - centre, dtype=np.float32)
 
 
-def _pairs(src, tgt, names=("src", "tgt")):
+def _pairs(src, tgt, names=("source", "target")):
     s = as_points(src, names[0])
     t = as_points(tgt, names[1])
     if len(s) != len(t):
@@ -40,17 +40,17 @@ def _pairs(src, tgt, names=("src", "tgt")):
     return s, t
 
 
-def fit_rigid(src, tgt, weights=None) -> np.ndarray | None:
-    """Least-squares rigid T with ``tgt ~ R src + t`` (Kabsch/Umeyama, never a reflection).
+def fit_rigid(source, target, weights=None) -> np.ndarray | None:
+    """Least-squares rigid T with ``target ~ R source + t`` (Kabsch/Umeyama, never a reflection).
 
     Args:
-        src, tgt: (M, 3) corresponding points. weights: optional (M,) non-negative weights.
+        source, target: (M, 3) corresponding points. weights: optional (M,) non-negative weights.
 
     Returns:
         (4, 4) float64 T_target_source, or None when the pairs do not determine a rotation
         (fewer than 3 weighted pairs, or all collinear).
     """
-    s, t = _pairs(src, tgt)
+    s, t = _pairs(source, target)
     cs, ct = s.mean(axis=0) if len(s) else np.zeros(3), t.mean(axis=0) if len(t) else np.zeros(3)
     w = None
     if weights is not None:
@@ -62,8 +62,8 @@ def fit_rigid(src, tgt, weights=None) -> np.ndarray | None:
 
 
 def ransac(
-    src_points,
-    tgt_points,
+    source,
+    target,
     correspondences,
     inlier_threshold: float,
     *,
@@ -99,7 +99,7 @@ def ransac(
     a valid pose with its own inlier mask and RMSE.
 
     Args:
-        src_points: (N, 3) source points; tgt_points: (M, 3) target points.
+        source: (N, 3) source points; target: (M, 3) target points.
         correspondences: (K, 2) integer (source index, target index) pairs.
         inlier_threshold: a pair is an inlier when |T src - tgt| < threshold.
         polish: run the GNC polish after the refit (see above).
@@ -109,20 +109,20 @@ def ransac(
         ``num_iterations``, ``inlier_rmse``, ``fitness`` (inlier fraction of the
         correspondences) and ``converged`` (False when no minimal set survived).
     """
-    sp = as_points(src_points, "src_points")
-    tp = as_points(tgt_points, "tgt_points")
+    sp = as_points(source, "source")
+    tp = as_points(target, "target")
     corr = np.asarray(correspondences)
     if corr.ndim != 2 or corr.shape[1] != 2 or (corr.size and not np.issubdtype(corr.dtype, np.integer)):
         raise ValueError(f"correspondences must be an integer (K, 2) array, got shape {corr.shape}")
     corr = corr.astype(np.int64, copy=False)
     if corr.size and (corr[:, 0].min() < 0 or corr[:, 0].max() >= len(sp) or corr[:, 1].min() < 0
                       or corr[:, 1].max() >= len(tp)):
-        raise ValueError("correspondences index outside src_points or tgt_points")
+        raise ValueError("correspondences index outside source or target")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
     iterations = positive_int(max_iterations, "max_iterations")
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    s, t = _pairs(sp[corr[:, 0]], tp[corr[:, 1]], ("src_points", "tgt_points"))
+    s, t = _pairs(sp[corr[:, 0]], tp[corr[:, 1]], ("source", "target"))
     if len(s) < 3:
         return RegistrationResult(np.eye(4), correspondences=corr, inlier_mask=np.zeros(len(corr), bool),
                                   converged=False, info={"reason": "fewer than 3 correspondences"})
@@ -150,7 +150,7 @@ def icp_point_to_plane(
     target,
     target_normals,
     initial=None,
-    max_distance: float = 0.05,
+    inlier_threshold: float = 0.05,
     max_iterations: int = 30,
     *,
     num_threads=None,
@@ -161,13 +161,13 @@ def icp_point_to_plane(
         source: (N, 3) source points; target: (M, 3) target points and ``target_normals``
             (M, 3) their unit normals, all float32/float64 in the caller's frames.
         initial: 4x4 starting T_target_source (None: identity).
-        max_distance: correspondences farther apart than this (in the clouds' unit) are ignored.
+        inlier_threshold: correspondences farther apart than this (in the clouds' unit) are ignored.
 
     Returns:
         RegistrationResult: ``transformation`` (4x4 float64 T_target_source), ``fitness``
-        (fraction of source points with a target point within ``max_distance`` at the end),
+        (fraction of source points with a target point within ``inlier_threshold`` at the end),
         ``inlier_rmse`` (RMS point distance of those), ``num_iterations``, ``converged``
-        (False when no source point ended within ``max_distance``: the pose is then the last
+        (False when no source point ended within ``inlier_threshold``: the pose is then the last
         iterate, not a refinement).
     """
     s = as_points(source, "source")
@@ -182,12 +182,12 @@ def icp_point_to_plane(
     ct = t.mean(axis=0) if len(t) else np.zeros(3)
     T_rel = _translation(-ct) @ T0 @ _translation(cs)
     out = _native.icp_point_to_plane(_recentred(s, cs), _recentred(t, ct), np.ascontiguousarray(n, np.float32), T_rel,
-                                     positive_float(max_distance, "max_distance"), positive_int(max_iterations, "max_iterations"),
+                                     positive_float(inlier_threshold, "inlier_threshold"), positive_int(max_iterations, "max_iterations"),
                                      thread_count(num_threads))
     fitness = float(out["fitness"])
     result = RegistrationResult(_to_caller_frame(out["transformation"], cs, ct), fitness=fitness,
                                 inlier_rmse=float(out["inlier_rmse"]) if fitness > 0 else float("inf"),
                                 num_iterations=int(out["iterations"]), converged=fitness > 0)
     if not result.converged:
-        result.info["reason"] = f"no source point ended within max_distance={max_distance:g} of the target"
+        result.info["reason"] = f"no source point ended within inlier_threshold={inlier_threshold:g} of the target"
     return result

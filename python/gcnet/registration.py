@@ -186,7 +186,7 @@ def register_descriptors(
 
     transformation = result.transformation
     if result.converged and refine:
-        refined = estimation.icp_point_to_plane(src, tgt, target_normals, transformation, max_distance=threshold,
+        refined = estimation.icp_point_to_plane(src, tgt, target_normals, transformation, inlier_threshold=threshold,
                                                 num_threads=num_threads)
         transformation = refined.transformation
         info["icp_iterations"] = refined.num_iterations

@@ -29,15 +29,15 @@ def _feature(o3d, rows: np.ndarray):
     return feature
 
 
-def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: list[np.ndarray],
-                   tgt_levels: list[np.ndarray], voted: np.ndarray | None, fixed_by: np.ndarray | None,
+def authors_ransac(source_points: np.ndarray, target_points: np.ndarray, source_levels: list[np.ndarray],
+                   target_levels: list[np.ndarray], voted: np.ndarray | None, fixed_by: np.ndarray | None,
                    threshold: float, *, seed: int = 0, num_threads=None,
                    max_iterations: int = AUTHORS_MAX_ITERATIONS, confidence: float = 0.999) -> RegistrationResult:
     """The release's RANSAC on sampled points.
 
     Args:
-        src_points: (Ns, 3) sampled source points; tgt_points: (Nt, 3) sampled target points.
-        src_levels, tgt_levels: [h, m, l] (N, C) descriptors of the samples.
+        source_points: (Ns, 3) sampled source points; target_points: (Nt, 3) sampled target points.
+        source_levels, target_levels: [h, m, l] (N, C) descriptors of the samples.
         voted: (M, 2) int64 (source sample, target sample) from consistent voting, or None
             (no voting: every source sample with its h descriptor).
         fixed_by: (M,) level that fixed each voted pair (0 = h, 1 = m), or None.
@@ -54,18 +54,18 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     open3d_glue.seed(o3d, seed)
     if (voted is None) != (fixed_by is None):
         raise ValueError("voted and fixed_by go together: give both (consistent voting's output) or neither")
-    src_desc, tgt_desc = np.array(src_levels[0], copy=True), np.array(tgt_levels[0], copy=True)
+    src_desc, tgt_desc = np.array(source_levels[0], copy=True), np.array(target_levels[0], copy=True)
     if voted is None:
-        keep = np.arange(len(src_points))
+        keep = np.arange(len(source_points))
     else:
         keep = voted[:, 0]
         by_m = voted[fixed_by == 1]
-        src_desc[by_m[:, 0]] = src_levels[1][by_m[:, 0]]
-        tgt_desc[by_m[:, 1]] = tgt_levels[1][by_m[:, 1]]
+        src_desc[by_m[:, 0]] = source_levels[1][by_m[:, 0]]
+        tgt_desc[by_m[:, 1]] = target_levels[1][by_m[:, 1]]
     if len(keep) < 3:
         return RegistrationResult(np.eye(4), converged=False,
                                   info={"reason": f"only {len(keep)} voted correspondences: RANSAC needs 3"})
-    src, tgt = open3d_glue.cloud(o3d, src_points[keep]), open3d_glue.cloud(o3d, tgt_points)
+    src, tgt = open3d_glue.cloud(o3d, source_points[keep]), open3d_glue.cloud(o3d, target_points)
     src_feat, tgt_feat = _feature(o3d, src_desc[keep]), _feature(o3d, tgt_desc)
     result = reg.registration_ransac_based_on_feature_matching(
         src, tgt, src_feat, tgt_feat, False, float(threshold), reg.TransformationEstimationPointToPoint(False), 3,
@@ -74,8 +74,8 @@ def authors_ransac(src_points: np.ndarray, tgt_points: np.ndarray, src_levels: l
     T = np.array(result.transformation, dtype=np.float64)
     matches = np.asarray(reg.correspondences_from_features(src_feat, tgt_feat, False), dtype=np.int64).reshape(-1, 2)
     correspondences = np.stack([keep[matches[:, 0]], matches[:, 1]], axis=1)
-    residual = np.linalg.norm(apply(T, src_points[correspondences[:, 0]])
-                              - tgt_points[correspondences[:, 1]], axis=1)
+    residual = np.linalg.norm(apply(T, source_points[correspondences[:, 0]])
+                              - target_points[correspondences[:, 1]], axis=1)
     converged = len(result.correspondence_set) >= 3
     info = {"estimator": "authors (Open3D feature-matching RANSAC)"}
     if not converged:
