@@ -97,3 +97,12 @@ if(GCNET_BUILD_PYTHON)
   target_link_libraries(_native PRIVATE gcnet_core)
   install(TARGETS _native DESTINATION gcnet)
 endif()
+
+# The C++ tests (csrc/tests, run with ctest): off for pip builds, which never run them.
+#   cmake -S . -B build/tests -DGCNET_BUILD_PYTHON=OFF -DGCNET_BUILD_TESTS=ON
+#   cmake --build build/tests --target gcnet_tests -j2 && ctest --test-dir build/tests
+option(GCNET_BUILD_TESTS "Build the C++ tests of gcnet_core (ctest)" OFF)
+if(GCNET_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(csrc/tests)
+endif()
