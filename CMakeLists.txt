@@ -71,6 +71,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/registration/ransac.cpp
   csrc/gcnet/registration/icp.cpp
   csrc/gcnet/nn/kpconv_ops.cpp
+  csrc/gcnet/raycast/raycast.cpp
 )
 target_include_directories(gcnet_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc)
 target_link_libraries(gcnet_core PUBLIC Eigen3::Eigen nanoflann::nanoflann OpenMP::OpenMP_CXX)
@@ -93,6 +94,7 @@ if(GCNET_BUILD_PYTHON)
     src/bind_kpconv.cpp
     src/bind_matching.cpp
     src/bind_ransac.cpp
+    src/bind_raycast.cpp
   )
   target_link_libraries(_native PRIVATE gcnet_core)
   install(TARGETS _native DESTINATION gcnet)

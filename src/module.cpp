@@ -12,6 +12,7 @@ void bind_ppf(py::module_& m);
 void bind_kpconv(py::module_& m);
 void bind_matching(py::module_& m);
 void bind_ransac(py::module_& m);
+void bind_raycast(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "gcnet's native core (private: use gcnet.geometry)";
@@ -25,4 +26,5 @@ PYBIND11_MODULE(_native, m) {
   bind_kpconv(m);
   bind_matching(m);
   bind_ransac(m);
+  bind_raycast(m);
 }
