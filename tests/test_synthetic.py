@@ -240,15 +240,33 @@ def test_synth_cli_kinds_match():
     assert tuple(synth_cli.KINDS) == synthetic.KINDS
 
 
+def run_in_fresh_python(code: str, timeout: float) -> None:
+    """Run ``code`` in a new interpreter (nothing imported yet); its stderr names a failure."""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    assert result.returncode == 0, result.stderr
+
+
 def test_imports_stay_light():
-    code = (
+    run_in_fresh_python(
         "import sys, gcnet, gcnet.data, gcnet.data.synthetic, gcnet.cli.synth\n"
         "assert 'open3d' not in sys.modules, 'open3d imported'\n"
         "import gcnet.cli; gcnet.cli.build_parser()\n"
-        "assert 'open3d' not in sys.modules, 'open3d imported by the parser'\n"
+        "assert 'open3d' not in sys.modules, 'open3d imported by the parser'\n",
+        timeout=120,
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
+
+
+def test_generators_run_without_open3d():
+    # Open3D made unimportable: the scenes are numpy meshes cast by the native caster.
+    run_in_fresh_python(
+        "import sys\n"
+        "sys.modules['open3d'] = None\n"
+        "from gcnet.data import synthetic\n"
+        "for fn in (synthetic.object_pair, synthetic.lidar_pair, synthetic.indoor_pair):\n"
+        "    source, target, T, meta = fn(3)\n"
+        "    assert len(source) > 1000 and len(target) > 1000, meta\n",
+        timeout=300,
+    )
 
 
 def test_camera_frames_keep_the_scene_and_change_only_the_source_frame():

@@ -1,27 +1,20 @@
-"""Merge posed Open3D primitives into one triangle soup and a ray-casting scene.
-
-Open3D is imported inside the functions: ``import gcnet`` (and ``gcnet.data``) never loads it.
-"""
+"""Merge posed primitives into one triangle soup and a ray-casting scene (no Open3D)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ..transforms import euler_zyx
-
-
-def _o3d():
-    import open3d
-
-    return open3d
+from . import _primitives
+from ._raycast import RaycastScene
 
 
 class MeshBuilder:
-    """Collects primitives (Open3D ``TriangleMesh`` factories) placed in one world frame.
+    """Collects primitives (the closed meshes of :mod:`._primitives`) placed in one world frame.
 
     Every ``add_*`` method takes the primitive's centre and an optional (3, 3) rotation about
-    that centre, in metres; vertices are stored in float64 and merged by concatenation (Open3D's
-    ``+=`` copies the whole mesh each time, quadratic in the number of parts).
+    that centre, in metres; vertices are stored in float64 and merged by concatenation, once,
+    when the arrays are asked for.
     """
 
     def __init__(self):
@@ -29,38 +22,33 @@ class MeshBuilder:
         self._triangles: list[np.ndarray] = []
         self._count = 0
 
-    def add_mesh(self, mesh, center=(0.0, 0.0, 0.0), rotation=None) -> None:
-        """Add a legacy Open3D mesh whose own origin is placed at ``center``."""
-        vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    def add_mesh(self, vertices, triangles, center=(0.0, 0.0, 0.0), rotation=None) -> None:
+        """Add a mesh ((V, 3) vertices, (F, 3) indices) whose own origin is placed at ``center``."""
+        vertices = np.asarray(vertices, dtype=np.float64)
         if rotation is not None:
             vertices = vertices @ np.asarray(rotation, dtype=np.float64).T
         self._vertices.append(vertices + np.asarray(center, dtype=np.float64))
-        self._triangles.append(np.asarray(mesh.triangles, dtype=np.int64) + self._count)
+        self._triangles.append(np.asarray(triangles, dtype=np.int64) + self._count)
         self._count += len(vertices)
 
     def add_box(self, size, center, rotation=None) -> None:
-        """Axis-aligned box of edge lengths ``size`` (x, y, z) in its own frame."""
-        sx, sy, sz = (float(v) for v in size)
-        box = _o3d().geometry.TriangleMesh.create_box(sx, sy, sz)
-        box.translate((-sx / 2, -sy / 2, -sz / 2))  # Open3D puts the min corner at the origin
-        self.add_mesh(box, center, rotation)
+        """Box of edge lengths ``size`` (x, y, z) in its own frame."""
+        self.add_mesh(*_primitives.box([float(v) for v in size]), center, rotation)
 
     def add_cylinder(self, radius, height, center, rotation=None, resolution: int = 16) -> None:
         """Cylinder along its own z axis, centred (z spans +-height/2)."""
-        mesh = _o3d().geometry.TriangleMesh.create_cylinder(float(radius), float(height), resolution)
-        self.add_mesh(mesh, center, rotation)
+        self.add_mesh(*_primitives.cylinder(float(radius), float(height), resolution), center, rotation)
 
     def add_sphere(self, radius, center, resolution: int = 10) -> None:
-        self.add_mesh(_o3d().geometry.TriangleMesh.create_sphere(float(radius), resolution), center)
+        self.add_mesh(*_primitives.sphere(float(radius), resolution), center)
 
     def add_cone(self, radius, height, center, rotation=None, resolution: int = 16) -> None:
         """Cone with its base disc at ``center`` and its apex ``height`` along its own z."""
-        self.add_mesh(_o3d().geometry.TriangleMesh.create_cone(float(radius), float(height), resolution), center, rotation)
+        self.add_mesh(*_primitives.cone(float(radius), float(height), resolution), center, rotation)
 
     def add_torus(self, radius, tube_radius, center, rotation=None) -> None:
         """Torus in its own xy plane."""
-        mesh = _o3d().geometry.TriangleMesh.create_torus(float(radius), float(tube_radius), 24, 10)
-        self.add_mesh(mesh, center, rotation)
+        self.add_mesh(*_primitives.torus(float(radius), float(tube_radius), 24, 10), center, rotation)
 
     @property
     def num_parts(self) -> int:
@@ -80,15 +68,9 @@ class MeshBuilder:
         """Place parts in a local frame (origin (3,), rotation (3, 3) local -> world)."""
         return LocalFrame(self, origin, rotation)
 
-    def scene(self):
-        """An ``open3d.t.geometry.RaycastingScene`` holding all parts as one geometry."""
-        o3d = _o3d()
-        vertices, triangles = self.arrays()
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32))
-        )
-        return scene
+    def scene(self) -> RaycastScene:
+        """A :class:`RaycastScene` holding all parts as one mesh."""
+        return RaycastScene(*self.arrays())
 
 
 class LocalFrame:

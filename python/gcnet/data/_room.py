@@ -11,15 +11,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._meshes import LocalFrame, MeshBuilder
 from ..transforms import euler_zyx
+from ._meshes import LocalFrame, MeshBuilder
+from ._raycast import RaycastScene
 
 _Z = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass
 class Room:
-    scene: object  # open3d.t.geometry.RaycastingScene
+    scene: RaycastScene
     size: np.ndarray  # (3,) interior W, D, H
     # Floor footprints of the furniture as circles (x, y, radius): where a camera must not stand.
     obstacles: list[tuple[float, float, float]] = field(default_factory=list)

@@ -1,4 +1,4 @@
-"""Virtual range sensors that ray cast an Open3D ``RaycastingScene`` and add sensor noise.
+"""Virtual range sensors that ray cast a :class:`~gcnet.data._raycast.RaycastScene` and add sensor noise.
 
 Frames: a pinhole camera frame is OpenCV's (x right, y down, z forward); a spinning LiDAR frame
 is KITTI Velodyne's (x forward, y left, z up). Poses are 4x4 ``T_world_sensor`` matrices.
@@ -14,22 +14,22 @@ from functools import lru_cache
 import numpy as np
 
 
-def cast(scene, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cast rays; returns ``(t_hit (N,) float64, +inf for misses, unit face normals (N, 3))``.
+def cast(scene, origin: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cast rays from one origin (3,) along unit ``directions`` (N, 3) against a
+    :class:`~gcnet.data._raycast.RaycastScene`.
 
-    ``directions`` must be unit vectors, so ``t_hit`` is the range in metres.
+    Returns ``(t_hit (N,) float64, the range in metres, +inf for misses; unit face normals (N, 3))``.
     """
-    import open3d as o3d
-
-    rays = np.empty((len(directions), 6), dtype=np.float32)
-    rays[:, :3] = origins
+    rays = np.empty((len(directions), 6), dtype=np.float64)
+    rays[:, :3] = origin
     rays[:, 3:] = directions
-    hits = scene.cast_rays(o3d.core.Tensor(rays))
-    return hits["t_hit"].numpy().astype(np.float64), hits["primitive_normals"].numpy().astype(np.float64)
+    hits = scene.cast(rays)
+    return hits.t_hit, hits.normal
 
 
 def _incidence_ok(directions: np.ndarray, normals: np.ndarray, max_incidence_deg: float) -> np.ndarray:
-    # |cos| because primitive normals of a merged soup are not reliably oriented towards the sensor.
+    # |cos|: the side of a face the ray meets does not matter (parts interpenetrate, and a sensor
+    # inside one would see its inner faces).
     return np.abs(np.einsum("ij,ij->i", directions, normals)) >= np.cos(np.radians(max_incidence_deg))
 
 
@@ -40,6 +40,17 @@ def _pinhole_directions(width: int, height: int, fov_deg: float) -> np.ndarray:
     u, v = np.meshgrid(np.arange(width) + 0.5 - width / 2, np.arange(height) + 0.5 - height / 2)
     d = np.stack([u.ravel() / f, v.ravel() / f, np.ones(width * height)], axis=1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d.setflags(write=False)
+    return d
+
+
+@lru_cache(maxsize=8)
+def _lidar_directions(beams: int, min_elevation_deg: float, max_elevation_deg: float, azimuth_steps: int) -> np.ndarray:
+    """(beams * azimuth_steps, 3) unit directions, beam-major, in the sensor frame."""
+    elevation = np.radians(np.linspace(min_elevation_deg, max_elevation_deg, beams))
+    azimuth = np.linspace(-np.pi, np.pi, azimuth_steps, endpoint=False)
+    e, a = np.meshgrid(elevation, azimuth, indexing="ij")
+    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
     d.setflags(write=False)
     return d
 
@@ -101,11 +112,8 @@ class SpinningLidar:
     max_incidence_deg: float = 88.0
 
     def directions(self) -> np.ndarray:
-        """(beams * azimuth_steps, 3) unit directions in the sensor frame."""
-        elevation = np.radians(np.linspace(self.min_elevation_deg, self.max_elevation_deg, self.beams))
-        azimuth = np.linspace(-np.pi, np.pi, self.azimuth_steps, endpoint=False)
-        e, a = np.meshgrid(elevation, azimuth, indexing="ij")
-        return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
+        """(beams * azimuth_steps, 3) unit directions in the sensor frame (read-only)."""
+        return _lidar_directions(self.beams, self.min_elevation_deg, self.max_elevation_deg, self.azimuth_steps)
 
     def capture(self, scene, T_world_sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One revolution as points (M, 3) float64 in the sensor frame (no motion distortion)."""

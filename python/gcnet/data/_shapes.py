@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._meshes import MeshBuilder
 from ..transforms import random_rotation
+from ._meshes import MeshBuilder
 
 
 def make_object(rng: np.random.Generator):
-    """A RaycastingScene holding a union of 2-5 posed boxes, cylinders, spheres, tori and cones.
+    """A :class:`RaycastScene` holding a union of 2-5 posed boxes, cylinders, spheres, tori and cones.
 
     Each part is attached near an earlier one, so the union is one connected-looking object.
     Returns ``(scene, num_parts)``.

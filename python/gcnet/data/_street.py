@@ -10,15 +10,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._meshes import LocalFrame, MeshBuilder
 from ..transforms import euler_zyx
+from ._meshes import LocalFrame, MeshBuilder
+from ._raycast import RaycastScene
 
 _WHEEL_AXLE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # cylinder z -> y
 
 
 @dataclass
 class Street:
-    scene: object  # open3d.t.geometry.RaycastingScene
+    scene: RaycastScene
     length: float
     road_half_width: float
     # |y| below which a vehicle can drive without hitting the parked cars.

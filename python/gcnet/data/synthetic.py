@@ -1,4 +1,4 @@
-"""Synthetic scan pairs with exact ground truth, ray cast from procedural scenes with Open3D.
+"""Synthetic scan pairs with exact ground truth, ray cast from procedural scenes.
 
 Three kinds, each mimicking a public benchmark:
 
@@ -25,7 +25,8 @@ range that no scene reaches raises ValueError.
 
 Determinism: everything random comes from ``numpy.random.default_rng(seed)``; the same seed
 gives identical arrays at any thread count (ray casting and grid subsampling are deterministic).
-Open3D is imported on first use, never by ``import gcnet``.
+Scenes are numpy meshes (:mod:`._primitives`) cast by gcnet's native ray caster
+(:mod:`._raycast`): no Open3D.
 """
 
 from __future__ import annotations
