@@ -7,7 +7,7 @@
   benchmarks in their published layouts (:class:`ThreeDMatch`, :class:`KITTIOdometry`,
   :class:`MVPRG`), loaded on first use;
 * :mod:`gcnet.data.synthetic` (import it by name): ray-cast indoor, LiDAR and object pairs with
-  exact ground truth. Open3D loads only when a generator runs.
+  exact ground truth, ray-cast by the native core (no Open3D).
 """
 
 from __future__ import annotations
