@@ -77,6 +77,7 @@ def test_import_gcnet_loads_nothing_heavy():
 
 
 def test_the_network_imports_torch_only_when_accessed():
+    pytest.importorskip("torch", reason="the learned extra: pip install '.[learned]'")
     run_fresh("import sys, gcnet\n"
               "assert 'torch' not in sys.modules\n"
               "assert callable(gcnet.model.build_model)\n"

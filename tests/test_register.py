@@ -77,14 +77,24 @@ def test_same_seed_same_result_at_any_thread_count(data_dir):
 
 
 def test_inputs_of_every_kind_give_the_same_pose(data_dir, tmp_path):
-    import open3d as o3d
-    import torch
-
+    """A path and float64 arrays always; an Open3D cloud and a torch tensor where installed."""
     source, target, _ = load_pair(data_dir, "object-bunny-045-000")
     reference = gcnet.register(source, target).transformation
     np.save(tmp_path / "s.npy", source)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.astype(np.float64)))
-    for src, tgt in ((str(tmp_path / "s.npy"), pcd), (torch.from_numpy(source), target.astype(np.float64))):
+    kinds = [(str(tmp_path / "s.npy"), target.astype(np.float64))]
+    try:
+        import open3d as o3d
+
+        kinds.append((source, o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.astype(np.float64)))))
+    except ImportError:
+        pass
+    try:
+        import torch
+
+        kinds.append((torch.from_numpy(source), target))
+    except ImportError:
+        pass
+    for src, tgt in kinds:
         np.testing.assert_allclose(gcnet.register(src, tgt).transformation, reference, atol=1e-4)
 
 
