@@ -324,3 +324,32 @@ def test_non_contiguous_inputs(dtype):
 def test_list_input_is_accepted():
     points = GOOD.tolist()
     np.testing.assert_array_equal(geometry.grid_subsample(points, 0.1).points, geometry.grid_subsample(GOOD, 0.1).points)
+
+
+# Lengths whose int64 sum wraps around to the number of points: 4 * 2**62 + 300 = 2**64 + 300.
+# They used to pass the check and then segfault (issue 16, item 1).
+_WRAPPING = np.array([2**62] * 3 + [2**62 + 300], dtype=np.int64)
+
+
+@pytest.mark.parametrize("call", [
+    lambda P, N, L: geometry.knn(P, P, 4, query_lengths=L, support_lengths=L),
+    lambda P, N, L: geometry.radius_neighbors(P, P, 0.3, 8, query_lengths=L, support_lengths=L),
+    lambda P, N, L: geometry.estimate_normals(P, 8, lengths=L),
+    lambda P, N, L: geometry.ppf(P, N, 0.3, 8, lengths=L),
+    lambda P, N, L: geometry.smooth_normals(P, P, N, superpoint_lengths=L, point_lengths=L),
+], ids=["knn", "radius_neighbors", "estimate_normals", "ppf", "smooth_normals"])
+def test_lengths_whose_sum_wraps_around_are_refused(call):
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-1, 1, size=(300, 3)).astype(np.float32)
+    N = np.tile(np.float32([0, 0, 1]), (300, 1))
+    with pytest.raises(ValueError, match="lengths"):
+        call(P, N, _WRAPPING)
+
+
+def test_the_native_layer_refuses_wrapping_lengths_on_its_own():
+    """The C++ check, without the Python one in front of it."""
+    from gcnet import _native
+
+    P = np.random.default_rng(1).uniform(-1, 1, size=(300, 3)).astype(np.float32)
+    with pytest.raises(ValueError, match="lengths"):
+        _native.knn(P, P, 4, _WRAPPING.tolist(), _WRAPPING.tolist(), 1)

@@ -46,8 +46,12 @@ def as_lengths(lengths, num_points: int, name: str = "lengths") -> np.ndarray | 
     arr = np.ascontiguousarray(arr, dtype=np.int64)
     if (arr < 0).any():
         raise ValueError(f"{name} must be non-negative")
-    if int(arr.sum()) != num_points:
-        raise ValueError(f"{name} must sum to the number of points ({num_points}), but sums to {int(arr.sum())}")
+    if (arr > num_points).any():
+        raise ValueError(f"{name} must each be at most the number of points ({num_points}), got {int(arr.max())}")
+    # Summed as Python integers: an int64 sum can wrap around to the right total (2**62 * 4 + N).
+    total = sum(arr.tolist())
+    if total != num_points:
+        raise ValueError(f"{name} must sum to the number of points ({num_points}), but sums to {total}")
     return arr
 
 

@@ -22,6 +22,10 @@ std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_
     const int64_t length = (*lengths)[b];
     require(length >= 0, name + " must be non-negative, got " + std::to_string(length) + " at position " +
                              std::to_string(b));
+    // Checked before adding, so the running sum never exceeds n and cannot wrap around int64.
+    require(length <= static_cast<int64_t>(n) - offsets.back(),
+            name + " must sum to the number of points (" + std::to_string(n) + "), but its first " +
+                std::to_string(b + 1) + " entries already exceed it");
     offsets.push_back(offsets.back() + length);
   }
   require(offsets.back() == static_cast<int64_t>(n),
