@@ -15,8 +15,6 @@ import argparse
 import importlib
 from collections.abc import Sequence
 
-# The estimators method "gcnet" accepts (gcnet.methods.gcnet checks the same three).
-ESTIMATORS = ("auto", "authors", "native")
 # What gcnet.data.open_dataset reads (its docstring is the reference: importing gcnet.data
 # would load the native extension while the parser is built).
 DATA_SPEC_HELP = "a folder of pair folders (or pairs:DIR), 3dmatch:ROOT, 3dlomatch:ROOT, kitti:ROOT or mvp:FILE"
@@ -58,6 +56,12 @@ class LazyChoices(Sequence):
 
     def __len__(self) -> int:
         return len(self._load())
+
+    def __eq__(self, other) -> bool:  # the same owner means the same choices, without loading them
+        return isinstance(other, LazyChoices) and self._where == other._where
+
+    def __hash__(self) -> int:
+        return hash(self._where)
 
     def __contains__(self, value) -> bool:
         return value in self._load()
@@ -124,7 +128,8 @@ def add_method_options(parser, *, factories: bool = False, seed_default: int | N
                        help="configuration of --weights: 3dmatch, kitti or mvp (default: recognised from the "
                             "checkpoint)")
     group.add_argument("--device", default=None, help="torch device: cpu, cuda, cuda:N (default: cpu)")
-    group.add_argument("--estimator", default=None, choices=ESTIMATORS,
+    group.add_argument("--estimator", default=None, choices=LazyChoices("gcnet.methods.gcnet", "ESTIMATORS"),
+                       metavar="ESTIMATOR",
                        help="pose estimator: authors (their Open3D RANSAC), native (gcnet's seeded RANSAC) or "
                             "auto (the authors' for their weights, native otherwise; the default)")
 

@@ -28,7 +28,10 @@ from ..extras import require
 from ..registration import register_descriptors
 from ..result import RegistrationResult
 
-__all__ = ["GCNetRegistration", "LearnedFeatures", "make_gcnet"]
+__all__ = ["ESTIMATORS", "GCNetRegistration", "LearnedFeatures", "make_gcnet"]
+
+# "auto": the authors' estimator for their weights, the native one for checkpoints trained here.
+ESTIMATORS = ("auto", "authors", "native")
 
 
 @dataclass
@@ -78,7 +81,7 @@ class GCNetRegistration:
         self.device = torch.device(device)
         payload = load_checkpoint(weights, map_location=self.device, config=config)
         self.model = model_from_checkpoint(payload, self.device, path=weights)
-        if estimator not in ("auto", "authors", "native"):
+        if estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be 'auto', 'authors' or 'native', got {estimator!r}")
         # The authors' weights get the authors' estimator unless the caller asks for ours.
         self.estimator = ("authors" if from_authors(payload) else "native") if estimator == "auto" else estimator
