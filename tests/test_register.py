@@ -76,26 +76,52 @@ def test_same_seed_same_result_at_any_thread_count(data_dir):
     np.testing.assert_array_equal(one.correspondences, two.correspondences)
 
 
-def test_inputs_of_every_kind_give_the_same_pose(data_dir, tmp_path):
-    """A path and float64 arrays always; an Open3D cloud and a torch tensor where installed."""
-    source, target, _ = load_pair(data_dir, "object-bunny-045-000")
-    reference = gcnet.register(source, target).transformation
-    np.save(tmp_path / "s.npy", source)
-    kinds = [(str(tmp_path / "s.npy"), target.astype(np.float64))]
+def _every_form_of(points: np.ndarray, folder) -> dict:
+    """The same float32 points as every input register() takes: arrays of both dtypes, files
+    of each format, an Open3D cloud (legacy and tensor) and a torch tensor where installed."""
+    from gcnet import io
+
+    forms = {"float32": points, "float64": points.astype(np.float64),
+             "float64 Fortran order": np.asfortranarray(points.astype(np.float64))}
+    # Binary formats keep the float32 values; a text .xyz holds decimals, other numbers.
+    for suffix in (".ply", ".pcd", ".npy"):
+        path = folder / f"cloud{suffix}"
+        io.write_points(path, points)
+        forms[suffix] = str(path)
     try:
         import open3d as o3d
 
-        kinds.append((source, o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.astype(np.float64)))))
+        forms["open3d legacy"] = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+        forms["open3d tensor"] = o3d.t.geometry.PointCloud(o3d.core.Tensor(points))
     except ImportError:
         pass
     try:
         import torch
 
-        kinds.append((torch.from_numpy(source), target))
+        forms["torch"] = torch.from_numpy(points.copy())
+        forms["torch requires_grad"] = torch.from_numpy(points.astype(np.float64)).requires_grad_()
     except ImportError:
         pass
-    for src, tgt in kinds:
-        np.testing.assert_allclose(gcnet.register(src, tgt).transformation, reference, atol=1e-4)
+    return forms
+
+
+@pytest.mark.parametrize("method", ["fpfh-gc", "fpfh"])
+def test_every_input_form_of_the_same_points_gives_the_identical_pose(tmp_path, method):
+    """Same points, same answer: the front door brings every form to one canonical array, so
+    poses are bit-identical (a float32 and a float64 copy used to differ by degrees)."""
+    from gcnet.data.synthetic import indoor_pair
+
+    source, target, _, _ = indoor_pair(11, (0.5, 1.0))
+    reference = gcnet.register(source, target, method=method)
+    forms = _every_form_of(source, tmp_path)
+    assert {"float32", "float64", ".ply", ".pcd", ".npy"} <= set(forms)
+    for name, form in forms.items():
+        result = gcnet.register(form, target, method=method)
+        assert np.array_equal(result.transformation, reference.transformation), name
+        assert result.score == reference.score, name
+    # The target side goes through the same door.
+    result = gcnet.register(source, target.astype(np.float64), method=method)
+    assert np.array_equal(result.transformation, reference.transformation)
 
 
 def test_frames_far_from_the_origin(data_dir):

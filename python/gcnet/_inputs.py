@@ -1,4 +1,12 @@
-"""Turn whatever a user hands register() into an (N, 3) float64 numpy array."""
+"""The front door's canonical form: whatever a user hands register() becomes one (N, 3) float64
+C-contiguous numpy array.
+
+Why one form: the pipeline's arithmetic differs with the dtype it is given (a float32 cloud and
+the same values as float64 voxelise and describe through different conversions), so a .pcd read
+as float32 and a .ply read as float64 of the same points gave different poses. Every float32
+value is exactly a float64, so converting everything to float64 here loses nothing and makes
+the answer depend on the points alone, never on the file format or container they came in.
+"""
 
 from __future__ import annotations
 
@@ -9,18 +17,29 @@ import numpy as np
 from ._validation import as_points
 
 
+def _open3d_points(value) -> np.ndarray:
+    """The positions of a legacy ``open3d.geometry.PointCloud`` or a tensor
+    ``open3d.t.geometry.PointCloud`` (whose ``.point.positions`` is an o3c.Tensor)."""
+    point = getattr(value, "point", None)
+    if point is not None and not isinstance(value, np.ndarray):
+        positions = point["positions"] if "positions" in point else None
+        if positions is None:
+            raise ValueError("the Open3D tensor point cloud has no 'positions' attribute")
+        return np.asarray(positions.cpu().numpy() if hasattr(positions, "cpu") else positions.numpy())
+    return np.asarray(value.points)
+
+
 def as_cloud(value, name: str) -> np.ndarray:
-    """Accepts an (N, 3) array, an Open3D PointCloud (legacy or tensor), a torch tensor or a path."""
+    """(N, 3) float64 C-contiguous points from an array (float32 / float64), an Open3D
+    PointCloud (legacy or tensor), a torch tensor (any device, gradients dropped) or a path
+    (any format :func:`gcnet.io.read_points` reads). NaN / inf and integer arrays are refused."""
     if isinstance(value, (str, os.PathLike)):
         from .io import read_points
 
         value = read_points(value)
-    elif hasattr(value, "points") and not isinstance(value, np.ndarray):
-        points = value.points
-        if hasattr(value, "point") and hasattr(value.point, "positions"):  # open3d.t.geometry.PointCloud
-            points = value.point.positions.numpy()
-        value = np.asarray(points)
+    elif not isinstance(value, np.ndarray) and (hasattr(value, "points") or hasattr(value, "point")):
+        value = _open3d_points(value)
     points = as_points(value, name)
     if not np.isfinite(points).all():
         raise ValueError(f"{name} contains NaN or infinite coordinates")
-    return points
+    return np.ascontiguousarray(points, dtype=np.float64)
