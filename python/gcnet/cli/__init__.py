@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 from .._version import __version__
+from ..errors import GCNetError
 from ..extras import MissingExtraError
 from . import options
 
@@ -57,9 +59,35 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.run(args) or 0)
-    except (ValueError, TypeError, OSError, MissingExtraError) as exc:
-        print(f"gcnet {args.command}: error: {exc}", file=sys.stderr)
+    except (GCNetError, ValueError, TypeError, OSError, MissingExtraError) as exc:
+        print(f"gcnet {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except Exception as exc:
+        if not _raised_by_a_reader(exc):
+            raise  # a bug, not bad input: keep the traceback
+        print(f"gcnet {args.command}: error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return 2
+
+
+# The modules that parse files: whatever escapes them is a statement about a file, not a bug of
+# the command, so it is reported like a FileFormatError.
+_READER_MODULES = ("gcnet.io", "gcnet._ply_pcd", "gcnet._safe_pickle", "gcnet._pose_files", "gcnet.data")
+
+
+def _raised_by_a_reader(exc: BaseException) -> bool:
+    tb = exc.__traceback__
+    while tb is not None:
+        module = tb.tb_frame.f_globals.get("__name__", "")
+        if module.startswith(_READER_MODULES):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _one_line(exc: BaseException) -> str:
+    # one line, without terminal colour codes (a third-party library may embed ANSI escapes)
+    text = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", str(exc))
+    return " ".join(text.split()) or type(exc).__name__
 
 
 if __name__ == "__main__":  # pragma: no cover
