@@ -1,10 +1,19 @@
-"""gcnet.io point clouds: round trips, Open3D as the independent reader/writer, every supported
-layout, unsafe pickles, and a clear error naming the path for every broken file."""
+"""gcnet.io point clouds: round trips, Open3D as the independent reader/writer (where installed),
+every supported layout, unsafe pickles, and a clear error naming the path for every broken file.
+
+The file builders here (PLY with faces, ASCII PLY/PCD, compressed PCD) write their bytes with
+numpy from known arrays, independently of gcnet's readers; tests/test_reader_fuzz.py mutates
+them."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import os
 import pickle
+import subprocess
+import sys
+import tracemalloc
 import zipfile
 
 import numpy as np
@@ -13,10 +22,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gcnet import io
-from gcnet.errors import FileFormatError, UnsafeFileError
+from gcnet.errors import FileFormatError, GCNetError, UnsafeFileError
 from strategies import clouds
 
-o3d = pytest.importorskip("open3d")
+try:  # Open3D is the optional second opinion; gcnet's readers do not need it
+    import open3d as o3d
+except ImportError:  # pragma: no cover - the classical install
+    o3d = None
+needs_open3d = pytest.mark.skipif(o3d is None, reason="needs Open3D (pip install '.[open3d]')")
 
 WRITABLE = [".ply", ".pcd", ".xyz", ".npy"]
 
@@ -44,6 +57,7 @@ def test_write_then_read_gives_the_same_array(tmp_path_factory, ext, points):
     assert np.array_equal(back.astype(points.dtype), points)
 
 
+@needs_open3d
 @pytest.mark.parametrize("ext", [".ply", ".pcd", ".xyz"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_open3d_reads_what_we_write(tmp_path, ext, dtype):
@@ -58,6 +72,7 @@ def test_open3d_reads_what_we_write(tmp_path, ext, dtype):
     np.testing.assert_array_equal(theirs.astype(dtype), points)
 
 
+@needs_open3d
 @pytest.mark.parametrize(
     "ext, options",
     [
@@ -90,9 +105,6 @@ def test_we_read_what_open3d_writes(tmp_path, ext, options, dtype):
 
 
 def test_import_gcnet_io_does_not_import_open3d():
-    import subprocess
-    import sys
-
     code = "import sys, gcnet, gcnet.io, gcnet.evaluation; print('open3d' in sys.modules, 'torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
@@ -129,8 +141,85 @@ def test_ascii_ply_with_an_element_before_the_vertices(tmp_path):
     np.testing.assert_array_equal(io.read_points(tmp_path / "c.ply"), [[0.5, 1.5, 2.5], [-1, -2, -3]])
 
 
-def test_ply_with_faces_before_vertices_goes_through_open3d(tmp_path):
-    # A list property ahead of the vertices has no fixed size: the Open3D fallback reads it.
+# ------------------------------------------------------------ file builders (numpy, not gcnet)
+
+
+class Built(NamedTuple):
+    """A file's bytes and, per row of the points it holds, the byte ranges of that row."""
+
+    data: bytes
+    rows: list  # rows[k] = [(start, end), ...]
+
+
+def mesh_faces(n_vertices: int, count: int, rng, mixed: bool = False) -> list:
+    sizes = rng.choice([3, 4], count) if mixed else np.full(count, 3)
+    return [rng.integers(0, n_vertices, k).tolist() for k in sizes]
+
+
+def ply_mesh(points, faces, fmt="binary_little_endian", faces_first=False, count_type="uchar") -> Built:
+    """A PLY with vertices (x, y, z, nx, red) and a face element of vertex index lists."""
+    kind = {np.dtype(np.float32): "float", np.dtype(np.float64): "double"}[points.dtype]
+    vertex_header = f"element vertex {len(points)}\n" + "".join(f"property {kind} {a}\n" for a in "xyz")
+    vertex_header += "property float nx\nproperty uchar red\n"
+    face_header = f"element face {len(faces)}\nproperty list {count_type} int vertex_indices\n"
+    header = f"ply\nformat {fmt} 1.0\ncomment built by tests/test_io.py\n"
+    header += (face_header + vertex_header if faces_first else vertex_header + face_header) + "end_header\n"
+    if fmt == "ascii":
+        vertex_lines = [f"{float(x)!r} {float(y)!r} {float(z)!r} {0.5 * k} {k % 256}\n" for k, (x, y, z) in enumerate(points)]
+        face_lines = [" ".join(map(str, [len(f), *f])) + "\n" for f in faces]
+        parts = face_lines + vertex_lines if faces_first else vertex_lines + face_lines
+        data = header.encode() + "".join(parts).encode()
+        start = len(header) + (sum(map(len, face_lines)) if faces_first else 0)
+        ends = np.cumsum([len(line) for line in vertex_lines]) + start
+        return Built(data, [[(int(e) - len(line), int(e))] for e, line in zip(ends, vertex_lines)])
+    order = {"binary_little_endian": "<", "binary_big_endian": ">"}[fmt]
+    record = np.dtype([(a, order + points.dtype.str[1:]) for a in "xyz"] + [("nx", order + "f4"), ("red", "u1")])
+    vertices = np.zeros(len(points), record)
+    for k, a in enumerate("xyz"):
+        vertices[a] = points[:, k]
+    vertices["nx"], vertices["red"] = np.arange(len(points)) * 0.5, np.arange(len(points)) % 256
+    count_dtype = np.dtype(order + {"uchar": "u1", "ushort": "u2", "uint": "u4", "int": "i4"}[count_type])
+    face_bytes = b"".join(np.array(len(f), count_dtype).tobytes() + np.array(f, order + "i4").tobytes() for f in faces)
+    body = face_bytes + vertices.tobytes() if faces_first else vertices.tobytes() + face_bytes
+    start = len(header) + (len(face_bytes) if faces_first else 0)
+    rows = [[(start + k * record.itemsize, start + (k + 1) * record.itemsize)] for k in range(len(points))]
+    return Built(header.encode() + body, rows)
+
+
+def ascii_pcd(points) -> Built:
+    """An ascii PCD with fields x y z intensity (of the points' size), values written with repr (exact)."""
+    size = points.dtype.itemsize
+    header = (f"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE {size} {size} {size} 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+              f"WIDTH {len(points)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n")
+    lines = [f"{float(x)!r} {float(y)!r} {float(z)!r} {k}\n" for k, (x, y, z) in enumerate(points)]
+    ends = np.cumsum([len(line) for line in lines]) + len(header)
+    return Built((header + "".join(lines)).encode(), [[(int(e) - len(line), int(e))] for e, line in zip(ends, lines)])
+
+
+def lzf_literals(data: bytes) -> bytes:
+    """A valid LZF stream of literal runs only (up to 32 bytes each, a control byte of length - 1)."""
+    return b"".join(bytes([len(data[k : k + 32]) - 1]) + data[k : k + 32] for k in range(0, len(data), 32))
+
+
+def compressed_pcd(points, stream=None) -> Built:
+    """A binary_compressed PCD of float32 x y z: the fields one after the other (all x, then all
+    y, then all z), LZF-coded by ``lzf_literals`` unless ``stream`` is given."""
+    points = np.asarray(points, np.float32)
+    n = len(points)
+    raw = np.ascontiguousarray(points.T, "<f4").tobytes()
+    stream = lzf_literals(raw) if stream is None else stream
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
+              f"POINTS {n}\nDATA binary_compressed\n").encode()
+    data = header + np.array([len(stream), len(raw)], "<u4").tobytes() + stream
+    start = len(header) + 8
+    # a literal byte at raw offset d sits at start + d + d // 32 + 1; it belongs to row (d % (4 n)) // 4
+    rows = [[(start + d + d // 32 + 1, start + d + d // 32 + 2) for d in range(len(raw)) if (d % (4 * n)) // 4 == k]
+            for k in range(n)]
+    return Built(data, rows)
+
+
+def test_ply_with_faces_before_vertices(tmp_path):
+    # A list property ahead of the vertices has no fixed size: every face row is parsed.
     header = (
         "ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\n"
         "element vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
@@ -138,6 +227,146 @@ def test_ply_with_faces_before_vertices_goes_through_open3d(tmp_path):
     (tmp_path / "c.ply").write_text(header + "3 0 1 2\n0 0 0\n1 0 0\n0 1 0\n")
     back = io.read_points(tmp_path / "c.ply")
     np.testing.assert_array_equal(back, np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32))
+
+
+MESH_LAYOUTS = [
+    dict(fmt="binary_little_endian"),
+    dict(fmt="binary_big_endian"),
+    dict(fmt="binary_little_endian", faces_first=True, count_type="int"),
+    dict(fmt="binary_big_endian", faces_first=True, count_type="ushort"),
+    dict(fmt="ascii"),
+    dict(fmt="ascii", faces_first=True),
+]
+
+
+@pytest.mark.parametrize("layout", MESH_LAYOUTS, ids=lambda d: "-".join(map(str, d.values())))
+@pytest.mark.parametrize("mixed", [False, True], ids=["triangles", "triangles+quads"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_ply_with_list_properties_is_read_natively(tmp_path, monkeypatch, layout, mixed, dtype):
+    monkeypatch.setitem(sys.modules, "open3d", None)  # was handed to Open3D; now read without it
+    rng = np.random.default_rng(3)
+    points = cloud(40, dtype, seed=4)
+    (tmp_path / "m.ply").write_bytes(ply_mesh(points, mesh_faces(40, 25, rng, mixed), **layout).data)
+    back = io.read_points(tmp_path / "m.ply")
+    assert back.dtype == dtype
+    np.testing.assert_array_equal(back, points)
+
+
+@needs_open3d
+@pytest.mark.parametrize("ascii", [False, True], ids=["binary", "ascii"])
+def test_we_read_the_vertices_of_a_mesh_open3d_writes(tmp_path, ascii):
+    mesh = o3d.geometry.TriangleMesh.create_sphere(radius=0.7, resolution=6)
+    mesh.compute_vertex_normals()
+    mesh.paint_uniform_color([0.2, 0.5, 0.9])
+    assert o3d.io.write_triangle_mesh(str(tmp_path / "s.ply"), mesh, write_ascii=ascii)
+    assert b"property list" in (tmp_path / "s.ply").read_bytes()[:1000]
+    vertices = np.asarray(mesh.vertices)
+    back = io.read_points(tmp_path / "s.ply")
+    assert back.shape == vertices.shape
+    np.testing.assert_allclose(back, vertices, rtol=0, atol=1e-6 if ascii else 1e-7)
+
+
+def _error(path) -> str:
+    with pytest.raises(FileFormatError) as info:
+        io.read_points(path)
+    assert str(info.value).startswith(str(path)), info.value
+    return str(info.value)
+
+
+def test_ply_with_faces_cut_in_half_is_an_error(tmp_path):
+    # Issue 16 item 3: Open3D returned (500, 3) with rows 250+ uninitialised.
+    data = ply_mesh(cloud(500, np.float32), mesh_faces(500, 20, np.random.default_rng(0))).data
+    (tmp_path / "half.ply").write_bytes(data[: len(data) // 2])
+    assert "truncated at byte" in _error(tmp_path / "half.ply")
+
+
+def test_ply_with_faces_and_a_garbage_body_is_an_error(tmp_path):
+    built = ply_mesh(cloud(500, np.float32), mesh_faces(500, 300, np.random.default_rng(0)))
+    header = built.data[: built.rows[0][0][0]]
+    garbage = np.random.default_rng(1).integers(0, 256, len(built.data) - len(header), np.uint8).tobytes()
+    (tmp_path / "garbage.ply").write_bytes(header + garbage)
+    _error(tmp_path / "garbage.ply")
+
+
+def test_ply_list_length_of_2_to_the_32_minus_1_is_an_error(tmp_path):
+    built = ply_mesh(cloud(30, np.float32), mesh_faces(30, 5, np.random.default_rng(0)), count_type="uint")
+    face_start = built.rows[-1][0][1]  # the first face's length follows the last vertex
+    data = bytearray(built.data)
+    data[face_start : face_start + 4] = (2**32 - 1).to_bytes(4, "little")
+    (tmp_path / "huge-list.ply").write_bytes(bytes(data))
+    message = _error(tmp_path / "huge-list.ply")
+    assert f"from byte {face_start}" in message and "runs past the end" in message
+
+
+def test_ply_faces_that_name_missing_vertices_are_an_error(tmp_path):
+    # what a misread body looks like: the element sizes add up, the indices do not
+    for fmt in ("binary_little_endian", "ascii"):
+        (tmp_path / "f.ply").write_bytes(ply_mesh(cloud(10, np.float32), [[0, 1, 10]], fmt=fmt).data)
+        assert "refers to vertex 10, but there are 10 vertices" in _error(tmp_path / "f.ply")
+
+
+@pytest.mark.parametrize("kind", ["ply", "pcd"])
+def test_ascii_rows_are_checked_one_by_one(tmp_path, kind):
+    # Issue 16 item 3: 4 values on one row and 2 on the next used to pass (only the total was counted).
+    if kind == "ply":
+        header = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    else:
+        header = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n"
+    path = tmp_path / f"rows.{kind}"
+    path.write_text(header + "1 2 3 4\n5 6\n")
+    line = header.count("\n") + 1
+    assert f"line {line}: expected 3 values" in _error(path)
+
+
+@pytest.mark.parametrize("kind", ["ply", "pcd", "xyz"])
+def test_ascii_files_with_more_rows_or_a_cut_last_value_are_errors(tmp_path, kind):
+    points = cloud(5, np.float64)
+    data = {"ply": lambda: ply_mesh(points, [], fmt="ascii").data, "pcd": lambda: ascii_pcd(points).data,
+            "xyz": lambda: b"".join(f"{x!r} {y!r} {z!r}\n".encode() for x, y, z in points.tolist())}[kind]()
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data)
+    np.testing.assert_array_equal(io.read_points(path), points)
+    if kind != "xyz":  # .xyz has no count: more lines are more points
+        path.write_bytes(data + data.splitlines(keepends=True)[-1])
+        assert "more rows than the header announces" in _error(path)
+    path.write_bytes(data[:-3])  # inside the last value, which would still read as a number
+    assert "ends inside a value" in _error(path)
+
+
+def test_binary_files_longer_than_their_header_says_are_errors(tmp_path):
+    for ext in (".ply", ".pcd"):
+        io.write_points(tmp_path / f"c{ext}", cloud(10, np.float32))
+        data = (tmp_path / f"c{ext}").read_bytes()
+        (tmp_path / f"c{ext}").write_bytes(data + bytes(12) + b"\x01")
+        assert "follow the" in _error(tmp_path / f"c{ext}")
+        (tmp_path / f"c{ext}").write_bytes(data + b"\n")  # a final newline is tolerated
+        np.testing.assert_array_equal(io.read_points(tmp_path / f"c{ext}"), cloud(10, np.float32))
+
+
+def test_compressed_pcd_is_read_without_open3d(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "open3d", None)
+    points = cloud(30, np.float32)
+    (tmp_path / "c.pcd").write_bytes(compressed_pcd(points).data)
+    back = io.read_points(tmp_path / "c.pcd")
+    assert back.dtype == np.float32
+    np.testing.assert_array_equal(back, points)
+
+
+def test_lzf_back_references_short_long_and_overlapping(tmp_path):
+    # "abcd" literal, then a short back-reference (length 4, distance 4: "abcd"), then a long
+    # overlapping one (length 7 + 2 + 2 = 11 from distance 2: "cdcdcdcdcdc"), then one literal "z"
+    stream = bytes([3]) + b"abcd" + bytes([(4 - 2) << 5, 4 - 1]) + bytes([7 << 5, 11 - 9, 2 - 1]) + bytes([0]) + b"z"
+    raw = b"abcd" + b"abcd" + b"cdcdcdcdcdc" + b"z"
+    assert len(raw) == 20
+    points = np.frombuffer(raw[:12], "<f4").reshape(1, 3)  # one point of five float32 fields: x y z _ _
+    header = b"VERSION 0.7\nFIELDS x y z _ _\nSIZE 4 4 4 4 4\nTYPE F F F F F\nCOUNT 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary_compressed\n"
+    (tmp_path / "lzf.pcd").write_bytes(header + np.array([len(stream), len(raw)], "<u4").tobytes() + stream)
+    np.testing.assert_array_equal(io.read_points(tmp_path / "lzf.pcd"), points)
+    # a back-reference to before the start of the output, and a stream one byte short
+    (tmp_path / "bad.pcd").write_bytes(header + np.array([3, 20], "<u4").tobytes() + bytes([0x20, 5, 0]))
+    assert "before the start" in _error(tmp_path / "bad.pcd")
+    (tmp_path / "short.pcd").write_bytes(header + np.array([len(stream) - 2, len(raw)], "<u4").tobytes() + stream[:-2])
+    assert "decompresses to 19 bytes, 20 declared" in _error(tmp_path / "short.pcd")
 
 
 def test_pcd_with_padding_fields_and_multi_count_fields(tmp_path):
@@ -303,12 +532,9 @@ def _truncated(data: bytes, cut: int) -> bytes:
     return data[:-cut]
 
 
-def _written(ext, **options):
+def _written(ext):
     def make(path):
-        if options.get("o3d"):
-            o3d.t.io.write_point_cloud(str(path), o3d_cloud(cloud()), write_ascii=True)
-        else:
-            io.write_points(path, cloud())
+        io.write_points(path, cloud())
         return path.read_bytes()
 
     return make
@@ -321,12 +547,12 @@ BROKEN = [
     ("no-xyz.ply", lambda p: b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float a\nend_header\n1\n"),
     ("bad-line.ply", lambda p: b"ply\nformat ascii 1.0\nelement vertex 1\nproperty floot x\nend_header\n"),
     ("truncated-binary.ply", lambda p: _truncated(_written(".ply")(p), 7)),
-    ("truncated-ascii.ply", lambda p: _truncated(_written(".ply", o3d=True)(p), 60)),
-    ("garbage-ascii.ply", lambda p: _written(".ply", o3d=True)(p).replace(b"end_header\n", b"end_header\nfoo bar baz\n")),
+    ("truncated-ascii.ply", lambda p: _truncated(ply_mesh(cloud(), [], fmt="ascii").data, 60)),
+    ("garbage-ascii.ply", lambda p: ply_mesh(cloud(), [], fmt="ascii").data.replace(b"end_header\n", b"end_header\nfoo bar baz\n")),
     ("garbage.pcd", lambda p: b"hello world\n"),
     ("empty.pcd", lambda p: b""),
     ("truncated-binary.pcd", lambda p: _truncated(_written(".pcd")(p), 5)),
-    ("truncated-ascii.pcd", lambda p: _truncated(_written(".pcd", o3d=True)(p), 60)),
+    ("truncated-ascii.pcd", lambda p: _truncated(ascii_pcd(cloud()).data, 60)),
     ("bad-type.pcd", lambda p: b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F Q\nWIDTH 0\nPOINTS 0\nDATA binary\n"),
     ("garbage.xyz", lambda p: b"1 2 3\nfoo bar baz\n"),
     ("short-line.xyz", lambda p: b"1 2 3\n4 5\n"),
@@ -382,3 +608,194 @@ def test_random_bytes_never_escape_as_anything_but_a_format_error(tmp_path_facto
     except FileFormatError:
         return
     assert points.ndim == 2 and points.shape[1] == 3
+
+
+# -------------------------------------------------------------- sizes declared beyond the file
+
+
+def _peak_bytes(function) -> int:
+    """Peak memory traced while calling ``function`` (numpy reports its array data to tracemalloc)."""
+    tracemalloc.start()
+    try:
+        function()
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak
+
+
+def _refused_cheaply(path, error=FileFormatError) -> str:
+    messages = []
+
+    def read():
+        with pytest.raises(error) as info:
+            io.read_points(path)
+        messages.append(str(info.value))
+
+    assert _peak_bytes(read) < 20e6
+    assert messages[0].startswith(str(path))
+    return messages[0]
+
+
+def test_a_36_byte_pickle_cannot_allocate_gigabytes(tmp_path):
+    # Issue 16 item 4: numpy.ndarray((10**8, 3)) was admitted and returned 2.4 GB of uninitialised memory.
+    payload = b"\x80\x02cnumpy\nndarray\nJ\x00\xe1\xf5\x05K\x03\x86\x85R."
+    assert pickle.loads(payload).shape == (10**8, 3)  # what a plain unpickler builds
+    (tmp_path / "bomb.pth").write_bytes(payload)
+    assert "never from a bare shape" in _refused_cheaply(tmp_path / "bomb.pth", UnsafeFileError)
+    # the same through _reconstruct with a shape, and an array state shorter than its shape
+    reconstruct = b"\x80\x02cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\nJ\x00\xe1\xf5\x05K\x03\x86U\x01b\x87R."
+    (tmp_path / "bomb2.pth").write_bytes(reconstruct)
+    assert "never from a bare shape" in _refused_cheaply(tmp_path / "bomb2.pth", UnsafeFileError)
+    state = pickle.dumps(np.zeros((2, 3))).replace(b"K\x02K\x03\x86", b"J\x00\xe1\xf5\x05K\x03\x86")
+    assert state != pickle.dumps(np.zeros((2, 3)))
+    (tmp_path / "short-state.pth").write_bytes(state)
+    assert "needs 2400000000 bytes of data, the file holds 48" in _refused_cheaply(tmp_path / "short-state.pth")
+
+
+def test_pickled_object_arrays_are_refused(tmp_path):
+    # numpy segfaults on an object array whose state is shorter than its shape: none are built
+    (tmp_path / "objects.pth").write_bytes(pickle.dumps(np.array([[1.0, None, 3.0]], dtype=object)))
+    assert "only numeric and boolean arrays" in _refused_cheaply(tmp_path / "objects.pth", UnsafeFileError)
+
+
+@pytest.mark.parametrize("points", [10**8, 10**12])
+def test_npy_header_claiming_more_points_than_the_file_holds(tmp_path, points):
+    # Issue 16 item 4: np.load allocated what the header claimed (or raised MemoryError).
+    np.save(tmp_path / "c.npy", np.zeros((2, 3)))
+    data = (tmp_path / "c.npy").read_bytes()
+    lie = data.replace(b"(2, 3)", f"({points}, 3)".encode())
+    header_end = lie.index(b"\n") + 1
+    lie = lie[:8] + (header_end - 10).to_bytes(2, "little") + lie[10:]  # keep the header length honest
+    (tmp_path / "lie.npy").write_bytes(lie)
+    message = _refused_cheaply(tmp_path / "lie.npy")
+    assert f"shape ({points}, 3)" in message and "the file holds 48" in message
+
+
+def test_npy_header_numpy_cannot_tokenize(tmp_path):
+    # Issue 16 item 6: np.load leaked tokenize.TokenError for an unterminated header.
+    header = b"{'descr': ('<f8',"
+    header += b" " * (63 - len(header)) + b"\n"
+    (tmp_path / "c.npy").write_bytes(b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + bytes(48))
+    assert "malformed .npy header" in _error(tmp_path / "c.npy")
+
+
+def _corrupt_npz(path) -> None:
+    """A deflated .npz whose member data starts with block type 3 (reserved: "invalid block type")."""
+    np.savez_compressed(path, points=cloud(200))
+    data = bytearray(path.read_bytes())
+    name_length, extra_length = (int.from_bytes(data[k : k + 2], "little") for k in (26, 28))  # local header
+    start = 30 + name_length + extra_length
+    data[start : start + 4] = b"\xff\xff\xff\xff"
+    path.write_bytes(bytes(data))
+
+
+def test_npz_with_a_corrupt_deflate_stream(tmp_path):
+    # Issue 16 item 6: zlib.error escaped from np.load.
+    _corrupt_npz(tmp_path / "c.npz")
+    assert "zlib" in _error(tmp_path / "c.npz")
+
+
+def test_npz_member_declaring_more_than_deflate_can_hold(tmp_path):
+    import io as stdlib_io
+
+    member = stdlib_io.BytesIO()
+    np.save(member, np.zeros((10, 3)))
+    with zipfile.ZipFile(tmp_path / "c.npz", "w", zipfile.ZIP_DEFLATED) as archive:  # no zip64 fields
+        archive.writestr("points.npy", member.getvalue())
+    with zipfile.ZipFile(tmp_path / "c.npz") as archive:
+        info = archive.infolist()[0]
+    data = bytearray((tmp_path / "c.npz").read_bytes())
+    # the uncompressed size of the local and central headers (after crc and compressed size)
+    for signature, offset in ((b"PK\x03\x04", 22), (b"PK\x01\x02", 24)):
+        at = data.index(signature) + offset
+        assert int.from_bytes(data[at : at + 4], "little") == info.file_size
+        data[at : at + 4] = (2**31).to_bytes(4, "little")
+    (tmp_path / "c.npz").write_bytes(bytes(data))
+    assert "more than" in _refused_cheaply(tmp_path / "c.npz")
+
+
+def test_compressed_pcd_declaring_2_to_the_30_points(tmp_path):
+    # Issue 16 item 4: Open3D tried to allocate 12 GB for a 100-byte file.
+    built = compressed_pcd(cloud(4, np.float32)).data
+    lie = built.replace(b"WIDTH 4\n", f"WIDTH {2**30}\n".encode()).replace(b"POINTS 4\n", f"POINTS {2**30}\n".encode())
+    (tmp_path / "lie.pcd").write_bytes(lie)
+    assert "declares 48 uncompressed bytes" in _refused_cheaply(tmp_path / "lie.pcd")
+    # sizes that agree with the header (10**6 points: 12 MB) but not with what 10 bytes of LZF can hold
+    header = lie[: lie.index(b"DATA")].replace(f"{2**30}".encode(), b"1000000") + b"DATA binary_compressed\n"
+    (tmp_path / "lie2.pcd").write_bytes(header + np.array([10, 12 * 10**6], "<u4").tobytes() + bytes(10))
+    assert "10 bytes of LZF cannot hold" in _refused_cheaply(tmp_path / "lie2.pcd")
+
+
+@pytest.mark.parametrize("count", ["1000000000000", "1e12", "-1"])
+def test_pcd_count_that_is_not_a_small_integer(tmp_path, count):
+    # Issue 16 item 6: COUNT 1e12 raised numpy's ValueError without the file name.
+    header = (f"VERSION 0.7\nFIELDS x y z h\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 {count}\nWIDTH 2\nHEIGHT 1\n"
+              "POINTS 2\nDATA binary\n")
+    (tmp_path / "c.pcd").write_bytes(header.encode() + bytes(40))
+    _refused_cheaply(tmp_path / "c.pcd")
+
+
+def test_ply_element_count_beyond_the_file(tmp_path):
+    built = ply_mesh(cloud(5, np.float32), mesh_faces(5, 3, np.random.default_rng(0)))
+    for lie in (b"element face 1000000000000\n", b"element vertex 4294967295\n"):
+        key = lie.split()[1]
+        data = built.data.replace(b"element " + key + (b" 3\n" if key == b"face" else b" 5\n"), lie)
+        (tmp_path / "c.ply").write_bytes(data)
+        assert "truncated at byte" in _refused_cheaply(tmp_path / "c.ply")
+
+
+# -------------------------------------------------------------------- one family of errors
+
+
+def test_file_errors_are_gcnet_errors_and_value_errors():
+    assert issubclass(FileFormatError, GCNetError) and issubclass(FileFormatError, ValueError)
+    assert issubclass(UnsafeFileError, FileFormatError)
+
+
+def test_a_parser_error_of_any_type_names_the_file(tmp_path, monkeypatch):
+    def broken_parser(path):
+        raise RuntimeError("\x1b[1;31m[Open3D Error] read failed\x1b[0m")
+
+    monkeypatch.setitem(io._READERS, ".ply", broken_parser)
+    (tmp_path / "c.ply").write_bytes(b"ply\n")
+    message = _error(tmp_path / "c.ply")
+    assert "RuntimeError" in message and "read failed" in message
+
+
+def test_cli_reports_a_broken_file_in_one_line(tmp_path, capsys):
+    # Issue 16 item 6: a zlib.error from a broken .npz ended `gcnet register` in a traceback.
+    from gcnet import cli
+
+    io.write_points(tmp_path / "good.npy", cloud())
+    _corrupt_npz(tmp_path / "bad.npz")
+    assert cli.main(["register", str(tmp_path / "bad.npz"), str(tmp_path / "good.npy")]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr.count("\n") == 1 and stderr.startswith(f"gcnet register: error: {tmp_path / 'bad.npz'}: ")
+
+
+def test_cli_turns_any_error_escaping_a_reader_into_one_line(tmp_path, monkeypatch, capsys):
+    from gcnet import cli
+
+    io.write_points(tmp_path / "good.npy", cloud())
+    (tmp_path / "c.ply").write_bytes(b"ply\n")
+
+    def out_of_memory(path):
+        raise MemoryError("\x1b[31mcannot allocate\x1b[0m\n  21.8 TiB")
+
+    monkeypatch.setitem(io._READERS, ".ply", out_of_memory)
+    assert cli.main(["register", str(tmp_path / "c.ply"), str(tmp_path / "good.npy")]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr == "gcnet register: error: MemoryError: cannot allocate 21.8 TiB\n"
+
+
+def test_cli_keeps_the_traceback_of_a_bug_outside_the_readers(monkeypatch):
+    from gcnet import cli
+    import gcnet.cli.register
+
+    def buggy(args):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(gcnet.cli.register, "run", buggy)
+    with pytest.raises(KeyError):
+        cli.main(["register", "a.npy", "b.npy"])

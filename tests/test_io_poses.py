@@ -224,3 +224,40 @@ def test_kitti_calibration_without_the_transform(tmp_path):
     (tmp_path / "calib.txt").write_text("P0: " + _numbers(np.arange(12.0)) + "\n")
     with pytest.raises(FileFormatError, match="no velodyne-to-camera transform"):
         io.read_kitti_calibration(tmp_path / "calib.txt")
+
+
+# ------------------------------------------------------------ published precision, cut files
+
+
+@pytest.mark.parametrize("digits", [6, 8])  # KITTI's poses print %e (6 decimals), 3DMatch's gt.log %.8e
+def test_poses_printed_at_the_published_precision_load(tmp_path, digits):
+    poses = np.stack([rigid(k, 200.0) for k in range(40)])
+    text = "".join(" ".join(f"{v:.{digits}e}" for v in T[:3].ravel()) + "\n" for T in poses)
+    (tmp_path / "00.txt").write_text(text)
+    back = io.read_kitti_poses(tmp_path / "00.txt")
+    np.testing.assert_allclose(back, poses, rtol=10.0 ** -digits, atol=10.0 ** -digits)
+    log = "".join(f"{k}\t{k + 1}\t41\n" + "".join(" ".join(f"{v:.{digits}e}" for v in row) + "\n" for row in T)
+                  for k, T in enumerate(poses))
+    (tmp_path / "gt.log").write_text(log)
+    assert [e.i for e in io.read_gt_log(tmp_path / "gt.log")] == list(range(40))
+
+
+def test_text_files_cut_inside_their_last_value_are_errors(tmp_path):
+    # "... 4.621000e+01" cut to "... 4.62" would still read as a number
+    pose = rigid(5, 50.0)
+    (tmp_path / "00.txt").write_text(_numbers(pose[:3]) + "\n")
+    (tmp_path / "cut.txt").write_text(_numbers(pose[:3])[:-3])
+    np.testing.assert_array_equal(io.read_kitti_poses(tmp_path / "00.txt")[0], pose)
+    with pytest.raises(FileFormatError, match=r"cut.txt: line 1: the file ends inside a value"):
+        io.read_kitti_poses(tmp_path / "cut.txt")
+    overlap = "0,1,0.8017\n0,2,0.4621\n"
+    (tmp_path / "gt_overlap.log").write_text(overlap[:-3])
+    with pytest.raises(FileFormatError, match="line 2: the file ends inside a value"):
+        io.read_gt_overlap(tmp_path / "gt_overlap.log")
+    # a single pose: the 4-row form may end without a line break (its last row is 0 0 0 1), the
+    # 3-row form (last number a translation) may not
+    (tmp_path / "T4.txt").write_text("\n".join(_numbers(row) for row in pose))
+    np.testing.assert_array_equal(io.read_pose(tmp_path / "T4.txt"), pose)
+    (tmp_path / "T3.txt").write_text("\n".join(_numbers(row) for row in pose[:3]))
+    with pytest.raises(FileFormatError, match="line 3: the file ends inside a value"):
+        io.read_pose(tmp_path / "T3.txt")

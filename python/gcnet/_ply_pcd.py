@@ -1,19 +1,26 @@
 """PLY and PCD point files: the header, the x/y/z columns of the body, and binary writers.
 
-The common layouts are read here with numpy rather than through Open3D: Open3D reports a
-truncated or malformed file only as a warning (on stdout) and still hands back an array, and
-its ASCII writers keep 6 significant digits. Here the header says how many points and bytes to
-expect, a short file is an error, and the file's float32/float64 precision is kept. Layouts
-this module does not slice itself (list properties in or before the vertex element, PCD
-binary_compressed) go to Open3D, imported only then, with the point count still checked.
+Every layout is read here with numpy, strictly: the header says how many rows and bytes to
+expect, and the body must hold exactly that. PLY: ASCII and binary (either byte order), every
+element parsed in order, list properties (faces) included, so that the vertices are found where
+the header puts them and a truncated, padded or inconsistent body is an error; ASCII rows are
+checked one by one. PCD: ascii, binary and binary_compressed (LZF, decompressed here). Declared
+sizes are checked against the file's size before anything is allocated. Errors are
+:class:`~gcnet.errors.FileFormatError` s naming the file and the line or byte offset.
+
+Open3D is not used: it reports a truncated or malformed file only as a warning and still hands
+back an array (with uninitialised rows for a PLY cut short), and its ASCII writers keep 6
+significant digits.
 """
 
 from __future__ import annotations
 
+import struct
+from typing import NamedTuple
+
 import numpy as np
 
 from .errors import FileFormatError
-from .extras import require
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -22,8 +29,11 @@ _PLY_TYPES = {
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }  # fmt: skip
 _PLY_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
+_PLY_FACE_LISTS = ("vertex_indices", "vertex_index")  # face -> vertex indices, checked in range
 _PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 _PCD_MAX_HEADER_LINES = 64  # a real header has about 11 lines; stop early on binary garbage
+_TRAILING_OK = b" \t\r\n\x00"  # what may follow the last row (some writers end with a newline)
+_LZF_MAX_RATIO = 88  # LZF's longest back-reference: 3 bytes -> 264 bytes
 
 
 def _fail(path, message: str) -> FileFormatError:
@@ -35,104 +45,343 @@ def _xyz_dtype(types) -> np.dtype:
     return np.result_type(np.float32, *types)
 
 
-def _ascii_table(path, rows: list[bytes], n_rows: int, n_cols: int, what: str) -> np.ndarray:
-    """(n_rows, n_cols) float64 from the first n_rows text rows, or a FileFormatError."""
-    if len(rows) < n_rows:
-        raise _fail(path, f"truncated: the header announces {n_rows} {what} but the file holds {len(rows)}")
-    tokens = b" ".join(rows[:n_rows]).split()
-    if len(tokens) != n_rows * n_cols:
-        raise _fail(path, f"malformed: expected {n_rows} rows of {n_cols} values, found {len(tokens)} values")
+def _is_count(word: str) -> bool:
+    return word.isascii() and word.isdigit()
+
+
+def _check_trailing(path, data: bytes, offset: int, what: str) -> None:
+    rest = data[offset:]
+    if rest.strip(_TRAILING_OK):
+        raise _fail(path, f"byte {offset}: {len(rest)} bytes follow the {what} the header declares")
+
+
+# ------------------------------------------------------------------------------ ASCII rows
+
+_WHITESPACE = np.zeros(256, bool)
+_WHITESPACE[list(b" \t\n\r\x0b\x0c")] = True  # what bytes.split() splits on
+
+
+class _TextRows:
+    """The non-blank lines of a text body, each a row: all tokens in one flat list, and per row
+    its line number in the file and its number of tokens (found with numpy, not line by line)."""
+
+    def __init__(self, path, data: bytes, offset: int, first_line: int):
+        body = data[offset:]
+        self.tokens = body.split()
+        if self.tokens and not _WHITESPACE[body[-1]]:
+            raise _fail(path, f"line {first_line + body.count(10)}: the file ends inside a value, "
+                              "without a line break after it (truncated?)")
+        buffer = np.frombuffer(body, np.uint8)
+        space = _WHITESPACE[buffer]
+        token_starts = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
+        breaks = (buffer == 10) | ((buffer == 13) & (np.append(buffer[1:], 0) != 10))  # \n, \r\n, lone \r
+        line_of_byte = np.cumsum(breaks) - breaks
+        lines, self.counts = np.unique(line_of_byte[token_starts], return_counts=True)
+        self.lines = lines + first_line
+        self.ends = np.cumsum(self.counts)
+        self.last_line = first_line + int(breaks.sum())
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+    def row(self, k: int) -> list[bytes]:
+        return self.tokens[self.ends[k] - self.counts[k] : self.ends[k]]
+
+    def take(self, path, start: int, count: int, what: str) -> range:
+        """Rows start .. start + count, which must exist."""
+        if len(self) - start < count:
+            raise _fail(path, f"truncated at line {self.last_line}: the header announces {count} {what}, "
+                              f"the file holds {max(len(self) - start, 0)}")
+        return range(start, start + count)
+
+    def no_more_than(self, path, used: int, what: str) -> None:
+        if len(self) > used:
+            raise _fail(path, f"line {self.lines[used]}: more rows than the header announces ({what})")
+
+    def floats(self, path, rows: range, width: int, what: str) -> np.ndarray:
+        """(len(rows), width) float64 of rows of exactly ``width`` values, checked row by row."""
+        wrong = np.flatnonzero(self.counts[rows.start : rows.stop] != width)
+        if len(wrong):
+            k = rows.start + int(wrong[0])
+            raise _fail(path, f"line {self.lines[k]}: expected {width} values for one {what}, found {self.counts[k]}")
+        first = self.ends[rows.start] - self.counts[rows.start] if len(rows) else 0
+        return _numbers(path, self.tokens[first : first + width * len(rows)], self.lines[rows.start : rows.stop], width)
+
+
+def _numbers(path, tokens: list[bytes], lines, width: int) -> np.ndarray:
+    """(len(lines), width) float64 from ``tokens``, or an error naming the line of a non-number."""
     try:
-        return np.array(tokens, dtype=np.float64).reshape(n_rows, n_cols)
-    except ValueError as exc:
-        raise _fail(path, f"malformed ASCII data ({exc})") from None
-
-
-def _binary_table(path, data: bytes, offset: int, dtype: np.dtype, count: int, what: str) -> np.ndarray:
-    need, have = count * dtype.itemsize, max(len(data) - offset, 0)
-    if have < need:
-        raise _fail(path, f"truncated: {count} {what} need {need} bytes of data, the file holds {have}")
-    return np.frombuffer(data, dtype=dtype, count=count, offset=offset)
-
-
-def _columns(table: np.ndarray, names, dtype) -> np.ndarray:
-    return np.ascontiguousarray(np.stack([table[n] for n in names], axis=1), dtype=dtype)
-
-
-def _with_open3d(path, expected: int) -> np.ndarray:
-    # only here: `import gcnet` and the common formats never load Open3D
-    o3d = require("open3d", f"reading {path} (list properties or compression)")
-
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        cloud = o3d.t.io.read_point_cloud(str(path))
-    points = cloud.point.positions.numpy() if "positions" in cloud.point else np.zeros((0, 3), np.float32)
-    if len(points) != expected:
-        raise _fail(path, f"Open3D read {len(points)} points, the header announces {expected}")
-    return np.ascontiguousarray(points)
+        return np.array(tokens, dtype=np.float64).reshape(len(lines), width)
+    except ValueError:
+        for k, token in enumerate(tokens):
+            try:
+                float(token)
+            except ValueError:
+                raise _fail(path, f"line {lines[k // width]}: not a number: {token[:40]!r}") from None
+        raise
 
 
 # ---------------------------------------------------------------------------------------- PLY
 
 
+class _Property(NamedTuple):
+    name: str
+    type: str  # numpy type code of the value (of each item, for a list)
+    count_type: str | None  # numpy type code of a list's length; None for a scalar
+
+
+class _Element(NamedTuple):
+    name: str
+    count: int
+    properties: list
+    line: int  # header line of the element
+
+
 def _ply_header(path, data: bytes):
-    """(format, body offset, elements [(name, count, [(property, dtype str or None for lists)])])."""
+    """(format, body offset, number of header lines, [_Element])."""
     if not data.startswith(b"ply"):
         raise _fail(path, "not a PLY file (it does not start with 'ply')")
-    end = data.find(b"end_header")
-    newline = data.find(b"\n", end)
-    if end < 0 or newline < 0:
-        raise _fail(path, "malformed PLY header: no 'end_header' line")
-    fmt, elements = None, []
-    for number, line in enumerate(data[:end].decode("latin1").splitlines()[1:], start=2):
+    fmt, elements, offset, number = None, [], 0, 0
+    while True:
+        newline = data.find(b"\n", offset)
+        if newline < 0:
+            raise _fail(path, "malformed PLY header: no 'end_header' line")
+        line, offset, number = data[offset:newline].decode("latin1").strip(), newline + 1, number + 1
         words = line.split()
+        if number == 1:
+            if line != "ply":
+                raise _fail(path, f"malformed PLY header line 1: {line[:40]!r}")
+            continue
         if not words or words[0] in ("comment", "obj_info"):
             continue
-        bad = _fail(path, f"malformed PLY header line {number}: {line.strip()!r}")
+        if words == ["end_header"]:
+            break
+        bad = _fail(path, f"malformed PLY header line {number}: {line[:80]!r}")
         if words[0] == "format":
-            if len(words) != 3 or words[1] not in _PLY_FORMATS:
+            if len(words) != 3 or words[1] not in _PLY_FORMATS or fmt is not None:
                 raise bad
             fmt = words[1]
         elif words[0] == "element":
-            if len(words) != 3 or not words[2].isdigit():
+            if len(words) != 3 or not _is_count(words[2]):
                 raise bad
-            elements.append((words[1], int(words[2]), []))
+            elements.append(_Element(words[1], int(words[2]), [], number))
         elif words[0] == "property" and elements:
             if words[1:2] == ["list"] and len(words) == 5 and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES:
-                elements[-1][2].append((words[4], None))
+                count_type, item_type = _PLY_TYPES[words[2]], _PLY_TYPES[words[3]]
+                if count_type[0] == "f":
+                    raise bad
+                prop = _Property(words[4], item_type, count_type)
             elif len(words) == 3 and words[1] in _PLY_TYPES:
-                elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
+                prop = _Property(words[2], _PLY_TYPES[words[1]], None)
             else:
                 raise bad
+            if prop.name in (p.name for p in elements[-1].properties):
+                raise _fail(path, f"malformed PLY header line {number}: property {prop.name!r} repeats")
+            elements[-1].properties.append(prop)
         else:
             raise bad
     if fmt is None:
         raise _fail(path, "malformed PLY header: no 'format' line")
-    return fmt, newline + 1, elements
+    return fmt, offset, number, elements
+
+
+def _vertex_element(path, elements) -> tuple[int, np.dtype]:
+    names = [e.name for e in elements]
+    if "vertex" not in names:
+        raise _fail(path, "PLY file has no 'vertex' element")
+    if names.count("vertex") > 1:
+        raise _fail(path, "PLY file has more than one 'vertex' element")
+    index = names.index("vertex")
+    types = {p.name: p for p in elements[index].properties}
+    if any(axis not in types or types[axis].count_type is not None for axis in "xyz"):
+        raise _fail(path, f"PLY vertex element lacks scalar x, y, z properties (has {list(types)})")
+    return index, _xyz_dtype(types[a].type for a in "xyz")
+
+
+def _face_indices_problem(indices: np.ndarray, vertices: int) -> str | None:
+    """Why a face's vertex indices do not fit ``vertices`` vertices (a misread body), or None."""
+    if not len(indices):
+        return None
+    low, high = int(indices.min()), int(indices.max())
+    if low < 0 or high >= vertices:
+        return f"element 'face' refers to vertex {low if low < 0 else high}, but there are {vertices} vertices"
+    return None
+
+
+def _ply_ascii_element(path, element: _Element, text: _TextRows, rows: range, vertices: int) -> np.ndarray | None:
+    """The (count, 3) x, y, z of the vertex element (None for other elements), every row checked."""
+    props = element.properties
+    xyz = [[p.name for p in props].index(a) for a in "xyz"] if element.name == "vertex" else None
+    if all(p.count_type is None for p in props):
+        table = text.floats(path, rows, len(props), f"'{element.name}' row")
+        return None if xyz is None else table[:, xyz]
+    scalars, indices = [], []  # the scalar values of every row; a face's vertex indices
+    for k in rows:
+        tokens, at = text.row(k), 0
+        for prop in props:
+            if prop.count_type is None:
+                if at >= len(tokens):
+                    raise _fail(path, f"line {text.lines[k]}: too few values for one '{element.name}' row")
+                scalars.append(tokens[at])
+                at += 1
+                continue
+            length = tokens[at].decode("latin1") if at < len(tokens) else ""
+            if not _is_count(length) or at + 1 + int(length) > len(tokens):
+                raise _fail(path, f"line {text.lines[k]}: list {prop.name!r} announces {length[:20]!r} values, "
+                                  f"{max(len(tokens) - at - 1, 0)} follow")
+            if element.name == "face" and prop.name in _PLY_FACE_LISTS:
+                indices += tokens[at + 1 : at + 1 + int(length)]
+            at += 1 + int(length)
+        if at != len(tokens):
+            raise _fail(path, f"line {text.lines[k]}: {len(tokens) - at} values more than one '{element.name}' row holds")
+    if indices:
+        try:
+            values = np.array(indices, dtype=np.int64)
+        except ValueError:
+            raise _fail(path, f"element 'face' (header line {element.line}): vertex indices that are not integers") from None
+        problem = _face_indices_problem(values, vertices)
+        if problem:
+            raise _fail(path, problem)
+    if xyz is None:
+        return None
+    columns = [k for k, p in enumerate(props) if p.count_type is None]
+    table = _numbers(path, scalars, text.lines[rows.start : rows.stop], len(columns))
+    return table[:, [columns.index(c) for c in xyz]]
+
+
+def _read_ply_ascii(path, data: bytes, offset: int, header_lines: int, elements, vertex: int) -> np.ndarray:
+    text, used, points = _TextRows(path, data, offset, header_lines + 1), 0, None
+    for k, element in enumerate(elements):
+        rows = text.take(path, used, element.count, f"'{element.name}' rows")
+        table = _ply_ascii_element(path, element, text, rows, elements[vertex].count)
+        used += element.count
+        if k == vertex:
+            points = table
+    text.no_more_than(path, used, f"{used} element rows in all")
+    return points
+
+
+def _bytes_at(path, data: bytes, offset: int, need: int, what: str) -> None:
+    if len(data) - offset < need:
+        raise _fail(path, f"truncated at byte {len(data)}: {what} need {need} bytes from byte {offset}, "
+                          f"the file holds {max(len(data) - offset, 0)}")
+
+
+def _gather(buffer: np.ndarray, starts: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """The values of ``dtype`` at the byte offsets ``starts`` of ``buffer`` (any alignment)."""
+    index = starts[:, None] + np.arange(dtype.itemsize)
+    return buffer[index].view(dtype).reshape(-1)
+
+
+def _ply_binary_lists(path, data: bytes, offset: int, element: _Element, order: str):
+    """Walk an element with list properties row by row: (offset after it, {property: start byte
+    of each row's value or first item}, {property: each row's list length (1 for a scalar)})."""
+    props, end = element.properties, len(data)
+    starts = {p.name: [0] * element.count for p in props}
+    lengths = {p.name: [1] * element.count for p in props}
+    layout = [(p.name, np.dtype(p.type).itemsize,
+               None if p.count_type is None else struct.Struct(order + np.dtype(p.count_type).char)) for p in props]
+    at = offset
+    for row in range(element.count):
+        row_start = at
+        for name, size, count in layout:
+            if count is None:
+                starts[name][row], at = at, at + size
+                continue
+            if at + count.size > end:
+                at = end + 1
+                break
+            (length,) = count.unpack_from(data, at)
+            if length < 0:
+                raise _fail(path, f"byte {at}: list {name!r} of '{element.name}' row {row} has length {length}")
+            starts[name][row], lengths[name][row] = at + count.size, length
+            at += count.size + length * size
+        if at > end:
+            raise _fail(path, f"truncated at byte {end}: '{element.name}' row {row} of {element.count} "
+                              f"(from byte {row_start}) runs past the end of the file")
+    as_array = lambda table: {k: np.array(v, np.int64) for k, v in table.items()}  # noqa: E731
+    return at, as_array(starts), as_array(lengths)
+
+
+def _ply_binary_uniform(data: bytes, offset: int, element: _Element, order: str):
+    """Rows whose lists all have the length of the first row's, as one structured view, or None."""
+    fields, at = [], offset
+    for k, prop in enumerate(element.properties):
+        if prop.count_type is None:
+            fields.append((f"v{k}", order + prop.type))
+            at += np.dtype(prop.type).itemsize
+            continue
+        count_dtype = np.dtype(order + prop.count_type)
+        if at + count_dtype.itemsize > len(data):
+            return None
+        length = int(np.frombuffer(data, count_dtype, 1, at)[0])
+        at += count_dtype.itemsize
+        if length < 0 or at + length * np.dtype(prop.type).itemsize > len(data):
+            return None  # the row by row walk says what is wrong
+        fields += [(f"n{k}", count_dtype), (f"v{k}", order + prop.type, (length,))]
+        at += length * np.dtype(prop.type).itemsize
+    record = np.dtype(fields)
+    if element.count * record.itemsize > len(data) - offset:
+        return None
+    table = np.frombuffer(data, record, element.count, offset)
+    for k, prop in enumerate(element.properties):
+        if prop.count_type is not None and (table[f"n{k}"] != record[f"v{k}"].shape[0]).any():
+            return None
+    return table, offset + element.count * record.itemsize
+
+
+def _ply_binary_element(path, data: bytes, offset: int, element: _Element, order: str, vertices: int):
+    """(offset after the element, (count, 3) x, y, z for the vertex element else None)."""
+    props = element.properties
+    if all(p.count_type is None for p in props):
+        record = np.dtype([(p.name, order + p.type) for p in props])
+        _bytes_at(path, data, offset, element.count * record.itemsize,
+                  f"{element.count} '{element.name}' rows of {record.itemsize} bytes")
+        table = np.frombuffer(data, record, element.count, offset)
+        xyz = np.stack([table[a] for a in "xyz"], axis=1) if element.name == "vertex" else None
+        return offset + element.count * record.itemsize, xyz
+    # every row holds at least the scalars and the lengths: a bound before walking the rows
+    least = sum(np.dtype(p.count_type or p.type).itemsize for p in props)
+    _bytes_at(path, data, offset, element.count * least, f"{element.count} '{element.name}' rows of at least {least} bytes")
+    uniform = _ply_binary_uniform(data, offset, element, order)
+    if uniform is not None:
+        table, end = uniform
+        values = {p.name: table[f"v{k}"] for k, p in enumerate(props)}
+    else:
+        buffer = np.frombuffer(data, np.uint8)
+        end, starts, lengths = _ply_binary_lists(path, data, offset, element, order)
+        values = {}
+        for p in props:
+            dtype = np.dtype(order + p.type)
+            if p.count_type is None:
+                values[p.name] = _gather(buffer, starts[p.name], dtype)
+            elif element.name == "face" and p.name in _PLY_FACE_LISTS:  # only these are looked at
+                first = np.repeat(starts[p.name], lengths[p.name])
+                rank = np.arange(len(first)) - np.repeat(np.cumsum(lengths[p.name]) - lengths[p.name], lengths[p.name])
+                values[p.name] = _gather(buffer, first + rank * dtype.itemsize, dtype)
+    for p in props:
+        if p.count_type is not None and element.name == "face" and p.name in _PLY_FACE_LISTS:
+            problem = _face_indices_problem(np.asarray(values[p.name]).reshape(-1), vertices)
+            if problem:
+                raise _fail(path, f"bytes {offset}-{end}: {problem}")
+    xyz = np.stack([values[a] for a in "xyz"], axis=1) if element.name == "vertex" else None
+    return end, xyz
 
 
 def read_ply(path) -> np.ndarray:
     data = open(path, "rb").read()
-    fmt, offset, elements = _ply_header(path, data)
-    names = [e[0] for e in elements]
-    if "vertex" not in names:
-        raise _fail(path, "PLY file has no 'vertex' element")
-    before, (_, count, props) = elements[: names.index("vertex")], elements[names.index("vertex")]
-    types = dict(props)
-    if any(types.get(axis) is None for axis in "xyz"):
-        raise _fail(path, f"PLY vertex element lacks scalar x, y, z properties (has {list(types)})")
-    out_dtype = _xyz_dtype(types[a] for a in "xyz")
-    if any(t is None for _, _, ps in [*before, elements[names.index("vertex")]] for _, t in ps):
-        return _with_open3d(path, count).astype(out_dtype, copy=False)  # list properties: variable-size rows
+    fmt, offset, header_lines, elements = _ply_header(path, data)
+    vertex, out_dtype = _vertex_element(path, elements)
     if fmt == "ascii":
-        rows = [r for r in data[offset:].splitlines() if r.strip()]
-        skip = sum(c for _, c, _ in before)
-        table = _ascii_table(path, rows[skip:], count, len(props), "vertices")
-        columns = [p for p, _ in props]
-        return np.ascontiguousarray(table[:, [columns.index(a) for a in "xyz"]], dtype=out_dtype)
-    order = _PLY_FORMATS[fmt]
-    record = lambda ps: np.dtype([(p, order + t) for p, t in ps])  # noqa: E731
-    offset += sum(c * record(ps).itemsize for _, c, ps in before)
-    return _columns(_binary_table(path, data, offset, record(props), count, "vertices"), "xyz", out_dtype)
+        points = _read_ply_ascii(path, data, offset, header_lines, elements, vertex)
+    else:
+        order, points = _PLY_FORMATS[fmt], None
+        for k, element in enumerate(elements):
+            offset, xyz = _ply_binary_element(path, data, offset, element, order, elements[vertex].count)
+            if k == vertex:
+                points = xyz
+        _check_trailing(path, data, offset, "elements")
+    return np.ascontiguousarray(points, dtype=out_dtype)
 
 
 def write_ply(path, points: np.ndarray) -> None:
@@ -150,8 +399,9 @@ def write_ply(path, points: np.ndarray) -> None:
 
 
 def _pcd_header(path, data: bytes):
+    """({KEY: values}, body offset, number of header lines)."""
     fields, offset = {}, 0
-    for _ in range(_PCD_MAX_HEADER_LINES):
+    for number in range(1, _PCD_MAX_HEADER_LINES + 1):
         newline = data.find(b"\n", offset)
         if newline < 0:
             break
@@ -160,57 +410,140 @@ def _pcd_header(path, data: bytes):
             continue
         key, *values = line.split()
         if key.upper() not in _PCD_KEYS:
-            raise _fail(path, f"not a PCD file (unexpected header line {line[:40]!r})")
+            raise _fail(path, f"not a PCD file (unexpected header line {number}: {line[:40]!r})")
+        if key.upper() in fields:
+            raise _fail(path, f"malformed PCD header line {number}: {key} repeats")
         fields[key.upper()] = values
         if key.upper() == "DATA":
-            return fields, offset
+            return fields, offset, number
     raise _fail(path, "not a PCD file (no DATA line in its header)")
 
 
-def _pcd_layout(path, header):
-    """(names, numpy dtype strings, counts, number of points, data kind), validated."""
-    try:
-        names = header["FIELDS"]
-        sizes = [int(s) for s in header["SIZE"]]
-        kinds = header["TYPE"]
-        counts = [int(c) for c in header.get("COUNT", ["1"] * len(names))]
-        width, height = int(header["WIDTH"][0]), int(header.get("HEIGHT", ["1"])[0])
-        n = int(header.get("POINTS", [width * height])[0])
-        data_kind = header["DATA"][0].lower()
-    except (KeyError, IndexError, ValueError) as exc:
-        raise _fail(path, f"malformed PCD header ({type(exc).__name__}: {exc})") from None
-    if not len(names) == len(sizes) == len(kinds) == len(counts) or n < 0:
+class _PcdLayout(NamedTuple):
+    names: list
+    types: list  # numpy type codes, one per field
+    counts: list
+    points: int
+    data: str  # ascii, binary or binary_compressed
+
+
+def _pcd_layout(path, header) -> _PcdLayout:
+    def numbers(key, default=None):
+        words = header.get(key, default)
+        if words is None:
+            raise _fail(path, f"malformed PCD header: no {key} line")
+        if not words or not all(_is_count(w) for w in words):
+            raise _fail(path, f"malformed PCD header: {key} {' '.join(words)[:60]} (expected non-negative integers)")
+        return [int(w) for w in words]
+
+    names, kinds = header.get("FIELDS", []), header.get("TYPE", [])
+    sizes = numbers("SIZE")
+    counts = numbers("COUNT", ["1"] * len(names))
+    width, height = numbers("WIDTH")[0], numbers("HEIGHT", ["1"])[0]
+    n = numbers("POINTS", [str(width * height)])[0]
+    data_kind = (header.get("DATA") or [""])[0].lower()
+    if not names or not len(names) == len(sizes) == len(kinds) == len(counts):
         raise _fail(path, "malformed PCD header: FIELDS, SIZE, TYPE and COUNT disagree in length")
+    if width * height != n:
+        raise _fail(path, f"malformed PCD header: WIDTH {width} x HEIGHT {height} is not POINTS {n}")
     types = []
-    for name, kind, size in zip(names, kinds, sizes):
+    for name, kind, size, count in zip(names, kinds, sizes, counts):
         code = {"F": "f", "I": "i", "U": "u"}.get(kind.upper())
-        if code is None or size not in ((2, 4, 8) if code == "f" else (1, 2, 4, 8)):
-            raise _fail(path, f"malformed PCD header: field {name!r} has TYPE {kind} SIZE {size}")
+        if code is None or size not in ((2, 4, 8) if code == "f" else (1, 2, 4, 8)) or count < 1:
+            raise _fail(path, f"malformed PCD header: field {name!r} has TYPE {kind} SIZE {size} COUNT {count}")
         types.append(f"{code}{size}")
     for axis in "xyz":
-        if axis not in names or counts[names.index(axis)] != 1:
+        if names.count(axis) != 1 or counts[names.index(axis)] != 1:
             raise _fail(path, f"PCD file lacks a scalar {axis!r} field (FIELDS {' '.join(names)})")
     if data_kind not in ("ascii", "binary", "binary_compressed"):
         raise _fail(path, f"malformed PCD header: unknown DATA {data_kind!r}")
-    return names, types, counts, n, data_kind
+    return _PcdLayout(names, types, counts, n, data_kind)
+
+
+def _lzf_decompress(path, data: bytes, start: int, stop: int, size: int) -> bytes:
+    """LZF (liblzf's format: literal runs and back-references) of ``data[start:stop]``, which
+    must decompress to exactly ``size`` bytes."""
+    out, at = bytearray(), start
+    while at < stop:
+        ctrl, token = data[at], at
+        at += 1
+        if ctrl < 32:  # a run of ctrl + 1 literal bytes
+            length = ctrl + 1
+            if at + length > stop:
+                raise _fail(path, f"byte {token}: LZF literal run of {length} bytes is cut off by the end of the data")
+            out += data[at : at + length]
+            at += length
+        else:  # copy (ctrl >> 5) + 2 bytes (+ one more length byte when that is 7 + 2) from earlier output
+            length = ctrl >> 5
+            if length == 7:
+                if at >= stop:
+                    raise _fail(path, f"byte {token}: LZF back-reference cut off by the end of the data")
+                length += data[at]
+                at += 1
+            if at >= stop:
+                raise _fail(path, f"byte {token}: LZF back-reference cut off by the end of the data")
+            distance = ((ctrl & 0x1F) << 8) + data[at] + 1
+            at += 1
+            length += 2
+            source = len(out) - distance
+            if source < 0:
+                raise _fail(path, f"byte {token}: LZF back-reference reaches {-source} bytes before the start")
+            if distance >= length:
+                out += out[source : source + length]
+            else:  # overlapping: the last `distance` bytes repeat
+                out += (out[source:] * (length // distance + 1))[:length]
+        if len(out) > size:
+            raise _fail(path, f"byte {token}: the LZF data decompresses to more than the {size} bytes declared")
+    if len(out) != size:
+        raise _fail(path, f"truncated: the LZF data decompresses to {len(out)} bytes, {size} declared")
+    return bytes(out)
+
+
+def _read_pcd_compressed(path, data: bytes, offset: int, layout: _PcdLayout, record: int) -> dict:
+    """{field index: (n,) values} from a binary_compressed body: two uint32 sizes, then LZF of
+    the fields one after the other (all x, then all y, ...)."""
+    _bytes_at(path, data, offset, 8, "the compressed and uncompressed sizes")
+    compressed, uncompressed = (int(v) for v in np.frombuffer(data, "<u4", 2, offset))
+    n = layout.points
+    if uncompressed != n * record:
+        raise _fail(path, f"byte {offset}: the body declares {uncompressed} uncompressed bytes, "
+                          f"{n} points of {record} bytes are {n * record}")
+    _bytes_at(path, data, offset + 8, compressed, "the compressed data")
+    if uncompressed > _LZF_MAX_RATIO * compressed:
+        raise _fail(path, f"byte {offset}: {compressed} bytes of LZF cannot hold the {uncompressed} bytes declared")
+    _check_trailing(path, data, offset + 8 + compressed, "compressed data")
+    body = _lzf_decompress(path, data, offset + 8, offset + 8 + compressed, uncompressed)
+    columns, at = {}, 0
+    for k, (kind, count) in enumerate(zip(layout.types, layout.counts)):
+        if count == 1:
+            columns[k] = np.frombuffer(body, "<" + kind, n, at)
+        at += n * count * np.dtype(kind).itemsize
+    return columns
 
 
 def read_pcd(path) -> np.ndarray:
     data = open(path, "rb").read()
-    header, offset = _pcd_header(path, data)
-    names, types, counts, n, data_kind = _pcd_layout(path, header)
-    out_dtype = _xyz_dtype(types[names.index(a)] for a in "xyz")
-    if data_kind == "binary_compressed":
-        return _with_open3d(path, n).astype(out_dtype, copy=False)
-    if data_kind == "ascii":
-        rows = [r for r in data[offset:].splitlines() if r.strip()]
-        table = _ascii_table(path, rows, n, sum(counts), "points")
-        starts = np.cumsum([0, *counts])
-        return np.ascontiguousarray(table[:, [starts[names.index(a)] for a in "xyz"]], dtype=out_dtype)
+    header, offset, header_lines = _pcd_header(path, data)
+    layout = _pcd_layout(path, header)
+    axes = [layout.names.index(a) for a in "xyz"]
+    out_dtype = _xyz_dtype(layout.types[k] for k in axes)
+    n = layout.points
+    record = sum(np.dtype(t).itemsize * c for t, c in zip(layout.types, layout.counts))
+    if layout.data == "ascii":
+        text = _TextRows(path, data, offset, header_lines + 1)
+        table = text.floats(path, text.take(path, 0, n, "points"), sum(layout.counts), "point")
+        text.no_more_than(path, n, f"{n} points")
+        starts = np.cumsum([0, *layout.counts])
+        return np.ascontiguousarray(table[:, [starts[k] for k in axes]], dtype=out_dtype)
+    if layout.data == "binary_compressed":
+        columns = _read_pcd_compressed(path, data, offset, layout, record)
+        return np.ascontiguousarray(np.stack([columns[k] for k in axes], axis=1), dtype=out_dtype)
+    _bytes_at(path, data, offset, n * record, f"{n} points of {record} bytes")
+    _check_trailing(path, data, offset + n * record, "points")
     # Field names may repeat (PCL pads with "_" fields), so the record uses positional names.
-    record = np.dtype([(f"f{k}", "<" + t, (c,) if c > 1 else ()) for k, (t, c) in enumerate(zip(types, counts))])
-    table = _binary_table(path, data, offset, record, n, "points")
-    return _columns(table, [f"f{names.index(a)}" for a in "xyz"], out_dtype)
+    fields = [(f"f{k}", "<" + t, (c,) if c > 1 else ()) for k, (t, c) in enumerate(zip(layout.types, layout.counts))]
+    table = np.frombuffer(data, np.dtype(fields), n, offset)
+    return np.ascontiguousarray(np.stack([table[f"f{k}"] for k in axes], axis=1), dtype=out_dtype)
 
 
 def write_pcd(path, points: np.ndarray) -> None:

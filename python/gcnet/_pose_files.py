@@ -45,10 +45,16 @@ def _fail(path, message: str) -> FileFormatError:
     return FileFormatError(f"{path}: {message}")
 
 
-def _lines(path):
-    """(line number, words) of the non-blank lines of a text file."""
+def _lines(path, cut_ok: bool = False):
+    """(line number, words) of the non-blank lines of a text file. A file whose last value is not
+    followed by a line break (or other white space) may have been cut short inside that value,
+    which would still read as a number: an error unless ``cut_ok``."""
     with open(path, encoding="latin1") as f:
-        return [(number, words) for number, line in enumerate(f, start=1) if (words := line.split())]
+        text = f.read()
+    lines = [(number, words) for number, line in enumerate(text.split("\n"), start=1) if (words := line.split())]
+    if lines and not cut_ok and not text[-1].isspace():
+        raise _fail(path, f"line {lines[-1][0]}: the file ends inside a value, without a line break after it (truncated?)")
+    return lines
 
 
 def _floats(path, number: int, words, count: int) -> np.ndarray:
@@ -79,8 +85,12 @@ def _fmt(row) -> str:
 def read_pose(path, atol: float = RIGID_ATOL) -> np.ndarray:
     """A (4, 4) float64 rigid transform from a text file of 4 rows of 4 numbers (or 3 rows of 4,
     the last row [0, 0, 0, 1] implied). Which frame maps to which is the file's convention
-    (e.g. ``T_target_source.txt``). Raises FileFormatError if it is not rigid within ``atol``."""
-    lines = _lines(path)
+    (e.g. ``T_target_source.txt``). Raises FileFormatError if it is not rigid within ``atol``.
+    The 4-row form may end without a line break (a cut inside its last row, 0 0 0 1, shows); the
+    3-row form, whose last number is a translation, may not."""
+    lines = _lines(path, cut_ok=True)
+    if len(lines) == 3:
+        lines = _lines(path)
     if len(lines) not in (3, 4):
         raise _fail(path, f"expected a 4x4 (or 3x4) matrix, found {len(lines)} non-blank lines")
     T = np.eye(4)

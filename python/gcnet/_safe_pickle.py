@@ -6,12 +6,21 @@ it called while loading, so ``pickle.load`` on a downloaded file runs code of th
 choosing. Here ``find_class`` hands out only the functions that rebuild ndarrays, dtypes and
 numpy scalars, and both torch containers (the legacy run of pickles and the zip archive) are
 opened without importing torch.
+
+Those functions are wrapped so that a file cannot make numpy allocate more than it holds, nor
+hand numpy a state it would crash on: an array is built only from its bytes (``_reconstruct``
+only for an empty array that its state then fills; never ``ndarray(shape)`` from a bare shape),
+the state must hold exactly ``prod(shape) * itemsize`` bytes, and dtypes are plain numbers and
+booleans (no object, structured, string or subarray dtypes: numpy segfaults on an object array
+whose state is shorter than its shape). The pure-Python unpickler is used because it lets the
+BUILD step check a state before numpy's ``__setstate__`` sees it.
 """
 
 from __future__ import annotations
 
 import functools
 import importlib
+import math
 import pickle
 import zipfile
 
@@ -43,19 +52,96 @@ def _numpy_internal(submodule: str):
         return importlib.import_module(f"numpy.core.{submodule}")
 
 
+_DTYPE_KINDS = "biufc"  # bool, integers, floats, complex
+
+
+class _NdarrayName:
+    """What the name ``numpy.ndarray`` unpickles to: accepted only as ``_reconstruct``'s first
+    argument. Calling it (``ndarray((10**8, 3))``) would allocate from a bare shape."""
+
+    def __call__(self, *args, **kwargs):
+        raise ForbiddenGlobal("refusing to call numpy.ndarray: arrays are built from their data, never from a bare shape")
+
+    def __repr__(self) -> str:
+        return "numpy.ndarray"
+
+
+_NDARRAY = _NdarrayName()
+
+
+def _check_dtype(dtype, what: str) -> np.dtype:
+    if not isinstance(dtype, np.dtype):
+        raise pickle.UnpicklingError(f"{what}: expected a numpy dtype, found {type(dtype).__name__}")
+    if dtype.kind not in _DTYPE_KINDS or dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+        raise ForbiddenGlobal(f"refusing dtype {dtype}: only numeric and boolean arrays are unpickled")
+    return dtype
+
+
+def _dtype(spec, align=False, copy=True):
+    # always a copy: the BUILD that follows sets its byte order in place, which on a shared
+    # builtin dtype (copy=False) would change float64 for the whole process
+    if not isinstance(spec, str):
+        raise ForbiddenGlobal(f"refusing numpy.dtype({spec!r:.40}): only dtypes named by a string are unpickled")
+    return _check_dtype(np.dtype(spec, align=bool(align), copy=True), "numpy.dtype")
+
+
+def _reconstruct(subtype, shape, typecode):
+    # numpy pickles an array as _reconstruct(ndarray, (0,), b"b") and then a state with its data
+    if subtype is not _NDARRAY:
+        raise ForbiddenGlobal(f"refusing _reconstruct of {subtype!r:.40}: only plain ndarrays are unpickled")
+    if not isinstance(shape, tuple) or not all(type(d) is int and d >= 0 for d in shape) or math.prod(shape) != 0:
+        raise ForbiddenGlobal(f"refusing _reconstruct with shape {shape!r:.40}: arrays are built from their data, never from a bare shape")
+    return _numpy_internal("multiarray")._reconstruct(np.ndarray, (0,), b"b")
+
+
+def _scalar(dtype, data=None):
+    _check_dtype(dtype, "scalar")
+    if not isinstance(data, bytes) or len(data) != dtype.itemsize:
+        raise pickle.UnpicklingError(f"a numpy scalar of dtype {dtype} needs {dtype.itemsize} bytes of data")
+    return _numpy_internal("multiarray").scalar(dtype, data)
+
+
+def _frombuffer(buffer, dtype, shape, order):
+    _check_dtype(dtype, "_frombuffer")
+    return _numpy_internal("numeric")._frombuffer(buffer, dtype, shape, order)
+
+
+def _check_array_state(state) -> None:
+    # (version, shape, dtype, is_fortran, raw bytes), version optional (numpy writes 1)
+    if not isinstance(state, tuple) or len(state) not in (4, 5):
+        raise pickle.UnpicklingError("malformed ndarray state")
+    shape, dtype, fortran, raw = state[-4:]
+    if not isinstance(shape, tuple) or not all(type(d) is int and d >= 0 for d in shape):
+        raise pickle.UnpicklingError(f"malformed ndarray shape {shape!r:.40}")
+    _check_dtype(dtype, "ndarray state")
+    need = math.prod(shape) * dtype.itemsize
+    if not isinstance(raw, (bytes, bytearray)) or len(raw) != need:
+        have = len(raw) if isinstance(raw, (bytes, bytearray)) else type(raw).__name__
+        raise pickle.UnpicklingError(f"an ndarray of shape {shape} and dtype {dtype} needs {need} bytes of data, the file holds {have}")
+    if not isinstance(fortran, bool):
+        raise pickle.UnpicklingError("malformed ndarray state (is_fortran)")
+
+
+def _check_dtype_state(state) -> None:
+    # what numpy writes for a plain dtype: (3, byte order, None, None, None, -1, -1, 0)
+    if not (isinstance(state, tuple) and len(state) == 8 and state[0] == 3 and state[1] in ("<", ">", "|", "=")
+            and state[2:] == (None, None, None, -1, -1, 0)):
+        raise ForbiddenGlobal(f"refusing dtype state {state!r:.60}: only plain numeric dtypes are unpickled")
+
+
 @functools.lru_cache(maxsize=1)
 def _allowed() -> dict:
-    multiarray = _numpy_internal("multiarray")
-    numeric = _numpy_internal("numeric")
-    allowed = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype, ("_codecs", "encode"): _latin1_encode}
+    allowed = {("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): _dtype, ("_codecs", "encode"): _latin1_encode}
     for package in ("numpy.core", "numpy._core"):
-        allowed[(f"{package}.multiarray", "_reconstruct")] = multiarray._reconstruct
-        allowed[(f"{package}.multiarray", "scalar")] = multiarray.scalar
-        allowed[(f"{package}.numeric", "_frombuffer")] = numeric._frombuffer
+        allowed[(f"{package}.multiarray", "_reconstruct")] = _reconstruct
+        allowed[(f"{package}.multiarray", "scalar")] = _scalar
+        allowed[(f"{package}.numeric", "_frombuffer")] = _frombuffer
     return allowed
 
 
-class _NumpyOnlyUnpickler(pickle.Unpickler):
+class _NumpyOnlyUnpickler(pickle._Unpickler):
+    dispatch = dict(pickle._Unpickler.dispatch)
+
     def find_class(self, module, name):
         found = _allowed().get((module, name))
         if found is None:
@@ -68,6 +154,21 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
     def persistent_load(self, pid):
         # torch.save stores tensor data as persistent references to storages.
         raise ForbiddenGlobal("the file references external storages (torch tensors); only numpy arrays are read")
+
+    def load_build(self):
+        # check the state before numpy's __setstate__ sees it (see the module docstring)
+        if len(self.stack) < 2:
+            raise pickle.UnpicklingError("BUILD on an empty stack")
+        instance, state = self.stack[-2], self.stack[-1]
+        if type(instance) is np.ndarray:
+            _check_array_state(state)
+        elif isinstance(instance, np.dtype):
+            _check_dtype_state(state)
+        else:
+            raise ForbiddenGlobal(f"refusing to set the state of a {type(instance).__name__}")
+        pickle._Unpickler.load_build(self)
+
+    dispatch[pickle.BUILD[0]] = load_build
 
 
 def _unpickle(stream):

@@ -12,8 +12,11 @@ No reader here executes code from a file or imports Open3D unless an exotic layo
 
 from __future__ import annotations
 
+import ast
+import math
 import os
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +37,10 @@ from ._pose_files import (
     write_pose,
 )
 from ._validation import as_points
-from .errors import FileFormatError, UnsafeFileError
+from .errors import FileFormatError, GCNetError, UnsafeFileError
 
 __all__ = [
+    "GCNetError",
     "FileFormatError",
     "UnsafeFileError",
     "read_points",
@@ -64,6 +68,12 @@ def _fail(path, message: str) -> FileFormatError:
     return FileFormatError(f"{path}: {message}")
 
 
+def _cause(exc: BaseException) -> str:
+    """``zlib.error: ...``: the type (with its module unless builtin) and the message of ``exc``."""
+    kind = type(exc).__qualname__ if type(exc).__module__ == "builtins" else f"{type(exc).__module__}.{type(exc).__qualname__}"
+    return f"{kind}: {exc}"
+
+
 def _as_cloud(path, array) -> np.ndarray:
     """An (N, 3) float32/float64 array from what a file held (other real dtypes -> float64)."""
     if not isinstance(array, np.ndarray):
@@ -88,35 +98,113 @@ def _pick(path, named: dict):
     return arrays[0]
 
 
+_NPY_MAX_HEADER = 10_000  # numpy's own limit on a header (np.lib.format, max_header_size)
+# Deflate expands at most ~1032-fold (the format's limit): a member that declares more is lying.
+_DEFLATE_MAX_RATIO = 1032
+
+
+def _npy_dtype(where, descr) -> np.dtype:
+    try:
+        dtype = np.lib.format.descr_to_dtype(descr)
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise _fail(where, f"malformed .npy header: bad descr {descr!r:.60} ({exc})") from None
+    if dtype.hasobject:
+        raise UnsafeFileError(f"{where}: holds pickled Python objects, which are not loaded")
+    return dtype
+
+
+def _npy_header(where, stream) -> tuple[np.dtype, tuple, bool, int]:
+    """(dtype, shape, fortran order, header length) of the .npy data in ``stream``, checked
+    strictly; numpy's own parser lets tokenize errors and huge shapes through."""
+    prefix = stream.read(len(_NPY_MAGIC) + 2)
+    if len(prefix) < len(_NPY_MAGIC) or prefix[: len(_NPY_MAGIC)] != _NPY_MAGIC:
+        raise _fail(where, "not a .npy file (bad magic number)")
+    major = prefix[len(_NPY_MAGIC)] if len(prefix) > len(_NPY_MAGIC) else None
+    if major not in (1, 2, 3):
+        raise _fail(where, f"unsupported .npy format version {major}")
+    width = 2 if major == 1 else 4
+    raw_length = stream.read(width)
+    if len(raw_length) != width:
+        raise _fail(where, f"truncated .npy header at byte {len(prefix) + len(raw_length)}")
+    length = int.from_bytes(raw_length, "little")
+    if length > _NPY_MAX_HEADER:
+        raise _fail(where, f"malformed .npy header: it claims {length} bytes (at most {_NPY_MAX_HEADER})")
+    text = stream.read(length)
+    if len(text) != length:
+        raise _fail(where, f"truncated .npy header: {length} bytes announced, {len(text)} present")
+    try:
+        header = ast.literal_eval(text.decode("utf8" if major == 3 else "latin1"))
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError, UnicodeDecodeError) as exc:
+        raise _fail(where, f"malformed .npy header ({type(exc).__name__})") from None
+    if not isinstance(header, dict) or sorted(header) != ["descr", "fortran_order", "shape"]:
+        raise _fail(where, f"malformed .npy header: {str(header)[:80]!r}")
+    shape, fortran = header["shape"], header["fortran_order"]
+    if not isinstance(shape, tuple) or not all(type(d) is int and d >= 0 for d in shape) or not isinstance(fortran, bool):
+        raise _fail(where, f"malformed .npy header: shape {shape!r:.60}, fortran_order {fortran!r:.20}")
+    return _npy_dtype(where, header["descr"]), shape, fortran, len(prefix) + width + length
+
+
+def _read_npy_stream(where, stream, size: int) -> np.ndarray:
+    """The array of a .npy held in ``stream`` of ``size`` bytes: the header's shape is checked
+    against the bytes present before anything is allocated."""
+    dtype, shape, fortran, offset = _npy_header(where, stream)
+    need, have = math.prod(shape) * dtype.itemsize, size - offset
+    if need != have:
+        problem = "truncated" if need > have else "trailing bytes"
+        raise _fail(where, f"{problem}: the header (shape {shape}, dtype {dtype}) declares {need} bytes of data "
+                           f"after byte {offset}, the file holds {have}")
+    array = np.empty(math.prod(shape), dtype)
+    view, done = array.view(np.uint8), 0
+    while done < need:
+        count = stream.readinto(view[done:])
+        if not count:
+            raise _fail(where, f"truncated: the data ends at byte {offset + done}, {need} bytes of data were declared")
+        done += count
+    return array.reshape(shape, order="F" if fortran else "C")
+
+
 def _read_npy(path) -> np.ndarray:
     with open(path, "rb") as f:
-        if f.read(len(_NPY_MAGIC)) != _NPY_MAGIC:
-            raise _fail(path, "not a .npy file (bad magic number)")
+        return _read_npy_stream(path, f, os.fstat(f.fileno()).st_size)
+
+
+def _npz_arrays(path, select=lambda names: names) -> dict:
+    """{name: array} of the .npy members of a .npz archive that ``select(names)`` keeps, each
+    read as strictly as a .npy file (:func:`read_points`' rules); also gcnet.data.kitti's reader.
+
+    Raises:
+        FileFormatError: not a zip archive, or a member malformed, truncated, compressed by
+            anything but deflate, or declaring more bytes than its compressed size can hold.
+        UnsafeFileError: a member holds pickled objects.
+    """
+    if not zipfile.is_zipfile(path):  # else np.load would try it as a pickle
+        raise _fail(path, "not a .npz file (not a zip archive)")
+    arrays = {}
     try:
-        return np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        if "allow_pickle" in str(exc):
-            raise UnsafeFileError(f"{path}: holds pickled Python objects, which are not loaded") from None
-        raise _fail(path, f"malformed or truncated .npy ({exc})") from None
+        with zipfile.ZipFile(path) as archive:
+            members = {info.filename[:-4]: info for info in archive.infolist() if info.filename.endswith(".npy")}
+            for name in select(list(members)):
+                info = members[name]
+                where = f"{path} (member {info.filename})"
+                if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                    raise _fail(where, f"unsupported zip compression {info.compress_type} (numpy writes stored or deflated)")
+                limit = info.compress_size * (1 if info.compress_type == zipfile.ZIP_STORED else _DEFLATE_MAX_RATIO)
+                if info.file_size > limit:
+                    raise _fail(where, f"declares {info.file_size} bytes, more than {info.compress_size} compressed bytes can hold")
+                with archive.open(info) as member:
+                    arrays[name] = _read_npy_stream(where, member, info.file_size)
+                    if member.read(1):  # also makes zipfile check the CRC
+                        raise _fail(where, "the member holds more bytes than it declares")
+    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as exc:
+        raise _fail(path, f"malformed or truncated .npz ({_cause(exc)})") from None
+    return arrays
 
 
 def _read_npz(path):
-    if not zipfile.is_zipfile(path):  # else np.load would try it as a pickle
-        raise _fail(path, "not a .npz file (not a zip archive)")
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            keys = [k for k in _POINT_KEYS if k in archive.files] or archive.files[:1]
-            if not keys:
-                raise _fail(path, "the .npz archive holds no array")
-            return archive[keys[0]]
-    except ValueError as exc:
-        if isinstance(exc, FileFormatError):
-            raise
-        if "allow_pickle" in str(exc):
-            raise UnsafeFileError(f"{path}: holds pickled Python objects, which are not loaded") from None
-        raise _fail(path, f"malformed or truncated .npz ({exc})") from None
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:
-        raise _fail(path, f"malformed or truncated .npz ({exc})") from None
+    arrays = _npz_arrays(path, lambda names: ([k for k in _POINT_KEYS if k in names] or names)[:1])
+    if not arrays:
+        raise _fail(path, "the .npz archive holds no array")
+    return next(iter(arrays.values()))
 
 
 def _read_kitti_bin(path) -> np.ndarray:
@@ -133,16 +221,19 @@ def _read_pth(path):
     except _safe_pickle.ForbiddenGlobal as exc:
         raise UnsafeFileError(f"{path}: {exc}") from None
     except Exception as exc:  # a malformed pickle can fail in any of the unpickler's steps
-        raise _fail(path, f"malformed or truncated pickle ({type(exc).__name__}: {exc})") from None
+        raise _fail(path, f"malformed or truncated pickle ({_cause(exc)})") from None
     return _pick(path, value) if isinstance(value, dict) else value
 
 
 def _read_text(path) -> np.ndarray:
     # .xyz: "x y z [more columns]" per line. .pts: the same after an optional point-count line.
     # Parsed strictly here: Open3D skips unparsable lines without an error.
-    rows = [line for line in Path(path).read_text(encoding="latin1").splitlines() if line.strip()]
+    text = Path(path).read_text(encoding="latin1")
+    if text.strip() and not text[-1].isspace():
+        raise _fail(path, f"line {text.count(chr(10)) + 1}: the file ends inside a value, without a line break after it (truncated?)")
+    rows = [line for line in text.splitlines() if line.strip()]
     expected = None
-    if rows and len(rows[0].split()) == 1 and rows[0].strip().isdigit():
+    if rows and len(rows[0].split()) == 1 and rows[0].strip().isascii() and rows[0].strip().isdigit():
         expected, rows = int(rows[0]), rows[1:]
     if expected is not None and expected != len(rows):
         raise _fail(path, f"the first line announces {expected} points but {len(rows)} lines follow")
@@ -191,7 +282,13 @@ def read_points(path) -> np.ndarray:
         raise _fail(path, f"unknown point cloud extension {path.suffix!r}; readable: {', '.join(_READERS)}")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    return _as_cloud(path, reader(path))
+    try:
+        array = reader(path)
+    except (GCNetError, OSError, MemoryError):
+        raise
+    except Exception as exc:  # a parser's own error (numpy, zlib, ...) still names the file
+        raise _fail(path, f"unreadable ({_cause(exc)})") from exc
+    return _as_cloud(path, array)
 
 
 def _write_text(path, points: np.ndarray) -> None:

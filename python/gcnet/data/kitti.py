@@ -152,8 +152,7 @@ class KITTIOdometry(PairDataset):
 
     @staticmethod
     def _read_cache(path: Path) -> dict:
-        with np.load(path, allow_pickle=False) as archive:
-            cache = {key: np.asarray(archive[key], dtype=np.float64) for key in archive.files}
+        cache = {key: np.asarray(T, dtype=np.float64) for key, T in io._npz_arrays(path).items()}
         for key, T in cache.items():
             problem = "its shape is not (4, 4)" if T.shape != (4, 4) else rigidity_problem(T)
             if problem:
