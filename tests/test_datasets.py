@@ -238,3 +238,40 @@ def test_mvp_train_split_is_identity_aligned(tmp_path, rng):
     assert meta["match_level"] == data["match_level"][2]
     with pytest.raises(FileFormatError, match="rotated_src.*other split"):
         MVPRG(tmp_path / "MVP_Train_RG.h5", "test")
+
+
+# ------------------------------------------------- 3DMatch: published rotations, their precision
+
+
+def _published_list(tmp_path, rng, scale: float):
+    """A pair list whose entry 1 holds its rotation scaled by ``scale`` (entry 0 is exact)."""
+    world = rng.uniform(-1, 1, (30, 3))
+    poses = [rigid(rng) for _ in range(3)]
+    write_fragments(tmp_path / "test" / "s", poses, world)
+    T0, T1 = np.linalg.inv(poses[1]) @ poses[0], np.linalg.inv(poses[2]) @ poses[1]
+    printed = T1.copy()
+    printed[:3, :3] *= scale
+    write_pair_list(tmp_path / "3DMatch.pkl", [("s", 0, 1, T0, 0.5), ("s", 1, 2, printed, 0.5)], prefix="test/")
+    return T0, T1
+
+
+def test_threedmatch_accepts_published_rotations_at_their_printed_precision(tmp_path, rng, caplog):
+    # Issue 17: 3DMatch.pkl holds rotations with |det R - 1| up to 1.7e-3 and |R^T R - I| up to
+    # 1.2e-3; `gcnet eval --data 3dmatch:ROOT` stopped at the first ("entry 88: ... tolerance 0.001").
+    T0, T1 = _published_list(tmp_path, rng, 1 + 6e-4)  # det 1 + 1.8e-3, |R^T R - I| = 1.2e-3
+    with caplog.at_level("WARNING"):
+        ds = ThreeDMatch(tmp_path, "test")
+    assert ds.projected_pairs == (1,)
+    assert "3DMatch.pkl: 1 of 2 rotations" in caplog.text and "nearest rotation" in caplog.text
+    np.testing.assert_array_equal(ds[0].T_target_source, T0)  # within 1e-3: kept bit for bit
+    T = ds[1].T_target_source
+    # the nearest rotation to s R is R itself; the translation is kept as published
+    np.testing.assert_allclose(T[:3, :3], T1[:3, :3], rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(T[:3, 3], T1[:3, 3])
+    np.testing.assert_allclose(apply(T, ds[1].source), ds[1].target, atol=1e-9)
+
+
+def test_threedmatch_refuses_what_is_not_a_rotation_at_any_printed_precision(tmp_path, rng):
+    _published_list(tmp_path, rng, 1 + 5e-3)  # det 1 + 1.5e-2
+    with pytest.raises(FileFormatError, match=r"3DMatch.pkl: entry 1: rot/trans is not a rigid transform: .*tolerance 0.01"):
+        ThreeDMatch(tmp_path, "test")

@@ -61,6 +61,12 @@ class ThreeDMatch(PairDataset):
             ``shared/data/3dmatch-benchmark-gt``); default ``root/benchmarks``.
         pair_list: path of the pair list, overriding the search in root.
 
+    Attributes:
+        projected_pairs: indices of the pairs whose published rotation is orthonormal only to its
+            printed precision (beyond 1e-3, within 1e-2) and was replaced by the nearest rotation
+            (a warning at opening says how many; the official 3DMatch list has 146 entries with
+            |det R - 1| > 1e-3).
+
     Items are :class:`~gcnet.data.pair_folder.Pair` tuples: ``source`` (N, 3) and ``target``
     (M, 3) float arrays (dtype as stored, float64 for the published fragments) in their own
     frames, ``T_target_source`` (4, 4) float64, and ``metadata`` with ``name``
@@ -87,6 +93,7 @@ class ThreeDMatch(PairDataset):
         self.pair_list_path = Path(pair_list) if pair_list is not None else self._find_pair_list()
         entries = read_pair_list(self.pair_list_path)
         self._T = entries.T_tgt_src
+        self.projected_pairs = entries.projected
         self._overlap = entries.overlap
         self._src = [self._resolve(p) for p in entries.src]
         self._tgt = [self._resolve(p) for p in entries.tgt]
