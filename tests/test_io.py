@@ -799,3 +799,51 @@ def test_cli_keeps_the_traceback_of_a_bug_outside_the_readers(monkeypatch):
     monkeypatch.setattr(gcnet.cli.register, "run", buggy)
     with pytest.raises(KeyError):
         cli.main(["register", "a.npy", "b.npy"])
+
+
+# ------------------------------------------------------------------ found by the reader fuzz
+
+
+def test_pickle_that_lost_a_byte_inside_its_frame(tmp_path):
+    # protocol 4+: the stock unpickler read on past the data; the frame length says it is short
+    payload = pickle.dumps(cloud(), protocol=5)
+    middle = payload.index(cloud().tobytes()) + 100
+    (tmp_path / "c.pth").write_bytes(payload[:middle] + payload[middle + 1 :])
+    assert "frame declares" in _error(tmp_path / "c.pth")
+
+
+def test_bytes_after_the_pickle_are_an_error(tmp_path):
+    (tmp_path / "c.pth").write_bytes(pickle.dumps(cloud(), protocol=2) + b"\x00")
+    assert "bytes follow the end of the pickle" in _error(tmp_path / "c.pth")
+
+
+def test_pickled_dtype_with_a_byte_order_that_does_not_fit(tmp_path):
+    payload = pickle.dumps(cloud(), protocol=5)
+    order = payload.index(b"\x8c\x01<") + 2  # the dtype state's byte order: "<" -> "|"
+    (tmp_path / "c.pth").write_bytes(payload[:order] + b"|" + payload[order + 1 :])
+    assert "refusing dtype state" in _error(tmp_path / "c.pth")
+
+
+def test_big_endian_float32_npy_stays_float32(tmp_path):
+    points = cloud(dtype=np.float32)
+    np.save(tmp_path / "c.npy", points.astype(">f4"))
+    back = io.read_points(tmp_path / "c.npy")
+    assert back.dtype == np.float32 and back.dtype.isnative
+    np.testing.assert_array_equal(back, points)
+
+
+def test_xyz_lines_must_have_the_same_columns(tmp_path):
+    # a lost line break runs two lines into one: "1 2 3 4 5 6" would read as one point
+    (tmp_path / "c.xyz").write_text("1 2 3\n4 5 6 7 8 9\n")
+    assert "line 2: 6 values, the first line has 3" in _error(tmp_path / "c.xyz")
+
+
+@pytest.mark.parametrize("kind", ["ply", "pcd"])
+def test_ascii_value_beyond_the_declared_float32(tmp_path, kind):
+    points = cloud(4, np.float32)
+    data = (ply_mesh(points, [], fmt="ascii") if kind == "ply" else ascii_pcd(points)).data
+    first = repr(float(points[0, 0])).encode()
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data.replace(first, b"1e39", 1))  # float32 holds up to 3.4e38
+    line = data[: data.index(first)].count(b"\n") + 1
+    assert f"line {line}: 1e+39 does not fit the declared float32" in _error(path)

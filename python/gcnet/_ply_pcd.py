@@ -249,16 +249,26 @@ def _ply_ascii_element(path, element: _Element, text: _TextRows, rows: range, ve
     return table[:, [columns.index(c) for c in xyz]]
 
 
-def _read_ply_ascii(path, data: bytes, offset: int, header_lines: int, elements, vertex: int) -> np.ndarray:
+def _read_ply_ascii(path, data: bytes, offset: int, header_lines: int, elements, vertex: int, dtype) -> np.ndarray:
     text, used, points = _TextRows(path, data, offset, header_lines + 1), 0, None
     for k, element in enumerate(elements):
         rows = text.take(path, used, element.count, f"'{element.name}' rows")
         table = _ply_ascii_element(path, element, text, rows, elements[vertex].count)
         used += element.count
         if k == vertex:
-            points = table
+            points = _narrowed(path, table, dtype, text.lines[rows.start : rows.stop])
     text.no_more_than(path, used, f"{used} element rows in all")
     return points
+
+
+def _narrowed(path, table: np.ndarray, dtype: np.dtype, lines) -> np.ndarray:
+    """ASCII values as the declared ``dtype``; a finite value beyond float32 is an error."""
+    if dtype == np.float32:
+        beyond = np.isfinite(table) & (np.abs(table) > np.finfo(np.float32).max)
+        if beyond.any():
+            row, column = np.argwhere(beyond)[0]
+            raise _fail(path, f"line {lines[row]}: {table[row, column]:g} does not fit the declared float32")
+    return np.ascontiguousarray(table, dtype=dtype)
 
 
 def _bytes_at(path, data: bytes, offset: int, need: int, what: str) -> None:
@@ -373,7 +383,7 @@ def read_ply(path) -> np.ndarray:
     fmt, offset, header_lines, elements = _ply_header(path, data)
     vertex, out_dtype = _vertex_element(path, elements)
     if fmt == "ascii":
-        points = _read_ply_ascii(path, data, offset, header_lines, elements, vertex)
+        return _read_ply_ascii(path, data, offset, header_lines, elements, vertex, out_dtype)
     else:
         order, points = _PLY_FORMATS[fmt], None
         for k, element in enumerate(elements):
@@ -534,7 +544,7 @@ def read_pcd(path) -> np.ndarray:
         table = text.floats(path, text.take(path, 0, n, "points"), sum(layout.counts), "point")
         text.no_more_than(path, n, f"{n} points")
         starts = np.cumsum([0, *layout.counts])
-        return np.ascontiguousarray(table[:, [starts[k] for k in axes]], dtype=out_dtype)
+        return _narrowed(path, table[:, [starts[k] for k in axes]], out_dtype, text.lines)
     if layout.data == "binary_compressed":
         columns = _read_pcd_compressed(path, data, offset, layout, record)
         return np.ascontiguousarray(np.stack([columns[k] for k in axes], axis=1), dtype=out_dtype)

@@ -75,6 +75,11 @@ def _ints(path, number: int, words, count: int) -> list[int]:
         raise _fail(path, f"line {number}: expected {count} integers, found {' '.join(words)[:80]!r}") from None
 
 
+def _rigidity(T, atol: float) -> str | None:
+    with np.errstate(all="ignore"):  # a file's huge values overflow R^T R: not rigid either way, no warning
+        return rigidity_problem(T, atol)
+
+
 def _fmt(row) -> str:
     return "\t".join(repr(float(v)) for v in row)  # repr: shortest text that reads back exactly
 
@@ -95,7 +100,7 @@ def read_pose(path, atol: float = RIGID_ATOL) -> np.ndarray:
         raise _fail(path, f"expected a 4x4 (or 3x4) matrix, found {len(lines)} non-blank lines")
     T = np.eye(4)
     T[: len(lines)] = [_floats(path, number, words, 4) for number, words in lines]
-    problem = rigidity_problem(T, atol)
+    problem = _rigidity(T, atol)
     if problem:
         raise _fail(path, f"not a rigid transform: {problem}")
     return T
@@ -143,7 +148,7 @@ def read_gt_log(path, atol: float = RIGID_ATOL) -> list[LogEntry]:
     (``p_i = T @ p_j``; n = fragments in the scene). Every matrix must be rigid within ``atol``."""
     entries = []
     for i, j, n, number, T in _read_pair_blocks(path, 4):
-        problem = rigidity_problem(T, atol)
+        problem = _rigidity(T, atol)
         if problem:
             raise _fail(path, f"the matrix of pair ({i}, {j}) after line {number} is not rigid: {problem}")
         entries.append(LogEntry(i, j, n, T))
@@ -210,7 +215,7 @@ def read_kitti_poses(path, atol: float = RIGID_ATOL) -> np.ndarray:
     poses = np.tile(np.eye(4), (len(lines), 1, 1))
     for k, (number, words) in enumerate(lines):
         poses[k, :3] = _floats(path, number, words, 12).reshape(3, 4)
-        problem = rigidity_problem(poses[k], atol)
+        problem = _rigidity(poses[k], atol)
         if problem:
             raise _fail(path, f"line {number}: not a rigid transform: {problem}")
     return poses
@@ -232,7 +237,7 @@ def read_kitti_calibration(path, atol: float = RIGID_ATOL) -> np.ndarray:
         T[:3, :3], T[:3, 3] = values["R"].reshape(3, 3), values["T"]
     else:
         raise _fail(path, "no velodyne-to-camera transform (expected a 'Tr:', 'Tr_velo_to_cam:' or 'R:' and 'T:' line)")
-    problem = rigidity_problem(T, atol)
+    problem = _rigidity(T, atol)
     if problem:
         raise _fail(path, f"the velodyne-to-camera transform is not rigid: {problem}")
     return T

@@ -22,6 +22,7 @@ import functools
 import importlib
 import math
 import pickle
+import struct
 import zipfile
 
 import numpy as np
@@ -122,11 +123,13 @@ def _check_array_state(state) -> None:
         raise pickle.UnpicklingError("malformed ndarray state (is_fortran)")
 
 
-def _check_dtype_state(state) -> None:
-    # what numpy writes for a plain dtype: (3, byte order, None, None, None, -1, -1, 0)
-    if not (isinstance(state, tuple) and len(state) == 8 and state[0] == 3 and state[1] in ("<", ">", "|", "=")
+def _check_dtype_state(dtype: np.dtype, state) -> None:
+    # what numpy writes for a plain dtype: (3, byte order, None, None, None, -1, -1, 0), the
+    # byte order "|" for one-byte types and "<" / ">" (or "=") for the others
+    orders = ("|",) if dtype.itemsize == 1 else ("<", ">", "=")
+    if not (isinstance(state, tuple) and len(state) == 8 and state[0] == 3 and state[1] in orders
             and state[2:] == (None, None, None, -1, -1, 0)):
-        raise ForbiddenGlobal(f"refusing dtype state {state!r:.60}: only plain numeric dtypes are unpickled")
+        raise ForbiddenGlobal(f"refusing dtype state {state!r:.60} for {dtype}: only plain numeric dtypes are unpickled")
 
 
 @functools.lru_cache(maxsize=1)
@@ -163,12 +166,23 @@ class _NumpyOnlyUnpickler(pickle._Unpickler):
         if type(instance) is np.ndarray:
             _check_array_state(state)
         elif isinstance(instance, np.dtype):
-            _check_dtype_state(state)
+            _check_dtype_state(instance, state)
         else:
             raise ForbiddenGlobal(f"refusing to set the state of a {type(instance).__name__}")
         pickle._Unpickler.load_build(self)
 
     dispatch[pickle.BUILD[0]] = load_build
+
+    def load_frame(self):
+        # protocol 4+ frames say how many bytes follow; the stock unpickler does not check that
+        # they do, so a file cut (or a byte lost) inside the last frame still unpickled, shifted
+        (size,) = struct.unpack("<Q", self.read(8))
+        self._unframer.load_frame(size)
+        held = len(self._unframer.current_frame.getbuffer())
+        if held != size:
+            raise pickle.UnpicklingError(f"truncated: a frame declares {size} bytes, the file holds {held}")
+
+    dispatch[pickle.FRAME[0]] = load_frame
 
 
 def _unpickle(stream):
@@ -189,11 +203,22 @@ def load(path):
                 if len(names) != 1:
                     raise pickle.UnpicklingError(f"zip archive without exactly one data.pkl (found {len(names)})")
                 with archive.open(names[0]) as member:
-                    return _unpickle(member)
+                    return _whole(member, _unpickle(member))
         stream.seek(0)
         first = _unpickle(stream)
         if type(first) is int and first == _TORCH_LEGACY_MAGIC:
             _unpickle(stream)  # protocol version
             _unpickle(stream)  # sys_info: endianness and type sizes
-            return _unpickle(stream)
-        return first
+            value = _unpickle(stream)
+            keys = _unpickle(stream)  # the keys of the storages that follow: none for numpy arrays
+            if keys != []:
+                raise ForbiddenGlobal("the file holds torch storages; only numpy arrays are read")
+            return _whole(stream, value)
+        return _whole(stream, first)
+
+
+def _whole(stream, value):
+    """``value``, if the pickle that gave it ended where ``stream`` ends (else bytes are amiss)."""
+    if stream.read(1):
+        raise pickle.UnpicklingError("bytes follow the end of the pickle (a damaged or concatenated file)")
+    return value

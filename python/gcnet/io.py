@@ -6,8 +6,11 @@ and calibration) live in :mod:`gcnet._pose_files` and are re-exported here.
 
 Every error names the file: a missing file raises ``FileNotFoundError``; an unknown extension,
 a malformed, truncated or empty file raises :class:`~gcnet.errors.FileFormatError` (a
-ValueError); a pickle that would run code raises :class:`~gcnet.errors.UnsafeFileError`.
-No reader here executes code from a file or imports Open3D unless an exotic layout needs it.
+ValueError and a :class:`~gcnet.errors.GCNetError`), naming the line or byte where it helps; a
+pickle that would run code raises :class:`~gcnet.errors.UnsafeFileError`. Readers are strict:
+a file holds exactly what its header declares (a text file ends with a line break, since a
+value cut short would still read as a number), and no declared size is allocated before the
+file is seen to hold it. No reader executes code from a file or imports Open3D.
 """
 
 from __future__ import annotations
@@ -80,10 +83,11 @@ def _as_cloud(path, array) -> np.ndarray:
         raise _fail(path, f"expected a numpy array of points, found {type(array).__name__}")
     if array.ndim != 2 or array.shape[1] != 3:
         raise _fail(path, f"expected points of shape (N, 3), found shape {array.shape}")
-    if array.dtype not in (np.float32, np.float64):
+    if not (array.dtype.kind == "f" and array.dtype.itemsize in (4, 8)):  # float32 / float64, either byte order
         if array.dtype.kind not in "iuf":
             raise _fail(path, f"expected real-valued points, found dtype {array.dtype}")
-        array = array.astype(np.float64)
+        with np.errstate(all="ignore"):  # the values are the file's, whatever they are
+            array = array.astype(np.float64)
     return np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("="))
 
 
@@ -195,7 +199,10 @@ def _npz_arrays(path, select=lambda names: names) -> dict:
                     arrays[name] = _read_npy_stream(where, member, info.file_size)
                     if member.read(1):  # also makes zipfile check the CRC
                         raise _fail(where, "the member holds more bytes than it declares")
-    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as exc:
+    except (FileNotFoundError, PermissionError, IsADirectoryError):
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, OSError) as exc:
+        # OSError too: zipfile seeks where a damaged directory points (EINVAL before the start)
         raise _fail(path, f"malformed or truncated .npz ({_cause(exc)})") from None
     return arrays
 
@@ -239,6 +246,13 @@ def _read_text(path) -> np.ndarray:
         raise _fail(path, f"the first line announces {expected} points but {len(rows)} lines follow")
     if not rows:
         return np.zeros((0, 3), np.float64)
+    # every line has the columns of the first (two lines run together would read as one)
+    first = 1 if expected is not None else 0
+    widths = [len(row.split()) for row in rows]
+    for number, width in enumerate(widths):
+        if width != widths[0]:
+            line = [k for k, line in enumerate(text.splitlines(), start=1) if line.strip()][number + first]
+            raise _fail(path, f"line {line}: {width} values, the first line has {widths[0]}")
     try:
         return np.loadtxt(rows, usecols=(0, 1, 2), ndmin=2, dtype=np.float64)
     except (ValueError, IndexError) as exc:

@@ -71,14 +71,15 @@ def main(argv: list[str] | None = None) -> int:
 
 # The modules that parse files: whatever escapes them is a statement about a file, not a bug of
 # the command, so it is reported like a FileFormatError.
-_READER_MODULES = ("gcnet.io", "gcnet._ply_pcd", "gcnet._safe_pickle", "gcnet._pose_files", "gcnet.data")
+_READER_MODULES = {"gcnet.io", "gcnet._ply_pcd", "gcnet._safe_pickle", "gcnet._pose_files", "gcnet.data.threedmatch",
+                   "gcnet.data.kitti", "gcnet.data.mvp", "gcnet.data._pair_list", "gcnet.data._pair_dataset",
+                   "gcnet.data.pair_folder", "gcnet.data.dataset_spec"}
 
 
 def _raised_by_a_reader(exc: BaseException) -> bool:
     tb = exc.__traceback__
     while tb is not None:
-        module = tb.tb_frame.f_globals.get("__name__", "")
-        if module.startswith(_READER_MODULES):
+        if tb.tb_frame.f_globals.get("__name__", "") in _READER_MODULES:
             return True
         tb = tb.tb_next
     return False
