@@ -86,9 +86,9 @@ def _transform(path, k: int, rot, trans) -> tuple[np.ndarray, bool]:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     with np.errstate(all="ignore"):  # huge entries overflow R^T R: not a rotation either way
-        strict, problem = rigidity_problem(T, RIGID_ATOL), rigidity_problem(T, PUBLISHED_ATOL)
-    if strict is None:
-        return T, False
+        if rigidity_problem(T, RIGID_ATOL) is None:
+            return T, False
+        problem = rigidity_problem(T, PUBLISHED_ATOL)
     if problem:
         raise _fail(path, f"entry {k}: rot/trans is not a rigid transform: {problem}")
     T[:3, :3] = _nearest_rotation(R)
