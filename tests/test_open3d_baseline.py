@@ -27,7 +27,8 @@ def test_open3d_fpfh_registers_a_real_pair(kitchen):
     result = methods.get_method("open3d-fpfh", voxel_size=0.04, seed=1)(source, target)
     rre, rte = transformation_errors(result.transformation, T_gt)
     assert result.converged and rre < 15.0 and rte < 0.3  # 3DMatch's success rule (Open3D's RANSAC varies)
-    assert set(result.timings) == {"voxelize", "normals", "fpfh", "ransac"}
+    assert set(result.timings) == {"voxelize", "normals", "fpfh", "ransac", "verify"}
+    assert result.score is not None and "verification" in result.info
     # The putative correspondences, their points and the inlier mask under the estimate agree.
     corr, src_pts, tgt_pts = result.correspondences, result.info["src_corr_points"], result.info["tgt_corr_points"]
     assert corr.dtype == np.int64 and corr.shape[1] == 2 and src_pts.shape == tgt_pts.shape == (len(corr), 3)

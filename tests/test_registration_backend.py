@@ -81,7 +81,9 @@ def test_bring_your_own_descriptor_recovers_a_known_transform(seed):
     np.testing.assert_array_equal(result.inlier_mask, residual < 0.02)
     # fitness over the whole source: the 300 shared of 500 points land on the target
     assert result.fitness == pytest.approx(300 / 500)
-    assert set(result.timings) == {"matching", "ransac", "evaluate"}
+    assert {"matching", "ransac", "evaluate", "verify"} <= set(result.timings) <= {"matching", "ransac", "hypotheses",
+                                                                                  "evaluate", "verify"}
+    assert result.score > 0.9 and result.info["verification"]["num_inliers"] == result.num_inliers
 
 
 def test_key_points_and_voting_levels_through_the_back_end():

@@ -19,3 +19,7 @@ class StageTimer:
         now = time.perf_counter()
         self.timings[stage] = now - self._clock
         self._clock = now
+
+    def skip(self) -> None:
+        """Start the next lap now: the time since the previous lap is counted in no stage."""
+        self._clock = time.perf_counter()

@@ -2,12 +2,53 @@
 
 from __future__ import annotations
 
+import numbers
 import time
 
 from ._inputs import as_cloud
 from ._validation import positive_float, positive_int, thread_count
 from .methods import as_result, get_method
 from .result import RegistrationResult
+from .verification import DEFAULT_MIN_SCORE, apply_min_score, verify_pose
+
+MAX_SEED = 2**63 - 1
+
+
+def _seed(value) -> int:
+    """A seed is a whole number in [0, 2**63): numpy's generators refuse negatives, and a
+    float would be truncated silently."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"seed must be an integer, got {type(value).__name__} {value!r}")
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"seed must be in [0, 2**63 - 1], got {value}")
+    return int(value)
+
+
+def _verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_threads) -> RegistrationResult:
+    """Verify the pose of a method that did not (a user's method): with the correspondences it
+    reports in ``info`` ("src_corr_points" / "tgt_corr_points") at its ``info["inlier_threshold"]``
+    (else 1.5 voxels). A pose without correspondences cannot be verified: not converged."""
+    if not result.converged:
+        result.score = 0.0
+        return result
+    sc, tc = result.info.get("src_corr_points"), result.info.get("tgt_corr_points")
+    if sc is None or tc is None or len(sc) == 0:
+        result.score, result.converged = 0.0, False
+        result.info["reason"] = ("the method reported no correspondences (info['src_corr_points'] / "
+                                 "['tgt_corr_points']), so its pose cannot be verified")
+        return result
+    threshold = result.info.get("inlier_threshold")
+    if threshold is None:
+        from .methods.fpfh import auto_voxel_size
+
+        threshold = 1.5 * float(result.info.get("voxel_size") or auto_voxel_size(src, tgt))
+    verdict = verify_pose(src, tgt, result.transformation, sc, tc, float(threshold),
+                          num_tests=max(result.num_iterations, 1), min_score=min_score, num_threads=num_threads)
+    result.score, result.converged = verdict.score, verdict.converged
+    result.info["verification"] = verdict.evidence
+    if verdict.reason:
+        result.info["reason"] = verdict.reason
+    return result
 
 
 def register(
@@ -21,6 +62,7 @@ def register(
     confidence: float = 0.999,
     refine: bool = False,
     seed: int = 0,
+    min_score: float = DEFAULT_MIN_SCORE,
     num_threads: int | None = None,
     **options,
 ) -> RegistrationResult:
@@ -37,14 +79,23 @@ def register(
         num_samples: points per cloud that get descriptors.
         max_iterations, confidence: RANSAC's draw limit and stopping confidence.
         refine: polish the RANSAC pose with point-to-plane ICP.
-        seed: the same seed gives the same result at any thread count.
+        seed: an integer in [0, 2**63); the same seed gives the same result at any thread count.
+        min_score: the verification score (in [0, 1]) at and above which the result counts as
+            converged (:data:`gcnet.verification.DEFAULT_MIN_SCORE` by default; lower accepts
+            more poses and more wrong ones).
         num_threads: OpenMP threads (None: :func:`gcnet.set_num_threads`'s default).
         **options: method-specific settings (e.g. ``weights=`` for "gcnet").
 
     Returns:
         RegistrationResult: ``transformation`` is T_target_source (4x4 float64,
-        ``p_target = R @ p_source + t``); ``converged`` is False when no trustworthy pose was
-        found (the reason is in ``info["reason"]``).
+        ``p_target = R @ p_source + t``); ``score`` the calibrated verification score (about a
+        fraction ``score`` of results with this score are right); ``converged`` is
+        ``score >= min_score``, False when no trustworthy pose was found, with the reason in
+        words in ``info["reason"]``.
+
+    Every input form of the same points (float32 or float64 arrays, Open3D clouds, torch
+    tensors, .ply / .pcd / .npy / ... files) is brought to one float64 form first, so they all
+    give bit-identical poses.
     """
     started = time.perf_counter()
     src = as_cloud(source, "source")
@@ -60,12 +111,19 @@ def register(
         max_iterations=positive_int(max_iterations, "max_iterations"),
         confidence=float(confidence),
         refine=bool(refine),
-        seed=int(seed),
+        seed=_seed(seed),
         num_threads=thread_count(num_threads) or None,
         **options,
     )
     if not 0 < settings["confidence"] < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    min_score = float(min_score)
+    if not 0 <= min_score <= 1:
+        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
     result = as_result(get_method(method, **settings)(src, tgt))
+    if result.score is None:
+        _verify_foreign(result, src, tgt, min_score, settings["num_threads"])
+    else:
+        apply_min_score(result, min_score)
     result.info.setdefault("total_seconds", time.perf_counter() - started)
     return result

@@ -27,6 +27,7 @@ from . import estimation, geometry, matching, transforms
 from ._timing import StageTimer
 from ._validation import as_points, positive_float
 from .result import RegistrationResult
+from .verification import DEFAULT_MIN_SCORE, verify_pose
 
 __all__ = ["evaluate_registration", "register_descriptors", "Estimator"]
 
@@ -58,16 +59,54 @@ def evaluate_registration(source, target, transformation, inlier_threshold: floa
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"transformation must be a finite 4x4 matrix, got shape {T.shape}")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
+    evaluation, _ = _evaluate(src, tgt, T, threshold, num_threads)
+    return evaluation
+
+
+def _evaluate(src, tgt, T, threshold, num_threads) -> tuple[dict, np.ndarray]:
+    """evaluate_registration's dict, and each moved source point's nearest-target distance."""
     if len(src) == 0 or len(tgt) == 0:
-        return {"fitness": 0.0, "inlier_rmse": float("inf"), "correspondence_set": np.zeros((0, 2), np.int64)}
-    moved = transforms.apply(T, src)
-    index, dist = geometry.knn(moved, tgt, 1, num_threads=num_threads)
+        empty = {"fitness": 0.0, "inlier_rmse": float("inf"), "correspondence_set": np.zeros((0, 2), np.int64)}
+        return empty, np.zeros(0)
+    index, dist = geometry.knn(transforms.apply(T, src), tgt, 1, num_threads=num_threads)
     close = dist[:, 0] < threshold
     return {
         "fitness": float(close.mean()),
         "inlier_rmse": float(np.sqrt(np.mean(dist[close, 0] ** 2))) if close.any() else float("inf"),
         "correspondence_set": np.stack([np.flatnonzero(close), index[close, 0]], axis=1).astype(np.int64),
-    }
+    }, dist[:, 0]
+
+
+# Draws of each runner-up search: the runner-ups only need to be found, not polished to the
+# last inlier, and this keeps the search a few percent of a registration.
+ALTERNATIVE_ITERATIONS = 10_000
+# A correspondence within this many inlier thresholds of an earlier pose counts as explained by
+# it: the next search must find a pose apart from the earlier ones, not their near-inliers.
+EXPLAINED = 3.0
+# A runner-up is verified (and may win) when it has at least this share of the best's inliers.
+CONTENDER_SUPPORT = 0.5
+
+
+def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_iterations, confidence, seed,
+                         num_threads) -> list[np.ndarray]:
+    """Up to ``count`` runner-up poses, each RANSAC's best on the correspondences that no
+    earlier pose explains (sequential RANSAC): distinct poses a symmetric scene offers."""
+    src_corr, tgt_corr = src[correspondences[:, 0]], tgt[correspondences[:, 1]]
+    unexplained = np.ones(len(correspondences), bool)
+    found, latest = [], best.transformation
+    for round_ in range(count):
+        unexplained &= np.linalg.norm(transforms.apply(latest, src_corr) - tgt_corr, axis=1) >= EXPLAINED * threshold
+        rest = np.flatnonzero(unexplained)
+        if len(rest) < 3:
+            break
+        pairs = np.stack([rest, rest], axis=1)
+        runner_up = estimation.ransac(src_corr, tgt_corr, pairs, threshold, max_iterations=max_iterations,
+                                      confidence=confidence, seed=seed + round_ + 1, num_threads=num_threads)
+        if not runner_up.converged or runner_up.num_inliers < 3:
+            break
+        latest = runner_up.transformation
+        found.append(latest)
+    return found
 
 
 def _key_indices(keys, count: int, name: str) -> np.ndarray:
@@ -111,6 +150,8 @@ def register_descriptors(
     refine: bool = False,
     target_normals=None,
     estimator: Estimator | None = None,
+    min_score: float = DEFAULT_MIN_SCORE,
+    alternative_hypotheses: int = 2,
     num_threads=None,
     timer: StageTimer | None = None,
 ) -> RegistrationResult:
@@ -134,15 +175,25 @@ def register_descriptors(
         refine: polish the pose with point-to-plane ICP against ``target_normals`` ((M, 3),
             required then); the inlier mask is then recomputed at the refined pose.
         estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
+        min_score: the verification score at and above which the pose counts as converged
+            (:mod:`gcnet.verification`).
+        alternative_hypotheses: besides RANSAC's best, how many distinct runner-up poses to
+            find (sequential RANSAC on the correspondences no earlier pose explains, at most
+            ALTERNATIVE_ITERATIONS draws each) and verify; the verified best is kept. 0 keeps
+            RANSAC's best as it is. Native RANSAC only.
         timer: a StageTimer whose stages this call extends ("voting" or "matching",
-            "ransac", "icp", "evaluate"); the result's ``timings`` are its stages.
+            "ransac", "hypotheses", "icp", "evaluate", "verify"); the result's ``timings`` are its
+            stages.
 
     Returns:
         RegistrationResult: ``transformation`` T_target_source; ``correspondences`` (K, 2) int64
         (source index, target index) into ``source`` / ``target``; ``inlier_mask`` (K,) at the
         final pose; ``fitness`` / ``inlier_rmse`` from :func:`evaluate_registration` over the
-        whole ``source``; ``info`` with ``num_correspondences``, ``voting_levels`` (when voting)
-        and the matched points (``src_corr_points`` / ``tgt_corr_points``).
+        whole ``source``; ``score`` and ``converged`` from :func:`gcnet.verification.verify_pose`
+        at the final pose (``info["reason"]`` says why when not converged,
+        ``info["verification"]`` holds the evidence); ``info`` also has
+        ``num_correspondences``, ``voting_levels`` (when voting) and the matched points
+        (``src_corr_points`` / ``tgt_corr_points``).
     """
     timer = timer or StageTimer()
     src = as_points(source, "source")
@@ -170,10 +221,16 @@ def register_descriptors(
                                         num_threads=num_threads)
         timer.lap("matching")
 
+    alternatives: list[np.ndarray] = []
+    runner_up = None  # inliers of the strongest distinct pose not chosen
     if estimator is None:
         correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
         result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=max_iterations,
                                    confidence=confidence, seed=seed, num_threads=num_threads)
+        if result.converged and alternative_hypotheses:
+            alternatives = _distinct_hypotheses(src, tgt, correspondences, result, threshold, alternative_hypotheses,
+                                                min(max_iterations, ALTERNATIVE_ITERATIONS), confidence, seed,
+                                                num_threads)
     else:
         result = estimator(src[src_keys], tgt[tgt_keys], src_levels, tgt_levels,
                            pairs if fixed_by is not None else None, fixed_by, threshold)
@@ -184,7 +241,34 @@ def register_descriptors(
     info["num_correspondences"] = len(correspondences)
     timer.lap("ransac")
 
-    transformation = result.transformation
+    src_corr, tgt_corr = src[correspondences[:, 0]], tgt[correspondences[:, 1]]
+    if alternatives:
+        # The verified best of RANSAC's distinct hypotheses wins (most inliers is not always the
+        # right pose: a symmetric scene has two good ones). Only runner-ups with a real share of
+        # the winner's support are verified: the usual runner-up is noise, and skipping it keeps
+        # the search cheap.
+        hypotheses = [result.transformation] + alternatives
+        support = [int(np.count_nonzero(np.linalg.norm(transforms.apply(T, src_corr) - tgt_corr, axis=1) < threshold))
+                   for T in hypotheses]
+        contenders = [i for i, n in enumerate(support) if i == 0 or n >= CONTENDER_SUPPORT * support[0]]
+        info["hypotheses"] = [{"num_inliers": n, "transformation": T.tolist()} for n, T in zip(support, hypotheses)]
+        best = 0
+        if len(contenders) > 1:
+            scores = {i: verify_pose(src, tgt, hypotheses[i], src_corr, tgt_corr, threshold,
+                                     num_tests=result.num_iterations, seed=seed, num_threads=num_threads).score
+                      for i in contenders}
+            for i, score in scores.items():
+                info["hypotheses"][i]["score"] = score
+            best = max(contenders, key=lambda i: (scores[i], -i))
+            info["chosen_hypothesis"] = best
+            if best:
+                result.transformation = hypotheses[best]
+                moved = transforms.apply(result.transformation, src_corr)
+                result.inlier_mask = np.linalg.norm(moved - tgt_corr, axis=1) < threshold
+        runner_up = max(n for i, n in enumerate(support) if i != best)
+        timer.lap("hypotheses")
+
+    transformation = hypothesis = result.transformation
     if result.converged and refine:
         refined = estimation.icp_point_to_plane(src, tgt, target_normals, transformation, inlier_threshold=threshold,
                                                 num_threads=num_threads)
@@ -194,11 +278,22 @@ def register_descriptors(
         result.inlier_mask = np.linalg.norm(moved - tgt[correspondences[:, 1]], axis=1) < threshold
         timer.lap("icp")
 
-    evaluation = evaluate_registration(src, tgt, transformation, threshold, num_threads=num_threads)
+    evaluation, distances = _evaluate(src, tgt, transformation, threshold, num_threads)
     result.transformation = transformation
     result.fitness = evaluation["fitness"]
     result.inlier_rmse = evaluation["inlier_rmse"]
-    result.info.update(info, src_corr_points=src[correspondences[:, 0]], tgt_corr_points=tgt[correspondences[:, 1]])
+    result.info.update(info, src_corr_points=src_corr, tgt_corr_points=tgt_corr)
     timer.lap("evaluate")
+    if result.converged:
+        verdict = verify_pose(src, tgt, transformation, src_corr, tgt_corr, threshold, num_tests=result.num_iterations,
+                              nearest_distances=distances, runner_up_inliers=runner_up, correspondence_pose=hypothesis,
+                              min_score=min_score, seed=seed, num_threads=num_threads)
+        result.score, result.converged = verdict.score, verdict.converged
+        result.info["verification"] = verdict.evidence
+        if verdict.reason:
+            result.info["reason"] = verdict.reason
+        timer.lap("verify")
+    else:
+        result.score = 0.0
     result.timings = timer.timings
     return result

@@ -7,6 +7,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def _finite_or_none(value):
+    """JSON has no inf / NaN: they become None (also inside the verification evidence)."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 @dataclass
 class RegistrationResult:
     """The outcome of registering a source cloud onto a target cloud.
@@ -20,8 +29,11 @@ class RegistrationResult:
             into the clouds the method matched (see ``info`` for which ones).
         inlier_mask: (M,) bool, the correspondences consistent with ``transformation``.
         num_iterations: RANSAC (or other solver) iterations run.
-        converged: False when the method could not produce a trustworthy estimate; the
-            transformation is then not to be used.
+        converged: True only when the pose passed verification (``score >= min_score``, see
+            :mod:`gcnet.verification`); False when there is no pose or it cannot be trusted,
+            with the reason in ``info["reason"]``. The transformation is then not to be used.
+        score: the verification score in [0, 1], calibrated: of results with score s, about a
+            fraction s are correct. None when the method's result was not verified.
         timings: seconds per stage, e.g. {"normals": 0.01, "fpfh": 0.05, ...}.
         info: method-specific extras (voxel size used, number of points, ...).
     """
@@ -33,6 +45,7 @@ class RegistrationResult:
     inlier_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     num_iterations: int = 0
     converged: bool = False
+    score: float | None = None
     timings: dict[str, float] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
 
@@ -57,19 +70,21 @@ class RegistrationResult:
 
     def to_dict(self) -> dict:
         """A JSON-ready summary whose keys are this object's attribute names: T_target_source
-        (nested lists), converged, fitness, inlier_rmse, num_correspondences, num_inliers,
+        (nested lists), converged, score, fitness, inlier_rmse, num_correspondences, num_inliers,
         num_iterations, timings, and the scalar / string / list entries of ``info`` (arrays such
         as the correspondence points are left out)."""
         return {
             "T_target_source": self.transformation.tolist(),
             "converged": bool(self.converged),
+            "score": None if self.score is None else float(self.score),
             "fitness": float(self.fitness),
             "inlier_rmse": float(self.inlier_rmse),
             "num_correspondences": self.num_correspondences,
             "num_inliers": self.num_inliers,
             "num_iterations": int(self.num_iterations),
             "timings": {k: float(v) for k, v in self.timings.items()},
-            "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, list, bool))},
+            "info": {k: _finite_or_none(v) for k, v in self.info.items()
+                     if isinstance(v, (int, float, str, list, bool)) or (k == "verification" and isinstance(v, dict))},
         }
 
     @property
@@ -89,7 +104,9 @@ class RegistrationResult:
         angle = np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1, 1)))
         stages = ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in self.timings.items())
         return (
-            f"RegistrationResult(converged={self.converged}, rotation {angle:.2f} deg, "
+            f"RegistrationResult(converged={self.converged}"
+            + (f", score {self.score:.2f}" if self.score is not None else "")
+            + f", rotation {angle:.2f} deg, "
             f"translation [{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}], fitness {self.fitness:.3f}, "
             f"inlier_rmse {self.inlier_rmse:.4f}, {len(self.correspondences)} correspondences "
             f"({self.num_inliers} inliers), {self.num_iterations} iterations"

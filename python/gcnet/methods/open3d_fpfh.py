@@ -31,6 +31,7 @@ from .._timing import StageTimer
 from ..extras import require
 from ..result import RegistrationResult
 from ..transforms import apply
+from ..verification import verify_pose
 
 TUTORIAL_MAX_ITERATIONS = 100_000
 
@@ -42,7 +43,8 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
 
     ``correspondences`` (M, 2) int64 index the voxelised clouds (``info["source_points"]`` /
     ``["target_points"]`` points). ``num_iterations`` is 0: Open3D does not report it.
-    ``converged`` is False when RANSAC kept fewer than 3 inlier correspondences.
+    ``converged`` is False when RANSAC kept fewer than 3 inlier correspondences or the pose
+    fails :func:`gcnet.verification.verify_pose` (the ``score`` and reason every method gives).
     """
     import open3d as o3d
 
@@ -89,16 +91,29 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     residual = np.linalg.norm(apply(T, src_corr) - tgt_corr, axis=1)
     info.update(num_correspondences=len(corr), src_corr_points=src_corr, tgt_corr_points=tgt_corr,
                 putative_seconds=time.perf_counter() - started)
+    timer.skip()
+    score = 0.0
     if not converged:
         info["reason"] = "RANSAC found no pose with 3 or more inlier correspondences"
+    else:
+        # The same verification as every gcnet method; Open3D does not report its draws, so the
+        # a-contrario test counts the most it may have made (conservative).
+        verdict = verify_pose(src_pts, tgt_pts, T, src_corr, tgt_corr, threshold, num_tests=int(max_iterations),
+                              seed=seed)
+        score, converged = verdict.score, verdict.converged
+        info["verification"] = verdict.evidence
+        if verdict.reason:
+            info["reason"] = verdict.reason
+        lap("verify")
     return RegistrationResult(
-        transformation=T if converged else np.eye(4),
-        fitness=fitness if converged else 0.0,
+        transformation=T,
+        fitness=fitness if len(ransac.correspondence_set) >= 3 else 0.0,
         inlier_rmse=rmse,
         correspondences=corr,
         inlier_mask=residual < threshold,
         num_iterations=0,
         converged=converged,
+        score=score,
         timings=timings,
         info=info,
     )

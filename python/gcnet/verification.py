@@ -1,0 +1,367 @@
+"""Is this pose right? Verification of a registration, a calibrated score and the reason.
+
+RANSAC returns the pose with the most inlier correspondences, and that pose exists even when
+the two clouds share nothing: the best of a million random draws always fits a handful of
+matches. Whether the pose can be trusted is a separate question, judged here at the final pose
+(after any refinement) on evidence the hypothesis search did not optimise directly:
+
+* **Significance of the inliers (a-contrario).** Under the null hypothesis "the pose is wrong",
+  a correspondence is an inlier by chance with probability ``p0``: the fraction of (source,
+  target) correspondence point pairs that lie within the inlier threshold of each other at this
+  very pose, measured on the correspondence points themselves (so it adapts to the densities,
+  the overlap and the threshold). The number of false alarms of ``k`` inliers among ``K`` is
+  ``NFA = N_tests * P[Binomial(K, p0) >= k]``, with ``N_tests`` the hypotheses RANSAC drew
+  (the best of many draws is expected to look good); the tail uses the Chernoff bound
+  ``exp(-K KL(k/K || p0))``, so ``log10_nfa`` is an upper bound, never optimistic. A pose is
+  meaningful only where ``log10_nfa`` is well below 0.
+* **Spread of the inliers.** Inliers on one plane (or a line) fix the pose only up to a
+  sliding or turning motion: the smallest principal standard deviation of the inlier points,
+  in inlier thresholds (``inlier_spread``), is small then.
+* **Surface coincidence.** At a right pose the two surfaces coincide over the overlap: most
+  source points that come near the target come within the threshold. At a wrong pose the
+  surfaces cross: points near the target are mostly not on it. ``coincidence`` is the fraction
+  of source points within 4 thresholds of the target that are within 1, and ``fitness`` the
+  fraction of all source points within 1 (the overlap the pose implies). Both are measured
+  again (``settled_*``) after a short point-to-point ICP on a sample of the source, so that a
+  right pose RANSAC left a few degrees off is judged by the surfaces it settles onto.
+* **A rival pose.** The back end also searches RANSAC's runner-ups (distinct poses on the
+  correspondences the best leaves unexplained); one nearly as strong means the scene offers two
+  answers (a symmetric room, a corridor), and ``runner_up_ratio`` (its inliers / this pose's)
+  lowers the score.
+* **Units.** Two clouds whose extents differ by more than 20x are almost surely in different
+  units; no rigid pose can align them.
+
+The score combines them as the product of two logistic factors (:data:`SCORE_MODEL`), one
+for the correspondences (significance, spread) and one for the surfaces (coincidence,
+fitness), fitted on synthetic pairs of every kind (indoor 10-100 % overlap, LiDAR, objects)
+for both classical methods, so that among results with score ``s`` about a fraction ``s`` are
+correct (``benchmarks/
+bench_verification.py`` fits it on its design seeds and measures the calibration on fresh
+seeds; the figures are in benchmarks/RESULTS.md). ``converged`` is ``score >= min_score``
+(default :data:`DEFAULT_MIN_SCORE`).
+
+Cost: two radius searches of at most 1,500 sampled points, a 3x3 eigen-decomposition, four
+small ICP steps in numpy and sums over the nearest-neighbour distances the evaluation already
+computed; the runner-up search adds two RANSAC runs of at most 10,000 draws. The share of the
+registration time is measured by benchmarks/bench_verification.py (RESULTS.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import transforms
+
+# gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
+# command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
+
+__all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score", "score_from_evidence", "verify_pose"]
+
+DEFAULT_MIN_SCORE = 0.5
+UNIT_RATIO = 20.0  # extents differing more than this: a unit mismatch
+CHANCE_SAMPLES = 500  # correspondences sampled to measure the chance rate p0
+COINCIDENCE_RADIUS = 4.0  # in inlier thresholds
+SURFACE_SAMPLES = 1500  # source points the settling ICP moves
+SETTLING_RADII = (3.0, 2.0, 1.5, 1.0)  # correspondence distance of each ICP step, in thresholds
+# The searches on the samples above are small (<= 2,000 queries): one thread is as fast, and a
+# parallel region per call costs more than it saves on a busy machine.
+SMALL_SEARCH_THREADS = 1
+SETTLING_CANDIDATES = 16  # nearest target points kept per sample point for the settling ICP
+
+# The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
+# maximum likelihood (benchmarks/bench_verification.py fit, on its design seeds 1000, 2000, 5000
+# and 6000: 1,078 poses of fpfh and fpfh-gc on indoor, LiDAR and object pairs):
+#   score = sigmoid(correspondences) * sigmoid(geometry),
+#   correspondences = bias + significance * log10(-log10_nfa) + log_spread * ln(spread)
+#                     + runner_up_ratio * (runner-up inliers / inliers),
+#   geometry = bias + settled_coincidence * coincidence + settled_fitness * fitness (both after
+#              the settling ICP).
+# A product, not one sum, because the two must hold together: correspondences that all agree
+# with a wrong pose (a symmetric scene, a repeated structure) are as significant as the right
+# pose's, and only the surfaces tell them apart; surfaces that coincide on a plane say nothing
+# without correspondences spread off it.
+SCORE_MODEL = {
+    "correspondences": {"bias": -2.459, "significance": 2.382, "log_spread": 1.414, "runner_up_ratio": -0.765},
+    "geometry": {"bias": -9.148, "settled_coincidence": 12.506, "settled_fitness": 4.753},
+}
+FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
+                   "geometry": ("settled_coincidence", "settled_fitness")}
+
+
+@dataclass
+class Verification:
+    """The verdict on one pose.
+
+    Attributes:
+        score: in [0, 1], calibrated: about a fraction ``score`` of poses with this score are
+            right. 0 when there is no pose to judge.
+        converged: ``score >= min_score``.
+        reason: None when converged, else why the pose is not trusted, in words.
+        evidence: the measurements the score is made of (see the module docstring).
+    """
+
+    score: float
+    converged: bool
+    reason: str | None
+    evidence: dict = field(default_factory=dict)
+
+
+def _log10_binomial_tail(k: int, n: int, p: float) -> float:
+    """log10 of the Chernoff bound on P[Binomial(n, p) >= k] (0 when k <= n p)."""
+    if n <= 0 or k <= n * p:
+        return 0.0
+    if p <= 0:
+        return -math.inf
+    q = k / n
+    if q >= 1:
+        return n * math.log10(p)
+    kl = q * math.log(q / p) + (1 - q) * math.log((1 - q) / (1 - p))
+    return -n * kl / math.log(10)
+
+
+def _chance_rate(moved_src_corr: np.ndarray, tgt_corr: np.ndarray, threshold: float, rng, num_threads) -> float:
+    """Probability that a random (source, target) correspondence pair is within ``threshold``
+    at this pose: the inlier rate chance alone would give."""
+    from . import geometry
+
+    k = len(moved_src_corr)
+    sample = moved_src_corr if k <= CHANCE_SAMPLES else moved_src_corr[rng.choice(k, CHANCE_SAMPLES, replace=False)]
+    idx = geometry.radius_neighbors(sample, tgt_corr, threshold, num_threads=SMALL_SEARCH_THREADS)
+    hits = int(np.count_nonzero(idx < len(tgt_corr)))
+    # One pseudo-count keeps p0 > 0: "never seen" is not "impossible".
+    return (hits + 1.0) / (len(sample) * len(tgt_corr) + 1.0)
+
+
+def _surface_agreement(distances: np.ndarray, threshold: float) -> tuple[float, float]:
+    """(fitness, coincidence) of nearest-target distances: the fraction within the threshold,
+    and the fraction of those within COINCIDENCE_RADIUS thresholds that are within one."""
+    within = int(np.count_nonzero(distances < threshold))
+    near = int(np.count_nonzero(distances < COINCIDENCE_RADIUS * threshold))
+    return (within / len(distances) if len(distances) else 0.0), (within / near if near else 0.0)
+
+
+def _settled_surfaces(src, tgt, T, threshold, rng, num_threads) -> tuple[float, float, float] | None:
+    """The surfaces' agreement after a short point-to-point ICP from ``T`` on a sample of the
+    source: (fitness, coincidence, motion in thresholds). A right but coarse pose (a few degrees
+    off, as RANSAC leaves low-overlap or small clouds) settles onto coinciding surfaces; a wrong
+    one stays crossed. The pose itself is not changed (``refine`` does that).
+
+    One radius search gives each sample point its target candidates within the widest ICP
+    distance; the ICP steps then pick the nearest candidate in numpy (the settling moves points
+    by a fraction of that distance, so the candidates stay the right ones)."""
+    from . import estimation, geometry
+
+    if len(src) < 3 or len(tgt) < 1:
+        return None
+    sample = src if len(src) <= SURFACE_SAMPLES else src[np.sort(rng.choice(len(src), SURFACE_SAMPLES, replace=False))]
+    start = transforms.apply(T, sample)
+    reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
+    index = geometry.radius_neighbors(start, tgt, reach, SETTLING_CANDIDATES, num_threads=SMALL_SEARCH_THREADS)
+    valid = index < len(tgt)
+    candidates = tgt[np.where(valid, index, 0)]  # (S, C, 3); invalid slots masked below
+
+    def nearest(moved):
+        d = np.linalg.norm(candidates - moved[:, None, :], axis=2)
+        d[~valid] = np.inf
+        best = np.argmin(d, axis=1) if d.shape[1] else np.zeros(len(moved), int)
+        rows = np.arange(len(moved))
+        return (d[rows, best] if d.shape[1] else np.full(len(moved), np.inf)), best
+
+    moved = start
+    for radius in SETTLING_RADII:
+        dist, best = nearest(moved)
+        close = dist < radius * threshold
+        if np.count_nonzero(close) < 3:
+            break
+        step = estimation.fit_rigid(moved[close], candidates[np.flatnonzero(close), best[close]])
+        if step is None:
+            break
+        moved = transforms.apply(step, moved)
+    # Points that came within reach only after moving are not seen: they count as far, as at T.
+    fitness, coincidence = _surface_agreement(nearest(moved)[0], threshold)
+    motion = float(np.sqrt(np.mean(np.sum((moved - start) ** 2, axis=1)))) / threshold
+    return fitness, coincidence, motion
+
+
+def _extent(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
+
+
+def _features(evidence: dict) -> dict:
+    nfa = evidence["log10_nfa"]
+    return {
+        "significance": math.log10(max(-nfa, 0.1)) if math.isfinite(nfa) else 4.0,
+        "inlier_spread": min(evidence["inlier_spread"], 5.0),
+        # Spread matters most near zero (flat inliers): its log tells 0.05 from 0.3 from 1.5.
+        "log_spread": math.log(min(max(evidence["inlier_spread"], 0.01), 5.0)),
+        "fitness": evidence["fitness"],
+        "coincidence": evidence["coincidence"],
+        "settled_fitness": evidence.get("settled_fitness", 0.0),
+        "settled_coincidence": evidence.get("settled_coincidence", 0.0),
+        "settling_motion": min(evidence.get("settling_motion", 0.0), 5.0),
+        "runner_up_ratio": evidence.get("runner_up_ratio", 0.0),
+        "log_inliers": math.log(max(evidence["num_inliers"], 1)),
+        "inlier_ratio": evidence["num_inliers"] / max(evidence["num_correspondences"], 1),
+    }
+
+
+def _sigmoid(z: float) -> float:
+    return 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
+
+
+def score_from_evidence(evidence: dict, model: dict | None = None) -> float:
+    """The calibrated score of an evidence dict (as in ``Verification.evidence``)."""
+    model = SCORE_MODEL if model is None else model
+    features = _features(evidence)
+    score = 1.0
+    for factor, weights in model.items():
+        score *= _sigmoid(weights["bias"] + sum(weights[name] * features[name] for name in FACTOR_FEATURES[factor]))
+    return float(score)
+
+
+def _factor_scores(evidence: dict, model: dict | None = None) -> dict:
+    model = SCORE_MODEL if model is None else model
+    features = _features(evidence)
+    return {factor: _sigmoid(weights["bias"] + sum(weights[name] * features[name] for name in FACTOR_FEATURES[factor]))
+            for factor, weights in model.items()}
+
+
+def _reason(evidence: dict, score: float, min_score: float) -> str:
+    """Why a pose is not trusted, from the weaker of the two kinds of evidence."""
+    ratio = evidence["extent_ratio"]
+    if ratio > UNIT_RATIO or ratio < 1 / UNIT_RATIO:
+        bigger, smaller = ("source", "target") if ratio > 1 else ("target", "source")
+        return f"the {bigger} looks {max(ratio, 1 / ratio):.0f}x larger than the {smaller}: check the units"
+    k, n = evidence["num_inliers"], evidence["num_correspondences"]
+    if n == 0:
+        return "there are no correspondences to verify the pose with"
+    if k < 3:
+        return f"only {k} of {n} correspondences agree with the pose"
+    factors = _factor_scores(evidence)
+    if factors["correspondences"] <= factors["geometry"]:
+        if evidence["inlier_spread"] < 0.5:
+            return (f"the {k} inliers lie on one plane or line: the pose is ambiguous "
+                    f"(score {score:.2f} < min_score={min_score:g})")
+        return (f"too few consistent inliers for this overlap: {k} of {n} correspondences, where chance alone "
+                f"gives about {evidence['expected_by_chance']:.1f} (score {score:.2f} < min_score={min_score:g})")
+    fitness = evidence.get("settled_fitness", evidence["fitness"])
+    coincidence = evidence.get("settled_coincidence", evidence["coincidence"])
+    if coincidence < 0.5:
+        return (f"the surfaces cross instead of coinciding at this pose: only {100 * coincidence:.0f} % of the "
+                f"source points near the target lie on it (score {score:.2f} < min_score={min_score:g})")
+    return (f"the pose overlaps the clouds by only {100 * fitness:.0f} %, too little to confirm it "
+            f"(score {score:.2f} < min_score={min_score:g})")
+
+
+def verify_pose(
+    source,
+    target,
+    transformation,
+    source_corr_points,
+    target_corr_points,
+    inlier_threshold: float,
+    *,
+    num_tests: int = 1,
+    nearest_distances=None,
+    runner_up_inliers: int | None = None,
+    correspondence_pose=None,
+    min_score: float = DEFAULT_MIN_SCORE,
+    seed: int = 0,
+    num_threads=None,
+) -> Verification:
+    """Judge the pose ``transformation`` (4x4 T_target_source) of a registration.
+
+    Args:
+        source: (N, 3) and target: (M, 3) float arrays, the clouds the pose was estimated on
+            (each in its own frame; the caller's unit).
+        source_corr_points, target_corr_points: (K, 3) the putative correspondences' points
+            (source frame / target frame), all of them, inliers or not.
+        inlier_threshold: the inlier distance of the estimation, in the points' unit.
+        num_tests: hypotheses the estimator tried (RANSAC's draws), the a-contrario test count.
+        nearest_distances: (N,) distance of each moved source point to its nearest target
+            point, if already computed (:func:`gcnet.registration.evaluate_registration` does).
+        runner_up_inliers: the inliers of the strongest distinct pose the estimator found
+            besides this one (None: not searched). A runner-up nearly as strong makes the pose
+            ambiguous, as in a symmetric room.
+        correspondence_pose: the pose the correspondence evidence is judged at, when it is not
+            ``transformation``: the hypothesis before a local refinement (ICP moves the pose
+            within its basin, and its fit to the surfaces leaves fewer of the sparse
+            correspondences within the threshold, not fewer reasons to trust it).
+        min_score: the score at and above which the pose counts as converged.
+        seed: for the sample of correspondences the chance rate is measured on.
+
+    Returns:
+        Verification with ``score``, ``converged``, ``reason`` and ``evidence``.
+    """
+    src = np.asarray(source, dtype=np.float64)
+    tgt = np.asarray(target, dtype=np.float64)
+    T = np.asarray(transformation, dtype=np.float64)
+    sc = np.asarray(source_corr_points, dtype=np.float64).reshape(-1, 3)
+    tc = np.asarray(target_corr_points, dtype=np.float64).reshape(-1, 3)
+    if len(sc) != len(tc):
+        raise ValueError(f"source_corr_points and target_corr_points differ in length ({len(sc)} vs {len(tc)})")
+    if not 0 <= min_score <= 1:
+        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
+    threshold = float(inlier_threshold)
+    src_extent, tgt_extent = _extent(src), _extent(tgt)
+    evidence = {"extent_ratio": src_extent / tgt_extent if tgt_extent > 0 else math.inf, "num_correspondences": len(sc)}
+
+    moved = transforms.apply(T if correspondence_pose is None else np.asarray(correspondence_pose, np.float64), sc)
+    inliers = np.linalg.norm(moved - tc, axis=1) < threshold
+    k = int(np.count_nonzero(inliers))
+    evidence["num_inliers"] = k
+    if k >= 3:
+        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), num_threads)
+        centred = moved[inliers] - moved[inliers].mean(axis=0)
+        principal = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / k), 0.0))
+        spread, flatness = float(principal[0]) / threshold, float(principal[1] / max(principal[2], 1e-12))
+    else:
+        p0, spread, flatness = 1.0, 0.0, 0.0
+    evidence["expected_by_chance"] = p0 * len(sc)
+    evidence["log10_nfa"] = math.log10(max(int(num_tests), 1)) + _log10_binomial_tail(k, len(sc), p0) if k >= 3 else 0.0
+    evidence["inlier_spread"] = spread
+    evidence["inlier_flatness"] = flatness  # middle / largest principal std: 0 on a line
+    evidence["num_tests"] = int(num_tests)
+    evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
+                                   else 0.0)
+
+    if nearest_distances is None:
+        from . import geometry
+
+        _, dist = geometry.knn(transforms.apply(T, src), tgt, 1, num_threads=num_threads) if len(src) and len(tgt) else (None, np.zeros((0, 1)))
+        nearest_distances = dist[:, 0]
+    evidence["fitness"], evidence["coincidence"] = _surface_agreement(np.asarray(nearest_distances, np.float64),
+                                                                      threshold)
+
+    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), num_threads) if k >= 3 else None
+    evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"] = settled or (0.0, 0.0, 0.0)
+
+    units_ok = 1 / UNIT_RATIO <= evidence["extent_ratio"] <= UNIT_RATIO
+    score = score_from_evidence(evidence) if k >= 3 and units_ok else 0.0
+    return _verdict(score, evidence, min_score)
+
+
+def _verdict(score: float, evidence: dict, min_score: float) -> Verification:
+    converged = score >= min_score and evidence["num_inliers"] >= 3
+    return Verification(score, converged, None if converged else _reason(evidence, score, min_score), evidence)
+
+
+def apply_min_score(result, min_score: float):
+    """Re-judge a verified RegistrationResult at another ``min_score`` (in place; returns it):
+    ``converged`` and ``info["reason"]`` follow the score. A result without a pose to judge
+    (no verification evidence) keeps ``converged=False`` and its reason."""
+    if not 0 <= min_score <= 1:
+        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
+    evidence = result.info.get("verification")
+    if result.score is None or not isinstance(evidence, dict):
+        return result
+    verdict = _verdict(result.score, evidence, min_score)
+    result.converged = verdict.converged
+    if verdict.converged:
+        result.info.pop("reason", None)
+    else:
+        result.info["reason"] = verdict.reason
+    return result

@@ -1,0 +1,189 @@
+"""gcnet.verification: the evidence against independent oracles, and the verdict on known poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+import gcnet
+from gcnet import registration, verification
+from gcnet.data.synthetic import indoor_pair
+from gcnet.transforms import apply
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 5000), frac=st.floats(0, 1), p=st.floats(1e-6, 0.5))
+def test_the_binomial_tail_bound_is_never_optimistic(n, frac, p):
+    """The Chernoff bound is an upper bound of the exact tail (scipy), and within a factor
+    that grows only like sqrt(n) of it (so the test stays a sharp one)."""
+    k = int(round(frac * n))
+    exact = stats.binom.logsf(k - 1, n, p) / math.log(10)  # log10 P[X >= k]
+    bound = verification._log10_binomial_tail(k, n, p)
+    assert bound >= exact - 1e-9
+    if k > n * p and exact > -300:
+        assert bound - exact <= 0.5 * math.log10(n) + 1.5
+
+
+def _scene():
+    """A real-looking pair (ray-cast room fragments, 2.5 cm voxels) with exact ground truth,
+    subsampled to the working voxel."""
+    source, target, T_gt, _ = indoor_pair(5, (0.5, 1.0))
+    voxel = 0.05
+    src = gcnet.geometry.grid_subsample(source, voxel).points.astype(np.float64)
+    tgt = gcnet.geometry.grid_subsample(target, voxel).points.astype(np.float64)
+    return src, tgt, T_gt, 1.5 * voxel
+
+
+def test_the_chance_rate_is_the_brute_force_fraction_of_close_pairs():
+    rng = np.random.default_rng(0)
+    a = rng.random((400, 3))
+    b = rng.random((300, 3))
+    close = np.linalg.norm(a[:, None] - b[None], axis=2) <= 0.1
+    expected = (close.sum() + 1.0) / (a.shape[0] * b.shape[0] + 1.0)
+    got = verification._chance_rate(a, b, 0.1, rng, None)
+    assert got == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_settled_surfaces_match_an_exact_icp_oracle():
+    """The settling ICP (one radius search, then candidates in numpy) against the same steps
+    done with an exact scipy k-d tree, from a pose a few degrees off."""
+    src, tgt, T_gt, threshold = _scene()
+    T = _about_source_centre(src, Rotation.from_euler("z", 3, degrees=True).as_matrix(), T_gt)
+    rng = np.random.default_rng(0)
+    sample = src[np.sort(rng.choice(len(src), verification.SURFACE_SAMPLES, replace=False))] \
+        if len(src) > verification.SURFACE_SAMPLES else src
+    moved, tree = apply(T, sample), cKDTree(tgt)
+    for radius in verification.SETTLING_RADII:
+        d, i = tree.query(moved)
+        close = d < radius * threshold
+        moved = apply(gcnet.estimation.fit_rigid(moved[close], tgt[i[close]]), moved)
+    d, _ = tree.query(moved)
+    fitness, coincidence, motion = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
+    assert fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
+    assert coincidence == pytest.approx(np.sum(d < threshold) / np.sum(d < 4 * threshold), abs=2e-3)
+    assert motion > 0.1  # it did move off the tilted start
+
+
+def _correspondences(src, tgt, T, threshold, outliers: int, rng):
+    """Each source point paired with its nearest target point under ``T`` (kept when closer
+    than ``threshold``: what an ideal matcher believing T would give), plus random pairs."""
+    dist, index = cKDTree(tgt).query(apply(T, src))
+    keep = np.flatnonzero(dist < threshold)
+    pairs = np.stack([keep, index[keep]], axis=1)
+    noise = np.stack([rng.integers(0, len(src), outliers), rng.integers(0, len(tgt), outliers)], axis=1)
+    return np.concatenate([pairs, noise])
+
+
+def _about_source_centre(src, R, T):
+    """T composed with a rotation R of the source about its own centroid."""
+    c = src.mean(axis=0)
+    M = np.eye(4)
+    M[:3, :3] = R
+    M[:3, 3] = c - R @ c
+    return T @ M
+
+
+def test_the_right_pose_is_accepted_and_a_wrong_one_fed_as_correspondences_rejected():
+    """The issue's oracle: correspondences built from the ground truth give a trusted pose; the
+    same construction from the ground truth turned 90 degrees about a horizontal axis (so every
+    correspondence agrees with the wrong pose) gives a pose the verification rejects, with a
+    reason, although RANSAC fits it as well as it fits the right one."""
+    src, tgt, T_gt, threshold = _scene()
+    rng = np.random.default_rng(1)
+    T_wrong = _about_source_centre(src, Rotation.from_euler("x", 90, degrees=True).as_matrix(), T_gt)
+    verdicts = {}
+    for label, T in (("right", T_gt), ("wrong", T_wrong)):
+        corr = _correspondences(src, tgt, T, threshold, outliers=2000, rng=rng)
+        fit = gcnet.estimation.ransac(src, tgt, corr, threshold, seed=0)
+        assert fit.converged
+        # RANSAC recovers the pose the correspondences were made from, right or wrong.
+        assert gcnet.transforms.transformation_errors(fit.transformation, T)[0] < 5
+        verdicts[label] = verification.verify_pose(src, tgt, fit.transformation, src[corr[:, 0]], tgt[corr[:, 1]],
+                                                   threshold, num_tests=fit.num_iterations)
+    assert verdicts["right"].converged and verdicts["right"].reason is None
+    assert verdicts["right"].score > 0.9
+    assert not verdicts["wrong"].converged
+    assert verdicts["wrong"].score < 0.2
+    assert verdicts["wrong"].reason
+
+
+def test_bring_your_own_descriptor_gets_the_same_verdicts():
+    """The back end end to end: descriptors that make exact matching return the right (or the
+    wrong) correspondences; register_descriptors verifies what RANSAC finds."""
+    src, tgt, T_gt, threshold = _scene()
+    rng = np.random.default_rng(2)
+    T_wrong = _about_source_centre(src, Rotation.from_euler("y", 90, degrees=True).as_matrix(), T_gt)
+    for T, trusted in ((T_gt, True), (T_wrong, False)):
+        corr = _correspondences(src, tgt, T, threshold, outliers=0, rng=rng)
+        corr = corr[np.unique(corr[:, 1], return_index=True)[1]]  # one source per target: mutual NN
+        codes = rng.normal(size=(len(corr), 32))
+        result = registration.register_descriptors(src, tgt, codes, codes, inlier_threshold=threshold,
+                                                   source_keys=corr[:, 0], target_keys=corr[:, 1])
+        assert result.converged is trusted, result.info.get("reason")
+        assert (result.score >= verification.DEFAULT_MIN_SCORE) is trusted
+        assert ("reason" in result.info) is not trusted
+
+
+def test_unrelated_clouds_are_not_converged_with_a_reason():
+    rng = np.random.default_rng(3)
+    result = gcnet.register(rng.random((3000, 3)), rng.random((3000, 3)) + 5.0)
+    assert not result.converged
+    assert result.score is not None and result.score < verification.DEFAULT_MIN_SCORE
+    assert result.info["reason"]
+
+
+def test_a_unit_mismatch_is_named():
+    src, tgt, T_gt, threshold = _scene()
+    corr = _correspondences(src, tgt, T_gt, threshold, outliers=0, rng=np.random.default_rng(4))
+    verdict = verification.verify_pose(src * 1000.0, tgt, T_gt, src[corr[:, 0]], tgt[corr[:, 1]], threshold)
+    assert not verdict.converged and verdict.score == 0.0
+    extent = lambda p: np.linalg.norm(p.max(axis=0) - p.min(axis=0))  # noqa: E731
+    assert f"source looks {1000 * extent(src) / extent(tgt):.0f}x larger" in verdict.reason
+    assert "units" in verdict.reason
+
+
+def test_inliers_on_one_plane_are_called_ambiguous():
+    """A floor seen by both scans, and everything else different: the floor's correspondences
+    agree with the pose, but a floor cannot tell one in-plane slide or turn from another."""
+    rng = np.random.default_rng(5)
+    plane = np.c_[rng.random((800, 2)), np.zeros(800)]
+    src = np.concatenate([plane, rng.random((800, 3)) + [0, 0, 0.2]])
+    tgt = np.concatenate([plane, rng.random((800, 3)) + [0, 0, 0.2]])
+    verdict = verification.verify_pose(src, tgt, np.eye(4), plane, plane.copy(), 0.02)
+    assert verdict.evidence["inlier_spread"] < 0.5
+    assert not verdict.converged and "plane" in verdict.reason
+
+
+def test_the_inlier_spread_is_the_smallest_principal_deviation():
+    rng = np.random.default_rng(6)
+    pts = rng.normal(size=(2000, 3)) * [3.0, 2.0, 0.5]
+    verdict = verification.verify_pose(pts, pts, np.eye(4), pts, pts, 0.1)
+    expected = np.sqrt(np.linalg.eigvalsh(np.cov(pts.T, bias=True))[0]) / 0.1
+    assert verdict.evidence["inlier_spread"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_min_score_moves_the_verdict_not_the_pose():
+    rng = np.random.default_rng(7)
+    a, b = rng.random((3000, 3)), rng.random((3000, 3))
+    default = gcnet.register(a, b)
+    lenient = gcnet.register(a, b, min_score=0.0)
+    np.testing.assert_array_equal(default.transformation, lenient.transformation)
+    assert lenient.score == default.score
+    assert lenient.converged == (lenient.info["verification"]["num_inliers"] >= 3)
+    with pytest.raises(ValueError, match="min_score"):
+        gcnet.register(a, b, min_score=1.5)
+
+
+@pytest.mark.parametrize("seed, error", [(-1, ValueError), (1.5, TypeError), (2**64, ValueError), (True, TypeError)])
+def test_register_refuses_seeds_it_cannot_honour(seed, error):
+    rng = np.random.default_rng(8)
+    cloud = rng.random((500, 3))
+    with pytest.raises(error, match="seed"):
+        gcnet.register(cloud, cloud, seed=seed)
