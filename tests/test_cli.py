@@ -14,6 +14,7 @@ import gcnet
 import numpy as np
 import pytest
 from gcnet import cli
+from scipy.spatial.transform import Rotation
 from gcnet.cli import options
 
 
@@ -54,7 +55,7 @@ def test_main_without_arguments_prints_help(capsys):
 
 def test_main_demo_reports_the_true_error(capsys, tmp_path):
     # The printed errors must match an independent comparison with the ground truth.
-    from scipy.spatial.transform import Rotation
+
 
     from gcnet.data.synthetic import indoor_pair
 
@@ -72,7 +73,8 @@ def test_main_demo_reports_the_true_error(capsys, tmp_path):
 
 
 def numpy_typed_result(source, target):
-    """A result whose fields hold numpy scalars, as methods built on numpy produce them."""
+    """A result whose fields hold numpy scalars, as methods built on numpy produce them; its
+    pose is the true one and it reports its correspondences' points, so gcnet can verify it."""
     from gcnet.result import RegistrationResult
 
     T = np.eye(4)
@@ -81,7 +83,8 @@ def numpy_typed_result(source, target):
         transformation=T, fitness=np.float32(0.75), inlier_rmse=np.float64(0.01),
         correspondences=np.array([[0, 1], [1, 2], [2, 0]], np.int64), inlier_mask=np.array([True, False, True]),
         num_iterations=np.int64(42), converged=np.bool_(True), timings={"ransac": np.float32(0.5)},
-        info={"voxel_size": 0.05, "points": np.zeros((2, 3)), "method": "numpy-typed"})
+        info={"voxel_size": 0.05, "points": np.zeros((2, 3)), "method": "numpy-typed",
+              "src_corr_points": np.asarray(source), "tgt_corr_points": np.asarray(target)})
 
 
 @pytest.fixture
@@ -138,6 +141,73 @@ def test_register_json_of_a_real_run(cloud_files, capsys, monkeypatch):
     monkeypatch.setattr(api, "register", spy)
     assert cli.main(["register", *cloud_files, "--json", "--seed", "3"]) in (0, 1)
     check_json_is_the_result(capsys.readouterr().out, returned[0])
+
+
+# ------------------------------------------------------------------------ register: trust
+
+
+@pytest.fixture
+def unrelated_files(tmp_path):
+    """Two clouds that share nothing: no pose aligns them, so none may be trusted."""
+    rng = np.random.default_rng(11)
+    np.save(tmp_path / "a.npy", rng.random((3000, 3)))
+    np.save(tmp_path / "b.npy", rng.random((3000, 3)) * 1.2 + 3.0)
+    return str(tmp_path / "a.npy"), str(tmp_path / "b.npy")
+
+
+def test_register_on_a_failed_pair_exits_1_writes_nothing_and_says_why(unrelated_files, tmp_path, capsys):
+    pose, aligned = tmp_path / "T.txt", tmp_path / "aligned.ply"
+    status = cli.main(["register", *unrelated_files, "--out", str(pose), "--save-aligned", str(aligned)])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert not pose.exists() and not aligned.exists()
+    assert "not converged: " in err and "--write-anyway" in err
+    assert err.count("\n") == 1  # one line
+
+
+def test_write_anyway_writes_the_untrusted_pose_and_still_exits_1(unrelated_files, tmp_path, capsys):
+    pose = tmp_path / "T.txt"
+    assert cli.main(["register", *unrelated_files, "--out", str(pose), "--write-anyway", "--json"]) == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["converged"] is False and printed["info"]["reason"]
+    np.testing.assert_allclose(np.loadtxt(pose), np.array(printed["T_target_source"]), atol=1e-8)
+
+
+def test_a_trusted_pose_exits_0_and_is_written(tmp_path, capsys):
+    from gcnet.data.synthetic import indoor_pair
+
+    source, target, T_gt, _ = indoor_pair(3, (0.6, 1.0))
+    np.save(tmp_path / "s.npy", source)
+    np.save(tmp_path / "t.npy", target)
+    pose = tmp_path / "T.txt"
+    assert cli.main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--out", str(pose)]) == 0
+    T = np.loadtxt(pose)
+    assert np.degrees(Rotation.from_matrix(T[:3, :3] @ T_gt[:3, :3].T).magnitude()) < 15
+    assert "converged: True" in capsys.readouterr().out
+
+
+def test_min_score_one_rejects_even_a_right_pose(tmp_path, capsys):
+    from gcnet.data.synthetic import indoor_pair
+
+    source, target, _, _ = indoor_pair(3, (0.6, 1.0))
+    np.save(tmp_path / "s.npy", source)
+    np.save(tmp_path / "t.npy", target)
+    assert cli.main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--min-score", "1"]) == 1
+    assert "min_score=1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--out", "--save-aligned"])
+def test_an_output_folder_that_does_not_exist_is_refused_before_registering(cloud_files, tmp_path, capsys,
+                                                                             monkeypatch, option):
+    from gcnet import api
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("registration ran although the output cannot be written")
+
+    monkeypatch.setattr(api, "register", must_not_run)
+    assert cli.main(["register", *cloud_files, option, str(tmp_path / "missing" / "x.txt")]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and option in err
 
 
 # -------------------------------------------------------------------------------- the parser
