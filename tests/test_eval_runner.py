@@ -138,7 +138,7 @@ def _independent_summary(records):
 def test_summary_and_plots_agree_with_the_records(pairs_dir, tmp_path, method):
     out = tmp_path / "out"
     _run(PairFolder(pairs_dir), method, out)
-    for name in ("rre_cdf.png", "rte_cdf.png", "inlier_ratio_hist.png", "before_after.png"):
+    for name in ("rre_cdf.png", "rte_cdf.png", "inlier_ratio_hist.png", "score_reliability.png", "before_after.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     summary = json.loads((out / "summary.json").read_text())
     records = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
@@ -150,6 +150,71 @@ def test_summary_and_plots_agree_with_the_records(pairs_dir, tmp_path, method):
             assert summary[key] == pytest.approx(value, rel=1e-9, abs=1e-5), key  # arccos near 0: ~1e-6 deg
     statuses = [status for status, _ in EXPECTED[method].values()]
     assert (summary["pairs"], summary["ok"], summary["failed"]) == (5, statuses.count("ok"), statuses.count("failed"))
+
+
+# How often `converged` was right, per fake method, from EXPECTED's ground truth: (judged pairs,
+# precision of converged, recall of converged, share of wrong poses rejected).
+FLAG_QUALITY = {
+    "fake-identity": (5, 2 / 5, 1.0, 0.0),  # says converged everywhere; right on b and c only
+    "fake-flaky": (4, 1.0, 1.0, 1.0),  # d raised (no estimate to judge); e's identity is wrong, not converged
+}
+
+
+@pytest.mark.parametrize("method", sorted(FLAG_QUALITY))
+def test_the_summary_says_how_often_converged_was_right(pairs_dir, tmp_path, method):
+    summary = _run(PairFolder(pairs_dir), method, tmp_path / "out", plots=False)
+    judged, precision, recall, rejected = FLAG_QUALITY[method]
+    assert summary["judged"] == judged
+    assert summary["converged_precision"] == pytest.approx(precision)
+    assert summary["converged_recall"] == pytest.approx(recall)
+    assert summary["wrong_rejected"] == pytest.approx(rejected)
+    records = {r["name"]: r for r in read_records(tmp_path / "out" / "pairs.jsonl")}
+    assert records["e-giveup"]["correct"] is False
+    assert records["b-small"]["correct"] is True
+
+
+def test_the_progress_line_counts_each_outcome_apart():
+    from collections import Counter
+
+    from gcnet.evaluation.runner import outcome, progress_status
+
+    base = {"success": False, "T_est": [[1.0]], "converged": True, "evaluated": True}
+    records = [dict(base, success=True), dict(base), dict(base), dict(base, converged=False),
+               dict(base, T_est=None, converged=None), dict(base, evaluated=False)]
+    counts = Counter(outcome(r) for r in records)
+    assert progress_status(counts) == "1 successful, 2 wrong, 1 rejected, 1 errored, 1 not judged"
+
+
+def test_the_calibration_error_is_the_binned_gap():
+    from gcnet.evaluation.summary import calibration_error
+
+    # Two bins: scores 0.05 (1 of 4 right: gap 0.2) and 0.95 (4 of 4 right: gap 0.05).
+    scores = [0.05] * 4 + [0.95] * 4
+    correct = [1, 0, 0, 0] + [1] * 4
+    assert calibration_error(scores, correct) == pytest.approx(0.5 * 0.2 + 0.5 * 0.05)
+    assert calibration_error([], []) is None
+
+
+@pytest.mark.parametrize("kind, rule", [("lidar", "kitti"), ("outdoor-lidar", "kitti"), ("object", "object"),
+                                        ("object-range-scan", "object"), ("indoor", "indoor"),
+                                        ("indoor-rgbd", "indoor")])
+def test_each_kind_is_judged_by_its_benchmark_rule(kind, rule):
+    from gcnet.evaluation.records import RULE_TEXT, rule_for
+
+    assert rule_for({"kind": kind}) == rule
+    assert RULE_TEXT[rule]
+
+
+def test_the_object_rule_scales_with_the_object():
+    from gcnet.evaluation.records import object_radius, pose_within_rule
+
+    unit = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+    assert object_radius(unit) == pytest.approx(1.0)
+    assert object_radius(unit * 0.1) == pytest.approx(0.1)
+    assert pose_within_rule("object", 5.0, 0.05, radius=1.0)
+    assert not pose_within_rule("object", 5.0, 0.05, radius=0.1)  # 5 cm is half a 10 cm object
+    assert not pose_within_rule("object", 12.0, 0.0, radius=1.0)
+    assert pose_within_rule("kitti", 4.9, 1.9) and not pose_within_rule("kitti", 4.9, 2.1)
 
 
 def test_an_unreadable_pair_is_recorded_as_failed(pairs_dir, tmp_path):

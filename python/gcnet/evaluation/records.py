@@ -11,8 +11,11 @@ A record is a plain JSON object (non-finite floats become null):
 * ``rre`` (degrees), ``rte``, ``point_error`` (mean over the source points of
   ``|T_est x - T_gt x|``), ``rmse`` (the gt.info RMSE, 3DMatch pairs only): null without an
   estimate; computed for non-converged estimates too;
-* ``rule``: the success criterion of the pair (:data:`RULES`); ``evaluated``: whether the
-  pair counts for it (3DMatch: only |i - j| > 1); ``success``: ok, evaluated and within it;
+* ``rule``: the success criterion of the pair (:data:`RULES`, in words :data:`RULE_TEXT`);
+  ``evaluated``: whether the pair counts for it (3DMatch: only |i - j| > 1); ``correct``: the
+  estimate is within the rule whether or not the method called it converged (null without an
+  estimate), the ground truth the ``converged`` flag is judged against; ``success``: ok,
+  evaluated and correct; ``converged`` and ``score`` (the verification's, null if none);
 * ``inlier_ratio``: fraction of the method's putative correspondences with
   ``|T_gt x - y| < inlier_threshold`` (null unless the result's info has ``src_corr_points``
   and ``tgt_corr_points``); ``num_correspondences``, ``num_inliers`` (the method's own inlier
@@ -38,8 +41,17 @@ from ..transforms import apply
 from .metrics import inlier_ratio, registration_rmse_sq, transformation_errors
 
 # rule -> (RRE degrees, RTE) thresholds, both strict; "3dmatch-rmse": RMSE <= 0.2 from gt.info.
-RULES = {"indoor": (15.0, 0.3), "kitti": (5.0, 2.0), "3dmatch-rmse": None}
+# "object": RTE in units of the object's radius (the source cloud's bounding sphere about its
+# centroid), since object datasets come in any scale (MVP-RG's unit sphere, a 0.15 m bunny).
+RULES = {"indoor": (15.0, 0.3), "kitti": (5.0, 2.0), "object": (10.0, 0.1), "3dmatch-rmse": None}
 RMSE_THRESHOLD = 0.2
+# Each rule in words, for the summary.
+RULE_TEXT = {
+    "indoor": "RRE < 15 deg and RTE < 0.3 m (3DMatch, pose variant)",
+    "kitti": "RRE < 5 deg and RTE < 2 m (KITTI)",
+    "object": "RRE < 10 deg and RTE < 10 % of the object's radius (objects)",
+    "3dmatch-rmse": "RMSE <= 0.2 m under the gt.info covariance (3DMatch registration recall)",
+}
 MAX_ARRAY = 64
 _DROP = object()
 
@@ -68,11 +80,32 @@ def json_safe(value, max_array: int = MAX_ARRAY):
 
 
 def rule_for(metadata: dict) -> str:
-    """The success rule of a pair: 3DMatch RMSE with a gt.info matrix, KITTI's for outdoor
-    LiDAR kinds (``metadata["kind"]`` starting with "outdoor"), else the indoor rule."""
+    """The success rule of a pair, from its benchmark: 3DMatch RMSE with a gt.info matrix;
+    KITTI's for LiDAR kinds (``metadata["kind"]`` "lidar", as ``gcnet synth`` writes, or
+    starting with "outdoor"); the object rule for kinds starting with "object"; else indoor."""
     if metadata.get("info") is not None:
         return "3dmatch-rmse"
-    return "kitti" if str(metadata.get("kind", "")).startswith("outdoor") else "indoor"
+    kind = str(metadata.get("kind", ""))
+    if kind == "lidar" or kind.startswith("outdoor"):
+        return "kitti"
+    return "object" if kind.startswith("object") else "indoor"
+
+
+def object_radius(source) -> float:
+    """The object rule's length unit: the radius of the source cloud about its centroid."""
+    x = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    return float(np.max(np.linalg.norm(x - x.mean(axis=0), axis=1))) if len(x) else float("nan")
+
+
+def pose_within_rule(rule: str, rre: float, rte: float, rmse: float | None = None, radius: float | None = None) -> bool:
+    """Whether a pose with these errors meets ``rule`` (the ground-truth verdict, whatever the
+    method said about convergence). ``rmse`` for "3dmatch-rmse", ``radius`` for "object"."""
+    if rule == "3dmatch-rmse":
+        return rmse is not None and rmse <= RMSE_THRESHOLD
+    max_rre, max_rte = RULES[rule]
+    if rule == "object":
+        max_rte *= radius
+    return bool(rre < max_rre and rte < max_rte)
 
 
 def _rmse(T_est: np.ndarray, T_gt: np.ndarray, metadata: dict) -> float:
@@ -101,7 +134,8 @@ def make_record(index: int, outcome, T_gt, metadata: dict, source, seconds: floa
         evaluated = abs(int(metadata["i"]) - int(metadata["j"])) > 1
     record = {"index": int(index), "name": str(metadata.get("name", index)), "status": "failed", "error": None, "converged": None,
               "T_est": None, "T_gt": T_gt.tolist(), "rre": None, "rte": None, "point_error": None, "rmse": None,
-              "rule": rule, "evaluated": evaluated, "success": False, "inlier_ratio": None,
+              "rule": rule, "evaluated": evaluated, "success": False, "correct": None, "score": None,
+              "inlier_ratio": None,
               "num_correspondences": 0, "num_inliers": 0, "fitness": None, "inlier_rmse": None,
               "num_iterations": 0, "seconds": float(seconds), "timings": {}, "info": {}, "meta": {}}
     record["meta"] = json_safe(metadata)
@@ -110,7 +144,7 @@ def make_record(index: int, outcome, T_gt, metadata: dict, source, seconds: floa
         return record
     result: RegistrationResult = outcome
     T = result.transformation
-    record.update(T_est=T.tolist(), converged=bool(result.converged), fitness=result.fitness,
+    record.update(T_est=T.tolist(), converged=bool(result.converged), score=result.score, fitness=result.fitness,
                   inlier_rmse=result.inlier_rmse, num_iterations=int(result.num_iterations),
                   num_correspondences=int(len(result.correspondences)),
                   num_inliers=int(np.count_nonzero(result.inlier_mask)), timings=dict(result.timings))
@@ -124,14 +158,11 @@ def make_record(index: int, outcome, T_gt, metadata: dict, source, seconds: floa
     if src_corr is not None and tgt_corr is not None:
         record["inlier_ratio"] = inlier_ratio(np.reshape(src_corr, (-1, 3)), np.reshape(tgt_corr, (-1, 3)), T_gt,
                                               inlier_threshold)
+    if record["rre"] is not None:
+        record["correct"] = pose_within_rule(rule, record["rre"], record["rte"], record["rmse"], object_radius(source))
     if result.converged and record["rre"] is not None:
         record["status"] = "ok"
-        if rule == "3dmatch-rmse":
-            within = record["rmse"] <= RMSE_THRESHOLD
-        else:
-            max_rre, max_rte = RULES[rule]
-            within = record["rre"] < max_rre and record["rte"] < max_rte
-        record["success"] = bool(evaluated and within)
+        record["success"] = bool(evaluated and record["correct"])
     else:
         record["error"] = str(result.info.get("reason") or "the method did not converge")
     record["info"] = json_safe({k: v for k, v in result.info.items() if k not in ("src_corr_points", "tgt_corr_points")})

@@ -9,7 +9,7 @@ Into ``out/`` go:
 * ``pairs.jsonl``: one record per pair (:mod:`.records`), appended and flushed as each pair
   ends. Re-running skips the pairs already recorded (a torn last line is dropped and redone);
 * ``summary.json`` (:func:`.summary.summarise` of the selected pairs' records) and the plots
-  ``rre_cdf.png``, ``rte_cdf.png``, ``inlier_ratio_hist.png`` and ``before_after.png`` (the
+  ``rre_cdf.png``, ``rte_cdf.png``, ``inlier_ratio_hist.png``, ``score_reliability.png`` and ``before_after.png`` (the
   first successful pair, else the first with an estimate, moved by its estimate).
 
 A pair whose reading or method call raises, or whose estimate is not converged, is recorded as
@@ -98,6 +98,25 @@ def _names(dataset) -> list[str]:
     if len(set(names)) != len(names):
         raise ValueError("the dataset's pair names are not unique, so results could not be resumed by name")
     return names
+
+
+def outcome(record: dict) -> str:
+    """What became of a pair, for the progress line: "successful" (converged and right),
+    "rejected" (an estimate the method did not trust), "wrong" (trusted but outside the
+    rule), "errored" (it raised, or the pair could not be read)."""
+    if record["success"]:
+        return "successful"
+    if record.get("T_est") is None:
+        return "errored"
+    if not record.get("converged"):
+        return "rejected"
+    return "wrong" if record["evaluated"] else "not judged"  # 3DMatch's |i - j| <= 1 pairs
+
+
+def progress_status(counts) -> str:
+    """The progress line's tally, every outcome named (a wrong pose is not a success)."""
+    names = ["successful", "wrong", "rejected", "errored"] + (["not judged"] if counts["not judged"] else [])
+    return ", ".join(f"{counts[name]} {name}" for name in names)
 
 
 def _load_task(dataset, index: int, name: str):
@@ -192,8 +211,8 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
 
             def finish(record: dict) -> None:
                 append_record(pairs_path, record)
-                counts["success" if record["success"] else record["status"]] += 1
-                bar.update(task_id, advance=1, status=f"{counts['success']} successful, {counts['failed']} failed")
+                counts[outcome(record)] += 1
+                bar.update(task_id, advance=1, status=progress_status(counts))
 
             for index in todo:
                 task, record = _load_task(dataset, index, names[index])

@@ -15,7 +15,13 @@ Definitions (each a plain function of the records, so anyone can recompute them)
 * ``time_mean_seconds``: mean wall time of the method calls (pairs that could not be read have
   no time);
 * ``mvp``: MVP-RG's L_R, L_t, L_RMSE (means of rre, rte, point_error over all pairs; NaN, written
-  as null, if a pair has no estimate) when every pair is of kind "object".
+  as null, if a pair has no estimate) when every pair is of kind "object";
+* how often ``converged`` was right, over the evaluated pairs with an estimate, against the
+  ground truth (the records' ``correct``: the pose within the pair's rule): ``correct``
+  (how many), ``converged_precision`` = correct among converged, ``converged_recall`` =
+  converged among correct, ``wrong_rejected`` = not converged among wrong; ``score_ece``: the
+  verification score's expected calibration error (10 equal-width bins; null without scores);
+* ``rule_text``: the rules in use, in words.
 """
 
 from __future__ import annotations
@@ -25,6 +31,37 @@ from collections import Counter
 import numpy as np
 
 from .metrics import feature_matching_recall
+from .records import RULE_TEXT
+
+
+def calibration_error(scores, correct, bins: int = 10) -> float | None:
+    """Expected calibration error: over ``bins`` equal-width score bins, the bin-size-weighted
+    |mean score - fraction correct| (0 for a perfectly calibrated score); None without scores."""
+    scores = np.asarray(scores, dtype=np.float64)
+    correct = np.asarray(correct, dtype=np.float64)
+    if not len(scores):
+        return None
+    which = np.minimum((scores * bins).astype(int), bins - 1)
+    return float(sum(np.count_nonzero(which == b) / len(scores) * abs(scores[which == b].mean() - correct[which == b].mean())
+                     for b in range(bins) if np.any(which == b)))
+
+
+def flag_quality(records: list[dict]) -> dict:
+    """How often ``converged`` was right (see the module docstring), over the evaluated records
+    that have an estimate and a ground-truth verdict."""
+    judged = [r for r in records if r["evaluated"] and r.get("correct") is not None]
+    correct = np.array([bool(r["correct"]) for r in judged], bool)
+    converged = np.array([bool(r.get("converged")) for r in judged], bool)
+    scored = [(r["score"], r["correct"]) for r in judged if r.get("score") is not None]
+    rate = lambda hits, pool: float(np.mean(hits[pool])) if pool.any() else None  # noqa: E731
+    return {
+        "judged": len(judged),
+        "correct": int(correct.sum()),
+        "converged_precision": rate(correct, converged),
+        "converged_recall": rate(converged, correct),
+        "wrong_rejected": rate(~converged, ~correct),
+        "score_ece": calibration_error([s for s, _ in scored], [c for _, c in scored]),
+    }
 
 
 def _stat(values, fn):
@@ -72,6 +109,8 @@ def summarise(records: list[dict], fmr_threshold: float = 0.05) -> dict:
         "feature_matching_recall": None,
         "time_mean_seconds": _stat(timed, np.mean),
         "mvp": None,
+        "rule_text": {rule: RULE_TEXT.get(rule, rule) for rule in rules},
+        **flag_quality(records),
     }
     if with_ir:
         scenes = [r.get("meta", {}).get("scene") for r in with_ir]
@@ -101,12 +140,21 @@ def summary_table(summary: dict, title: str = "evaluation"):
     table = Table(title=title, show_header=True, header_style="bold")
     table.add_column("metric")
     table.add_column("value", justify="right")
-    rules = ", ".join(f"{rule} x{count}" for rule, count in summary["rules"].items())
+    words = summary.get("rule_text", {})
+    rules = "; ".join(f"{words.get(rule, rule)} x{count}" for rule, count in summary["rules"].items())
     rows = [
         ("pairs", f"{summary['pairs']} ({summary['ok']} ok, {summary['failed']} failed)"),
         ("success rule", rules or "n/a"),
         ("success rate", f"{_fmt(summary['success_rate'], 100, 1, ' %')} of {summary['evaluated']} evaluated"),
     ]
+    if summary.get("judged"):
+        rows += [
+            ("poses right (whatever converged says)", f"{summary['correct']} of {summary['judged']}"),
+            ("converged precision (right when it says so)", _fmt(summary["converged_precision"], 100, 1, " %")),
+            ("converged recall (right poses it accepts)", _fmt(summary["converged_recall"], 100, 1, " %")),
+            ("wrong poses it rejects", _fmt(summary["wrong_rejected"], 100, 1, " %")),
+            ("score calibration error (ECE, 10 bins)", _fmt(summary["score_ece"])),
+        ]
     if summary["scene_success_rate"] is not None:
         rows.append(("scene success rate (recall)", _fmt(summary["scene_success_rate"], 100, 1, " %")))
     if summary["success_rate_rre_rte"] is not None:

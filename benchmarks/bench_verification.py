@@ -1,0 +1,231 @@
+"""Is `converged` right? The verification's confusion tables, calibration and its fit.
+
+Three steps, each a sub-command:
+
+* ``collect --seed S --pairs N --out FILE.jsonl``: N synthetic pairs of each kind (indoor at
+  10-100 % overlap, LiDAR, objects; pair i of kind k is ``gcnet.data.synthetic.<k>_pair(
+  pair_seed(S, i))``) and, with ``--real``, the shared real pairs; each registered by ``fpfh``
+  and ``fpfh-gc``; one JSON line per (pair, method) with the pose errors, the ground-truth
+  verdict (``gcnet.evaluation.records.pose_within_rule``, each kind its benchmark's rule), the
+  result's ``converged`` / ``score`` / verification evidence and the seconds spent verifying.
+* ``fit FILE.jsonl ...``: fits the score model (the two logistic factors of
+  ``gcnet.verification.SCORE_MODEL``, jointly by maximum likelihood) on design files and prints
+  it, to paste into the module.
+  Fit only on design seeds; measure on others.
+* ``report FILE.jsonl ...``: per kind and method, the confusion table of ``converged`` against
+  the ground truth (wrong rejected, correct kept), the score's expected calibration error over
+  10 bins, the success rate, and the precision of the flag; also ``--write-results`` appends
+  the tables to RESULTS.md.
+
+Design seeds used while building the verification: 1000, 2000, 5000 and 6000 (the model is
+fitted on them). The figures reported in RESULTS.md come from seed 424242, which the design
+never saw, and the shared real pairs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import timing  # noqa: E402
+
+KINDS = ("indoor", "lidar", "object")
+OVERLAP = {"indoor": (0.1, 1.0), "lidar": (0.0, 1.0), "object": (0.3, 1.0)}
+METHODS = ("fpfh", "fpfh-gc")
+
+
+def _pairs(seed: int, count: int, real: bool, start: int = 0):
+    from gcnet.data import synthetic
+
+    for pair in timing.shared_pairs() if real else []:
+        yield pair.metadata["name"], pair.metadata, pair.source, pair.target, pair.T_target_source
+    for i in range(start, start + count):
+        for kind in KINDS:
+            try:
+                src, tgt, T, meta = synthetic.PAIR_FUNCTIONS[kind](synthetic.pair_seed(seed, i), OVERLAP[kind])
+            except ValueError as exc:  # a seed whose scene cannot reach the overlap range
+                print(f"skipped {kind} {i}: {exc}", file=sys.stderr)
+                continue
+            yield f"{kind}-s{seed}-{i:05d}", meta, src, tgt, T
+
+
+def collect(args) -> None:
+    import gcnet
+    from gcnet.evaluation.records import object_radius, pose_within_rule, rule_for
+    from gcnet.transforms import transformation_errors
+
+    with open(args.out, "w", encoding="utf-8") as out:
+        for name, meta, src, tgt, T_gt in _pairs(args.seed, args.pairs, args.real, args.start):
+            rule = rule_for(meta)
+            for method in args.methods:
+                started = time.perf_counter()
+                result = gcnet.register(src, tgt, method=method, num_threads=args.threads,
+                                        alternative_hypotheses=args.alternatives)
+                seconds = time.perf_counter() - started
+                rre, rte = transformation_errors(result.transformation, T_gt)
+                has_pose = "verification" in result.info
+                # RANSAC's own best, had the verification not chosen among the hypotheses.
+                ransac_best = result.info.get("hypotheses", [{}])[0].get("transformation")
+                if ransac_best is None or not result.info.get("chosen_hypothesis"):
+                    ransac_correct = has_pose and pose_within_rule(rule, rre, rte, None, object_radius(src))
+                else:
+                    e = transformation_errors(np.array(ransac_best), T_gt)
+                    ransac_correct = pose_within_rule(rule, e[0], e[1], None, object_radius(src))
+                record = {
+                    "name": name, "kind": str(meta.get("kind")), "rule": rule, "method": method,
+                    "overlap": meta.get("overlap"), "rre": rre, "rte": rte,
+                    "correct": has_pose and pose_within_rule(rule, rre, rte, None, object_radius(src)),
+                    "has_pose": has_pose, "converged": bool(result.converged), "score": result.score,
+                    "reason": result.info.get("reason"), "evidence": result.info.get("verification"),
+                    "chosen_hypothesis": result.info.get("chosen_hypothesis", 0), "ransac_correct": ransac_correct,
+                    "seconds": seconds, "verify_seconds": result.timings.get("verify", 0.0),
+                    "hypotheses_seconds": result.timings.get("hypotheses", 0.0),
+                }
+                out.write(json.dumps(record, default=float) + "\n")
+                out.flush()
+            print(name, flush=True)
+
+
+def _load(paths) -> list[dict]:
+    records = []
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            records += [json.loads(line) for line in f if line.strip()]
+    return records
+
+
+def _design_matrix(records):
+    from gcnet.verification import _features
+
+    rows = [r for r in records if r["has_pose"] and r["evidence"]]
+    features = [_features(r["evidence"]) for r in rows]
+    y = np.array([r["correct"] for r in rows], dtype=np.float64)
+    return features, y
+
+
+def fit_product_model(features: list[dict], y: np.ndarray, l2: float = 1e-3) -> dict:
+    """Maximum-likelihood weights of score = sigmoid(u) * sigmoid(v) (the two factors of
+    gcnet.verification.FACTOR_FEATURES), by L-BFGS from several starts."""
+    from scipy.optimize import minimize
+
+    from gcnet.verification import FACTOR_FEATURES
+
+    factors = list(FACTOR_FEATURES)
+    blocks = [np.array([[f[name] for name in FACTOR_FEATURES[factor]] + [1.0] for f in features]) for factor in factors]
+    sizes = [b.shape[1] for b in blocks]
+
+    def nll(w):
+        parts = np.split(w, np.cumsum(sizes)[:-1])
+        log_p = sum(-np.logaddexp(0, -(b @ p)) for b, p in zip(blocks, parts))  # log prod sigmoid
+        log_q = np.log(-np.expm1(np.minimum(log_p, -1e-12)))  # log(1 - p)
+        return -(y * log_p + (1 - y) * log_q).sum() + l2 * (w @ w)
+
+    rng = np.random.default_rng(0)
+    best = None
+    for start in range(8):
+        w0 = rng.normal(scale=1.0, size=sum(sizes)) if start else np.zeros(sum(sizes))
+        res = minimize(nll, w0, method="L-BFGS-B")
+        if best is None or res.fun < best.fun:
+            best = res
+    parts = np.split(best.x, np.cumsum(sizes)[:-1])
+    return {factor: {"bias": round(float(p[-1]), 3), **{name: round(float(v), 3)
+                                                        for name, v in zip(FACTOR_FEATURES[factor], p[:-1])}}
+            for factor, p in zip(factors, parts)}
+
+
+def fit(args) -> None:
+    features, y = _design_matrix(_load(args.files))
+    model = fit_product_model(features, y)
+    print(f"{len(y)} poses ({int(y.sum())} correct)")
+    print("SCORE_MODEL =", json.dumps(model, indent=4))
+    from gcnet.evaluation.summary import calibration_error
+    from gcnet.verification import score_from_evidence
+
+    rows = [r for r in _load(args.files) if r["has_pose"] and r["evidence"]]
+    scores = np.array([score_from_evidence(r["evidence"], model) for r in rows])
+    print(f"on the design data: ECE {calibration_error(scores, y):.3f}")
+    for threshold in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7):
+        accepted = scores >= threshold
+        print(f"  min_score {threshold:.1f}: wrong rejected {100 * np.mean(~accepted[y == 0]):.1f} %, "
+              f"correct kept {100 * np.mean(accepted[y == 1]):.1f} %")
+
+
+def _row(label: str, records: list[dict]) -> str:
+    from gcnet.evaluation.summary import calibration_error
+
+    correct = np.array([r["correct"] for r in records], bool)
+    converged = np.array([r["converged"] for r in records], bool)
+    had_pose = np.array([r["has_pose"] for r in records], bool)
+    scores = np.array([r["score"] or 0.0 for r in records], float)
+    wrong = ~correct
+    kept = converged[correct].mean() if correct.any() else math.nan
+    rejected = (~converged[wrong]).mean() if wrong.any() else math.nan
+    precision_after = correct[converged].mean() if converged.any() else math.nan
+    ransac_correct = np.array([r.get("ransac_correct", r["correct"]) for r in records], bool)
+    # Before: converged meant "RANSAC found a pose", and the pose was RANSAC's best.
+    precision_before = ransac_correct[had_pose].mean() if had_pose.any() else math.nan
+    return (f"| {label} | {len(records)} | {correct.sum()} | {wrong.sum()} | {(converged & correct).sum()} | "
+            f"{(~converged & correct).sum()} | {(converged & wrong).sum()} | {(~converged & wrong).sum()} | "
+            f"{100 * rejected:.1f} % | {100 * kept:.1f} % | {calibration_error(scores, correct):.3f} | "
+            f"{100 * ransac_correct.mean():.1f} % -> {100 * correct.mean():.1f} % | "
+            f"{100 * precision_before:.1f} % -> {100 * precision_after:.1f} % |")
+
+
+def report(args) -> None:
+    records = _load(args.files)
+    header = ("| kind / method | poses | correct | wrong | conv & correct | rejected & correct | conv & wrong | "
+              "rejected & wrong | wrong rejected | correct kept | ECE (10 bins) | poses right (RANSAC's best -> "
+              "verified best) | right among converged (before -> after verification) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    groups = defaultdict(list)
+    for r in records:
+        family = "real" if not r["name"].startswith(KINDS) else r["kind"]
+        groups[(family, r["method"])].append(r)
+        groups[("all", r["method"])].append(r)
+        groups[("all", "both")].append(r)
+    lines = [header] + [_row(f"{family} / {method}", groups[(family, method)]) for family, method in sorted(groups)]
+    share = [(r["verify_seconds"] + r.get("hypotheses_seconds", 0.0)) / r["seconds"] for r in records if r["seconds"] > 0]
+    lines.append(f"\nverification time (verify + hypotheses stages): median {100 * np.median(share):.1f} % of the registration time, "
+                 f"95th percentile {100 * np.percentile(share, 95):.1f} %")
+    text = "\n".join(lines)
+    print(text)
+    if args.write_results:
+        env = timing.environment()
+        with open(HERE / "RESULTS.md", "a", encoding="utf-8") as f:
+            f.write(f"\n\n## bench_verification: is `converged` right? ({env.get('date', '')}, {env.get('cpu', '')})\n\n"
+                    f"Files: {', '.join(args.files)}\n\n{text}\n")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect")
+    c.add_argument("--seed", type=int, required=True)
+    c.add_argument("--pairs", type=int, default=100, help="pairs per kind")
+    c.add_argument("--start", type=int, default=0, help="index of the first pair (to split a run)")
+    c.add_argument("--methods", nargs="+", default=list(METHODS))
+    c.add_argument("--real", action="store_true", help="also the shared real pairs")
+    c.add_argument("--threads", type=int, default=None)
+    c.add_argument("--alternatives", type=int, default=2,
+                   help="runner-up hypotheses verified against RANSAC's best (0: RANSAC's best as it is)")
+    c.add_argument("--out", required=True)
+    f = sub.add_parser("fit")
+    f.add_argument("files", nargs="+")
+    r = sub.add_parser("report")
+    r.add_argument("files", nargs="+")
+    r.add_argument("--write-results", action="store_true")
+    args = parser.parse_args(argv)
+    {"collect": collect, "fit": fit, "report": report}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
