@@ -5,8 +5,8 @@ demo) and every kernel with numpy alone. Two layers need more:
 
 * ``learned`` (torch): the GCNet model, ``method="gcnet"``, ``gcnet train`` and
   ``gcnet convert-weights``;
-* ``open3d`` (Open3D): the ``open3d-fpfh`` baseline, the authors' RANSAC for their weights,
-  PLY/PCD files with list properties or compression;
+* ``open3d`` (Open3D): the ``open3d-fpfh`` baseline and the authors' RANSAC for their
+  weights (every point file format is read without it);
 * ``all``: both.
 """
 
