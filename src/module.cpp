@@ -1,5 +1,7 @@
 #include <pybind11/pybind11.h>
 
+#include "gcnet/core/errors.hpp"
+
 namespace py = pybind11;
 
 void bind_threads(py::module_& m);
@@ -16,6 +18,14 @@ void bind_raycast(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "gcnet's native core (private: use gcnet.geometry)";
+  // A result refused for its size is a MemoryError with the core's message (what to change).
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const gcnet::ResultTooLarge& e) {
+      PyErr_SetString(PyExc_MemoryError, e.what());
+    }
+  });
   bind_threads(m);
   bind_grid(m);
   bind_neighbors(m);

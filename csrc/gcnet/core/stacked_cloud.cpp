@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <stdexcept>
 #include <limits>
 
 #include <omp.h>
@@ -108,6 +110,17 @@ Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads) {
 template Bounds bounds_of<float>(const float*, int64_t, int64_t, int);
 template Bounds bounds_of<double>(const double*, int64_t, int64_t, int);
 
+void require_float32_extent(const Bounds& bounds, const double centre[3], const std::string& name) {
+  double reach = 0;
+  for (int d = 0; d < 3; ++d)
+    reach = std::max({reach, std::fabs(bounds.lo[d] - centre[d]), std::fabs(bounds.hi[d] - centre[d])});
+  if (reach <= kMaxCoordinate) return;
+  char text[96];
+  std::snprintf(text, sizeof text, " reach %.3g from the centre of their cloud, beyond the %.0e", reach, kMaxCoordinate);
+  throw std::invalid_argument(name + ": coordinates" + text +
+                              " that the kernels' float32 working precision holds; rescale them (another unit)");
+}
+
 template <class T>
 StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
                                 int num_threads, const std::vector<Eigen::Vector3d>* centres) {
@@ -123,29 +136,32 @@ StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, c
     cloud.centres.assign(num_clouds, Eigen::Vector3d::Zero());
   }
 
-  bool all_finite = true;
   for (size_t b = 0; b < num_clouds; ++b) {
     const int64_t begin = cloud.offsets[b], end = cloud.offsets[b + 1];
     if (begin == end) continue;
     if (!centres) {
       const Bounds box = bounds_of(points, begin, end, num_threads);
-      all_finite = all_finite && box.finite;
-      if (box.finite)
-        for (int d = 0; d < 3; ++d) cloud.centres[b][d] = 0.5 * (box.lo[d] + box.hi[d]);
+      require(box.finite, name + " contains NaN or infinite coordinates");
+      for (int d = 0; d < 3; ++d) cloud.centres[b][d] = 0.5 * (box.lo[d] + box.hi[d]);
+      require_float32_extent(box, cloud.centres[b].data(), name);
     }
     const Eigen::Vector3d c = cloud.centres[b];
     float* out = cloud.xyz.data();
-    bool finite_here = true;
-#pragma omp parallel for num_threads(num_threads) reduction(&& : finite_here) schedule(static)
+    // |v - c| <= kMaxCoordinate fails for NaN too: one test covers both, sorted out on failure.
+    bool within = true;
+#pragma omp parallel for num_threads(num_threads) reduction(&& : within) schedule(static)
     for (int64_t i = begin; i < end; ++i)
       for (int d = 0; d < 3; ++d) {
         const double v = static_cast<double>(points[3 * i + d]);
-        finite_here = finite_here && std::isfinite(v);
+        within = within && std::fabs(v - c[d]) <= kMaxCoordinate;
         out[3 * i + d] = static_cast<float>(v - c[d]);
       }
-    all_finite = all_finite && finite_here;
+    if (!within) {
+      const Bounds box = bounds_of(points, begin, end, num_threads);
+      require(box.finite, name + " contains NaN or infinite coordinates");
+      require_float32_extent(box, c.data(), name);
+    }
   }
-  require(all_finite, name + " contains NaN or infinite coordinates");
   return cloud;
 }
 

@@ -40,9 +40,14 @@ struct Bounds {
 template <class T>
 Bounds bounds_of(const T* points, int64_t begin, int64_t end, int num_threads);
 
+// Refuses (naming `name`) a cloud whose bounds reach farther than kMaxCoordinate from `centre`
+// (the frame it is searched in): float32 cannot hold its squared distances.
+void require_float32_extent(const Bounds& bounds, const double centre[3], const std::string& name);
+
 // Re-centres each cloud on the middle of its bounding box and checks that every coordinate is
-// finite. With `centres` given (one per cloud), those are used instead: queries must share the
-// centres of the supports they are searched against.
+// finite and, re-centred, within kMaxCoordinate (errors name `name`). With `centres` given (one
+// per cloud), those are used instead: queries must share the centres of the supports they are
+// searched against.
 template <class T>
 StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
                                 int num_threads, const std::vector<Eigen::Vector3d>* centres = nullptr);

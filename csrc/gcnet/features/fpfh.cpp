@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 #include "gcnet/search/neighbors.hpp"
 #include "gcnet/search/result_sets.hpp"
 
@@ -334,18 +335,20 @@ std::vector<std::atomic<uint8_t>> mark_needed(const std::vector<int64_t>& keys, 
   const bool most = 2 * num_keys >= n;
   std::vector<std::atomic<uint8_t>> needed(n);
   for (auto& flag : needed) flag.store(most ? 1 : 0, std::memory_order_relaxed);
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads) if (!most)
   {
     std::vector<Neighbor> nbrs;
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t o = 0; o < static_cast<int64_t>(most ? 0 : num_keys); ++o) {
+    for (int64_t o = 0; o < static_cast<int64_t>(most ? 0 : num_keys); ++o) errors.run([&] {
       const int64_t key = keys[key_order[o]];
       search(pts + 3 * key, nbrs);
       needed[key].store(1, std::memory_order_relaxed);
       for (const Neighbor nb : nbrs) needed[candidate_index(nb)].store(1, std::memory_order_relaxed);
       cache.offer(static_cast<size_t>(key), nbrs);
-    }
+    });
   }
+  errors.rethrow();
   return needed;
 }
 
@@ -359,6 +362,7 @@ std::vector<float> spfh_of_needed(const std::vector<std::atomic<uint8_t>>& neede
   const size_t n = needed.size();
   const size_t L = radii_sq.size();
   std::vector<float> spfh(L * n * kDims, 0.0f);
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
@@ -366,12 +370,15 @@ std::vector<float> spfh_of_needed(const std::vector<std::atomic<uint8_t>>& neede
 #pragma omp for schedule(dynamic, 32)
     for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) {
       if (!needed[i].load(std::memory_order_relaxed)) continue;
-      const std::vector<Neighbor>& found = cache.get(static_cast<size_t>(i), search, pts, nbrs);
-      spfh_levels(pts + 3 * i, normals + 3 * i, found, static_cast<uint32_t>(i), pts, normals, radii_sq,
-                  spfh.data() + static_cast<size_t>(i) * L * kDims, scratch);
-      if (is_key[i] && &found == &nbrs) cache.offer(static_cast<size_t>(i), nbrs);
+      errors.run([&] {
+        const std::vector<Neighbor>& found = cache.get(static_cast<size_t>(i), search, pts, nbrs);
+        spfh_levels(pts + 3 * i, normals + 3 * i, found, static_cast<uint32_t>(i), pts, normals, radii_sq,
+                    spfh.data() + static_cast<size_t>(i) * L * kDims, scratch);
+        if (is_key[i] && &found == &nbrs) cache.offer(static_cast<size_t>(i), nbrs);
+      });
     }
   }
+  errors.rethrow();
   return spfh;
 }
 
@@ -382,21 +389,24 @@ void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& 
                  const float* pts, const NeighborhoodCache& cache, std::vector<std::vector<float>>& out,
                  int num_threads) {
   const size_t L = radii.squared.size();
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
   {
     std::vector<Neighbor> nbrs;
     std::vector<float> scratch;
-    std::vector<float*> dst(L);
+    std::vector<float*> dst;
+    errors.run([&] { dst.resize(L); });
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t o = 0; o < static_cast<int64_t>(keys.size()); ++o) {
+    for (int64_t o = 0; o < static_cast<int64_t>(keys.size()); ++o) errors.run([&] {
       const size_t k = key_order[o];
       const auto i = static_cast<uint32_t>(keys[k]);
       const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
       for (size_t l = 0; l < L; ++l) dst[l] = out[radii.order[l]].data() + k * kDims;
       fpfh_levels(spfh.data() + static_cast<size_t>(i) * L * kDims, found, i, radii.squared, spfh.data(), dst.data(),
                   scratch);
-    }
+    });
   }
+  errors.rethrow();
 }
 
 }  // namespace
@@ -406,8 +416,10 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
                                      size_t max_neighbors, int num_threads) {
   require(cloud.num_clouds() == 1, "fpfh works on one cloud at a time");
   require(!radii.empty(), "radii must hold at least one radius");
-  for (double r : radii) require(std::isfinite(r) && r > 0, "every radius must be a positive finite number");
+  for (double r : radii) require_radius(r, "radii");
   const size_t n = cloud.size();
+  // A cap above the cloud's size keeps every neighbour: it would only size buffers.
+  max_neighbors = std::min(max_neighbors, n);
   for (int64_t k : keypoints)
     require(k >= 0 && static_cast<size_t>(k) < n, "keypoints must index the cloud (0 <= index < N)");
   std::vector<int64_t> keys = keypoints;

@@ -13,6 +13,7 @@ std::vector<float> estimate_normals(const StackedCloud& cloud, size_t max_neighb
                                     const Eigen::Vector3d* viewpoint, int num_threads) {
   require(max_neighbors >= 1, "k must be >= 1");
   require(std::isfinite(radius) && radius >= 0, "radius must be a positive finite number or None");
+  if (radius > 0) require_radius(radius, "radius");
   std::vector<float> normals(3 * cloud.size());
   auto normal_of = [&](size_t b, int64_t i, const uint32_t* idx, size_t m) {
     const float* base = cloud.point(static_cast<size_t>(cloud.offsets[b]));

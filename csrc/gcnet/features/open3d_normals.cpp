@@ -10,6 +10,7 @@
 #include <nanoflann.hpp>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 #include "gcnet/search/kdtree.hpp"  // SearchParams and adopt_leaf_order
 
 namespace gcnet {
@@ -53,6 +54,11 @@ void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>&
   require(std::isfinite(radius) && radius >= 0, "radius must be a positive finite number or None");
   require(!offsets.empty() && offsets.front() == 0, "lengths must describe the stacked points");
   const size_t num_clouds = offsets.size() - 1;
+  // Open3D's k nearest of a cloud of fewer points are all of them: buffers no longer than that.
+  int64_t longest = 0;
+  for (size_t b = 0; b < num_clouds; ++b) longest = std::max(longest, offsets[b + 1] - offsets[b]);
+  max_nn = std::min(max_nn, static_cast<size_t>(longest));
+  if (max_nn == 0) return;
   const int64_t n = offsets.back();
   for (size_t b = 0; b < num_clouds; ++b)
     require(offsets[b + 1] - offsets[b] <= std::numeric_limits<int32_t>::max(),
@@ -63,17 +69,23 @@ void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>&
   require(finite, "points contains NaN or infinite coordinates");
 
   std::vector<Open3DCloudTree> trees(num_clouds);  // never moved once built: each tree refers to its rows
+  ParallelErrors errors;
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads)
   for (int64_t b = 0; b < static_cast<int64_t>(num_clouds); ++b)
-    trees[b].build(xyz + 3 * offsets[b], static_cast<size_t>(offsets[b + 1] - offsets[b]));
+    errors.run([&] { trees[b].build(xyz + 3 * offsets[b], static_cast<size_t>(offsets[b + 1] - offsets[b])); });
+  errors.rethrow();
 
   const double radius_sq = radius * radius;  // as Open3D squares it
 #pragma omp parallel num_threads(num_threads)
   {
-    std::vector<uint32_t> idx(max_nn);
-    std::vector<double> sq(max_nn);
+    std::vector<uint32_t> idx;
+    std::vector<double> sq;
+    errors.run([&] {
+      idx.resize(max_nn);
+      sq.resize(max_nn);
+    });
 #pragma omp for schedule(dynamic, 256)
-    for (int64_t i = 0; i < n; ++i) {
+    for (int64_t i = 0; i < n; ++i) errors.run([&] {
       const size_t b = static_cast<size_t>(std::upper_bound(offsets.begin(), offsets.end(), i) - offsets.begin()) - 1;
       const Open3DCloudTree& t = trees[b];
       nanoflann::KNNResultSet<double, uint32_t, size_t> result(max_nn);
@@ -84,8 +96,9 @@ void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>&
         count = static_cast<size_t>(std::lower_bound(sq.begin(), sq.begin() + count, radius_sq) - sq.begin());
       for (size_t j = 0; j < count; ++j) idx[j] = t.original[idx[j]];
       f(i, b, idx.data(), sq.data(), count);
-    }
+    });
   }
+  errors.rethrow();
 }
 
 // Open3D's utility::ComputeCovariance: raw moments summed in neighbourhood order, divided by
@@ -123,10 +136,12 @@ Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::ve
   require(!offsets.empty(), "lengths must describe the stacked points");
   const int64_t n = offsets.back();
   require(n <= std::numeric_limits<int32_t>::max(), "points: more than 2^31 - 1 points is not supported");
-  require(max_nn >= 1 && max_nn <= static_cast<size_t>(std::numeric_limits<int32_t>::max()), "k must be >= 1");
+  require(max_nn >= 1, "k must be >= 1");
+  require_result_fits(static_cast<double>(n) * static_cast<double>(max_nn), 4.0, "hybrid neighbourhoods",
+                      "pass a smaller k");
   Open3DNeighborhoods out;
   out.k = max_nn;
-  out.indices.assign(static_cast<size_t>(n) * max_nn, static_cast<int32_t>(n));
+  out.indices.assign(checked_product(static_cast<size_t>(n), max_nn, "hybrid neighbourhoods"), static_cast<int32_t>(n));
   out.counts.assign(static_cast<size_t>(n), 0);
   for_each_open3d_neighborhood(xyz, offsets, max_nn, radius, num_threads,
                                [&](int64_t i, size_t b, const uint32_t* idx, const double*, size_t count) {

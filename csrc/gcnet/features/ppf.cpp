@@ -1,6 +1,8 @@
 #include "gcnet/features/ppf.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 #include "gcnet/core/errors.hpp"
@@ -26,10 +28,16 @@ inline float angle(const float* a, const float* b) {
 PointPairFeatures point_pair_features(const StackedCloud& cloud, const float* normals, double radius, size_t k,
                                       int num_threads) {
   require(k >= 1, "k must be >= 1");
-  require(std::isfinite(radius) && radius > 0, "radius must be a positive finite number");
+  require_radius(radius, "radius");
   PointPairFeatures out;
+  // k columns (the features take 4 floats an entry besides the index), refused beyond the limit
+  // before anything is allocated; the search looks for no more than a cloud holds.
+  char what[96];
+  std::snprintf(what, sizeof what, "point pair features with k=%zu over %zu points", k, cloud.size());
+  require_result_fits(static_cast<double>(cloud.size()) * static_cast<double>(k), 4.0 * (1 + kPPFDims), what,
+                      "pass a smaller k");
   // The existing radius search, capped at k: rows are exactly k wide whatever the counts.
-  const SearchIndex index = build_radius_index(cloud, radius, k, num_threads);
+  const SearchIndex index = build_radius_index(cloud, radius, std::min(k, longest_cloud(cloud)), num_threads);
   out.neighbors = radius_neighbors(cloud, cloud, index, radius, static_cast<int64_t>(k), false, num_threads);
   const int64_t n = static_cast<int64_t>(cloud.size());
   const int32_t pad = static_cast<int32_t>(n);

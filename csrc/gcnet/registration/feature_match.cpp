@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 
 namespace gcnet {
 namespace {
@@ -108,11 +109,14 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
 
   const int64_t blocks = static_cast<int64_t>((n + kQueryBlock - 1) / kQueryBlock);
   const size_t groups_per_chunk = kChunk / kLanes;
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
   {
-    std::vector<LaneBest> best(kQueryBlock);
+    std::vector<LaneBest> best;
+    errors.run([&] { best.resize(kQueryBlock); });
 #pragma omp for schedule(dynamic, 1)
     for (int64_t qb = 0; qb < blocks; ++qb) {
+      if (errors.failed()) continue;
       const size_t q0 = static_cast<size_t>(qb) * kQueryBlock;
       const size_t qn = std::min(kQueryBlock, n - q0);
       for (size_t i = 0; i < qn; ++i) best[i].reset();
@@ -137,6 +141,7 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
       }
     }
   }
+  errors.rethrow();  // only the scratch allocation can fail: the scan itself allocates nothing
 }
 
 VotingResult consistent_voting(const std::vector<FeatureLevel>& levels, size_t num_source, size_t num_target,

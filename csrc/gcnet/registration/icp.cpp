@@ -1,11 +1,13 @@
 #include "gcnet/registration/icp.hpp"
 
 #include <cmath>
+#include <optional>
 
 #include <Eigen/Dense>
 #include <Eigen/Geometry>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 #include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
@@ -37,20 +39,23 @@ IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& tar
   auto evaluate = [&](const Eigen::Matrix4d& M, bool build_system, Step& step) {
     const Eigen::Matrix3f R = M.topLeftCorner<3, 3>().cast<float>();
     const Eigen::Vector3f t = M.topRightCorner<3, 1>().cast<float>();
+    ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
     {
       Step local;
-      NearestWithinResultSet nearest(1, max_sq);
+      std::optional<NearestWithinResultSet> storage;
+      errors.run([&] { storage.emplace(1, max_sq); });
 #pragma omp for schedule(static) nowait
-      for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) {
+      for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) errors.run([&] {
+        NearestWithinResultSet& nearest = *storage;
         const Eigen::Vector3f p = R * Eigen::Map<const Eigen::Vector3f>(source.point(static_cast<size_t>(i))) + t;
         nearest.reset();
         index.with_cloud(0, [&](const auto& grid_or_tree) { grid_or_tree.search(nearest, p.data()); });
-        if (nearest.size() == 0) continue;
+        if (nearest.size() == 0) return;
         const uint32_t j = nearest.index(0);
         ++local.pairs;
         local.sum_sq += nearest.sq_distance(0);
-        if (!build_system) continue;
+        if (!build_system) return;
         const Eigen::Vector3d pd = p.cast<double>();
         const Eigen::Vector3d q = Eigen::Map<const Eigen::Vector3f>(tp + 3 * j).cast<double>();
         const Eigen::Vector3d nq = Eigen::Map<const Eigen::Vector3f>(target_normals + 3 * j).cast<double>();
@@ -59,7 +64,7 @@ IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& tar
         const double r = (pd - q).dot(nq);
         local.JtJ.noalias() += J * J.transpose();
         local.Jtr.noalias() += J * r;
-      }
+      });
 #pragma omp critical
       {
         step.JtJ += local.JtJ;
@@ -68,6 +73,7 @@ IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& tar
         step.sum_sq += local.sum_sq;
       }
     }
+    errors.rethrow();
   };
 
   for (size_t it = 0; it < max_iterations; ++it) {

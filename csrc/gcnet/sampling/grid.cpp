@@ -384,6 +384,8 @@ GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& of
   require(std::isfinite(voxel_size) && voxel_size > 0, "voxel_size must be a positive finite number");
   require(order != GridOrder::kKPConvHash || cells == GridCells::kKPConv,
           "grid_subsample: the KPConv hash-map row order needs KPConv's cells");
+  require(cells != GridCells::kKPConv || voxel_size <= kMaxCoordinate,
+          "voxel_size must be at most 1e+12 with KPConv's cells (they are computed in float32)");
   const size_t num_clouds = offsets.size() - 1;
   GridResultOf<Out> result;
   result.lengths.assign(num_clouds, 0);

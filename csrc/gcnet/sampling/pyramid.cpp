@@ -52,7 +52,8 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
                                          const PyramidParams& params, int num_threads) {
   require(std::isfinite(params.first_voxel) && params.first_voxel > 0, "first_voxel must be a positive finite number");
   require(std::isfinite(params.conv_radius) && params.conv_radius > 0, "conv_radius must be a positive finite number");
-  require(params.num_levels >= 1, "num_levels must be >= 1");
+  require(params.num_levels >= 1 && params.num_levels <= kMaxPyramidLevels,
+          "num_levels must be in [1, " + std::to_string(kMaxPyramidLevels) + "]");
   require(params.neighbor_limits.size() == params.num_levels,
           "neighbor_limits must have one entry per level (" + std::to_string(params.num_levels) + "), got " +
               std::to_string(params.neighbor_limits.size()));

@@ -37,6 +37,10 @@ enum class PyramidSearch {
   kKPConv,
 };
 
+// The most levels a pyramid may have: the coarsest voxel is then 2^31 first voxels, beyond any
+// cloud whose coordinates float32 holds.
+constexpr size_t kMaxPyramidLevels = 32;
+
 struct PyramidParams {
   double first_voxel = 0.025;          // grid of level 0; level l uses first_voxel * 2^l
   size_t num_levels = 4;

@@ -3,9 +3,11 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <utility>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 #include "gcnet/core/stacked_cloud.hpp"
 #include "gcnet/core/uninitialized.hpp"
 #include "gcnet/search/candidates.hpp"
@@ -18,6 +20,9 @@ constexpr size_t kReleaseLeafSize = 10;
 
 // Fewer points than this and a second thread costs more to wake than it saves.
 constexpr int64_t kParallelPoints = 4096;
+
+// Queries sampled per cloud to estimate an unbounded search's row width before the search.
+constexpr int64_t kSampledQueries = 256;
 
 // nanoflann's members, as named before and after its 1.5 renaming.
 template <class Tree>
@@ -343,26 +348,29 @@ KPConvTrees::KPConvTrees(const T* supports, const std::vector<int64_t>& offsets,
     const Bounds bounds = bounds_of(supports, begin, offsets[b + 1], threads);
     require(bounds.finite, "supports contains NaN or infinite coordinates");
     shifts_[b] = frame_shift(bounds, radius);
+    require_float32_extent(bounds, shifts_[b].data(), "supports");
     local[b] = UninitVector<float>(static_cast<size_t>(3 * n));
     float* out = local[b].data();
 #pragma omp parallel for num_threads(threads) schedule(static)
     for (int64_t i = 0; i < n; ++i) to_search_frame(supports + 3 * (begin + i), shifts_[b], out + 3 * i);
   }
   // nanoflann builds a tree on one thread: the clouds' trees side by side.
+  ParallelErrors errors;
   const int64_t clouds = static_cast<int64_t>(num_clouds);
 #pragma omp parallel for num_threads(std::max(1, std::min<int>(num_threads, static_cast<int>(num_clouds)))) \
     schedule(dynamic, 1)
   for (int64_t b = 0; b < clouds; ++b) {
     const size_t n = static_cast<size_t>(offsets[b + 1] - offsets[b]);
-    if (n > 0) trees_[b] = std::make_unique<ReleaseTree>(local[b].data(), n);
+    if (n > 0) errors.run([&] { trees_[b] = std::make_unique<ReleaseTree>(local[b].data(), n); });
   }
+  errors.rethrow();
 }
 
 template <class T>
 NeighborLists kpconv_radius_neighbors(const T* queries, const std::vector<int64_t>& query_offsets,
                                       const KPConvTrees& supports, double radius, int64_t max_neighbors,
                                       bool with_distances, int num_threads, KPConvTraversal traversal) {
-  require(std::isfinite(radius) && radius > 0, "radius must be a positive finite number");
+  require_radius(radius, "radius");
   require(query_offsets.size() == supports.offsets().size(),
           "query_lengths and support_lengths must describe the same number of clouds (" +
               std::to_string(query_offsets.size() - 1) + " vs " + std::to_string(supports.num_clouds()) + ")");
@@ -375,12 +383,19 @@ NeighborLists kpconv_radius_neighbors(const T* queries, const std::vector<int64_
   for (size_t b = 0; b < supports.num_clouds(); ++b) {
     const int64_t begin = query_offsets[b], end = query_offsets[b + 1];
     require(begin <= end, "internal error: query offsets must not decrease");
-    if (begin < end)
-      require(bounds_of(queries, begin, end, end - begin < kParallelPoints ? 1 : num_threads).finite,
-              "queries contains NaN or infinite coordinates");
+    if (begin == end) continue;
+    const Bounds bounds = bounds_of(queries, begin, end, end - begin < kParallelPoints ? 1 : num_threads);
+    require(bounds.finite, "queries contains NaN or infinite coordinates");
+    if (supports.tree(b)) require_float32_extent(bounds, supports.shift(b).data(), "queries");
   }
 
   size_t k = max_neighbors > 0 ? static_cast<size_t>(max_neighbors) : 0;  // columns; the longest list when 0
+  // No list is longer than its cloud: the scratch of a huge max_neighbors stays that short.
+  int64_t longest_supports = 0;
+  for (size_t b = 0; b < supports.num_clouds(); ++b)
+    longest_supports = std::max(longest_supports, supports.offsets()[b + 1] - supports.offsets()[b]);
+  // Set again once an unbounded search knows k (for_each_query reads it when it runs).
+  size_t scratch = std::max<size_t>(std::min(k, static_cast<size_t>(longest_supports)), 1);
 
   // One query's search into `sink`: the points it finds, as leaf positions of cloud b's tree.
   auto search = [&](size_t b, int64_t i, auto& sink) {
@@ -396,19 +411,44 @@ NeighborLists kpconv_radius_neighbors(const T* queries, const std::vector<int64_
       if (!supports.tree(b)) continue;
       const int64_t begin = query_offsets[b], end = query_offsets[b + 1];
       const int threads = end - begin < kParallelPoints ? 1 : num_threads;
+      ParallelErrors errors;
 #pragma omp parallel num_threads(threads)
       {
-        OfferedWithin result(max_sq);
-        TwoNearestWithin two(max_sq);
-        std::vector<uint32_t> position(std::max<size_t>(k, 1));
-        std::vector<float> sq(std::max<size_t>(k, 1));
+        std::optional<OfferedWithin> result;
+        std::optional<TwoNearestWithin> two;
+        std::vector<uint32_t> position;
+        std::vector<float> sq;
+        errors.run([&] {
+          result.emplace(max_sq);
+          two.emplace(max_sq);
+          position.resize(scratch);
+          sq.resize(scratch);
+        });
 #pragma omp for schedule(dynamic, 256)
-        for (int64_t i = begin; i < end; ++i) body(b, i, result, two, position.data(), sq.data());
+        for (int64_t i = begin; i < end; ++i)
+          errors.run([&] { body(b, i, *result, *two, position.data(), sq.data()); });
       }
+      errors.rethrow();
     }
   };
 
   if (max_neighbors <= 0) {
+    // A sample of the queries of each large cloud first, so a radius that takes in whole
+    // clouds fails before the full search (which only allocates per thread: the sample saves
+    // time, not memory, and small clouds need none).
+    size_t sampled = 0;
+    OfferedWithin probe(max_sq);
+    for (size_t b = 0; b < supports.num_clouds(); ++b) {
+      if (!supports.tree(b)) continue;
+      const int64_t begin = query_offsets[b], end = query_offsets[b + 1];
+      if (end - begin < 4 * kSampledQueries) continue;
+      const int64_t step = (end - begin) / kSampledQueries;
+      for (int64_t i = begin; i < end; i += step) {
+        search(b, i, probe);
+        sampled = std::max(sampled, probe.size());
+      }
+    }
+    require_neighbor_lists_fit(num_queries, max_neighbors, sampled, with_distances, radius, true);
     std::vector<size_t> longest(num_queries, 0);
     for_each_query([&](size_t b, int64_t i, OfferedWithin& result, TwoNearestWithin&, uint32_t*, float*) {
       search(b, i, result);
@@ -416,9 +456,11 @@ NeighborLists kpconv_radius_neighbors(const T* queries, const std::vector<int64_
     });
     for (size_t count : longest) k = std::max(k, count);
   }
+  require_neighbor_lists_fit(num_queries, max_neighbors, k, with_distances, radius, false);
+  scratch = std::max<size_t>(std::min(k, static_cast<size_t>(longest_supports)), 1);
   NeighborLists out;
   out.k = k;
-  out.indices.assign(num_queries * k, pad);
+  out.indices.assign(checked_product(num_queries, k, "neighbour lists"), pad);
   if (with_distances) out.distances.assign(num_queries * k, std::numeric_limits<float>::infinity());
   if (k == 0) return out;
 

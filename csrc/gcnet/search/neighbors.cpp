@@ -2,9 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 
 #include "gcnet/core/errors.hpp"
+#include "gcnet/core/parallel.hpp"
 
 namespace gcnet {
 
@@ -55,11 +57,12 @@ void check_batches(const StackedCloud& queries, const StackedCloud& supports, si
           "supports: at most 2^31 - 2 points (int32 neighbour indices)");
 }
 
-NeighborLists empty_lists(size_t num_queries, size_t capacity, int32_t pad, bool with_distances) {
+NeighborLists empty_lists(size_t num_queries, size_t width, int32_t pad, bool with_distances) {
   NeighborLists out;
-  out.k = capacity;
-  out.indices.assign(num_queries * capacity, pad);
-  if (with_distances) out.distances.assign(num_queries * capacity, std::numeric_limits<float>::infinity());
+  out.k = width;
+  const size_t entries = checked_product(num_queries, width, "neighbour lists");
+  out.indices.assign(entries, pad);
+  if (with_distances) out.distances.assign(entries, std::numeric_limits<float>::infinity());
   return out;
 }
 
@@ -78,34 +81,80 @@ struct RowWriter {
   }
 };
 
-// Counts points within the radius, for the unbounded case's row width.
+// Counts points within the radius, for the unbounded case's row width: the widest count of
+// the queries i = begin, begin + step, ... of cloud b (step 1: all of them).
 template <class Index>
-size_t widest_neighborhood(const StackedCloud& queries, size_t b, const Index& index, float max_sq, int num_threads) {
+size_t widest_neighborhood(const StackedCloud& queries, size_t b, const Index& index, float max_sq, int num_threads,
+                           int64_t step = 1) {
   size_t widest = 0;
+  const int64_t begin = queries.offsets[b], count = (queries.length(b) + step - 1) / step;
+  ParallelErrors errors;  // a grid builds its tree for far queries on first use
 #pragma omp parallel for num_threads(num_threads) schedule(dynamic, 512) reduction(max : widest)
-  for (int64_t i = queries.offsets[b]; i < queries.offsets[b + 1]; ++i) {
-    CountWithinResultSet counter(max_sq);
-    index.search(counter, queries.point(static_cast<size_t>(i)));
-    widest = std::max(widest, counter.size());
-  }
+  for (int64_t j = 0; j < count; ++j)
+    errors.run([&] {
+      CountWithinResultSet counter(max_sq);
+      index.search(counter, queries.point(static_cast<size_t>(begin + j * step)));
+      widest = std::max(widest, counter.size());
+    });
+  errors.rethrow();
   return widest;
 }
 
+// Queries sampled per cloud to estimate an unbounded search's row width before counting all.
+constexpr int64_t kSampledQueries = 256;
+
 }  // namespace
+
+size_t longest_cloud(const StackedCloud& cloud) {
+  int64_t longest = 0;
+  for (size_t b = 0; b < cloud.num_clouds(); ++b) longest = std::max(longest, cloud.length(b));
+  return static_cast<size_t>(longest);
+}
+
+void require_neighbor_lists_fit(size_t num_queries, int64_t max_neighbors, size_t width, bool with_distances,
+                                double radius, bool estimated) {
+  char what[192];
+  if (max_neighbors > 0)
+    std::snprintf(what, sizeof what, "max_neighbors=%lld over %zu queries", static_cast<long long>(max_neighbors),
+                  num_queries);
+  else
+    std::snprintf(what, sizeof what, "radius=%g over %zu queries%s", radius, num_queries,
+                  estimated ? " (estimated from a sample of them)" : "");
+  require_result_fits(static_cast<double>(num_queries) * static_cast<double>(width), with_distances ? 8.0 : 4.0, what,
+                      max_neighbors > 0 ? "pass a smaller max_neighbors"
+                                        : "pass max_neighbors to keep only the nearest few, or a smaller radius");
+}
 
 NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index,
                                double radius, int64_t max_neighbors, bool with_distances, int num_threads) {
-  require(std::isfinite(radius) && radius > 0, "radius must be a positive finite number");
+  require_radius(radius, "radius");
   check_batches(queries, supports, index.grids.size());
   const float max_sq = static_cast<float>(radius * radius);
 
-  size_t capacity = max_neighbors > 0 ? static_cast<size_t>(max_neighbors) : 0;
-  if (max_neighbors <= 0)
+  // Rows are max_neighbors wide; the search itself never looks for more than a cloud holds
+  // (the rest of a row is padding), so a huge max_neighbors sizes no buffer.
+  size_t width = max_neighbors > 0 ? static_cast<size_t>(max_neighbors) : 0;
+  if (max_neighbors <= 0) {
+    // A sample first, so a radius that takes in whole clouds fails before the full count.
+    size_t sampled = 0;
+    bool every_query = true;  // small clouds are sampled whole: the sample is then the answer
     for (size_t b = 0; b < queries.num_clouds(); ++b)
       index.with_cloud(b, [&](const auto& cloud_index) {
-        capacity = std::max(capacity, widest_neighborhood(queries, b, cloud_index, max_sq, num_threads));
+        const int64_t step = std::max<int64_t>(1, queries.length(b) / kSampledQueries);
+        every_query = every_query && step == 1;
+        sampled = std::max(sampled, widest_neighborhood(queries, b, cloud_index, max_sq, num_threads, step));
       });
-  NeighborLists out = empty_lists(queries.size(), capacity, static_cast<int32_t>(supports.size()), with_distances);
+    require_neighbor_lists_fit(queries.size(), max_neighbors, sampled, with_distances, radius, !every_query);
+    width = sampled;
+    if (!every_query)
+      for (size_t b = 0; b < queries.num_clouds(); ++b)
+        index.with_cloud(b, [&](const auto& cloud_index) {
+          width = std::max(width, widest_neighborhood(queries, b, cloud_index, max_sq, num_threads));
+        });
+  }
+  require_neighbor_lists_fit(queries.size(), max_neighbors, width, with_distances, radius, false);
+  NeighborLists out = empty_lists(queries.size(), width, static_cast<int32_t>(supports.size()), with_distances);
+  const size_t capacity = std::min(width, longest_cloud(supports));
   if (capacity == 0) return out;
   for (size_t b = 0; b < queries.num_clouds(); ++b)
     index.with_cloud(b, [&](const auto& cloud_index) {

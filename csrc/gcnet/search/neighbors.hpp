@@ -1,9 +1,12 @@
 #pragma once
 #include <cstddef>
 #include <cstdint>
+#include <cstdio>
 #include <memory>
+#include <string>
 #include <vector>
 
+#include "gcnet/core/errors.hpp"
 #include "gcnet/core/stacked_cloud.hpp"
 #include "gcnet/search/cell_grid.hpp"
 #include "gcnet/search/kdtree.hpp"
@@ -34,6 +37,24 @@ struct SearchIndex {
     else if (trees[b]) f(*trees[b]);
   }
 };
+// The length of the longest cloud of a batch: no neighbour list can be longer.
+size_t longest_cloud(const StackedCloud& cloud);
+
+// Refuses (ResultTooLarge, before anything is allocated) dense neighbour lists of
+// num_queries x width entries beyond kMaxResultBytes, naming max_neighbors (> 0) or the
+// radius (unbounded searches; `estimated`: the width is a sample's).
+void require_neighbor_lists_fit(size_t num_queries, int64_t max_neighbors, size_t width, bool with_distances,
+                                double radius, bool estimated);
+
+// A search radius: positive, finite and at most kMaxCoordinate (float32 squares it).
+inline void require_radius(double radius, const std::string& name) {
+  require(std::isfinite(radius) && radius > 0, name + " must be a positive finite number");
+  if (radius <= kMaxCoordinate) return;
+  char text[96];
+  std::snprintf(text, sizeof text, " must be at most %.0e (float32 working precision), got %g", kMaxCoordinate, radius);
+  throw std::invalid_argument(name + text);
+}
+
 // Tuned for searches within `radius`, keeping at most max_neighbors (0 = all).
 SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads);
 // The grid build_radius_index uses for cloud b; null where it takes a tree instead.
@@ -43,7 +64,9 @@ std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t
 SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads);
 
 // Supports within `radius` (inclusive) of each query, searched only in the query's own cloud.
-// max_neighbors > 0 keeps the nearest max_neighbors; otherwise k is the largest count.
+// max_neighbors > 0 keeps the nearest max_neighbors (k = max_neighbors); otherwise k is the
+// largest count. Lists beyond kMaxResultBytes are refused (ResultTooLarge) before they are
+// allocated.
 // The queries must share the supports' centres (make_stacked_cloud with `centres`).
 NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& supports, const SearchIndex& index,
                                double radius, int64_t max_neighbors, bool with_distances, int num_threads);

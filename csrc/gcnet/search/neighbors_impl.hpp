@@ -4,8 +4,10 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <type_traits>
 
+#include "gcnet/core/parallel.hpp"
 #include "gcnet/search/neighbors.hpp"
 
 namespace gcnet {
@@ -82,16 +84,23 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
   // candidates of the 5 x 5 x 5 one on a surface).
   const int64_t ring = std::sqrt(static_cast<double>(max_sq)) <= grid.cell_edge() ? 1 : kSharedRing;
   const int64_t num_runs = static_cast<int64_t>(runs.size()) - 1;
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
   {
-    ResultSet result(capacity, max_sq);
+    std::optional<ResultSet> result_storage;
     CellGrid::Block block;
     std::vector<float> sq_block;
     std::vector<uint64_t> keys;
-    std::vector<uint32_t> idx(capacity);
-    std::vector<float> sq(capacity);
+    std::vector<uint32_t> idx;
+    std::vector<float> sq;
+    errors.run([&] {
+      result_storage.emplace(capacity, max_sq);
+      idx.resize(capacity);
+      sq.resize(capacity);
+    });
 #pragma omp for schedule(dynamic, 8)
-    for (int64_t r = 0; r < num_runs; ++r) {
+    for (int64_t r = 0; r < num_runs; ++r) errors.run([&] {
+      ResultSet& result = *result_storage;
       grid.gather_block(query(runs[r]), ring, block);
       const size_t m = block.index.size();
       const bool shared = m <= max_shared;
@@ -157,8 +166,9 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
         if (!exact) count = search_one(grid, result, q, idx.data(), sq.data());
         emit(i, idx.data(), sq.data(), count);
       }
-    }
+    });
   }
+  errors.rethrow();
 }
 
 // Runs a capacity-bounded search for each query of cloud b, in `order`, calling
@@ -176,18 +186,25 @@ void search_cloud(const StackedCloud& queries, size_t b, const Index& index, con
   }
   const int64_t begin = queries.offsets[b];
   const int64_t n = static_cast<int64_t>(order.size());
+  ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
   {
-    std::vector<uint32_t> idx(capacity);
-    std::vector<float> sq(capacity);
-    ResultSet result(capacity, max_sq);
+    std::vector<uint32_t> idx;
+    std::vector<float> sq;
+    std::optional<ResultSet> result;
+    errors.run([&] {
+      idx.resize(capacity);
+      sq.resize(capacity);
+      result.emplace(capacity, max_sq);
+    });
 #pragma omp for schedule(dynamic, 256)
-    for (int64_t j = 0; j < n; ++j) {
+    for (int64_t j = 0; j < n; ++j) errors.run([&] {
       const int64_t i = begin + order[j];
-      const size_t count = search_one(index, result, queries.point(static_cast<size_t>(i)), idx.data(), sq.data());
+      const size_t count = search_one(index, *result, queries.point(static_cast<size_t>(i)), idx.data(), sq.data());
       emit(i, idx.data(), sq.data(), count);
-    }
+    });
   }
+  errors.rethrow();
 }
 
 }  // namespace detail
@@ -195,6 +212,9 @@ void search_cloud(const StackedCloud& queries, size_t b, const Index& index, con
 template <class Visit>
 void for_each_neighborhood(const StackedCloud& cloud, size_t max_neighbors, double radius, int num_threads,
                            Visit&& visit) {
+  // A neighbourhood never holds more than its cloud: a larger cap would only size buffers.
+  max_neighbors = std::min(max_neighbors, longest_cloud(cloud));
+  if (max_neighbors == 0) return;
   const float max_sq = radius > 0 ? static_cast<float>(radius * radius) : std::numeric_limits<float>::max();
   auto run = [&](size_t b, const auto& index) {
     auto emit = [&](int64_t i, const uint32_t* idx, const float*, size_t count) { visit(b, i, idx, count); };
