@@ -9,14 +9,32 @@ import numpy as np
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
+# The largest coordinate (after re-centring) and radius the kernels' float32 working precision
+# holds: squared distances, and sums of them over 2**31 points, stay far below float32's
+# 3.4e38. The native core refuses the same (gcnet::kMaxCoordinate).
+MAX_COORDINATE = 1e12
+
+# The most threads a call may ask for (gcnet::kMaxThreads): more than any machine's cores,
+# fewer than would exhaust the process (OpenMP aborts when it cannot create a thread).
+MAX_THREADS = 1024
+
+# What a native int64 argument holds.
+INT64_MAX = 2**63 - 1
+
+
+def as_array(value) -> np.ndarray:
+    """``value`` as a numpy array; a torch tensor is detached and moved to the CPU first (a
+    tensor that requires grad cannot be viewed by numpy), without importing torch."""
+    if isinstance(value, np.ndarray):
+        return value
+    if hasattr(value, "detach") and hasattr(value, "cpu"):
+        return value.detach().cpu().numpy()
+    return np.asarray(value)
+
 
 def as_points(value, name: str = "points") -> np.ndarray:
     """Return ``value`` as a C-contiguous float32/float64 (N, 3) array, copying only if needed."""
-    if not isinstance(value, np.ndarray):
-        if hasattr(value, "detach") and hasattr(value, "cpu"):  # a torch tensor, without importing torch
-            value = value.detach().cpu().numpy()
-        else:
-            value = np.asarray(value)
+    value = as_array(value)
     if value.dtype not in FLOAT_DTYPES:
         raise TypeError(f"{name} must be a float32 or float64 array, got dtype {value.dtype}")
     if value.ndim != 2 or value.shape[1] != 3:
@@ -24,25 +42,68 @@ def as_points(value, name: str = "points") -> np.ndarray:
     return np.ascontiguousarray(value)
 
 
+def require_finite(array: np.ndarray, name: str, what: str = "values") -> np.ndarray:
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or infinite {what}")
+    return array
+
+
+def as_finite_points(value, name: str = "points") -> np.ndarray:
+    """:func:`as_points` whose every coordinate is finite."""
+    return require_finite(as_points(value, name), name, "coordinates")
+
+
+def recentred_float32(points: np.ndarray, centre, name: str) -> np.ndarray:
+    """``points - centre`` in float64, as C-contiguous float32: the kernels' working copy
+    (checked by :func:`as_float32_offsets`)."""
+    return as_float32_offsets(np.asarray(points, np.float64) - centre, name)
+
+
+def as_float32_offsets(rel: np.ndarray, name: str) -> np.ndarray:
+    """Re-centred coordinates ``rel`` as C-contiguous float32, refused (naming ``name``) when
+    they reach farther than :data:`MAX_COORDINATE` from the centre: float32 cannot compute
+    their squared distances."""
+    reach = float(np.abs(rel).max()) if rel.size else 0.0
+    if not reach <= MAX_COORDINATE:  # NaN fails too
+        if not np.isfinite(rel).all():
+            raise ValueError(f"{name} contains NaN or infinite coordinates")
+        raise ValueError(
+            f"{name}: coordinates reach {reach:.3g} from the centre of their cloud, beyond the {MAX_COORDINATE:.0e} "
+            "that the kernels' float32 working precision holds; rescale them (another unit)"
+        )
+    return np.ascontiguousarray(rel, dtype=np.float32)
+
+
 def as_normals(value, num_points: int, name: str = "normals") -> np.ndarray:
     """(N, 3) finite normals as C-contiguous float32 (the kernels' type); never re-normalised."""
     arr = as_points(value, name)
     if len(arr) != num_points:
         raise ValueError(f"{name} must have one row per point ({num_points}), got {len(arr)}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
-    return np.ascontiguousarray(arr, dtype=np.float32)
+    require_finite(arr, name)
+    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    if not np.isfinite(arr).all():  # float64 normals beyond float32's range
+        raise ValueError(f"{name} holds values beyond float32's range (unit normals expected)")
+    return arr
 
 
 def as_lengths(lengths, num_points: int, name: str = "lengths") -> np.ndarray | None:
     """Validate a per-cloud point count vector of a stacked batch; None means one cloud."""
     if lengths is None:
         return None
-    arr = np.asarray(lengths)
+    arr = as_array(lengths)
     if arr.ndim != 1:
         raise ValueError(f"{name} must be a 1-D array of point counts, got shape {arr.shape}")
-    if arr.size and not np.issubdtype(arr.dtype, np.integer):
+    if arr.size and not np.issubdtype(arr.dtype, np.integer) and arr.dtype != object:
         raise TypeError(f"{name} must hold integers, got dtype {arr.dtype}")
+    if arr.dtype == object or arr.dtype == np.uint64:  # Python ints beyond int64, or uint64
+        values = [int(v) if isinstance(v, numbers.Integral) and not isinstance(v, bool) else v for v in arr.tolist()]
+        if not all(isinstance(v, int) for v in values):
+            raise TypeError(f"{name} must hold integers")
+        if any(v < 0 for v in values):
+            raise ValueError(f"{name} must be non-negative")
+        if any(v > num_points for v in values):
+            raise ValueError(f"{name} must each be at most the number of points ({num_points}), got {max(values)}")
+        arr = np.array(values, dtype=np.int64)
     arr = np.ascontiguousarray(arr, dtype=np.int64)
     if (arr < 0).any():
         raise ValueError(f"{name} must be non-negative")
@@ -55,25 +116,74 @@ def as_lengths(lengths, num_points: int, name: str = "lengths") -> np.ndarray | 
     return arr
 
 
-def positive_float(value, name: str) -> float:
+def positive_float(value, name: str, maximum: float | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a positive finite number, got {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be at most {maximum:g}, got {value:g}")
     return value
 
 
-def positive_int(value, name: str) -> int:
+def radius(value, name: str = "radius") -> float:
+    """A search radius: positive, finite and within what float32 squares (:data:`MAX_COORDINATE`)."""
+    value = positive_float(value, name)
+    if value > MAX_COORDINATE:
+        raise ValueError(
+            f"{name} must be at most {MAX_COORDINATE:.0e} (the kernels' float32 working precision), got {value:g}"
+        )
+    return value
+
+
+def positive_int(value, name: str, maximum: int | None = INT64_MAX) -> int:
+    """An integer >= 1 (and <= ``maximum``: by default what a native int64 argument holds)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    value = int(value)
     if value < 1:
         raise ValueError(f"{name} must be >= 1, got {value}")
-    return int(value)
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, got {value}")
+    return value
+
+
+def count_limit(value, name: str, largest: int) -> int:
+    """An upper bound on a count (``max_neighbors``, ``k`` of a hybrid search): an integer >= 1,
+    clamped to ``largest`` (>= 1), the most any result can hold, so that an absurd bound costs
+    nothing."""
+    return min(positive_int(value, name, maximum=None), max(int(largest), 1))
+
+
+def unit_interval(value, name: str, *, include_zero: bool = False, include_one: bool = False) -> float:
+    """A real number in (0, 1), with either end admitted on request; NaN is refused."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    low_ok = value >= 0 if include_zero else value > 0
+    high_ok = value <= 1 if include_one else value < 1
+    if not (low_ok and high_ok):  # NaN fails both
+        interval = ("[" if include_zero else "(") + "0, 1" + ("]" if include_one else ")")
+        raise ValueError(f"{name} must be in {interval}, got {value}")
+    return value
+
+
+# Magnitudes float32 squared distances hold comfortably, summed over thousands of dimensions.
+_SAFE_MAGNITUDES = (2.0**-40, 2.0**40)
+
+
+def power_of_two_scale(peak: float) -> int:
+    """The exponent e such that values of largest magnitude ``peak`` times 2**e lie in [0.5, 1),
+    or 0 when ``peak`` (or 0) is already within 2**-40 to 2**40 (nothing to rescale). Scaling by
+    2**e is exact: it changes no bit but the exponent."""
+    if peak == 0 or _SAFE_MAGNITUDES[0] <= peak <= _SAFE_MAGNITUDES[1]:
+        return 0
+    return -math.frexp(peak)[1]
 
 
 def thread_count(num_threads) -> int:
     """0 tells the native core to use the process-wide default."""
     if num_threads is None:
         return 0
-    return positive_int(num_threads, "num_threads")
+    return positive_int(num_threads, "num_threads", maximum=MAX_THREADS)

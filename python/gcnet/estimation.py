@@ -2,16 +2,31 @@
 
 Every function returns ``T_target_source`` (4x4 float64, ``p_target = R p_source + t``) in the
 caller's frames. Internally both clouds are re-centred in float64 before the float32 work,
-and the transform is mapped back.
+and the transform is mapped back; coordinates farther than 1e12 from their cloud's centre
+(which float32 cannot square) are refused with an error naming the argument.
 """
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from . import _native
-from ._validation import as_points, positive_float, positive_int, thread_count
+from ._validation import (
+    as_array,
+    as_finite_points,
+    as_normals,
+    as_points,
+    positive_int,
+    power_of_two_scale,
+    radius,
+    recentred_float32,
+    thread_count,
+    unit_interval,
+)
 from .result import RegistrationResult
+from .transforms import as_transform
 
 
 def _translation(offset) -> np.ndarray:
@@ -25,18 +40,15 @@ def _to_caller_frame(T_rel, src_centre, tgt_centre) -> np.ndarray:
     return _translation(tgt_centre) @ np.asarray(T_rel) @ _translation(-np.asarray(src_centre))
 
 
-def _recentred(points, centre) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(points, np.float64) - centre, dtype=np.float32)
+def _centre(points: np.ndarray) -> np.ndarray:
+    return points.mean(axis=0) if len(points) else np.zeros(3)
 
 
 def _pairs(src, tgt, names=("source", "target")):
-    s = as_points(src, names[0])
-    t = as_points(tgt, names[1])
+    s = as_finite_points(src, names[0])
+    t = as_finite_points(tgt, names[1])
     if len(s) != len(t):
         raise ValueError(f"{names[0]} and {names[1]} must hold the same number of points ({len(s)} vs {len(t)})")
-    for arr, name in ((s, names[0]), (t, names[1])):
-        if not np.isfinite(arr).all():
-            raise ValueError(f"{name} contains NaN or infinite coordinates")
     return s, t
 
 
@@ -51,13 +63,19 @@ def fit_rigid(source, target, weights=None) -> np.ndarray | None:
         (fewer than 3 weighted pairs, or all collinear).
     """
     s, t = _pairs(source, target)
-    cs, ct = s.mean(axis=0) if len(s) else np.zeros(3), t.mean(axis=0) if len(t) else np.zeros(3)
+    cs, ct = _centre(s), _centre(t)
     w = None
     if weights is not None:
-        w = np.ascontiguousarray(weights, dtype=np.float32)
-        if w.shape != (len(s),) or not np.isfinite(w).all() or (w < 0).any():
+        w = as_array(weights)
+        if (w.shape != (len(s),) or not np.issubdtype(w.dtype, np.number) or np.iscomplexobj(w)
+                or not np.isfinite(w).all() or (w < 0).any()):
             raise ValueError(f"weights must be {len(s)} finite non-negative numbers")
-    T = _native.fit_rigid(_recentred(s, cs), _recentred(t, ct), w)
+        # The fit does not change under a common scale: weights beyond float32's range (or so
+        # small they would vanish in it) are scaled by a power of two first.
+        w = w.astype(np.float64, copy=False)
+        exponent = power_of_two_scale(float(w.max()) if w.size else 0.0)
+        w = np.ascontiguousarray(np.ldexp(w, exponent) if exponent else w, dtype=np.float32)
+    T = _native.fit_rigid(recentred_float32(s, cs, "source"), recentred_float32(t, ct, "target"), w)
     return None if T is None else _to_caller_frame(T, cs, ct)
 
 
@@ -76,9 +94,12 @@ def ransac(
 ) -> RegistrationResult:
     """RANSAC over putative correspondences, 3-point minimal sets.
 
-    Minimal sets failing the edge-length check (every edge of the source triangle within
-    ``edge_ratio`` of the target's, and vice versa) or not fitting within the threshold are
-    rejected before scoring. Stops once an all-inlier draw has happened with probability
+    Minimal sets failing the edge-length check or not fitting within the threshold are rejected
+    before scoring. The edge-length check compares the three edges of the source triangle
+    with the target's: a minimal set passes when, for every edge, the shorter of its two
+    lengths is at least ``edge_ratio`` times the longer (or they differ by at most twice the
+    threshold). A rigid motion keeps lengths, so true correspondences pass; ``edge_ratio`` = 1
+    asks for equal lengths (within the slack), values near 0 check almost nothing. Stops once an all-inlier draw has happened with probability
     ``confidence`` given the best inlier ratio so far, or after ``max_iterations`` draws; the
     best model is refit by least squares on its inliers. The same seed gives the same result
     at any thread count.
@@ -102,6 +123,10 @@ def ransac(
         source: (N, 3) source points; target: (M, 3) target points.
         correspondences: (K, 2) integer (source index, target index) pairs.
         inlier_threshold: a pair is an inlier when |T src - tgt| < threshold.
+        max_iterations: the most hypotheses drawn, >= 1.
+        confidence: in (0, 1), see above.
+        edge_ratio: in (0, 1], the edge-length check (see above).
+        seed: an integer (taken modulo 2**64).
         polish: run the GNC polish after the refit (see above).
 
     Returns:
@@ -111,25 +136,28 @@ def ransac(
     """
     sp = as_points(source, "source")
     tp = as_points(target, "target")
-    corr = np.asarray(correspondences)
+    corr = as_array(correspondences)
     if corr.ndim != 2 or corr.shape[1] != 2 or (corr.size and not np.issubdtype(corr.dtype, np.integer)):
-        raise ValueError(f"correspondences must be an integer (K, 2) array, got shape {corr.shape}")
-    corr = corr.astype(np.int64, copy=False)
+        raise ValueError(f"correspondences must be an integer (K, 2) array, got shape {corr.shape} "
+                         f"and dtype {corr.dtype}")
     if corr.size and (corr[:, 0].min() < 0 or corr[:, 0].max() >= len(sp) or corr[:, 1].min() < 0
-                      or corr[:, 1].max() >= len(tp)):
+                      or corr[:, 1].max() >= len(tp)):  # compared in their own dtype: uint64 cannot wrap
         raise ValueError("correspondences index outside source or target")
-    threshold = positive_float(inlier_threshold, "inlier_threshold")
+    corr = corr.astype(np.int64, copy=False)
+    threshold = radius(inlier_threshold, "inlier_threshold")
     iterations = positive_int(max_iterations, "max_iterations")
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    confidence = unit_interval(confidence, "confidence")
+    edge_ratio = unit_interval(edge_ratio, "edge_ratio", include_one=True)
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
     s, t = _pairs(sp[corr[:, 0]], tp[corr[:, 1]], ("source", "target"))
     if len(s) < 3:
         return RegistrationResult(np.eye(4), correspondences=corr, inlier_mask=np.zeros(len(corr), bool),
                                   converged=False, info={"reason": "fewer than 3 correspondences"})
     cs, ct = s.mean(axis=0), t.mean(axis=0)
-    out = _native.ransac(_recentred(s, cs), _recentred(t, ct), threshold, iterations, float(confidence),
-                         float(edge_ratio), int(seed) & 0xFFFFFFFFFFFFFFFF, thread_count(num_threads),
-                         polish=bool(polish))
+    out = _native.ransac(recentred_float32(s, cs, "source"), recentred_float32(t, ct, "target"), threshold,
+                         iterations, confidence, edge_ratio, int(seed) & 0xFFFFFFFFFFFFFFFF,
+                         thread_count(num_threads), polish=bool(polish))
     mask = out["inliers"].astype(bool)
     result = RegistrationResult(
         transformation=_to_caller_frame(out["transformation"], cs, ct) if out["converged"] else np.eye(4),
@@ -159,8 +187,9 @@ def icp_point_to_plane(
 
     Args:
         source: (N, 3) source points; target: (M, 3) target points and ``target_normals``
-            (M, 3) their unit normals, all float32/float64 in the caller's frames.
-        initial: 4x4 starting T_target_source (None: identity).
+            (M, 3) their unit normals, all finite float32/float64 in the caller's frames.
+        initial: rigid 4x4 starting T_target_source (None: identity); a scaled, sheared or
+            mirrored matrix is refused (the same check as :func:`gcnet.transforms.as_transform`).
         inlier_threshold: correspondences farther apart than this (in the clouds' unit) are ignored.
 
     Returns:
@@ -170,20 +199,17 @@ def icp_point_to_plane(
         (False when no source point ended within ``inlier_threshold``: the pose is then the last
         iterate, not a refinement).
     """
-    s = as_points(source, "source")
-    t = as_points(target, "target")
-    n = as_points(target_normals, "target_normals")
-    if len(n) != len(t):
-        raise ValueError("target_normals must have one row per target point")
-    T0 = np.eye(4) if initial is None else np.asarray(initial, dtype=np.float64)
-    if T0.shape != (4, 4) or not np.isfinite(T0).all():
-        raise ValueError("initial must be a finite 4x4 matrix")
-    cs = s.mean(axis=0) if len(s) else np.zeros(3)
-    ct = t.mean(axis=0) if len(t) else np.zeros(3)
+    s = as_finite_points(source, "source")
+    t = as_finite_points(target, "target")
+    n = as_normals(target_normals, len(t), "target_normals")
+    T0 = np.eye(4) if initial is None else as_transform(as_array(initial), "initial")
+    threshold = radius(inlier_threshold, "inlier_threshold")
+    iterations = positive_int(max_iterations, "max_iterations")
+    threads = thread_count(num_threads)
+    cs, ct = _centre(s), _centre(t)
     T_rel = _translation(-ct) @ T0 @ _translation(cs)
-    out = _native.icp_point_to_plane(_recentred(s, cs), _recentred(t, ct), np.ascontiguousarray(n, np.float32), T_rel,
-                                     positive_float(inlier_threshold, "inlier_threshold"), positive_int(max_iterations, "max_iterations"),
-                                     thread_count(num_threads))
+    out = _native.icp_point_to_plane(recentred_float32(s, cs, "source"), recentred_float32(t, ct, "target"), n,
+                                     T_rel, threshold, iterations, threads)
     fitness = float(out["fitness"])
     result = RegistrationResult(_to_caller_frame(out["transformation"], cs, ct), fitness=fitness,
                                 inlier_rmse=float(out["inlier_rmse"]) if fitness > 0 else float("inf"),

@@ -10,6 +10,10 @@ Conventions shared by every function here:
 * Batches are stacked clouds described by a ``lengths`` vector (KPConv style): the points of
   cloud ``b`` are rows ``sum(lengths[:b]) : sum(lengths[:b + 1])`` and only ever meet points of
   cloud ``b``. ``lengths=None`` means a single cloud.
+* Coordinates must lie within 1e12 of their cloud's centre (``MAX_COORDINATE``; float32 squares
+  them) and radii be at most 1e12; results that would take more than 4 GiB (a radius that makes
+  every point a neighbour of every other) raise ``MemoryError`` before anything is allocated,
+  naming the argument to change.
 * Neighbour lists are int32 (N, K), nearest first (ties broken by index), indices into the
   stacked supports, padded with ``len(supports)``. The one exception is ``search="kpconv"``
   (``radius_neighbors``, ``kpconv_pyramid``): the lists of KPConv's own search, which the
@@ -24,7 +28,19 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from . import _native
-from ._validation import as_lengths, as_normals, as_points, positive_float, positive_int, thread_count
+from ._validation import (
+    MAX_COORDINATE,
+    as_array,
+    as_lengths,
+    as_normals,
+    as_points,
+    count_limit,
+    positive_float,
+    positive_int,
+    radius as as_radius,
+    require_finite,
+    thread_count,
+)
 
 __all__ = [
     "GridSubsampleResult",
@@ -38,6 +54,11 @@ __all__ = [
     "ppf",
     "smooth_normals",
 ]
+
+
+# The most levels kpconv_pyramid builds (gcnet::kMaxPyramidLevels): the coarsest voxel is then
+# 2**31 first voxels.
+MAX_LEVELS = 32
 
 
 class GridSubsampleResult(NamedTuple):
@@ -108,10 +129,13 @@ def grid_subsample(
         raise ValueError(f'order="kpconv" is the order of KPConv\'s cells and needs cells="kpconv", got {cells!r}')
     pts = as_points(points)
     voxel = positive_float(voxel_size, "voxel_size")
+    if cells == "kpconv" and voxel > MAX_COORDINATE:
+        raise ValueError(f'voxel_size must be at most {MAX_COORDINATE:.0e} with cells="kpconv" (its cells are '
+                         f"computed in float32), got {voxel:g}")
     lens = as_lengths(lengths, len(pts))
     feats = None
     if features is not None:
-        feats = np.asarray(features)
+        feats = as_array(features)
         if feats.dtype not in (np.float32, np.float64):
             raise TypeError(f"features must be a float32 or float64 array, got dtype {feats.dtype}")
         if feats.ndim not in (1, 2) or feats.shape[0] != len(pts):
@@ -179,7 +203,8 @@ def radius_neighbors(
         supports: (Ns, 3) float32/float64, in the same frame as the queries.
         radius: search radius, > 0.
         max_neighbors: keep only the nearest ``max_neighbors`` (K = max_neighbors); None keeps
-            all, with K = the largest count.
+            all, with K = the largest count (refused with ``MemoryError`` when the lists would
+            take more than 4 GiB: a radius that takes in whole clouds needs a max_neighbors).
         query_lengths, support_lengths: (B,) point counts of stacked batches, given together.
         return_distances: also return the Euclidean distances.
         search: ``"fast"`` or ``"kpconv"``, see above.
@@ -192,7 +217,7 @@ def radius_neighbors(
     if search not in ("fast", "kpconv"):
         raise ValueError(f'search must be "fast" or "kpconv", got {search!r}')
     q, s, ql, sl = _search_inputs(queries, supports, query_lengths, support_lengths)
-    r = positive_float(radius, "radius")
+    r = as_radius(radius, "radius")
     limit = 0 if max_neighbors is None else positive_int(max_neighbors, "max_neighbors")
     native = _native.kpconv_radius_neighbors if search == "kpconv" else _native.radius_neighbors
     indices, distances = native(q, s, r, limit, ql, sl, bool(return_distances), thread_count(num_threads))
@@ -213,7 +238,9 @@ def knn(queries, supports, k: int, query_lengths=None, support_lengths=None, *, 
         Euclidean distances.
     """
     q, s, ql, sl = _search_inputs(queries, supports, query_lengths, support_lengths)
-    k = positive_int(k, "k")
+    k = positive_int(k, "k", maximum=None)
+    if len(q) and k > len(s):
+        raise ValueError(f"k={k} is larger than the number of supports ({len(s)})")
     return _native.knn(q, s, k, ql, sl, thread_count(num_threads))
 
 
@@ -249,7 +276,7 @@ def estimate_normals(
 
     Args:
         points: (N, 3) float32/float64.
-        k: the most neighbours per point, >= 1.
+        k: the most neighbours per point, >= 1 (more than a cloud holds means all of them).
         radius: optional search radius, > 0.
         orient_towards: optional viewpoint (3,) in the points' frame (e.g. the sensor origin);
             every normal is flipped to face it. Without it the sign is arbitrary.
@@ -262,12 +289,15 @@ def estimate_normals(
     if neighborhood not in ("fast", "open3d"):
         raise ValueError(f'neighborhood must be "fast" or "open3d", got {neighborhood!r}')
     pts = as_points(points)
-    k = positive_int(k, "k")
-    r = 0.0 if radius is None else positive_float(radius, "radius")
+    k = count_limit(k, "k", len(pts))
+    r = 0.0 if radius is None else as_radius(radius, "radius")
     view = None
     if orient_towards is not None:
         try:
-            view = np.asarray(orient_towards, dtype=np.float64).reshape(-1)
+            view = as_array(orient_towards)
+            if view.dtype.kind not in "biuf":  # complex, strings, objects
+                raise TypeError(f"dtype {view.dtype}")
+            view = view.astype(np.float64).reshape(-1)
         except (TypeError, ValueError) as exc:
             raise TypeError(f"orient_towards must be a finite 3-vector of numbers, got {orient_towards!r}") from exc
         if view.shape != (3,) or not np.isfinite(view).all():
@@ -342,7 +372,7 @@ def kpconv_pyramid(
         points: (N, 3) float32/float64 stacked clouds.
         lengths: (B,) point counts, or None for one cloud.
         first_voxel: voxel of level 0, > 0.
-        num_levels: number of levels, >= 1.
+        num_levels: number of levels, 1 to 32.
         conv_radius: conv radius in voxels (2.5 for 3DMatch).
         neighbor_limits: per level, the most conv/pooling neighbours kept (None or 0 = all).
         upsample_neighbors: columns of the upsampling lists (1 = nearest coarse point only).
@@ -356,8 +386,15 @@ def kpconv_pyramid(
     pts = as_points(points)
     lens = as_lengths(lengths, len(pts))
     dl = positive_float(first_voxel, "first_voxel")
-    levels = positive_int(num_levels, "num_levels")
+    levels = positive_int(num_levels, "num_levels", maximum=MAX_LEVELS)
     radius = positive_float(conv_radius, "conv_radius")
+    coarsest = dl * radius * 2 ** (levels - 1)
+    if coarsest > MAX_COORDINATE:
+        raise ValueError(
+            f"first_voxel * conv_radius * 2**(num_levels - 1) = {coarsest:g}, the coarsest level's conv radius, must be "
+            f"at most {MAX_COORDINATE:.0e} (the kernels' float32 working precision): lower first_voxel, conv_radius or "
+            "num_levels"
+        )
     if neighbor_limits is None:
         neighbor_limits = [None] * levels
     neighbor_limits = list(neighbor_limits)
@@ -406,7 +443,8 @@ def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_thread
         normals: (N, 3) float32/float64 unit normals, one per point (used as given, not
             re-normalised), e.g. from :func:`estimate_normals` or :func:`smooth_normals`.
         radius: neighbourhood radius, > 0 (0.8 m for 3DMatch).
-        k: columns per row, >= 1; rows with fewer neighbours are padded.
+        k: columns per row, >= 1; rows with fewer neighbours are padded (``MemoryError`` when
+            the (N, k, 4) features would take more than 4 GiB).
         lengths: (B,) point counts of a stacked batch, or None for one cloud.
 
     Returns:
@@ -415,7 +453,7 @@ def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_thread
     """
     pts = as_points(points)
     nrm = as_normals(normals, len(pts))
-    r = positive_float(radius, "radius")
+    r = as_radius(radius, "radius")
     k = positive_int(k, "k")
     lens = as_lengths(lengths, len(pts))
     neighbors, features = _native.ppf(pts, nrm, lens, r, k, thread_count(num_threads))
@@ -457,8 +495,7 @@ def smooth_normals(
     sl = as_lengths(superpoint_lengths, len(sp), "superpoint_lengths")
     pl = as_lengths(point_lengths, len(pts), "point_lengths")
     for name, array in (("superpoints", sp), ("points", pts)):
-        if not np.isfinite(array).all():
-            raise ValueError(f"{name} contains NaN or infinite values")
+        require_finite(array, name)
     if (sl is None) != (pl is None):
         raise ValueError("superpoint_lengths and point_lengths must be given together")
     sl_all = np.array([len(sp)], dtype=np.int64) if sl is None else sl

@@ -7,30 +7,48 @@ from typing import Sequence
 import numpy as np
 
 from . import _native
-from ._validation import as_points, positive_float, thread_count
+from ._validation import as_array, as_finite_points, as_float32_offsets, positive_float, power_of_two_scale, thread_count
 
 
 def _features(value, name: str) -> np.ndarray:
-    arr = np.asarray(value)
+    """(N, D) finite float32/float64 descriptors, in their own dtype (see :func:`_float32_pair`)."""
+    arr = as_array(value)
     if arr.dtype not in (np.float32, np.float64):
         raise TypeError(f"{name} must be a float32 or float64 array, got dtype {arr.dtype}")
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D (N, D) array, got shape {arr.shape}")
-    arr = np.ascontiguousarray(arr, dtype=np.float32)
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or infinite values")
     return arr
 
 
+def _float32_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Two descriptor sets as C-contiguous float32, scaled together by a power of two when their
+    largest magnitude is too large or too small for float32 squared distances (which would
+    overflow to inf or vanish into denormals). Nearest neighbours do not change under a common
+    scale, and a power of two changes no bit but the exponent. Returns (a, b, factor): the
+    true distances are the scaled ones times ``factor``."""
+    peak = max(float(np.abs(x).max()) if x.size else 0.0 for x in (a, b))
+    exponent = power_of_two_scale(peak)
+    if exponent:
+        a, b = np.ldexp(a, exponent), np.ldexp(b, exponent)
+    return np.ascontiguousarray(a, np.float32), np.ascontiguousarray(b, np.float32), 2.0**-exponent
+
+
 def nearest_features(queries, refs, *, num_threads=None) -> tuple[np.ndarray, np.ndarray]:
     """Exact nearest neighbour of each query row among the rows of ``refs`` (any dimension D).
 
+    Computed in float32; descriptors of any finite magnitude (float64 beyond float32's range
+    included) are first scaled together by a power of two, so squared distances neither
+    overflow nor underflow.
+
     Args:
-        queries: (N, D) float descriptors; refs: (M, D).
+        queries: (N, D) float descriptors; refs: (M, D). numpy arrays or torch tensors (detached).
 
     Returns:
         ``(indices, distances)``: int64 (N,) row of ``refs`` nearest to each query (ties to
-        the lower index) and float32 (N,) Euclidean distances. Memory stays O((N + M) D).
+        the lower index) and float32 (N,) Euclidean distances (inf where one exceeds float32's
+        range). Memory stays O((N + M) D).
     """
     q = _features(queries, "queries")
     r = _features(refs, "refs")
@@ -38,8 +56,13 @@ def nearest_features(queries, refs, *, num_threads=None) -> tuple[np.ndarray, np
         raise ValueError(f"queries and refs must have the same dimension, got {q.shape[1]} and {r.shape[1]}")
     if len(r) == 0 and len(q):
         raise ValueError("refs is empty: there is nothing to match against")
+    q, r, factor = _float32_pair(q, r)
     indices, sq = _native.nearest_features(q, r, thread_count(num_threads))
-    return indices, np.sqrt(sq)
+    distances = np.sqrt(sq)
+    if factor != 1.0:
+        with np.errstate(over="ignore"):  # distances beyond float32's range are inf
+            distances = (distances.astype(np.float64) * factor).astype(np.float32)
+    return indices, distances
 
 
 def match_features(source_features, target_features, *, mutual: bool = False, num_threads=None) -> np.ndarray:
@@ -93,8 +116,8 @@ def consistent_voting(
         raise ValueError(f"consistent voting needs at least 2 feature levels, got {len(source_levels)}")
     src = [_features(f, f"source_levels[{i}]") for i, f in enumerate(source_levels)]
     tgt = [_features(f, f"target_levels[{i}]") for i, f in enumerate(target_levels)]
-    sp = as_points(source_points, "source_points")
-    tp = as_points(target_points, "target_points")
+    sp = as_finite_points(source_points, "source_points")
+    tp = as_finite_points(target_points, "target_points")
     for i, (s, t) in enumerate(zip(src, tgt)):
         if len(s) != len(sp) or len(t) != len(tp):
             raise ValueError(f"level {i}: source_levels must have one row per source point ({len(sp)}) and "
@@ -105,6 +128,8 @@ def consistent_voting(
     if len(sp) == 0 or len(tp) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int32)
     # Agreement is a distance between target points: re-centre them for float32.
-    tp32 = np.ascontiguousarray(tp - tp.mean(axis=0), dtype=np.float32)
+    tp32 = as_float32_offsets(tp - tp.mean(axis=0), "target_points")
+    for i, (s, t) in enumerate(zip(src, tgt)):
+        src[i], tgt[i], _ = _float32_pair(s, t)
     source, target, level = _native.consistent_voting(src, tgt, tp32, d, thread_count(num_threads))
     return np.stack([source, target], axis=1), level
