@@ -65,7 +65,7 @@ def test_the_settled_surfaces_match_an_exact_icp_oracle():
         close = d < radius * threshold
         moved = apply(gcnet.estimation.fit_rigid(moved[close], tgt[i[close]]), moved)
     d, _ = tree.query(moved)
-    fitness, coincidence, motion = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
+    fitness, coincidence, motion, _ = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
     assert fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
     assert coincidence == pytest.approx(np.sum(d < threshold) / np.sum(d < 4 * threshold), abs=2e-3)
     assert motion > 0.1  # it did move off the tilted start

@@ -79,12 +79,12 @@ def _evaluate(src, tgt, T, threshold, num_threads) -> tuple[dict, np.ndarray]:
 
 # Draws of each runner-up search: the runner-ups only need to be found, not polished to the
 # last inlier, and this keeps the search a few percent of a registration.
-ALTERNATIVE_ITERATIONS = 10_000
+ALTERNATIVE_ITERATIONS = 3_000
 # A correspondence within this many inlier thresholds of an earlier pose counts as explained by
 # it: the next search must find a pose apart from the earlier ones, not their near-inliers.
 EXPLAINED = 3.0
 # A runner-up is verified (and may win) when it has at least this share of the best's inliers.
-CONTENDER_SUPPORT = 0.5
+CONTENDER_SUPPORT = 0.7
 
 
 def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_iterations, confidence, seed,

@@ -40,9 +40,9 @@ bench_verification.py`` fits it on its design seeds and measures the calibration
 seeds; the figures are in benchmarks/RESULTS.md). ``converged`` is ``score >= min_score``
 (default :data:`DEFAULT_MIN_SCORE`).
 
-Cost: two radius searches of at most 1,500 sampled points, a 3x3 eigen-decomposition, four
+Cost: a radius search and a kNN search of at most 1,000 sampled points, a 3x3 eigen-decomposition, four
 small ICP steps in numpy and sums over the nearest-neighbour distances the evaluation already
-computed; the runner-up search adds two RANSAC runs of at most 10,000 draws. The share of the
+computed; the runner-up search adds two RANSAC runs of at most 3,000 draws. The share of the
 registration time is measured by benchmarks/bench_verification.py (RESULTS.md).
 """
 
@@ -64,12 +64,12 @@ DEFAULT_MIN_SCORE = 0.5
 UNIT_RATIO = 20.0  # extents differing more than this: a unit mismatch
 CHANCE_SAMPLES = 500  # correspondences sampled to measure the chance rate p0
 COINCIDENCE_RADIUS = 4.0  # in inlier thresholds
-SURFACE_SAMPLES = 1500  # source points the settling ICP moves
+SURFACE_SAMPLES = 1000  # source points the settling ICP moves
 SETTLING_RADII = (3.0, 2.0, 1.5, 1.0)  # correspondence distance of each ICP step, in thresholds
 # The searches on the samples above are small (<= 2,000 queries): one thread is as fast, and a
 # parallel region per call costs more than it saves on a busy machine.
 SMALL_SEARCH_THREADS = 1
-SETTLING_CANDIDATES = 16  # nearest target points kept per sample point for the settling ICP
+SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the settling ICP
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
 # maximum likelihood (benchmarks/bench_verification.py fit, on its design seeds 1000, 2000, 5000
@@ -143,14 +143,14 @@ def _surface_agreement(distances: np.ndarray, threshold: float) -> tuple[float, 
     return (within / len(distances) if len(distances) else 0.0), (within / near if near else 0.0)
 
 
-def _settled_surfaces(src, tgt, T, threshold, rng, num_threads) -> tuple[float, float, float] | None:
+def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
     """The surfaces' agreement after a short point-to-point ICP from ``T`` on a sample of the
-    source: (fitness, coincidence, motion in thresholds). A right but coarse pose (a few degrees
+    source: (fitness, coincidence, motion in thresholds, (fitness, coincidence) of the sample at
+    ``T`` itself), or None without points. A right but coarse pose (a few degrees
     off, as RANSAC leaves low-overlap or small clouds) settles onto coinciding surfaces; a wrong
     one stays crossed. The pose itself is not changed (``refine`` does that).
 
-    One radius search gives each sample point its target candidates within the widest ICP
-    distance; the ICP steps then pick the nearest candidate in numpy (the settling moves points
+    One kNN search gives each sample point its nearest target candidates within reach; the ICP steps then pick the nearest candidate in numpy (the settling moves points
     by a fraction of that distance, so the candidates stay the right ones)."""
     from . import estimation, geometry
 
@@ -159,8 +159,10 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads) -> tuple[float, 
     sample = src if len(src) <= SURFACE_SAMPLES else src[np.sort(rng.choice(len(src), SURFACE_SAMPLES, replace=False))]
     start = transforms.apply(T, sample)
     reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
-    index = geometry.radius_neighbors(start, tgt, reach, SETTLING_CANDIDATES, num_threads=SMALL_SEARCH_THREADS)
-    valid = index < len(tgt)
+    # The nearest few by kNN, then cut at the reach: a radius search this wide would gather and
+    # sort hundreds of neighbours per point on a dense surface only to keep the nearest.
+    index, dist = geometry.knn(start, tgt, min(SETTLING_CANDIDATES, len(tgt)), num_threads=SMALL_SEARCH_THREADS)
+    valid = dist <= reach
     candidates = tgt[np.where(valid, index, 0)]  # (S, C, 3); invalid slots masked below
 
     def nearest(moved):
@@ -170,6 +172,7 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads) -> tuple[float, 
         rows = np.arange(len(moved))
         return (d[rows, best] if d.shape[1] else np.full(len(moved), np.inf)), best
 
+    at_start = _surface_agreement(nearest(start)[0], threshold)
     moved = start
     for radius in SETTLING_RADII:
         dist, best = nearest(moved)
@@ -183,7 +186,7 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads) -> tuple[float, 
     # Points that came within reach only after moving are not seen: they count as far, as at T.
     fitness, coincidence = _surface_agreement(nearest(moved)[0], threshold)
     motion = float(np.sqrt(np.mean(np.sum((moved - start) ** 2, axis=1)))) / threshold
-    return fitness, coincidence, motion
+    return fitness, coincidence, motion, at_start
 
 
 def _extent(points: np.ndarray) -> float:
@@ -282,7 +285,8 @@ def verify_pose(
         inlier_threshold: the inlier distance of the estimation, in the points' unit.
         num_tests: hypotheses the estimator tried (RANSAC's draws), the a-contrario test count.
         nearest_distances: (N,) distance of each moved source point to its nearest target
-            point, if already computed (:func:`gcnet.registration.evaluate_registration` does).
+            point, if already computed (:func:`gcnet.registration.evaluate_registration` does):
+            the unsettled ``fitness`` / ``coincidence`` then cover every point, else the sample.
         runner_up_inliers: the inliers of the strongest distinct pose the estimator found
             besides this one (None: not searched). A runner-up nearly as strong makes the pose
             ambiguous, as in a symmetric room.
@@ -328,16 +332,12 @@ def verify_pose(
     evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
                                    else 0.0)
 
-    if nearest_distances is None:
-        from . import geometry
-
-        _, dist = geometry.knn(transforms.apply(T, src), tgt, 1, num_threads=num_threads) if len(src) and len(tgt) else (None, np.zeros((0, 1)))
-        nearest_distances = dist[:, 0]
-    evidence["fitness"], evidence["coincidence"] = _surface_agreement(np.asarray(nearest_distances, np.float64),
-                                                                      threshold)
-
     settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), num_threads) if k >= 3 else None
-    evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"] = settled or (0.0, 0.0, 0.0)
+    evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"], at_start = \
+        settled or (0.0, 0.0, 0.0, (0.0, 0.0))
+    if nearest_distances is not None:  # every source point's: exact, rather than the sample's
+        at_start = _surface_agreement(np.asarray(nearest_distances, np.float64), threshold)
+    evidence["fitness"], evidence["coincidence"] = at_start
 
     units_ok = 1 / UNIT_RATIO <= evidence["extent_ratio"] <= UNIT_RATIO
     score = score_from_evidence(evidence) if k >= 3 and units_ok else 0.0
