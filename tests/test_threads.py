@@ -40,6 +40,28 @@ def test_bad_values(restore_num_threads, value):
     assert gcnet.get_num_threads() == 2  # a rejected value changes nothing
 
 
+@pytest.mark.parametrize("value", [1025, 2**31 - 1, 2**31, 2**40, 2**63, 2**64, -(2**31) - 1])
+def test_huge_counts_are_one_error_naming_the_argument(restore_num_threads, value):
+    """Beyond what a C int holds pybind11 would answer "incompatible function arguments" with
+    its signature dump: the bound is checked in Python, and the message names the argument, its
+    range and the value."""
+    gcnet.set_num_threads(2)
+    with pytest.raises(ValueError) as info:
+        gcnet.set_num_threads(value)
+    message = str(info.value)
+    assert message.startswith("num_threads must be")
+    assert "[0, 1024]" in message and str(value) in message
+    assert "incompatible" not in message and "\n" not in message
+    assert gcnet.get_num_threads() == 2
+
+
+def test_the_largest_count_and_numpy_integers_are_accepted(restore_num_threads):
+    gcnet.set_num_threads(1024)
+    assert gcnet.get_num_threads() == 1024
+    gcnet.set_num_threads(np.int64(3))
+    assert gcnet.get_num_threads() == 3
+
+
 def test_default_is_used_when_none_given(restore_num_threads):
     """With the default set to 1 the result equals an explicit num_threads=1 call."""
     rng = np.random.default_rng(0)
