@@ -7,7 +7,10 @@ identical; validation, checkpoints and logs happen on rank 0, and the decisions 
 (the saliency switch) are broadcast to every rank.
 
 Files in ``out_dir``: ``last.pt`` (every epoch), ``best.pt`` (best validation inlier ratio of
-the h level), ``history.json`` (one record per epoch) and ``curve.png``.
+the h level; without validation the lowest training loss), ``history.json`` (one record per
+epoch) and ``curve.png``. An ``out_dir`` that already holds a run is refused unless the run is
+resumed (``resume``) or replaced (``overwrite``). Each epoch logs one line (INFO), and the end
+one naming the best checkpoint.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from .model.gcnet import GCNet
 from .model.loss import GCNetLoss, feature_nearest
 from .model.training_pairs import GCNetPairs, collate_single
 
-__all__ = ["TrainOptions", "train", "match_metrics"]
+__all__ = ["TrainOptions", "train", "match_metrics", "existing_run", "epoch_line", "best_line"]
 
 log = logging.getLogger(__name__)
 LEVELS = ("h", "m", "l")
@@ -49,6 +52,49 @@ class TrainOptions:
     calibration_pairs: int = 50
     progress: bool = True
     num_threads: int | None = None  # torch / native threads per process
+    overwrite: bool = False  # replace a run already in out_dir (else it is refused unless resumed)
+
+
+# The files of a run in out_dir: what refuses a fresh start there, and what overwrite removes.
+RUN_FILES = ("last.pt", "best.pt", "history.json", "curve.png")
+
+
+def existing_run(out_dir) -> list[str]:
+    """The files of a training run already in ``out_dir`` (none: an empty list)."""
+    return [name for name in RUN_FILES if (Path(out_dir) / name).exists()]
+
+
+def _metric(record: dict) -> float:
+    """What best.pt is chosen by: the validation inlier ratio (h level), else minus the training loss."""
+    return record.get("val_ir_h", -record.get("train_loss", math.inf))
+
+
+def epoch_line(record: dict, epochs: int) -> str:
+    """One human-readable line for a history record:
+    ``epoch 3/12: loss 0.412, val loss 0.503, val IR 31.0 %, val FMR 71.2 %, 8.1 s``."""
+    parts = [f"loss {record['train_loss']:.3f}" if "train_loss" in record else "no steps"]
+    if "val_loss" in record:
+        parts.append(f"val loss {record['val_loss']:.3f}")
+    if "val_ir_h" in record:
+        parts.append(f"val IR {100 * record['val_ir_h']:.1f} %")
+    if "val_fmr_h" in record:
+        parts.append(f"val FMR {100 * record['val_fmr_h']:.1f} %")
+    parts.append(f"{record['seconds']:.1f} s")
+    if record.get("skipped"):
+        parts.append(f"{record['skipped']} of {record['steps']} pairs skipped (non-finite loss)")
+    return f"epoch {record['epoch']}/{epochs}: " + ", ".join(parts)
+
+
+def best_line(history: list[dict], out_dir) -> str | None:
+    """The line naming the best checkpoint of ``history`` (None before the first epoch)."""
+    if not history:
+        return None
+    best = max(history, key=_metric)  # the first of equals, as training keeps it
+    if "val_ir_h" in best:
+        why = f"val IR {100 * best['val_ir_h']:.1f} %"
+    else:
+        why = f"no validation: lowest training loss {best.get('train_loss', math.nan):.3f}"
+    return f"best checkpoint: {Path(out_dir) / 'best.pt'} (epoch {best['epoch']}, {why})"
 
 
 def _distributed() -> tuple[int, int]:
@@ -206,6 +252,19 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
     resume = options.resume
     if resume == "auto":
         resume = out_dir / "last.pt" if (out_dir / "last.pt").is_file() else None
+    if resume is None:
+        found = existing_run(out_dir)
+        if found and not options.overwrite:
+            if options.resume == "auto":
+                raise ValueError(f"{out_dir} holds a training run ({', '.join(found)}) but no last.pt to resume: "
+                                 "replace it with --overwrite (overwrite=True) or train into another --out")
+            raise ValueError(f"{out_dir} already holds a training run ({', '.join(found)}): continue it with "
+                             "--resume auto (resume='auto'), replace it with --overwrite (overwrite=True), or "
+                             "train into another --out")
+        if found and rank == 0:
+            for name in found:  # a stale best.pt must never pass for this run's
+                (out_dir / name).unlink()
+            log.info("replacing the run in %s (%s)", out_dir, ", ".join(found))
     state = load_checkpoint(resume, map_location="cpu") if resume else None
     if state is not None:
         config = GCNetConfig.from_dict(state["config"])
@@ -281,7 +340,7 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
                 if not use_saliency and record["val_fmr_h"] > schedule.saliency_switch_recall:
                     decision = [True]
             history.append(record)
-            metric = record.get("val_ir_h", -record["train_loss"])
+            metric = _metric(record)
             save_state = dict(optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(), epoch=epoch,
                               use_saliency=decision[0], history=history, best=max(best, metric))
             save_checkpoint(out_dir / "last.pt", model, **save_state)
@@ -290,8 +349,11 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
                 save_checkpoint(out_dir / "best.pt", model, **save_state)
             (out_dir / "history.json").write_text(json.dumps(history, indent=1))
             _plot_history(history, out_dir / "curve.png")
-            log.info("epoch %d: %s", epoch + 1, {k: round(v, 4) for k, v in record.items() if isinstance(v, float)})
+            log.info("%s", epoch_line(record, epochs))
         if world > 1:
             torch.distributed.broadcast_object_list(decision, src=0)
         use_saliency = bool(decision[0])
+    last = best_line(history, out_dir) if rank == 0 and (out_dir / "best.pt").is_file() else None
+    if last:
+        log.info("%s", last)
     return model
