@@ -20,6 +20,9 @@ are accepted, so a checkpoint from an untrusted source cannot run code while it 
 
 from __future__ import annotations
 
+import re
+import warnings
+import zipfile
 from pathlib import Path
 
 import torch
@@ -50,17 +53,63 @@ def save_checkpoint(path, model: GCNet, **state) -> Path:
     return path
 
 
+def _not_a_checkpoint(path: Path) -> str | None:
+    """Why the file at ``path`` is plainly not a torch checkpoint, from its first bytes (None
+    when it may be one: a torch zip archive, or a pickle as torch's legacy format writes it)."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if not head:
+        return "the file is empty"
+    if head.startswith(b"\x93NUMPY"):
+        return "it is a NumPy .npy array"
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+        if any(name.endswith(".npy") for name in names):
+            return "it is a NumPy .npz archive"
+        if not any(name.endswith("data.pkl") for name in names):
+            return "it is a zip archive without a torch checkpoint's data.pkl"
+        return None
+    if head.startswith(b"PK\x03\x04"):
+        return "it is a damaged zip archive (cut short?)"
+    if head[0] != 0x80:  # every pickle torch writes starts with the PROTO opcode
+        printable = all(32 <= b < 127 or b in b"\t\r\n" for b in head)
+        return "it is a text file" if printable else "it is neither a torch zip archive nor a pickle"
+    return None
+
+
+# Where torch names the global that a weights-only load refused.
+_REFUSED_GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
+
+
 def _read(path: Path, map_location):
+    if path.is_dir():
+        raise ValueError(f"{path}: a folder, not a checkpoint file")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
+    why = _not_a_checkpoint(path)
+    if why is not None:
+        raise ValueError(f"{path}: not a readable gcnet checkpoint ({why})")
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns about pickle protocols its weights-only reader was not written for;
+            # the load below says whether it read the file.
+            warnings.filterwarnings("ignore", message=".*pickle protocol", category=UserWarning)
+            return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for bad or unsafe files
-        # torch's message suggests weights_only=False, which would run the file's code: never.
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        if "weights_only" in str(exc) or "Unsupported global" in str(exc):
-            reason = "it holds Python objects other than tensors and containers, which are refused unloaded"
-        raise ValueError(f"{path}: not a readable gcnet checkpoint ({reason})") from exc
+        # torch's own message suggests weights_only=False, which would run the file's code:
+        # never repeat it. One line, in gcnet's words.
+        text = str(exc)
+        refused = _REFUSED_GLOBAL.search(text)
+        if refused:
+            reason = (f"it holds Python objects ({refused.group(1)}) beyond tensors and containers, and gcnet "
+                      "reads checkpoints without running any code from them")
+        elif "weights_only" in text or "Weights only" in text:
+            reason = "a pickle that is not a torch checkpoint"
+        else:
+            first = text.splitlines()[0].strip() if text.strip() else ""
+            reason = f"torch cannot read it: {type(exc).__name__}" + (f": {first}" if first else "")
+        raise ValueError(f"{path}: not a readable gcnet checkpoint ({reason})") from None
 
 
 def _config_of(config) -> GCNetConfig | None:
