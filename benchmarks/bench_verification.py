@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from collections import defaultdict
@@ -187,8 +188,9 @@ def report(args) -> None:
               "rejected & wrong | wrong rejected | correct kept | ECE (10 bins) | poses right (RANSAC's best -> "
               "verified best) | right among converged (before -> after verification) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     groups = defaultdict(list)
+    synthetic_name = re.compile(rf"^({'|'.join(KINDS)})-s\d+-\d+$")  # what _pairs names them
     for r in records:
-        family = "real" if not r["name"].startswith(KINDS) else r["kind"]
+        family = r["kind"] if synthetic_name.match(r["name"]) else "real"
         groups[(family, r["method"])].append(r)
         groups[("all", r["method"])].append(r)
         groups[("all", "both")].append(r)
@@ -199,10 +201,9 @@ def report(args) -> None:
     text = "\n".join(lines)
     print(text)
     if args.write_results:
-        env = timing.environment()
-        with open(HERE / "RESULTS.md", "a", encoding="utf-8") as f:
-            f.write(f"\n\n## bench_verification: is `converged` right? ({env.get('date', '')}, {env.get('cpu', '')})\n\n"
-                    f"Files: {', '.join(args.files)}\n\n{text}\n")
+        heading = f"bench_verification: is `converged` right? ({args.label or ', '.join(args.files)})"
+        body = (f"{timing.today()}, {timing.machine_line()}, gcnet {timing.git_revision()}.\n\n{text}\n")
+        timing.update_results(HERE / "RESULTS.md", heading, body)
 
 
 def main(argv=None) -> None:
@@ -222,7 +223,8 @@ def main(argv=None) -> None:
     f.add_argument("files", nargs="+")
     r = sub.add_parser("report")
     r.add_argument("files", nargs="+")
-    r.add_argument("--write-results", action="store_true")
+    r.add_argument("--write-results", action="store_true", help="add (or replace) this section of RESULTS.md")
+    r.add_argument("--label", default=None, help="what the files are, for the section heading")
     args = parser.parse_args(argv)
     {"collect": collect, "fit": fit, "report": report}[args.command](args)
 
