@@ -187,3 +187,29 @@ def test_register_refuses_seeds_it_cannot_honour(seed, error):
     cloud = rng.random((500, 3))
     with pytest.raises(error, match="seed"):
         gcnet.register(cloud, cloud, seed=seed)
+
+
+def test_a_user_method_is_verified_or_not_trusted():
+    """A method of the user's own goes through the same verification when it reports its
+    correspondences; without them, or with a pose that is not rigid, it is not trusted."""
+    from gcnet import methods
+
+    src, tgt, T_gt, threshold = _scene()
+    corr = _correspondences(src, tgt, T_gt, threshold, outliers=500, rng=np.random.default_rng(9))
+    outputs = {
+        "right": gcnet.result.RegistrationResult(T_gt, converged=True, num_iterations=100, info={
+            "src_corr_points": src[corr[:, 0]], "tgt_corr_points": tgt[corr[:, 1]], "inlier_threshold": threshold}),
+        "bare": T_gt,
+        "scaled": gcnet.result.RegistrationResult(np.diag([2.0, 2.0, 2.0, 1.0]) @ T_gt, converged=True, info={
+            "src_corr_points": src[corr[:, 0]], "tgt_corr_points": tgt[corr[:, 1]], "inlier_threshold": threshold}),
+    }
+    verdicts = {}
+    for label, output in outputs.items():
+        methods.register_method(f"user-{label}", lambda output=output, **options: (lambda s, t: output))
+        try:
+            verdicts[label] = gcnet.register(src, tgt, method=f"user-{label}")
+        finally:
+            methods.unregister_method(f"user-{label}")
+    assert verdicts["right"].converged and verdicts["right"].score > 0.9
+    assert not verdicts["bare"].converged and "cannot be verified" in verdicts["bare"].info["reason"]
+    assert not verdicts["scaled"].converged and "not a rigid transform" in verdicts["scaled"].info["reason"]

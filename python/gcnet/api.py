@@ -9,6 +9,7 @@ from ._inputs import as_cloud
 from ._validation import positive_float, positive_int, thread_count
 from .methods import as_result, get_method
 from .result import RegistrationResult
+from .transforms import rigidity_problem
 from .verification import DEFAULT_MIN_SCORE, apply_min_score, verify_pose
 
 MAX_SEED = 2**63 - 1
@@ -36,6 +37,11 @@ def _verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_
         result.score, result.converged = 0.0, False
         result.info["reason"] = ("the method reported no correspondences (info['src_corr_points'] / "
                                  "['tgt_corr_points']), so its pose cannot be verified")
+        return result
+    problem = rigidity_problem(result.transformation)
+    if problem:
+        result.score, result.converged = 0.0, False
+        result.info["reason"] = f"the method's transformation is not a rigid transform: {problem}"
         return result
     threshold = result.info.get("inlier_threshold")
     if threshold is None:

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import transforms
+from ._validation import as_points, positive_float
 
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
@@ -189,6 +190,13 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
     return fitness, coincidence, motion, at_start
 
 
+def _finite_points(value, name: str) -> np.ndarray:
+    points = np.asarray(as_points(value, name), dtype=np.float64)
+    if not np.isfinite(points).all():
+        raise ValueError(f"{name} contains NaN or infinite coordinates")
+    return points
+
+
 def _extent(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
 
@@ -237,7 +245,8 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
     ratio = evidence["extent_ratio"]
     if ratio > UNIT_RATIO or ratio < 1 / UNIT_RATIO:
         bigger, smaller = ("source", "target") if ratio > 1 else ("target", "source")
-        return f"the {bigger} looks {max(ratio, 1 / ratio):.0f}x larger than the {smaller}: check the units"
+        factor = "infinitely" if ratio in (0.0, math.inf) else f"{max(ratio, 1 / ratio):.0f}x"
+        return f"the {bigger} looks {factor} larger than the {smaller}: check the units"
     k, n = evidence["num_inliers"], evidence["num_correspondences"]
     if n == 0:
         return "there are no correspondences to verify the pose with"
@@ -300,18 +309,18 @@ def verify_pose(
     Returns:
         Verification with ``score``, ``converged``, ``reason`` and ``evidence``.
     """
-    src = np.asarray(source, dtype=np.float64)
-    tgt = np.asarray(target, dtype=np.float64)
-    T = np.asarray(transformation, dtype=np.float64)
-    sc = np.asarray(source_corr_points, dtype=np.float64).reshape(-1, 3)
-    tc = np.asarray(target_corr_points, dtype=np.float64).reshape(-1, 3)
+    src, tgt, sc, tc = (_finite_points(value, name) for value, name in (
+        (source, "source"), (target, "target"), (source_corr_points, "source_corr_points"),
+        (target_corr_points, "target_corr_points")))
+    T = transforms.as_transform(transformation, "transformation")
     if len(sc) != len(tc):
         raise ValueError(f"source_corr_points and target_corr_points differ in length ({len(sc)} vs {len(tc)})")
     if not 0 <= min_score <= 1:
         raise ValueError(f"min_score must be in [0, 1], got {min_score}")
-    threshold = float(inlier_threshold)
+    threshold = positive_float(inlier_threshold, "inlier_threshold")
     src_extent, tgt_extent = _extent(src), _extent(tgt)
-    evidence = {"extent_ratio": src_extent / tgt_extent if tgt_extent > 0 else math.inf, "num_correspondences": len(sc)}
+    ratio = src_extent / tgt_extent if tgt_extent > 0 else (math.inf if src_extent > 0 else 1.0)
+    evidence = {"extent_ratio": ratio, "num_correspondences": len(sc)}
 
     moved = transforms.apply(T if correspondence_pose is None else np.asarray(correspondence_pose, np.float64), sc)
     inliers = np.linalg.norm(moved - tc, axis=1) < threshold
