@@ -2,11 +2,13 @@
 
 Generates a 3DMatch-like pair by ray casting a furnished room (the source under a random
 rotation), registers it with the chosen method, prints the rotation and translation errors
-against the exact ground truth and the per-stage timings, and writes a before/after PNG.
+against the exact ground truth and the per-stage timings, and writes a before/after PNG (axes
+in metres, the inlier correspondences drawn) to --out, whose folder must exist.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from ..evaluation.metrics import relative_rotation_error, relative_translation_error
@@ -18,6 +20,9 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     from ..data.synthetic import indoor_pair
     from ..viz import plot_before_after
 
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):  # refused before the work, not after it
+        raise ValueError(f"--out {out}: the folder {folder} does not exist")
     started = time.perf_counter()
     source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)
     print(f"synthetic indoor pair (seed {seed}): {len(source):,} + {len(target):,} points, "
@@ -32,7 +37,9 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     print(f"voxel {result.info.get('voxel_size', float('nan')):.3f} m, {result.num_correspondences} correspondences, "
           f"{result.num_inliers} inliers, {result.num_iterations} RANSAC draws")
     print(f"rotation error {rre:.2f} deg, translation error {100 * rte:.1f} cm")
-    plot_before_after(source, target, T, out, title=f"gcnet {method}: RRE {rre:.2f} deg, RTE {100 * rte:.1f} cm")
+    plot_before_after(source, target, T, out, title=f"gcnet {method}: RRE {rre:.2f} deg, RTE {100 * rte:.1f} cm",
+                      unit="m", source_corr=result.info.get("src_corr_points"),
+                      target_corr=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask)
     print(f"before/after picture: {out}")
     ok = result.converged and rre < 15 and rte < 0.3
     print("result: OK (registered within 15 deg / 30 cm)" if ok else "result: FAILED to register this pair")

@@ -1,15 +1,29 @@
-"""``gcnet register SRC TGT``: register two point files and print T_target_source."""
+"""``gcnet register SRC TGT``: register two point files and print T_target_source.
+
+Before registering: integer ``.npy`` files are refused (as ``register()`` refuses integer
+arrays), output folders must exist, ``--show`` needs a display and Open3D, and clouds whose
+extents differ more than 20x get a warning naming the likely unit mismatch. After: the pose is
+printed, written only when trusted (``--write-anyway`` otherwise); ``--plot`` writes the
+before/after picture with the inlier correspondences in any case (it helps to look at a
+failure), and ``--show`` opens it in an Open3D window.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 
 import numpy as np
 
-from ..verification import DEFAULT_MIN_SCORE
+from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
 from . import options
+
+# Ratios of common units, for the warning's guess at a mismatch.
+_UNIT_PAIRS = ((1000.0, "millimetres and metres"), (100.0, "centimetres and metres"),
+               (25.4, "millimetres and inches"), (39.37, "inches and metres"), (304.8, "millimetres and feet"))
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 
 def _format_matrix(T: np.ndarray) -> str:
@@ -23,14 +37,82 @@ def _check_output_folder(path, option: str) -> None:
         raise ValueError(f"{option} {path}: the folder {folder} does not exist")
 
 
+def _refuse_integer_npy(path: str, name: str) -> None:
+    """An integer .npy is refused as register() refuses integer arrays (gcnet.io would read it as
+    float64); a file that is no readable .npy is left to gcnet.io to report."""
+    if not str(path).lower().endswith(".npy"):
+        return
+    try:
+        dtype = np.load(path, mmap_mode="r", allow_pickle=False).dtype
+    except Exception:  # noqa: BLE001 - io.read_points says what is wrong with the file
+        return
+    if dtype.kind in "biu":
+        raise ValueError(f"{path}: the {name} holds {dtype.name} coordinates; gcnet registers float32 or float64 "
+                         f"points only, as register() refuses integer arrays: save them as floats "
+                         f"(np.save(path, points.astype(np.float64))), in a unit you know")
+
+
+def extent(points: np.ndarray) -> float:
+    """A cloud's size: the diagonal of its bounding box (as the verification measures it)."""
+    return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
+
+
+def unit_warning(source: np.ndarray, target: np.ndarray) -> str | None:
+    """The warning for two clouds whose extents differ more than UNIT_RATIO (20x), else None."""
+    sizes = extent(source), extent(target)
+    if min(sizes) <= 0:
+        return None
+    ratio = max(sizes) / min(sizes)
+    if ratio <= UNIT_RATIO:
+        return None
+    bigger, smaller = ("source", "target") if sizes[0] > sizes[1] else ("target", "source")
+    # Two scans of one scene differ in extent too: the nearest common ratio, within 1.3x.
+    factor, units = min(_UNIT_PAIRS, key=lambda pair: abs(math.log(ratio / pair[0])))
+    guess = f" ({units}?)" if abs(math.log(ratio / factor)) < math.log(1.3) else ""
+    return (f"gcnet register: warning: the {bigger} is {ratio:.0f}x larger than the {smaller} (extents "
+            f"{sizes[0]:.4g} and {sizes[1]:.4g}): the clouds are probably in different units{guess}; no rigid "
+            "pose aligns them until both are in one unit")
+
+
+def _check_show() -> None:
+    """--show needs a display and Open3D: say so before the registration, not after."""
+    from ..extras import require
+    from ..viz import display_problem
+
+    problem = display_problem()
+    if problem:
+        raise ValueError(f"--show opens a window, but there is {problem}: use --plot FILE.png for a picture")
+    require("open3d", "gcnet register --show")
+
+
+def _plot(args, source, target, result) -> None:
+    from ..viz import plot_before_after
+
+    state = "converged" if result.converged else "NOT converged"
+    score = "" if result.score is None else f", score {result.score:.2f}"
+    plot_before_after(source, target, result.transformation, args.plot, unit="input units",
+                      title=f"gcnet register ({args.method}): {state}{score}, {result.num_inliers} inliers",
+                      source_corr=result.info.get("src_corr_points"), target_corr=result.info.get("tgt_corr_points"),
+                      inlier_mask=result.inlier_mask)
+
+
 def run(args) -> int:
     from .. import api, io, transforms
 
-    for path, option in ((args.out, "--out"), (args.save_aligned, "--save-aligned")):
+    for path, option in ((args.out, "--out"), (args.save_aligned, "--save-aligned"), (args.plot, "--plot")):
         if path:
             _check_output_folder(path, option)
+    if args.plot and not args.plot.lower().endswith(PLOT_SUFFIXES):
+        raise ValueError(f"--plot {args.plot}: name a picture file ({', '.join(PLOT_SUFFIXES)})")
+    if args.show:
+        _check_show()
+    _refuse_integer_npy(args.source, "source")
+    _refuse_integer_npy(args.target, "target")
     source = io.read_points(args.source)
     target = io.read_points(args.target)
+    warning = unit_warning(source, target)
+    if warning:
+        print(warning, file=sys.stderr)
     result = api.register(source, target, method=args.method, num_threads=args.threads, min_score=args.min_score,
                           **options.register_options(args))
     T = result.transformation
@@ -53,6 +135,10 @@ def run(args) -> int:
         print(f"voxel size: {result.info.get('voxel_size', float('nan')):.4f}   correspondences: "
               f"{result.num_correspondences} ({result.num_inliers} inliers)")
         print("timings: " + ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in result.timings.items()))
+    if args.plot:  # written whatever the verdict: a picture helps to see why a pose failed
+        _plot(args, source, target, result)
+        if not args.json:
+            print(f"before/after picture: {args.plot}")
     if not result.converged:
         reason = result.info.get("reason", "no trustworthy pose found")
         unwritten = [f"{option} {path}" for path, option in ((args.out, "--out"), (args.save_aligned, "--save-aligned"))
@@ -61,6 +147,12 @@ def run(args) -> int:
         if unwritten and not args.write_anyway:
             note = f" (not written: {', '.join(unwritten)}; --write-anyway writes them)"
         print(f"gcnet register: not converged: {reason}{note}", file=sys.stderr)
+    if args.show:
+        from ..viz import show_registration
+
+        show_registration(source, target, T, source_corr=result.info.get("src_corr_points"),
+                          target_corr=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask,
+                          title=f"gcnet register: {args.source} onto {args.target}")
     return 0 if result.converged else 1
 
 
@@ -79,6 +171,11 @@ def add_parser(subparsers) -> None:
                    help="verification score in [0, 1] at and above which the pose is trusted (exit status 0)")
     p.add_argument("--write-anyway", action="store_true",
                    help="write --out / --save-aligned even when the pose is not trusted (exit status is still 1)")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="also write the before/after picture with the inlier correspondences here, trusted pose "
+                        "or not (default: no picture)")
+    p.add_argument("--show", action="store_true",
+                   help="open the aligned pair in an Open3D window (needs a display and the open3d extra)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (keys: RegistrationResult "
                                                        "attributes) instead of text")
     p.set_defaults(run=run)
