@@ -65,3 +65,16 @@ def make_flaky(**options):
         return _kabsch_result(source, target)
 
     return run
+
+
+INTERRUPT_AT = 140  # make_interrupting: Ctrl-C arrives while the 140-point pair runs
+
+
+def make_interrupting(**options):
+    def run(source, target):
+        CALLS.append(len(source))
+        if len(source) == INTERRUPT_AT:
+            raise KeyboardInterrupt
+        return _kabsch_result(source, target)
+
+    return run

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import fake_methods
 import numpy as np
@@ -16,7 +17,7 @@ from gcnet.evaluation.records import make_record, read_records
 from gcnet.evaluation.runner import run_evaluation
 from gcnet.result import RegistrationResult
 
-for _name in ("kabsch", "identity", "flaky"):
+for _name in ("kabsch", "identity", "flaky", "interrupting"):
     methods.register_method(f"fake-{_name}", getattr(fake_methods, f"make_{_name}"))
 
 # name -> (points, rotation degrees, translation, kind); 150 / 160 points trip make_flaky.
@@ -183,6 +184,52 @@ def test_the_progress_line_counts_each_outcome_apart():
                dict(base, T_est=None, converged=None), dict(base, evaluated=False)]
     counts = Counter(outcome(r) for r in records)
     assert progress_status(counts) == "1 successful, 2 wrong, 1 rejected, 1 errored, 1 not judged"
+
+
+def test_resuming_accepts_the_data_folder_however_it_is_spelled(pairs_dir, tmp_path, monkeypatch):
+    monkeypatch.chdir(pairs_dir.parent)
+    out = tmp_path / "out"
+    fake_methods.CALLS.clear()
+    _run(PairFolder(pairs_dir), "fake-kabsch", out, limit=2, plots=False, data_label="pairs")
+    for spelling in ("pairs/", str(pairs_dir), "./pairs"):
+        _run(PairFolder(pairs_dir), "fake-kabsch", out, limit=2, plots=False, data_label=spelling)
+    assert fake_methods.CALLS == [120, 130]  # every spelling resumed the same run: nothing redone
+    with pytest.raises(ValueError, match="another run"):
+        _run(PairFolder(pairs_dir), "fake-kabsch", out, plots=False, data_label=str(tmp_path))
+
+
+def test_ctrl_c_ends_eval_in_one_line_and_the_run_resumes(pairs_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    fake_methods.CALLS.clear()
+    argv = ["eval", "--data", str(pairs_dir), "--method", "fake-interrupting", "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "interrupted" in err[0] and "resume" in err[0]
+    assert [r["name"] for r in read_records(out / "pairs.jsonl")] == ["a-big", "b-small"]
+    fake_methods.INTERRUPT_AT = -1  # the user runs the same command again
+    try:
+        assert cli.main(argv) == 0
+    finally:
+        fake_methods.INTERRUPT_AT = 140
+    assert fake_methods.CALLS == [120, 130, 140, 140, 150, 160]
+    assert len(read_records(out / "pairs.jsonl")) == 5
+
+
+def test_eval_tables_piped_to_a_file_do_not_wrap(pairs_dir, tmp_path):
+    """Long pair names stay on one line when stdout is not a terminal."""
+    import subprocess
+    import sys
+
+    long_name = "a-pair-whose-name-is-much-longer-than-eighty-columns-of-a-terminal-would-allow-to-show"
+    (pairs_dir / "a-big").rename(pairs_dir / long_name)
+    code = ("import sys, fake_methods; from gcnet import cli, methods; "
+            "methods.register_method('fake-kabsch', fake_methods.make_kabsch); "
+            f"sys.exit(cli.main(['eval', '--data', {str(pairs_dir)!r}, '--method', 'fake-kabsch', "
+            f"'--out', {str(tmp_path / 'out')!r}, '--quiet']))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          cwd=str(Path(__file__).parent))
+    assert done.returncode == 0, done.stderr
+    assert any(long_name in line for line in done.stdout.splitlines()), done.stdout
 
 
 def test_the_calibration_error_is_the_binned_gap():

@@ -40,6 +40,14 @@ COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "g
                    "gcnet.cli.convert_weights"]
 
 
+# What an interrupted command leaves, and how to go on (eval appends and syncs each pair's record;
+# train writes last.pt after every epoch).
+INTERRUPTED = {
+    "eval": "The records of the pairs already done are kept: run the same command again to resume.",
+    "train": "The last finished epoch is kept in OUT/last.pt: run again with --resume auto to go on.",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gcnet", description="Point cloud registration with GCNet.",
                                      formatter_class=options.HelpFormatter)
@@ -59,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.run(args) or 0)
+    except KeyboardInterrupt:
+        # Ctrl-C is the user's choice, not a bug: one line, and what is kept.
+        print(f"gcnet {args.command}: interrupted. {INTERRUPTED.get(args.command, '')}".rstrip(), file=sys.stderr)
+        return 130
     except (GCNetError, ValueError, TypeError, OSError, MissingExtraError) as exc:
         print(f"gcnet {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2

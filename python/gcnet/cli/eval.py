@@ -15,6 +15,7 @@ import sys
 from . import options
 
 PAIR_TABLE_LIMIT = 20
+PIPED_WIDTH = 400  # columns when stdout is not a terminal: wide enough that nothing wraps
 
 
 def run(args) -> int:
@@ -29,7 +30,8 @@ def run(args) -> int:
                              workers=args.workers, limit=args.limit, threads=args.threads,
                              inlier_threshold=args.inlier_threshold, data_label=args.data,
                              progress=options.progress(args))
-    console = Console()
+    # Piped to a file, rich would wrap the tables at 80 columns and fold the pair names.
+    console = Console() if sys.stdout.isatty() else Console(width=PIPED_WIDTH)
     records = summary.pop("records")
     if len(records) <= PAIR_TABLE_LIMIT:
         console.print(pairs_table(records, title=f"{args.method} on {args.data}"))

@@ -129,10 +129,26 @@ def _load_task(dataset, index: int, name: str):
     return (index, np.asarray(source), np.asarray(target), np.asarray(T_gt, dtype=np.float64), metadata), None
 
 
+def canonical_data_label(label: str) -> str:
+    """The same data however its folder is spelled: ``d``, ``d/`` and an absolute path (alone or
+    after a "kind:" prefix) become one absolute, normalised path; other labels stay as they are."""
+    label = str(label)
+    kind, sep, root = label.partition(":")
+    if sep and kind.isalnum() and len(kind) > 1:  # "3dmatch:ROOT", not a Windows drive letter
+        return f"{kind}:{os.path.realpath(root)}" if root else label
+    return os.path.realpath(label) if label else label
+
+
+def _same_run(previous: dict, header: dict) -> bool:
+    a, b = dict(previous), dict(header)
+    a["data"], b["data"] = canonical_data_label(a.get("data", "")), canonical_data_label(b.get("data", ""))
+    return a == b
+
+
 def _check_run_file(path: Path, header: dict) -> None:
     if path.is_file():
         previous = json.loads(path.read_text())
-        if previous != header:
+        if not _same_run(previous, header):
             raise ValueError(f"{path.parent} holds results of another run ({previous}); "
                              f"this run is {header}: choose another output folder")
     else:
