@@ -58,3 +58,21 @@ def test_open3d_fpfh_gives_up_on_too_few_voxels(rng):
     result = methods.get_method("open3d-fpfh", voxel_size=1.0)(source, source + 0.001)
     assert not result.converged and "fewer than 3 voxels" in result.info["reason"]
     np.testing.assert_array_equal(result.transformation, np.eye(4))
+
+
+def test_open3d_messages_go_to_stderr_not_into_stdout():
+    """Open3D's C++ logger writes to file descriptor 1; inside the methods that call Open3D,
+    descriptor 1 is stderr, so a command's table or JSON on stdout stays clean."""
+    import subprocess
+    import sys
+
+    code = ("import ctypes, sys; from gcnet import _open3d\n"
+            "libc = ctypes.CDLL(None)\n"
+            "@_open3d.messages_to_stderr()\n"
+            "def noisy():\n"
+            "    libc.write(1, b'[Open3D WARNING] from C\\n', 24)\n"
+            "print('before', flush=True); noisy(); print('after', flush=True)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["before", "after"]
+    assert "[Open3D WARNING] from C" in done.stderr

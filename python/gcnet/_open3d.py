@@ -5,9 +5,29 @@ Each function takes the imported ``open3d`` module, so importing this file impor
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import numpy as np
 
-__all__ = ["cloud", "limit_threads", "seed"]
+__all__ = ["cloud", "limit_threads", "messages_to_stderr", "seed"]
+
+
+@contextlib.contextmanager
+def messages_to_stderr():
+    """Open3D's logger writes its warnings to the process's stdout (file descriptor 1), where
+    they would land inside a command's table or JSON; for the duration, descriptor 1 is stderr.
+    Usable as a decorator."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def cloud(o3d, points: np.ndarray):

@@ -29,6 +29,7 @@ def _feature(o3d, rows: np.ndarray):
     return feature
 
 
+@open3d_glue.messages_to_stderr()
 def authors_ransac(source_points: np.ndarray, target_points: np.ndarray, source_levels: list[np.ndarray],
                    target_levels: list[np.ndarray], voted: np.ndarray | None, fixed_by: np.ndarray | None,
                    threshold: float, *, seed: int = 0, num_threads=None,

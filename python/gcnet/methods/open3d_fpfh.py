@@ -36,6 +36,7 @@ from ..verification import verify_pose
 TUTORIAL_MAX_ITERATIONS = 100_000
 
 
+@open3d_glue.messages_to_stderr()
 def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
                          confidence: float = 0.999, refine: bool = False, seed: int = 0) -> RegistrationResult:
     """Register (N, 3) ``source`` onto (M, 3) ``target`` (float arrays, same unit as
