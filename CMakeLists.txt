@@ -53,6 +53,18 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   endif()
 endif()
 
+# AddressSanitizer + UndefinedBehaviorSanitizer for the core and the extension (.ci/sanitizers
+# builds with it and runs the kernel and I/O tests). Any UB report aborts (no recovery). A Python
+# loading the instrumented extension needs libasan (and libstdc++) in LD_PRELOAD.
+option(GCNET_SANITIZE "Instrument with -fsanitize=address,undefined (a test build, not for use)" OFF)
+if(GCNET_SANITIZE)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    message(FATAL_ERROR "GCNET_SANITIZE needs GCC or Clang")
+  endif()
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 # The C++ core: no Python, usable on its own.
 add_library(gcnet_core STATIC
   csrc/gcnet/core/threads.cpp
