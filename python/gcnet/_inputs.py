@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from ._validation import as_points
+from ._validation import as_finite_points
 
 
 def _open3d_points(value) -> np.ndarray:
@@ -39,7 +39,4 @@ def as_cloud(value, name: str) -> np.ndarray:
         value = read_points(value)
     elif not isinstance(value, np.ndarray) and (hasattr(value, "points") or hasattr(value, "point")):
         value = _open3d_points(value)
-    points = as_points(value, name)
-    if not np.isfinite(points).all():
-        raise ValueError(f"{name} contains NaN or infinite coordinates")
-    return np.ascontiguousarray(points, dtype=np.float64)
+    return np.ascontiguousarray(as_finite_points(value, name), dtype=np.float64)

@@ -10,7 +10,7 @@ from ._validation import positive_float, positive_int, thread_count
 from .methods import as_result, get_method
 from .result import RegistrationResult
 from .transforms import rigidity_problem
-from .verification import DEFAULT_MIN_SCORE, apply_min_score, verify_pose
+from .verification import DEFAULT_MIN_SCORE, apply_min_score, check_min_score, verify_pose
 
 MAX_SEED = 2**63 - 1
 
@@ -48,13 +48,8 @@ def _verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_
         from .methods.fpfh import auto_voxel_size
 
         threshold = 1.5 * float(result.info.get("voxel_size") or auto_voxel_size(src, tgt))
-    verdict = verify_pose(src, tgt, result.transformation, sc, tc, float(threshold),
-                          num_tests=max(result.num_iterations, 1), min_score=min_score, num_threads=num_threads)
-    result.score, result.converged = verdict.score, verdict.converged
-    result.info["verification"] = verdict.evidence
-    if verdict.reason:
-        result.info["reason"] = verdict.reason
-    return result
+    return verify_pose(src, tgt, result.transformation, sc, tc, float(threshold), num_tests=max(result.num_iterations, 1),
+                       min_score=min_score, num_threads=num_threads).apply(result)
 
 
 def register(
@@ -123,9 +118,7 @@ def register(
     )
     if not 0 < settings["confidence"] < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    min_score = float(min_score)
-    if not 0 <= min_score <= 1:
-        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
+    min_score = check_min_score(min_score)
     result = as_result(get_method(method, **settings)(src, tgt))
     if result.score is None:
         _verify_foreign(result, src, tgt, min_score, settings["num_threads"])

@@ -87,6 +87,11 @@ EXPLAINED = 3.0
 CONTENDER_SUPPORT = 0.7
 
 
+def _residuals(T, src_corr, tgt_corr) -> np.ndarray:
+    """|T s - t| of each correspondence (s, t)."""
+    return np.linalg.norm(transforms.apply(T, src_corr) - tgt_corr, axis=1)
+
+
 def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_iterations, confidence, seed,
                          num_threads) -> list[np.ndarray]:
     """Up to ``count`` runner-up poses, each RANSAC's best on the correspondences that no
@@ -95,7 +100,7 @@ def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_
     unexplained = np.ones(len(correspondences), bool)
     found, latest = [], best.transformation
     for round_ in range(count):
-        unexplained &= np.linalg.norm(transforms.apply(latest, src_corr) - tgt_corr, axis=1) >= EXPLAINED * threshold
+        unexplained &= _residuals(latest, src_corr, tgt_corr) >= EXPLAINED * threshold
         rest = np.flatnonzero(unexplained)
         if len(rest) < 3:
             break
@@ -248,8 +253,7 @@ def register_descriptors(
         # the winner's support are verified: the usual runner-up is noise, and skipping it keeps
         # the search cheap.
         hypotheses = [result.transformation] + alternatives
-        support = [int(np.count_nonzero(np.linalg.norm(transforms.apply(T, src_corr) - tgt_corr, axis=1) < threshold))
-                   for T in hypotheses]
+        support = [int(np.count_nonzero(_residuals(T, src_corr, tgt_corr) < threshold)) for T in hypotheses]
         contenders = [i for i, n in enumerate(support) if i == 0 or n >= CONTENDER_SUPPORT * support[0]]
         info["hypotheses"] = [{"num_inliers": n, "transformation": T.tolist()} for n, T in zip(support, hypotheses)]
         best = 0
@@ -263,8 +267,7 @@ def register_descriptors(
             info["chosen_hypothesis"] = best
             if best:
                 result.transformation = hypotheses[best]
-                moved = transforms.apply(result.transformation, src_corr)
-                result.inlier_mask = np.linalg.norm(moved - tgt_corr, axis=1) < threshold
+                result.inlier_mask = _residuals(result.transformation, src_corr, tgt_corr) < threshold
         runner_up = max(n for i, n in enumerate(support) if i != best)
         timer.lap("hypotheses")
 
@@ -274,8 +277,7 @@ def register_descriptors(
                                                 num_threads=num_threads)
         transformation = refined.transformation
         info["icp_iterations"] = refined.num_iterations
-        moved = transforms.apply(transformation, src[correspondences[:, 0]])
-        result.inlier_mask = np.linalg.norm(moved - tgt[correspondences[:, 1]], axis=1) < threshold
+        result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
         timer.lap("icp")
 
     evaluation, distances = _evaluate(src, tgt, transformation, threshold, num_threads)
@@ -285,13 +287,9 @@ def register_descriptors(
     result.info.update(info, src_corr_points=src_corr, tgt_corr_points=tgt_corr)
     timer.lap("evaluate")
     if result.converged:
-        verdict = verify_pose(src, tgt, transformation, src_corr, tgt_corr, threshold, num_tests=result.num_iterations,
-                              nearest_distances=distances, runner_up_inliers=runner_up, correspondence_pose=hypothesis,
-                              min_score=min_score, seed=seed, num_threads=num_threads)
-        result.score, result.converged = verdict.score, verdict.converged
-        result.info["verification"] = verdict.evidence
-        if verdict.reason:
-            result.info["reason"] = verdict.reason
+        verify_pose(src, tgt, transformation, src_corr, tgt_corr, threshold, num_tests=result.num_iterations,
+                    nearest_distances=distances, runner_up_inliers=runner_up, correspondence_pose=hypothesis,
+                    min_score=min_score, seed=seed, num_threads=num_threads).apply(result)
         timer.lap("verify")
     else:
         result.score = 0.0

@@ -54,12 +54,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import transforms
-from ._validation import as_points, positive_float
+from ._validation import as_finite_points, positive_float, unit_interval
 
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
 
-__all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score", "score_from_evidence", "verify_pose"]
+__all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score", "check_min_score", "score_from_evidence", "verify_pose"]
 
 DEFAULT_MIN_SCORE = 0.5
 UNIT_RATIO = 20.0  # extents differing more than this: a unit mismatch
@@ -108,6 +108,15 @@ class Verification:
     converged: bool
     reason: str | None
     evidence: dict = field(default_factory=dict)
+
+    def apply(self, result):
+        """Write this verdict into a RegistrationResult (in place; returns it): ``score``,
+        ``converged``, ``info["verification"]`` and, when not converged, ``info["reason"]``."""
+        result.score, result.converged = self.score, self.converged
+        result.info["verification"] = self.evidence
+        if self.reason:
+            result.info["reason"] = self.reason
+        return result
 
 
 def _log10_binomial_tail(k: int, n: int, p: float) -> float:
@@ -188,13 +197,6 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
     fitness, coincidence = _surface_agreement(nearest(moved)[0], threshold)
     motion = float(np.sqrt(np.mean(np.sum((moved - start) ** 2, axis=1)))) / threshold
     return fitness, coincidence, motion, at_start
-
-
-def _finite_points(value, name: str) -> np.ndarray:
-    points = np.asarray(as_points(value, name), dtype=np.float64)
-    if not np.isfinite(points).all():
-        raise ValueError(f"{name} contains NaN or infinite coordinates")
-    return points
 
 
 def _extent(points: np.ndarray) -> float:
@@ -309,14 +311,13 @@ def verify_pose(
     Returns:
         Verification with ``score``, ``converged``, ``reason`` and ``evidence``.
     """
-    src, tgt, sc, tc = (_finite_points(value, name) for value, name in (
+    src, tgt, sc, tc = (np.asarray(as_finite_points(value, name), np.float64) for value, name in (
         (source, "source"), (target, "target"), (source_corr_points, "source_corr_points"),
         (target_corr_points, "target_corr_points")))
     T = transforms.as_transform(transformation, "transformation")
     if len(sc) != len(tc):
         raise ValueError(f"source_corr_points and target_corr_points differ in length ({len(sc)} vs {len(tc)})")
-    if not 0 <= min_score <= 1:
-        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
+    min_score = check_min_score(min_score)
     threshold = positive_float(inlier_threshold, "inlier_threshold")
     src_extent, tgt_extent = _extent(src), _extent(tgt)
     ratio = src_extent / tgt_extent if tgt_extent > 0 else (math.inf if src_extent > 0 else 1.0)
@@ -353,6 +354,12 @@ def verify_pose(
     return _verdict(score, evidence, min_score)
 
 
+def check_min_score(value) -> float:
+    """``min_score`` as a float in [0, 1] (the one check register, verify_pose and
+    apply_min_score share)."""
+    return unit_interval(value, "min_score", include_zero=True, include_one=True)
+
+
 def _verdict(score: float, evidence: dict, min_score: float) -> Verification:
     converged = score >= min_score and evidence["num_inliers"] >= 3
     return Verification(score, converged, None if converged else _reason(evidence, score, min_score), evidence)
@@ -362,8 +369,7 @@ def apply_min_score(result, min_score: float):
     """Re-judge a verified RegistrationResult at another ``min_score`` (in place; returns it):
     ``converged`` and ``info["reason"]`` follow the score. A result without a pose to judge
     (no verification evidence) keeps ``converged=False`` and its reason."""
-    if not 0 <= min_score <= 1:
-        raise ValueError(f"min_score must be in [0, 1], got {min_score}")
+    min_score = check_min_score(min_score)
     evidence = result.info.get("verification")
     if result.score is None or not isinstance(evidence, dict):
         return result

@@ -93,31 +93,26 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     info.update(num_correspondences=len(corr), src_corr_points=src_corr, tgt_corr_points=tgt_corr,
                 putative_seconds=time.perf_counter() - started)
     timer.skip()
-    score = 0.0
-    if not converged:
-        info["reason"] = "RANSAC found no pose with 3 or more inlier correspondences"
-    else:
-        # The same verification as every gcnet method; Open3D does not report its draws, so the
-        # a-contrario test counts the most it may have made (conservative).
-        verdict = verify_pose(src_pts, tgt_pts, T, src_corr, tgt_corr, threshold, num_tests=int(max_iterations),
-                              seed=seed)
-        score, converged = verdict.score, verdict.converged
-        info["verification"] = verdict.evidence
-        if verdict.reason:
-            info["reason"] = verdict.reason
-        lap("verify")
-    return RegistrationResult(
+    result = RegistrationResult(
         transformation=T,
-        fitness=fitness if len(ransac.correspondence_set) >= 3 else 0.0,
+        fitness=fitness if converged else 0.0,
         inlier_rmse=rmse,
         correspondences=corr,
         inlier_mask=residual < threshold,
         num_iterations=0,
         converged=converged,
-        score=score,
+        score=0.0,
         timings=timings,
         info=info,
     )
+    if not converged:
+        info["reason"] = "RANSAC found no pose with 3 or more inlier correspondences"
+        return result
+    # The same verification as every gcnet method; Open3D does not report its draws, so the
+    # a-contrario test counts the most it may have made (conservative).
+    verify_pose(src_pts, tgt_pts, T, src_corr, tgt_corr, threshold, num_tests=int(max_iterations), seed=seed).apply(result)
+    lap("verify")
+    return result
 
 
 def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
