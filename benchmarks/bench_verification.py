@@ -17,9 +17,10 @@ Three steps, each a sub-command:
   10 bins, the success rate, and the precision of the flag; also ``--write-results`` appends
   the tables to RESULTS.md.
 
-Design seeds used while building the verification: 1000, 2000, 5000 and 6000 (the model is
-fitted on them). The figures reported in RESULTS.md come from seed 424242, which the design
-never saw, and the shared real pairs.
+Design seeds used while building the verification: 1000, 2000, 5000, 6000, 424242 and 777001
+(the current model is fitted on 777001, with the settled poses and the verified rivals). The
+figures reported in RESULTS.md for the current model come from seeds the design never saw
+(31337 first), and the shared real pairs.
 """
 
 from __future__ import annotations
@@ -62,6 +63,10 @@ def _pairs(seed: int, count: int, real: bool, start: int = 0):
 
 def collect(args) -> None:
     import gcnet
+    from gcnet import registration
+
+    if args.contender_support is not None:  # an experiment on the back end's constant
+        registration.CONTENDER_SUPPORT = args.contender_support
     from gcnet.evaluation.records import object_radius, pose_within_rule, rule_for
     from gcnet.transforms import transformation_errors
 
@@ -71,26 +76,35 @@ def collect(args) -> None:
             for method in args.methods:
                 started = time.perf_counter()
                 result = gcnet.register(src, tgt, method=method, num_threads=args.threads,
-                                        alternative_hypotheses=args.alternatives)
+                                        alternative_hypotheses=args.alternatives, settle=args.settle)
                 seconds = time.perf_counter() - started
                 rre, rte = transformation_errors(result.transformation, T_gt)
                 has_pose = "verification" in result.info
+                radius = object_radius(src)
+
+                def right(T):  # the pose meets the kind's rule
+                    return bool(has_pose and pose_within_rule(rule, *transformation_errors(np.array(T), T_gt), None, radius))
+
+                # The pose before the settling ICP moved it (the back end's settled_from), and
                 # RANSAC's own best, had the verification not chosen among the hypotheses.
+                unsettled = result.info.get("settled_from", result.transformation)
                 ransac_best = result.info.get("hypotheses", [{}])[0].get("transformation")
-                if ransac_best is None or not result.info.get("chosen_hypothesis"):
-                    ransac_correct = has_pose and pose_within_rule(rule, rre, rte, None, object_radius(src))
-                else:
-                    e = transformation_errors(np.array(ransac_best), T_gt)
-                    ransac_correct = pose_within_rule(rule, e[0], e[1], None, object_radius(src))
+                unsettled_correct = right(unsettled)
+                ransac_correct = right(ransac_best) if ransac_best is not None and result.info.get("chosen_hypothesis") \
+                    else unsettled_correct
                 record = {
                     "name": name, "kind": str(meta.get("kind")), "rule": rule, "method": method,
                     "overlap": meta.get("overlap"), "rre": rre, "rte": rte,
-                    "correct": has_pose and pose_within_rule(rule, rre, rte, None, object_radius(src)),
+                    "correct": right(result.transformation),
                     "has_pose": has_pose, "converged": bool(result.converged), "score": result.score,
                     "reason": result.info.get("reason"), "evidence": result.info.get("verification"),
                     "chosen_hypothesis": result.info.get("chosen_hypothesis", 0), "ransac_correct": ransac_correct,
+                    "unsettled_correct": unsettled_correct,
+                    "hypotheses": [{k: v for k, v in h.items() if k != "transformation"}
+                                   for h in result.info.get("hypotheses", [])],
                     "seconds": seconds, "verify_seconds": result.timings.get("verify", 0.0),
                     "hypotheses_seconds": result.timings.get("hypotheses", 0.0),
+                    "settle_seconds": result.timings.get("settle", 0.0),
                 }
                 out.write(json.dumps(record, default=float) + "\n")
                 out.flush()
@@ -105,29 +119,46 @@ def _load(paths) -> list[dict]:
     return records
 
 
+def _evidence(record: dict) -> dict:
+    """The record's verification evidence, with the verified rival (rival_verified,
+    rival_score) read from its hypotheses where the evidence predates those fields."""
+    evidence = dict(record["evidence"])
+    if "rival_verified" not in evidence:
+        chosen = record.get("chosen_hypothesis") or 0
+        rivals = [h["score"] for i, h in enumerate(record.get("hypotheses") or [])
+                  if i != chosen and h.get("score") is not None]
+        evidence["rival_verified"], evidence["rival_score"] = bool(rivals), max(rivals, default=0.0)
+    return evidence
+
+
 def _design_matrix(records):
     from gcnet.verification import _features
 
     rows = [r for r in records if r["has_pose"] and r["evidence"]]
-    features = [_features(r["evidence"]) for r in rows]
+    evidence = [_evidence(r) for r in rows]
+    features = [_features(e) for e in evidence]
     y = np.array([r["correct"] for r in rows], dtype=np.float64)
-    return features, y
+    rivals = np.array([e.get("rival_score", 0.0) for e in evidence])
+    return features, y, rivals
 
 
-def fit_product_model(features: list[dict], y: np.ndarray, l2: float = 1e-3) -> dict:
+def fit_product_model(features: list[dict], y: np.ndarray, rivals=None, l2: float = 1e-3) -> dict:
     """Maximum-likelihood weights of score = sigmoid(u) * sigmoid(v) (the two factors of
-    gcnet.verification.FACTOR_FEATURES), by L-BFGS from several starts."""
+    gcnet.verification.FACTOR_FEATURES), conditioned on the verified rival's score r as the
+    module does (p (1 - r) / (1 - p r)), by L-BFGS from several starts."""
     from scipy.optimize import minimize
 
     from gcnet.verification import FACTOR_FEATURES
 
     factors = list(FACTOR_FEATURES)
+    r = np.minimum(np.zeros(len(y)) if rivals is None else np.asarray(rivals, np.float64), 1 - 1e-9)
     blocks = [np.array([[f[name] for name in FACTOR_FEATURES[factor]] + [1.0] for f in features]) for factor in factors]
     sizes = [b.shape[1] for b in blocks]
 
     def nll(w):
         parts = np.split(w, np.cumsum(sizes)[:-1])
         log_p = sum(-np.logaddexp(0, -(b @ p)) for b, p in zip(blocks, parts))  # log prod sigmoid
+        log_p = log_p + np.log1p(-r) - np.log1p(-np.minimum(np.exp(log_p) * r, 1 - 1e-12))  # the rival
         log_q = np.log(-np.expm1(np.minimum(log_p, -1e-12)))  # log(1 - p)
         return -(y * log_p + (1 - y) * log_q).sum() + l2 * (w @ w)
 
@@ -145,15 +176,15 @@ def fit_product_model(features: list[dict], y: np.ndarray, l2: float = 1e-3) -> 
 
 
 def fit(args) -> None:
-    features, y = _design_matrix(_load(args.files))
-    model = fit_product_model(features, y)
+    features, y, rivals = _design_matrix(_load(args.files))
+    model = fit_product_model(features, y, rivals)
     print(f"{len(y)} poses ({int(y.sum())} correct)")
     print("SCORE_MODEL =", json.dumps(model, indent=4))
     from gcnet.evaluation.summary import calibration_error
     from gcnet.verification import score_from_evidence
 
     rows = [r for r in _load(args.files) if r["has_pose"] and r["evidence"]]
-    scores = np.array([score_from_evidence(r["evidence"], model) for r in rows])
+    scores = np.array([score_from_evidence(_evidence(r), model) for r in rows])
     print(f"on the design data: ECE {calibration_error(scores, y):.3f}")
     for threshold in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7):
         accepted = scores >= threshold
@@ -173,12 +204,13 @@ def _row(label: str, records: list[dict]) -> str:
     rejected = (~converged[wrong]).mean() if wrong.any() else math.nan
     precision_after = correct[converged].mean() if converged.any() else math.nan
     ransac_correct = np.array([r.get("ransac_correct", r["correct"]) for r in records], bool)
+    unsettled_correct = np.array([r.get("unsettled_correct", r["correct"]) for r in records], bool)
     # Before: converged meant "RANSAC found a pose", and the pose was RANSAC's best.
     precision_before = ransac_correct[had_pose].mean() if had_pose.any() else math.nan
     return (f"| {label} | {len(records)} | {correct.sum()} | {wrong.sum()} | {(converged & correct).sum()} | "
             f"{(~converged & correct).sum()} | {(converged & wrong).sum()} | {(~converged & wrong).sum()} | "
             f"{100 * rejected:.1f} % | {100 * kept:.1f} % | {calibration_error(scores, correct):.3f} | "
-            f"{100 * ransac_correct.mean():.1f} % -> {100 * correct.mean():.1f} % | "
+            f"{100 * ransac_correct.mean():.1f} % -> {100 * unsettled_correct.mean():.1f} % -> {100 * correct.mean():.1f} % | "
             f"{100 * precision_before:.1f} % -> {100 * precision_after:.1f} % |")
 
 
@@ -186,7 +218,7 @@ def report(args) -> None:
     records = _load(args.files)
     header = ("| kind / method | poses | correct | wrong | conv & correct | rejected & correct | conv & wrong | "
               "rejected & wrong | wrong rejected | correct kept | ECE (10 bins) | poses right (RANSAC's best -> "
-              "verified best) | right among converged (before -> after verification) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+              "verified best -> settled) | right among converged (before -> after verification) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     groups = defaultdict(list)
     synthetic_name = re.compile(rf"^({'|'.join(KINDS)})-s\d+-\d+$")  # what _pairs names them
     for r in records:
@@ -195,8 +227,9 @@ def report(args) -> None:
         groups[("all", r["method"])].append(r)
         groups[("all", "both")].append(r)
     lines = [header] + [_row(f"{family} / {method}", groups[(family, method)]) for family, method in sorted(groups)]
-    share = [(r["verify_seconds"] + r.get("hypotheses_seconds", 0.0)) / r["seconds"] for r in records if r["seconds"] > 0]
-    lines.append(f"\nverification time (verify + hypotheses stages): median {100 * np.median(share):.1f} % of the registration time, "
+    share = [(r["verify_seconds"] + r.get("hypotheses_seconds", 0.0) + r.get("settle_seconds", 0.0)) / r["seconds"]
+             for r in records if r["seconds"] > 0]
+    lines.append(f"\nverification time (verify + hypotheses + settle stages): median {100 * np.median(share):.1f} % of the registration time, "
                  f"95th percentile {100 * np.percentile(share, 95):.1f} %")
     text = "\n".join(lines)
     print(text)
@@ -218,6 +251,10 @@ def main(argv=None) -> None:
     c.add_argument("--threads", type=int, default=None)
     c.add_argument("--alternatives", type=int, default=2,
                    help="runner-up hypotheses verified against RANSAC's best (0: RANSAC's best as it is)")
+    c.add_argument("--contender-support", type=float, default=None,
+                   help="verify runner-ups with at least this share of the best's inliers (default: the back end's)")
+    c.add_argument("--no-settle", dest="settle", action="store_false",
+                   help="return RANSAC's pose, not the pose the verification's settling ICP moves it to")
     c.add_argument("--out", required=True)
     f = sub.add_parser("fit")
     f.add_argument("files", nargs="+")

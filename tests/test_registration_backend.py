@@ -82,7 +82,7 @@ def test_bring_your_own_descriptor_recovers_a_known_transform(seed):
     # fitness over the whole source: the 300 shared of 500 points land on the target
     assert result.fitness == pytest.approx(300 / 500)
     assert {"matching", "ransac", "evaluate", "verify"} <= set(result.timings) <= {"matching", "ransac", "hypotheses",
-                                                                                  "evaluate", "verify"}
+                                                                                  "settle", "evaluate", "verify"}
     assert result.score > 0.9 and result.info["verification"]["num_inliers"] == result.num_inliers
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -33,7 +34,12 @@ def test_the_binomial_tail_bound_is_never_optimistic(n, frac, p):
 
 def _scene():
     """A real-looking pair (ray-cast room fragments, 2.5 cm voxels) with exact ground truth,
-    subsampled to the working voxel."""
+    subsampled to the working voxel (fresh copies of one cached pair)."""
+    return tuple(np.copy(x) if isinstance(x, np.ndarray) else x for x in _cached_scene())
+
+
+@functools.lru_cache(maxsize=1)
+def _cached_scene():
     source, target, T_gt, _ = indoor_pair(5, (0.5, 1.0))
     voxel = 0.05
     src = gcnet.geometry.grid_subsample(source, voxel).points.astype(np.float64)
@@ -65,10 +71,85 @@ def test_the_settled_surfaces_match_an_exact_icp_oracle():
         close = d < radius * threshold
         moved = apply(gcnet.estimation.fit_rigid(moved[close], tgt[i[close]]), moved)
     d, _ = tree.query(moved)
-    fitness, coincidence, motion, _ = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
+    fitness, coincidence, motion, _, _ = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
     assert fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
     assert coincidence == pytest.approx(np.sum(d < threshold) / np.sum(d < 4 * threshold), abs=2e-3)
     assert motion > 0.1  # it did move off the tilted start
+
+
+@pytest.mark.parametrize("degrees, shift", [(4.0, 0.0), (6.0, 0.04), (2.0, 0.06)])
+def test_settle_pose_moves_a_coarse_pose_onto_the_known_one(degrees, shift):
+    """A right pose left a few degrees and centimetres off (as RANSAC leaves low-overlap pairs)
+    settles much closer to the ground truth; the oracle is the known transform."""
+    src, tgt, T_gt, threshold = _scene()
+    T = _about_source_centre(src, Rotation.from_euler("zx", [degrees, degrees / 2], degrees=True).as_matrix(), T_gt)
+    T[:3, 3] += shift * np.array([0.6, -0.8, 0.0])
+    start = gcnet.transforms.transformation_errors(T, T_gt)
+    settled = verification.settle_pose(src, tgt, T, threshold)
+    after = gcnet.transforms.transformation_errors(settled, T_gt)
+    assert after[0] < 0.5 * start[0] and after[0] < 3.0
+    assert after[1] < 0.5 * max(start[1], threshold)
+    assert gcnet.transforms.rigidity_problem(settled) is None
+
+
+def test_settle_pose_keeps_a_pose_already_on_the_surfaces_and_a_wrong_one_wrong():
+    """Settling is kept only where it brings more of the sample onto the target: exact points
+    at their exact pose come back unchanged; and it is local: a pose 90 degrees off stays off."""
+    src, tgt, T_gt, threshold = _scene()
+    np.testing.assert_array_equal(verification.settle_pose(src, src, np.eye(4), threshold), np.eye(4))
+    T_wrong = _about_source_centre(src, Rotation.from_euler("x", 90, degrees=True).as_matrix(), T_gt)
+    assert gcnet.transforms.transformation_errors(verification.settle_pose(src, tgt, T_wrong, threshold), T_gt)[0] > 45
+    with pytest.raises(ValueError, match="inlier_threshold"):
+        verification.settle_pose(src, tgt, T_gt, 0.0)
+
+
+def test_the_back_end_returns_the_settled_pose_unless_told_not_to():
+    """settle=True (the default without refine) returns settle_pose of the pose RANSAC gave
+    with settle=False, on correspondences paired from noisy, differently sampled surfaces."""
+    src, tgt, T_gt, threshold = _scene()
+    rng = np.random.default_rng(4)
+    corr = _correspondences(src, tgt, T_gt, threshold, outliers=300, rng=rng)
+    corr = corr[np.unique(corr[:, 1], return_index=True)[1]]
+    codes = rng.normal(size=(len(corr), 32))
+    kw = dict(inlier_threshold=threshold, source_keys=corr[:, 0], target_keys=corr[:, 1], seed=3)
+    plain = registration.register_descriptors(src, tgt, codes, codes, settle=False, **kw)
+    settled = registration.register_descriptors(src, tgt, codes, codes, **kw)
+    assert "settle" not in plain.timings and "settle" in settled.timings
+    np.testing.assert_array_equal(settled.transformation,
+                                  verification.settle_pose(src, tgt, plain.transformation, threshold, seed=3))
+    moved = apply(settled.transformation, src[settled.correspondences[:, 0]])
+    residual = np.linalg.norm(moved - tgt[settled.correspondences[:, 1]], axis=1)
+    np.testing.assert_array_equal(settled.inlier_mask, residual < threshold)
+
+
+@settings(max_examples=200, deadline=None)
+@given(s=st.floats(0, 1), r=st.floats(0, 1))
+def test_a_rival_pose_is_conditioned_on_at_most_one_being_right(s, r):
+    """The brute-force oracle: the four joint outcomes of two independent verdicts, keeping
+    those where at most one pose is right."""
+    outcomes = {(a, b): (s if a else 1 - s) * (r if b else 1 - r) for a in (0, 1) for b in (0, 1)}
+    allowed = sum(p for (a, b), p in outcomes.items() if not (a and b))
+    if allowed < 1e-9:
+        return
+    expected = outcomes[(1, 0)] / allowed
+    assert verification._exclusive(s, r) == pytest.approx(expected, abs=1e-9)
+    assert verification._exclusive(s, r) <= s + 1e-12
+    assert verification._exclusive(s, r) + verification._exclusive(r, s) <= 1 + 1e-9
+
+
+def test_a_rival_that_verifies_as_well_makes_the_pose_a_coin_toss():
+    """The right pose alone is trusted; with an equally good distinct rival it is not, and the
+    reason names the ambiguity."""
+    src, tgt, T_gt, threshold = _scene()
+    corr = _correspondences(src, tgt, T_gt, threshold, outliers=2000, rng=np.random.default_rng(5))
+    args = (src, tgt, T_gt, src[corr[:, 0]], tgt[corr[:, 1]], threshold)
+    alone = verification.verify_pose(*args, num_tests=1000)
+    rivalled = verification.verify_pose(*args, num_tests=1000, rival_score=alone.score)
+    assert alone.converged and alone.evidence["rival_score"] == 0.0
+    assert rivalled.score == pytest.approx(alone.score / (1 + alone.score))  # s(1-s)/(1-s^2)
+    assert not rivalled.converged and "another distinct pose" in rivalled.reason
+    with pytest.raises(ValueError, match="rival_score"):
+        verification.verify_pose(*args, rival_score=1.5)
 
 
 def _correspondences(src, tgt, T, threshold, outliers: int, rng):

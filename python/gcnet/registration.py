@@ -27,7 +27,7 @@ from . import estimation, geometry, matching, transforms
 from ._timing import StageTimer
 from ._validation import as_points, positive_float
 from .result import RegistrationResult
-from .verification import DEFAULT_MIN_SCORE, verify_pose
+from .verification import DEFAULT_MIN_SCORE, settle_pose, verify_pose
 
 __all__ = ["evaluate_registration", "register_descriptors", "Estimator"]
 
@@ -153,6 +153,7 @@ def register_descriptors(
     confidence: float = 0.999,
     seed: int = 0,
     refine: bool = False,
+    settle: bool = True,
     target_normals=None,
     estimator: Estimator | None = None,
     min_score: float = DEFAULT_MIN_SCORE,
@@ -179,6 +180,11 @@ def register_descriptors(
             and seed (the same seed gives the same pose at any thread count).
         refine: polish the pose with point-to-plane ICP against ``target_normals`` ((M, 3),
             required then); the inlier mask is then recomputed at the refined pose.
+        settle: without ``refine``, return the pose the verification's short settling ICP
+            (:func:`gcnet.verification.settle_pose`) moves RANSAC's pose to: RANSAC fits sparse,
+            noisy correspondences and can leave a right pose a few degrees off on low-overlap
+            pairs; settled, it lies on the surfaces. Native RANSAC only (another estimator's pose
+            is returned as it gave it). False: RANSAC's pose as it is.
         estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
         min_score: the verification score at and above which the pose counts as converged
             (:mod:`gcnet.verification`).
@@ -187,7 +193,7 @@ def register_descriptors(
             ALTERNATIVE_ITERATIONS draws each) and verify; the verified best is kept. 0 keeps
             RANSAC's best as it is. Native RANSAC only.
         timer: a StageTimer whose stages this call extends ("voting" or "matching",
-            "ransac", "hypotheses", "icp", "evaluate", "verify"); the result's ``timings`` are its
+            "ransac", "hypotheses", "icp" or "settle", "evaluate", "verify"); the result's ``timings`` are its
             stages.
 
     Returns:
@@ -197,8 +203,9 @@ def register_descriptors(
         whole ``source``; ``score`` and ``converged`` from :func:`gcnet.verification.verify_pose`
         at the final pose (``info["reason"]`` says why when not converged,
         ``info["verification"]`` holds the evidence); ``info`` also has
-        ``num_correspondences``, ``voting_levels`` (when voting) and the matched points
-        (``src_corr_points`` / ``tgt_corr_points``).
+        ``num_correspondences``, ``voting_levels`` (when voting), ``settled_from`` (the pose
+        before settling, when settling moved it) and the matched points (``src_corr_points`` /
+        ``tgt_corr_points``).
     """
     timer = timer or StageTimer()
     src = as_points(source, "source")
@@ -228,6 +235,7 @@ def register_descriptors(
 
     alternatives: list[np.ndarray] = []
     runner_up = None  # inliers of the strongest distinct pose not chosen
+    rival = None  # the verified score of the best contender not chosen
     if estimator is None:
         correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
         result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=max_iterations,
@@ -265,6 +273,7 @@ def register_descriptors(
                 info["hypotheses"][i]["score"] = score
             best = max(contenders, key=lambda i: (scores[i], -i))
             info["chosen_hypothesis"] = best
+            rival = max(score for i, score in scores.items() if i != best)
             if best:
                 result.transformation = hypotheses[best]
                 result.inlier_mask = _residuals(result.transformation, src_corr, tgt_corr) < threshold
@@ -279,6 +288,12 @@ def register_descriptors(
         info["icp_iterations"] = refined.num_iterations
         result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
         timer.lap("icp")
+    elif result.converged and settle and estimator is None:
+        transformation = settle_pose(src, tgt, transformation, threshold, seed=seed)
+        if not np.array_equal(transformation, hypothesis):
+            info["settled_from"] = hypothesis.tolist()
+        result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
+        timer.lap("settle")
 
     evaluation, distances = _evaluate(src, tgt, transformation, threshold, num_threads)
     result.transformation = transformation
@@ -288,7 +303,8 @@ def register_descriptors(
     timer.lap("evaluate")
     if result.converged:
         verify_pose(src, tgt, transformation, src_corr, tgt_corr, threshold, num_tests=result.num_iterations,
-                    nearest_distances=distances, runner_up_inliers=runner_up, correspondence_pose=hypothesis,
+                    nearest_distances=distances, runner_up_inliers=runner_up, rival_score=rival,
+                    correspondence_pose=hypothesis,
                     min_score=min_score, seed=seed, num_threads=num_threads).apply(result)
         timer.lap("verify")
     else:

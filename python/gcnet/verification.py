@@ -27,7 +27,12 @@ matches. Whether the pose can be trusted is a separate question, judged here at 
 * **A rival pose.** The back end also searches RANSAC's runner-ups (distinct poses on the
   correspondences the best leaves unexplained); one nearly as strong means the scene offers two
   answers (a symmetric room, a corridor), and ``runner_up_ratio`` (its inliers / this pose's)
-  lowers the score.
+  lowers the score. Where such a rival was verified too (``rival_verified``: the back end
+  verifies a runner-up with 70 % of the best's support), its score replaces its inlier count, the two cannot both be right: with
+  ``s`` this pose's score and ``r`` the rival's (``rival_score``), the score becomes
+  ``s (1 - r) / (1 - s r)``, the chance that this pose is the right one given that at most one
+  of the two is (two poses that verify equally well are a coin toss, and say so; a runner-up
+  with as many inliers that verifies badly is no reason to doubt this pose).
 * **Units.** Two clouds whose extents differ by more than 20x are almost surely in different
   units; no rigid pose can align them.
 
@@ -59,7 +64,8 @@ from ._validation import as_finite_points, positive_float, unit_interval
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
 
-__all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score", "check_min_score", "score_from_evidence", "verify_pose"]
+__all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score", "check_min_score", "score_from_evidence",
+           "settle_pose", "verify_pose"]
 
 DEFAULT_MIN_SCORE = 0.5
 UNIT_RATIO = 20.0  # extents differing more than this: a unit mismatch
@@ -73,20 +79,22 @@ SMALL_SEARCH_THREADS = 1
 SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the settling ICP
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
-# maximum likelihood (benchmarks/bench_verification.py fit, on its design seeds 1000, 2000, 5000
-# and 6000: 1,078 poses of fpfh and fpfh-gc on indoor, LiDAR and object pairs):
-#   score = sigmoid(correspondences) * sigmoid(geometry),
+# maximum likelihood (benchmarks/bench_verification.py fit; the design used seeds 1000, 2000, 5000,
+# 6000 and 424242; this model is fitted on seed 777001: 612 settled poses of fpfh and fpfh-gc on
+# indoor, LiDAR, object and the shared real pairs), then conditioned on a verified rival:
+#   score = exclusive(sigmoid(correspondences) * sigmoid(geometry), rival_score),
 #   correspondences = bias + significance * log10(-log10_nfa) + log_spread * ln(spread)
-#                     + runner_up_ratio * (runner-up inliers / inliers),
+#                     + runner_up_ratio * (runner-up inliers / inliers, when it was not verified),
 #   geometry = bias + settled_coincidence * coincidence + settled_fitness * fitness (both after
 #              the settling ICP).
 # A product, not one sum, because the two must hold together: correspondences that all agree
 # with a wrong pose (a symmetric scene, a repeated structure) are as significant as the right
 # pose's, and only the surfaces tell them apart; surfaces that coincide on a plane say nothing
-# without correspondences spread off it.
+# without correspondences spread off it. (Fitness and coincidence are correlated: at a given
+# coincidence more overlap adds nothing, hence the small negative weight on fitness.)
 SCORE_MODEL = {
-    "correspondences": {"bias": -2.459, "significance": 2.382, "log_spread": 1.414, "runner_up_ratio": -0.765},
-    "geometry": {"bias": -9.148, "settled_coincidence": 12.506, "settled_fitness": 4.753},
+    "correspondences": {"bias": -2.326, "significance": 2.175, "log_spread": 1.884, "runner_up_ratio": 0.157},
+    "geometry": {"bias": -16.391, "settled_coincidence": 26.893, "settled_fitness": -1.461},
 }
 FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
                    "geometry": ("settled_coincidence", "settled_fitness")}
@@ -156,9 +164,9 @@ def _surface_agreement(distances: np.ndarray, threshold: float) -> tuple[float, 
 def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
     """The surfaces' agreement after a short point-to-point ICP from ``T`` on a sample of the
     source: (fitness, coincidence, motion in thresholds, (fitness, coincidence) of the sample at
-    ``T`` itself), or None without points. A right but coarse pose (a few degrees
+    ``T`` itself, the settled pose), or None without points. A right but coarse pose (a few degrees
     off, as RANSAC leaves low-overlap or small clouds) settles onto coinciding surfaces; a wrong
-    one stays crossed. The pose itself is not changed (``refine`` does that).
+    one stays crossed. ``T`` itself is not changed; :func:`settle_pose` returns the settled pose.
 
     One kNN search gives each sample point its nearest target candidates within reach; the ICP steps then pick the nearest candidate in numpy (the settling moves points
     by a fraction of that distance, so the candidates stay the right ones)."""
@@ -183,7 +191,7 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
         return (d[rows, best] if d.shape[1] else np.full(len(moved), np.inf)), best
 
     at_start = _surface_agreement(nearest(start)[0], threshold)
-    moved = start
+    moved, settled = start, np.array(T, np.float64)
     for radius in SETTLING_RADII:
         dist, best = nearest(moved)
         close = dist < radius * threshold
@@ -192,11 +200,31 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
         step = estimation.fit_rigid(moved[close], candidates[np.flatnonzero(close), best[close]])
         if step is None:
             break
-        moved = transforms.apply(step, moved)
+        moved, settled = transforms.apply(step, moved), step @ settled
     # Points that came within reach only after moving are not seen: they count as far, as at T.
     fitness, coincidence = _surface_agreement(nearest(moved)[0], threshold)
     motion = float(np.sqrt(np.mean(np.sum((moved - start) ** 2, axis=1)))) / threshold
-    return fitness, coincidence, motion, at_start
+    return fitness, coincidence, motion, at_start, settled
+
+
+def settle_pose(source, target, transformation, inlier_threshold: float, *, seed: int = 0) -> np.ndarray:
+    """The pose the verification's settling ICP moves ``transformation`` to (4x4 float64
+    T_target_source): four point-to-point steps at 3, 2, 1.5 and 1 inlier thresholds on a sample
+    of at most SURFACE_SAMPLES source points. RANSAC's pose from sparse correspondences can sit
+    a few degrees off on low-overlap pairs; settled, it lies on the surfaces, which is also where
+    the verification judges it. The settled pose is kept only where more of the sample lies
+    within the threshold than at ``transformation`` (a pose already on the surfaces, as from
+    exact correspondences, is returned as it is); without points to settle on, likewise.
+    source (N, 3), target (M, 3) float arrays in their own frames; ``seed`` picks the sample."""
+    src = np.asarray(as_finite_points(source, "source"), np.float64)
+    tgt = np.asarray(as_finite_points(target, "target"), np.float64)
+    T = transforms.as_transform(transformation, "transformation")
+    threshold = positive_float(inlier_threshold, "inlier_threshold")
+    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), None)
+    if settled is None:
+        return T
+    fitness, _, _, (fitness_at_start, _), pose = settled
+    return pose if fitness > fitness_at_start else T
 
 
 def _extent(points: np.ndarray) -> float:
@@ -215,7 +243,8 @@ def _features(evidence: dict) -> dict:
         "settled_fitness": evidence.get("settled_fitness", 0.0),
         "settled_coincidence": evidence.get("settled_coincidence", 0.0),
         "settling_motion": min(evidence.get("settling_motion", 0.0), 5.0),
-        "runner_up_ratio": evidence.get("runner_up_ratio", 0.0),
+        # A rival that was verified is judged by its score (rival_score), not by its inlier count.
+        "runner_up_ratio": 0.0 if evidence.get("rival_verified") else evidence.get("runner_up_ratio", 0.0),
         "log_inliers": math.log(max(evidence["num_inliers"], 1)),
         "inlier_ratio": evidence["num_inliers"] / max(evidence["num_correspondences"], 1),
     }
@@ -227,12 +256,16 @@ def _sigmoid(z: float) -> float:
 
 def score_from_evidence(evidence: dict, model: dict | None = None) -> float:
     """The calibrated score of an evidence dict (as in ``Verification.evidence``)."""
-    model = SCORE_MODEL if model is None else model
-    features = _features(evidence)
-    score = 1.0
-    for factor, weights in model.items():
-        score *= _sigmoid(weights["bias"] + sum(weights[name] * features[name] for name in FACTOR_FEATURES[factor]))
-    return float(score)
+    score = math.prod(_factor_scores(evidence, model).values())
+    return float(_exclusive(score, evidence.get("rival_score", 0.0)))
+
+
+def _exclusive(score: float, rival: float) -> float:
+    """P(this pose is right | at most one of it and a distinct rival is), each judged alone."""
+    if rival <= 0:
+        return score
+    both = score * rival
+    return score * (1 - rival) / (1 - both) if both < 1 else 0.5
 
 
 def _factor_scores(evidence: dict, model: dict | None = None) -> dict:
@@ -255,6 +288,10 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
     if k < 3:
         return f"only {k} of {n} correspondences agree with the pose"
     factors = _factor_scores(evidence)
+    rival = evidence.get("rival_score", 0.0)
+    if rival > 0 and math.prod(factors.values()) >= min_score:
+        return (f"another distinct pose fits about as well (its score {rival:.2f}): the scene is ambiguous, as a "
+                f"symmetric room or a repeated structure is (score {score:.2f} < min_score={min_score:g})")
     if factors["correspondences"] <= factors["geometry"]:
         if evidence["inlier_spread"] < 0.5:
             return (f"the {k} inliers lie on one plane or line: the pose is ambiguous "
@@ -281,6 +318,7 @@ def verify_pose(
     num_tests: int = 1,
     nearest_distances=None,
     runner_up_inliers: int | None = None,
+    rival_score: float | None = None,
     correspondence_pose=None,
     min_score: float = DEFAULT_MIN_SCORE,
     seed: int = 0,
@@ -301,6 +339,8 @@ def verify_pose(
         runner_up_inliers: the inliers of the strongest distinct pose the estimator found
             besides this one (None: not searched). A runner-up nearly as strong makes the pose
             ambiguous, as in a symmetric room.
+        rival_score: the verified score of the strongest distinct pose besides this one, when
+            it was verified (None: not verified); the two cannot both be right.
         correspondence_pose: the pose the correspondence evidence is judged at, when it is not
             ``transformation``: the hypothesis before a local refinement (ICP moves the pose
             within its basin, and its fit to the surfaces leaves fewer of the sparse
@@ -341,10 +381,13 @@ def verify_pose(
     evidence["num_tests"] = int(num_tests)
     evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
                                    else 0.0)
+    evidence["rival_verified"] = rival_score is not None
+    evidence["rival_score"] = 0.0 if rival_score is None else unit_interval(rival_score, "rival_score",
+                                                                            include_zero=True, include_one=True)
 
     settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), num_threads) if k >= 3 else None
     evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"], at_start = \
-        settled or (0.0, 0.0, 0.0, (0.0, 0.0))
+        settled[:4] if settled else (0.0, 0.0, 0.0, (0.0, 0.0))
     if nearest_distances is not None:  # every source point's: exact, rather than the sample's
         at_start = _surface_agreement(np.asarray(nearest_distances, np.float64), threshold)
     evidence["fitness"], evidence["coincidence"] = at_start

@@ -33,6 +33,7 @@ class FPFHConfig:
     max_iterations: int = 1_000_000
     confidence: float = 0.999
     refine: bool = False
+    settle: bool = True  # without refine, the pose the verification's settling ICP moves it to
     alternative_hypotheses: int = 2  # runner-up poses verified against RANSAC's best (0: none)
     seed: int = 0
     num_threads: int | None = None
@@ -111,7 +112,7 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
         source_keys=src_keys, target_keys=tgt_keys,
         voting_distance=config.voting_distance * voxel_size if config.voting else None, mutual=True,
         max_iterations=config.max_iterations, confidence=config.confidence, seed=config.seed,
-        refine=config.refine, target_normals=tgt_normals, alternative_hypotheses=config.alternative_hypotheses,
+        refine=config.refine, settle=config.settle, target_normals=tgt_normals, alternative_hypotheses=config.alternative_hypotheses,
         num_threads=threads, timer=timer)
     result.info.update(info)
     return result
