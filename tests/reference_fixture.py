@@ -11,31 +11,34 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from conftest import DATA_DIR
+from conftest import DATA_DIR, needs_shared_data
 
 FIXTURE_DIR = DATA_DIR / "reference-gcnet-3dmatch"
 PAIR_DIR = DATA_DIR / "pairs" / "3dmatch-redkitchen-6-0"
 NUM_LEVELS = 4
 
+# No synthetic stand-in can replace this fixture: its values are the authors' code's outputs.
+# Without it, a skip says what would have been compared (conftest.needs_shared_data).
+RELEASE = "the authors' GCNet release (seed-0 weights, run on 3dmatch-redkitchen-6-0)"
 
-def require_fixture() -> Path:
-    if not (FIXTURE_DIR / "reference_outputs.npz").is_file():
-        pytest.skip(f"reference GCNet fixture not found at {FIXTURE_DIR}")
-    return FIXTURE_DIR
+
+def require_fixture(what: str = f"compare with the outputs of {RELEASE}") -> Path:
+    """The fixture folder, or a skip saying ``what`` would have run ("would <what>")."""
+    return needs_shared_data(what, "reference-gcnet-3dmatch", "reference_outputs.npz").parent
 
 
 def state_dict():
     """The release's state dict (96 float32 tensors under its key names)."""
     import torch
 
-    with np.load(require_fixture() / "reference_state_dict.npz") as data:
+    with np.load(require_fixture(f"load the state dict of {RELEASE}") / "reference_state_dict.npz") as data:
         return {k: torch.from_numpy(data[k].copy()) for k in data.files}
 
 
 def inputs() -> dict[str, np.ndarray]:
-    with np.load(require_fixture() / "reference_inputs.npz") as data:
+    what = f"compare with the input batch (points, neighbours, pools per level) of {RELEASE}"
+    with np.load(require_fixture(what) / "reference_inputs.npz") as data:
         return {k: data[k] for k in data.files}
 
 
@@ -46,7 +49,8 @@ def outputs() -> dict[str, np.ndarray]:
 
 def shapes(config_name: str) -> dict:
     """``shapes_<name>.json``: the release's parameter counts and state-dict shapes."""
-    return json.loads((require_fixture() / f"shapes_{config_name}.json").read_text())
+    what = f"compare the {config_name} model's parameter counts, state-dict shapes and configuration with those of {RELEASE}"
+    return json.loads((require_fixture(what) / f"shapes_{config_name}.json").read_text())
 
 
 def batch():

@@ -10,6 +10,7 @@ import pytest
 from fake_datasets import (apply, kitti_calibration, rigid, write_fragments, write_kitti_sequence, write_mvp,
                            write_pair_list, write_threedmatch)
 
+from conftest import REAL_BENCHMARK
 from gcnet import io
 from gcnet.data.kitti import KITTIOdometry, cache_key
 from gcnet.data.threedmatch import ThreeDMatch
@@ -113,32 +114,45 @@ def test_threedmatch_reports_missing_fragments_and_bad_lists(threedmatch):
         ThreeDMatch(root, "test", "3DMatchX")
 
 
-@pytest.mark.parametrize("which, count", [("3DMatch", 1623), ("3DLoMatch", 1781)])
-def test_threedmatch_reads_the_real_benchmark_ground_truth(tmp_path, data_dir, which, count):
-    """Every pair of the official gt.log / gt.info is found, with its info matrix."""
-    gt_root = data_dir / "3dmatch-benchmark-gt"
+@pytest.mark.parametrize("which", ["3DMatch", "3DLoMatch"])
+def test_threedmatch_reads_the_benchmark_ground_truth(tmp_path, benchmark_gt, which):
+    """Every pair of the benchmark's gt.log / gt.info is found, with its info matrix: the official
+    files where ../shared/data is (expected values through gcnet.io's readers, the pair counts of
+    data/README.md), and everywhere synthetic files in their layout (expected values as written)."""
+    gt_root, truth = benchmark_gt
+    if truth is None:
+        scenes = {}
+        for scene_dir in sorted((gt_root / which).iterdir()):
+            infos = {(e.i, e.j): e.info for e in io.read_gt_info(scene_dir / "gt.info")}
+            log = io.read_gt_log(scene_dir / "gt.log")
+            scenes[scene_dir.name] = (log[0].n, [(e.i, e.j, e.T, infos[(e.i, e.j)]) for e in log])
+        count = REAL_BENCHMARK[which]["pairs"]
+    else:
+        scenes = {name: (t.n, [(i, j, T, t.info[(i, j)]) for i, j, T in t.log]) for name, t in truth[which].items()}
+        count = sum(len(t.log) for t in truth[which].values())
     entries, expected = [], {}
-    for scene_dir in sorted((gt_root / which).iterdir()):
-        log = io.read_gt_log(scene_dir / "gt.log")
-        infos = {(e.i, e.j): e.info for e in io.read_gt_info(scene_dir / "gt.info")}
-        folder = tmp_path / "test" / scene_dir.name
+    for scene, (n, pairs) in scenes.items():
+        folder = tmp_path / "test" / scene
         folder.mkdir(parents=True, exist_ok=True)
-        for k in range(log[0].n):
+        for k in range(n):
             with open(folder / f"cloud_bin_{k}.pth", "wb") as f:
                 pickle.dump(np.full((3, 3), float(k)), f)
-        for e in log:
-            entries.append((scene_dir.name, e.j, e.i, e.T, 0.5))
-            expected[f"{scene_dir.name}/{e.j}-{e.i}"] = (e, infos[(e.i, e.j)])
+        for i, j, T, info in pairs:
+            entries.append((scene, j, i, T, 0.5))
+            expected[f"{scene}/{j}-{i}"] = (i, j, n, T, info)
     write_pair_list(tmp_path / f"{which}.pkl", entries, prefix="test/")
     ds = ThreeDMatch(tmp_path, "test", which, gt_root=gt_root)
     assert len(ds) == count == len(expected)
-    for k in range(0, len(ds), 7):
+    # the synthetic files hold the values written to 9 significant digits (%15.8e)
+    info_tol, T_tol = (dict(rtol=0, atol=0), dict(rtol=0, atol=1e-12)) if truth is None else \
+        (dict(rtol=1e-8, atol=0), dict(rtol=1e-8, atol=1e-12))
+    for k in range(0, len(ds), 7 if truth is None else 1):
         source, target, T, meta = ds[k]
-        entry, info = expected[meta["name"]]
-        assert (meta["i"], meta["j"], meta["n"], meta["gt_log_inverse"]) == (entry.i, entry.j, entry.n, False)
-        np.testing.assert_array_equal(meta["info"], info)
-        np.testing.assert_allclose(T, entry.T, atol=1e-12)
-        assert source[0, 0] == entry.j and target[0, 0] == entry.i
+        i, j, n, T_expected, info = expected[meta["name"]]
+        assert (meta["i"], meta["j"], meta["n"], meta["gt_log_inverse"]) == (i, j, n, False)
+        np.testing.assert_allclose(meta["info"], info, **info_tol)
+        np.testing.assert_allclose(T, T_expected, **T_tol)
+        assert source[0, 0] == j and target[0, 0] == i
 
 
 # ------------------------------------------------------------------------------------- KITTI

@@ -1,5 +1,6 @@
 """gcnet.estimation: fit_rigid against known transforms and a float64 Kabsch oracle, RANSAC on
-synthetic and real correspondences, point-to-plane ICP on a smooth analytic surface."""
+synthetic and (where ../shared/data is) real correspondences, point-to-plane ICP on a smooth
+analytic surface."""
 
 from __future__ import annotations
 
@@ -320,14 +321,14 @@ def test_ransac_bad_input():
 
 
 # --------------------------------------------------------------------------------------------
-# ransac: real 3DLoMatch correspondences
+# ransac: 3DLoMatch-like correspondences (1.3 - 1.5 % inliers)
 
 
 @pytest.fixture(scope="module")
-def lomatch_demo(data_dir):
-    folder = data_dir / "correspondences" / "3dlomatch-mac-demo"
-    if not (folder / "corr.txt").is_file():
-        pytest.skip(f"{folder} not found")
+def lomatch_demo(correspondence_set):
+    """The real 3DLoMatch demo set (6,614 correspondences, 85 inliers) where ../shared/data is;
+    everywhere a synthetic set in its layout (6,000, 90 inliers on a synthetic room)."""
+    folder, truth = correspondence_set
     corr = np.loadtxt(folder / "corr.txt")
     labels = np.loadtxt(folder / "label.txt").astype(bool)
     T_gt = np.loadtxt(folder / "GTmat.txt")
@@ -335,11 +336,14 @@ def lomatch_demo(data_dir):
     # the README's convention, checked: GTmat maps source to target on the labelled inliers
     residual = np.linalg.norm(ro.apply(T_gt, src) - tgt, axis=1)
     assert residual[labels].max() < 0.1 and np.median(residual[~labels]) > 1.0
-    assert labels.sum() == 85 and len(labels) == 6614
+    if truth is None:
+        assert labels.sum() == 85 and len(labels) == 6614
+    else:
+        np.testing.assert_array_equal(labels, truth.labels)
     return src, tgt, labels, T_gt
 
 
-def test_ransac_real_3dlomatch_correspondences(lomatch_demo):
+def test_ransac_3dlomatch_like_correspondences(lomatch_demo):
     src, tgt, labels, T_gt = lomatch_demo
     corr = np.stack([np.arange(len(src)), np.arange(len(src))], axis=1)
     outcomes = []

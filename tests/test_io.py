@@ -429,16 +429,26 @@ def test_npz_prefers_the_points_key_else_takes_the_first_array(tmp_path):
     np.testing.assert_array_equal(io.read_points(tmp_path / "b.npz"), points)
 
 
-def test_real_pair_npy_and_pose(data_dir):
+def test_pair_folder_npy_and_pose(pair_folder):
+    """The shared data's pair files (conftest's `pair_folder`: the real ones where
+    ../shared/data is, numpy-written ones in their layout everywhere): .npy clouds and the
+    T_target_source.txt pose, against numpy's own readers and, for the synthetic files, the
+    values written."""
     import json
 
-    for folder in sorted((data_dir / "pairs").iterdir()):
+    root, truth = pair_folder
+    for folder in sorted(root.iterdir()):
         meta = json.loads((folder / "meta.json").read_text())
         source = io.read_points(folder / "source.npy")
         assert source.dtype == np.float32 and source.shape == (meta["source_points"], 3)
+        np.testing.assert_array_equal(source, np.load(folder / "source.npy"))
         T = io.read_pose(folder / "T_target_source.txt")
         assert T.shape == (4, 4) and T.dtype == np.float64  # read_pose has checked its rigidity
         np.testing.assert_array_equal(T, np.loadtxt(folder / "T_target_source.txt"))
+        if truth is not None:
+            source_w, _, T_w, _ = truth.pairs[folder.name]
+            np.testing.assert_array_equal(source, source_w)
+            np.testing.assert_allclose(T, T_w, rtol=0, atol=1e-12)
 
 
 # --------------------------------------------------------------------------------- pickles

@@ -1,5 +1,6 @@
-"""gcnet.io poses and benchmark ground truth: round trips, the real 3DMatch / 3DLoMatch files,
-KITTI layouts, and errors naming the file, line and tolerance."""
+"""gcnet.io poses and benchmark ground truth: round trips, the 3DMatch / 3DLoMatch files (the real
+ones where ../shared/data is, synthetic ones in their layout everywhere), KITTI layouts, and
+errors naming the file, line and tolerance."""
 
 from __future__ import annotations
 
@@ -8,11 +9,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from conftest import REAL_BENCHMARK
 from gcnet import io
 from gcnet.errors import FileFormatError
 from registration_oracles import scipy_rigid
 
-SUITES = {"3DMatch": 1623, "3DLoMatch": 1781}  # pairs in gt.log, data/README.md
+SUITES = ("3DMatch", "3DLoMatch")
 
 
 def rigid(seed, scale=3.0):
@@ -142,20 +144,27 @@ def test_gt_overlap_lines(tmp_path):
         io.read_gt_overlap(tmp_path / "bad.log")
 
 
-# ------------------------------------------------------------------------ 3DMatch, real files
+# -------------------------------------------------------------- 3DMatch, the benchmark's files
+# `benchmark_gt` (conftest) is the official files of ../shared/data when present, and always a
+# synthetic copy of their layout written by tests/synthetic_sources.py, whose values are known.
 
 
-def scene_folders(data_dir, suite):
-    root = data_dir / "3dmatch-benchmark-gt" / suite
-    if not root.is_dir():
-        pytest.skip(f"no {root}")
-    return sorted(p for p in root.iterdir() if p.is_dir())
+def scene_folders(root, suite):
+    return sorted(p for p in (root / suite).iterdir() if p.is_dir())
 
 
 @pytest.mark.parametrize("suite", SUITES)
-def test_real_gt_files(data_dir, suite):
-    folders = scene_folders(data_dir, suite)
-    assert len(folders) == 8
+def test_benchmark_gt_files(benchmark_gt, suite):
+    """Every scene's gt.log, gt.info and gt_overlap.log read: consistent pair lists, rigid
+    poses, information matrices of the benchmark's form; on the synthetic files, every value
+    read is the value written."""
+    root, truth = benchmark_gt
+    folders = scene_folders(root, suite)
+    if truth is None:
+        expected_scenes, expected_pairs = REAL_BENCHMARK[suite]["scenes"], REAL_BENCHMARK[suite]["pairs"]
+    else:
+        expected_scenes, expected_pairs = len(truth[suite]), sum(len(t.log) for t in truth[suite].values())
+    assert len(folders) == expected_scenes
     pairs = 0
     for folder in folders:
         log = io.read_gt_log(folder / "gt.log")  # checks every matrix is rigid within 1e-3
@@ -175,11 +184,18 @@ def test_real_gt_files(data_dir, suite):
         assert np.allclose(S[:, :3, :3], S[:, :1, :1] * np.eye(3))  # N I: N points per pair
         if suite == "3DLoMatch":  # 3DLoMatch is, by definition, the pairs of 10-30 % overlap
             assert all(0.1 <= overlap[(e.i, e.j)] <= 0.3 for e in log)
-    assert pairs == SUITES[suite]
+        if truth is not None:  # the values written, printed with 9 significant digits
+            written = truth[suite][folder.name]
+            assert [(e.i, e.j, e.n) for e in log] == [(i, j, written.n) for i, j, _ in written.log]
+            np.testing.assert_allclose(T, np.stack([T_w for _, _, T_w in written.log]), rtol=1e-8, atol=0)
+            np.testing.assert_allclose(S, np.stack([written.info[(e.i, e.j)] for e in info]), rtol=1e-8, atol=0)
+            assert overlap == pytest.approx(written.overlap, abs=1e-12)
+    assert pairs == expected_pairs
 
 
-def test_real_gt_log_round_trips(data_dir, tmp_path):
-    folder = scene_folders(data_dir, "3DMatch")[0]
+def test_benchmark_gt_log_round_trips(benchmark_gt, tmp_path):
+    root, _ = benchmark_gt
+    folder = scene_folders(root, "3DMatch")[0]
     log = io.read_gt_log(folder / "gt.log")
     io.write_gt_log(tmp_path / "gt.log", log)
     back = io.read_gt_log(tmp_path / "gt.log")

@@ -1,5 +1,6 @@
 """gcnet.evaluation.metrics against independent computations: scipy rotations, the mean squared
-displacement of real points, the official 3DMatch ground truth, and closed-form answers."""
+displacement of known points, the 3DMatch ground truth files (the official ones where
+../shared/data is, synthetic ones in their layout everywhere), and closed-form answers."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial.transform import Rotation
 
+from conftest import REAL_BENCHMARK
 from gcnet import io
 from gcnet.evaluation import metrics as m
 
@@ -132,15 +134,17 @@ def test_inlier_ratio_with_known_residuals():
     assert m.inlier_ratio(np.zeros((0, 3)), np.zeros((0, 3)), T) == 0.0
 
 
-def test_inlier_ratio_on_real_correspondences_matches_their_labels(data_dir):
-    folder = data_dir / "correspondences" / "3dlomatch-mac-demo"
-    if not folder.is_dir():
-        pytest.skip(f"no {folder}")
+def test_inlier_ratio_on_correspondences_matches_their_labels(correspondence_set):
+    """Correspondences with known inlier labels (conftest's `correspondence_set`: the real
+    3DLoMatch demo set with its 85 labelled inliers, or a synthetic set with inliers by
+    construction): the inlier ratio under the ground truth is the labels' mean."""
+    folder, truth = correspondence_set
     corr = np.loadtxt(folder / "corr.txt")
     labels = np.loadtxt(folder / "label.txt")
     T = io.read_pose(folder / "GTmat.txt")
     assert m.inlier_ratio(corr[:, :3], corr[:, 3:], T) == pytest.approx(labels.mean())
-    assert int(round(m.inlier_ratio(corr[:, :3], corr[:, 3:], T) * len(corr))) == 85  # README: 85 inliers
+    expected = 85 if truth is None else int(truth.labels.sum())  # data/README.md: 85 inliers
+    assert int(round(m.inlier_ratio(corr[:, :3], corr[:, 3:], T) * len(corr))) == expected
 
 
 def test_feature_matching_recall_pair_and_scene_averages():
@@ -261,15 +265,14 @@ def test_kitti_recall_averages_errors_over_successes():
     assert result.successful_rte == pytest.approx(1.0)
 
 
-# ------------------------------------------------------------------- real 3DMatch ground truth
+# ------------------------------------------------------------------- 3DMatch ground truth files
+# `benchmark_gt` (conftest): the official gt.log / gt.info where ../shared/data is, and everywhere
+# synthetic files in their layout whose information matrices hold known points.
 
 
-def real_suite(data_dir, suite):
-    root = data_dir / "3dmatch-benchmark-gt" / suite
-    if not root.is_dir():
-        pytest.skip(f"no {root}")
+def read_suite(root, suite):
     T, info, pairs, scenes = [], [], [], []
-    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+    for folder in sorted(p for p in (root / suite).iterdir() if p.is_dir()):
         for log, inf in zip(io.read_gt_log(folder / "gt.log"), io.read_gt_info(folder / "gt.info")):
             T.append(log.T)
             info.append(inf.info)
@@ -278,11 +281,17 @@ def real_suite(data_dir, suite):
     return np.stack(T), np.stack(info), np.array(pairs), scenes
 
 
-@pytest.mark.parametrize("suite, evaluated", [("3DMatch", 1279), ("3DLoMatch", 1726)])
-def test_real_ground_truth_passes_and_a_30cm_offset_fails(data_dir, suite, evaluated):
-    T_gt, info, pairs, scenes = real_suite(data_dir, suite)
+@pytest.mark.parametrize("suite", ["3DMatch", "3DLoMatch"])
+def test_ground_truth_passes_and_a_30cm_offset_fails(benchmark_gt, suite):
+    root, truth = benchmark_gt
+    T_gt, info, pairs, scenes = read_suite(root, suite)
+    if truth is None:
+        expected_scenes, evaluated = REAL_BENCHMARK[suite]["scenes"], REAL_BENCHMARK[suite]["evaluated"]
+    else:  # counted on the pairs written
+        expected_scenes = len(truth[suite])
+        evaluated = sum(abs(i - j) > 1 for scene in truth[suite].values() for i, j, _ in scene.log)
     exact = m.registration_recall_3dmatch(T_gt, T_gt, info, pairs=pairs, scenes=scenes)
-    assert exact.recall == 1.0 and exact.scene_recall == 1.0 and len(exact.per_scene) == 8
+    assert exact.recall == 1.0 and exact.scene_recall == 1.0 and len(exact.per_scene) == expected_scenes
     assert int(exact.evaluated.sum()) == evaluated  # pairs with |i - j| > 1
     assert np.abs(exact.rmse_sq).max() < 1e-12
 
@@ -299,10 +308,11 @@ def test_real_ground_truth_passes_and_a_30cm_offset_fails(data_dir, suite, evalu
     assert near.recall == 1.0
 
 
-def test_real_ground_truth_small_rotation_error_matches_the_points_it_moves(data_dir):
-    # The gt.info of a real pair encodes that pair's point cloud: a rotation error about the
-    # source origin costs much more than the same rotation about the points' centroid.
-    T_gt, info, _, _ = real_suite(data_dir, "3DMatch")
+def test_ground_truth_small_rotation_error_matches_the_points_it_moves(benchmark_gt):
+    # The gt.info of a pair encodes that pair's point cloud: a rotation error about the source
+    # origin costs much more than the same rotation about the points' centroid.
+    root, truth = benchmark_gt
+    T_gt, info, pairs, scenes = read_suite(root, "3DMatch")
     # With J = [I, -2 [p]_x] every pair's points lie in front of the depth camera (z > 0);
     # the opposite sign convention would put them all behind it.
     assert (info[:, 0, 4] > 0).all()
@@ -319,6 +329,11 @@ def test_real_ground_truth_small_rotation_error_matches_the_points_it_moves(data
     moved = R.apply(centroid) - centroid
     assert e_origin == pytest.approx(e_centroid + moved @ moved, rel=0.02)
     assert e_centroid < e_origin
+    if truth is not None:  # the points behind the synthetic Sigma are known: move them
+        points = truth["3DMatch"][scenes[0]].points[tuple(pairs[0])]
+        for error, delta in ((e_origin, about_origin), (e_centroid, about_centroid)):
+            msd = np.mean(np.sum((points @ delta[:3, :3].T + delta[:3, 3] - points) ** 2, axis=1))
+            assert error == pytest.approx(msd, rel=0.01)
 
 
 # ------------------------------------------------------------------------------ MVP-RG

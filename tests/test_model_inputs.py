@@ -10,9 +10,11 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import oracles
+from conftest import REAL_PAIR
 from gcnet import geometry
 from gcnet.data import PairFolder
 from gcnet.model.config import get_config
@@ -527,24 +529,31 @@ def test_batch_to_device():
         batch_to_device([batch], "cpu")
 
 
-# ------------------------------------------------------------------------------ a real pair
+# -------------------------------------------------------------------------- a 3DMatch-like pair
 
 
-def test_real_3dmatch_pair(data_dir):
-    root = data_dir / "pairs"
-    if not (root / "3dmatch-redkitchen-6-0").is_dir():
-        pytest.skip("3dmatch-redkitchen-6-0 not in the shared pairs")
-    source, target, T, _ = PairFolder(root)["3dmatch-redkitchen-6-0"]
+def test_a_3dmatch_like_pair(pair_folder):
+    """The 3DMatch configuration on a pair of 2.5 cm fragments read by PairFolder (conftest's
+    `pair_folder`: the synthetic indoor pair everywhere, the real redkitchen 6 -> 0 where
+    ../shared/data is); correspondences against scipy's cKDTree."""
+    root, truth = pair_folder
+    source, target, T, _ = PairFolder(root)[REAL_PAIR if truth is None else truth.indoor]
     cfg = get_config("3dmatch")
     batch = prepare_pair(source, target, cfg, T_target_source=T)
-    assert batch["lengths"][0].tolist() == [len(source), len(target)]  # fragments are voxelised at 2.5 cm already
+    # fragments are voxelised at 2.5 cm already: every point is kept, up to max_points (30,000;
+    # the synthetic source has more, the real fragments fewer)
+    kept = [min(len(source), cfg.inputs.max_points), min(len(target), cfg.inputs.max_points)]
+    assert batch["lengths"][0].tolist() == kept
     assert [nb.shape[1] for nb in batch["neighbors"]] == cfg.inputs.neighbor_limits
     corr = batch["correspondences"].numpy()
-    n_s = len(source)
+    n_s = kept[0]
     p0 = batch["points"][0].numpy()
     d = np.linalg.norm(move(T, p0[corr[:, 0]]) - p0[n_s + corr[:, 1]], axis=1)
     assert d.max() < cfg.loss.pos_radius
     overlap = len(np.unique(corr[:, 0])) / n_s
-    assert 0.3 < overlap < 0.8  # meta.json: 52 % at 10 cm
+    assert 0.3 < overlap < 0.8  # meta.json: 52 % at 10 cm; the synthetic pair: 40 - 80 % at 3.75 cm
+    # every source point with a target point within pos_radius has a correspondence (scipy)
+    nearest, _ = cKDTree(p0[n_s:].astype(np.float64)).query(move(T, p0[:n_s]))
+    assert overlap == pytest.approx(np.mean(nearest < cfg.loss.pos_radius), abs=1e-3)
     aug = prepare_pair(source, target, cfg, T_target_source=T, augment=True, rng=0)
-    assert aug["lengths"][0].tolist() == [len(source), len(target)]  # no points lost to a rotated re-gridding
+    assert aug["lengths"][0].tolist() == kept  # no points lost to a rotated re-gridding

@@ -6,24 +6,32 @@ import numpy as np
 import pytest
 
 import gcnet
+import synthetic_sources
+from conftest import REAL_PAIR, SOURCES, read_real_pair
 from gcnet import methods
 from gcnet.evaluation.metrics import inlier_ratio, transformation_errors
 
 pytest.importorskip("open3d")
 
 
-@pytest.fixture(scope="module")
-def kitchen(data_dir):
-    folder = data_dir / "pairs" / "3dmatch-redkitchen-6-0"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not found")
-    from gcnet.data.pair_folder import read_pair
+@pytest.fixture(scope="module", params=SOURCES)
+def kitchen(request):
+    """``(source, target, T_target_source)`` of a pair the recipe's 4 cm voxels suit: the real
+    3DMatch pair 3dmatch-redkitchen-6-0 where ../shared/data is, and everywhere the synthetic
+    KITTI-like LiDAR pair scaled by 4 / 30, so that its 0.3 m scan voxels become 4 cm ones.
 
-    return read_pair(folder)
+    Why not the synthetic indoor pair: on its plain walls and boxes Open3D's FPFH matches poorly
+    (measured on the generator's seeds 0-3, 40-80 % overlap: 1.4-2.8 % inliers, two of four
+    pairs not registered, 20-60 s each), while the scaled street registers on every seed tried
+    (0-3: within 1.3 deg and 0.031, 2.7-11 % inliers at 0.1) in about 10 s.
+    """
+    if request.param == "synthetic":
+        return synthetic_sources.scaled(synthetic_sources.lidar_scans(), 0.04 / 0.3)[:3]
+    return read_real_pair(REAL_PAIR, f"register the real 3DMatch pair {REAL_PAIR} with Open3D's recipe as well")
 
 
-def test_open3d_fpfh_registers_a_real_pair(kitchen):
-    source, target, T_gt, _ = kitchen
+def test_open3d_fpfh_registers_a_pair(kitchen):
+    source, target, T_gt = kitchen
     result = methods.get_method("open3d-fpfh", voxel_size=0.04, seed=1)(source, target)
     rre, rte = transformation_errors(result.transformation, T_gt)
     assert result.converged and rre < 15.0 and rte < 0.3  # 3DMatch's success rule (Open3D's RANSAC varies)
@@ -45,7 +53,7 @@ def test_open3d_fpfh_registers_a_real_pair(kitchen):
 
 
 def test_open3d_fpfh_through_gcnet_register_with_its_options(kitchen):
-    source, target, T_gt, _ = kitchen
+    source, target, T_gt = kitchen
     result = gcnet.register(source, target, method="open3d-fpfh", voxel_size="auto", refine=True, num_threads=1,
                             num_samples=100)
     rre, rte = transformation_errors(result.transformation, T_gt)

@@ -1,5 +1,6 @@
-"""PairFolder, write_pair and measure_overlap: the real pairs in shared/data, round trips,
-errors, and overlaps checked against scipy's cKDTree."""
+"""PairFolder, write_pair and measure_overlap: a folder of pairs in shared/data's layout (the real
+one where ../shared/data is, a synthetic one everywhere), round trips, errors, and overlaps
+checked against scipy's cKDTree."""
 
 from __future__ import annotations
 
@@ -31,30 +32,40 @@ def pair_arrays(rng):
     return source, target, rigid(rng), {"kind": "test", "overlap": np.float64(0.25), "counts": np.arange(3)}
 
 
-# ------------------------------------------------------------------------------ the real pairs
+# ------------------------------------------------------------------- a folder of pairs, as shared
+# conftest's `pair_folder`: ../shared/data/pairs where it is, and everywhere a folder in its
+# layout written with numpy (tests/synthetic_sources.py) whose meta.json overlaps are scipy's.
 
 
 @pytest.fixture(scope="session")
-def real_pairs(data_dir):
-    root = data_dir / "pairs"
-    if not root.is_dir():
-        pytest.skip(f"no pairs folder under {data_dir}")
-    return PairFolder(root)
+def shared_pairs(pair_folder):
+    root, truth = pair_folder
+    return PairFolder(root), truth
 
 
-def test_real_pairs_load(real_pairs):
-    folders = sorted(p.name for p in real_pairs.root.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert len(real_pairs) == len(folders) and real_pairs.names == folders
-    for (source, target, T, meta), name in zip(real_pairs, folders):
+def test_shared_pairs_load(shared_pairs):
+    pairs, truth = shared_pairs
+    folders = sorted(p.name for p in pairs.root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert len(pairs) == len(folders) and pairs.names == folders
+    for (source, target, T, meta), name in zip(pairs, folders):
         assert meta["name"] == name
         assert source.dtype == np.float32 and source.shape == (meta["source_points"], 3)
         assert target.dtype == np.float32 and target.shape == (meta["target_points"], 3)
         assert T.shape == (4, 4) and T.dtype == np.float64
         np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-3)
+        if truth is not None:  # what was written
+            source_w, target_w, T_w, meta_w = truth.pairs[name]
+            np.testing.assert_array_equal(source, source_w)
+            np.testing.assert_array_equal(target, target_w)
+            np.testing.assert_array_equal(T, T_w)
+            assert {k: meta[k] for k in meta_w} == meta_w
+    if truth is not None:
+        assert folders == sorted(truth.pairs)
 
 
-def test_real_pairs_overlap_reproduced(real_pairs):
-    for source, target, T, meta in real_pairs:
+def test_shared_pairs_overlap_reproduced(shared_pairs):
+    pairs, _ = shared_pairs
+    for source, target, T, meta in pairs:
         radius = meta["overlap_at"]
         after = measure_overlap(source, target, T, radius)
         identity = measure_overlap(source, target, np.eye(4), radius)
@@ -62,9 +73,10 @@ def test_real_pairs_overlap_reproduced(real_pairs):
         assert identity == pytest.approx(meta["overlap_at_identity"], abs=0.01), meta["name"]
 
 
-def test_real_pair_by_name_and_negative_index(real_pairs):
-    name = real_pairs.names[-1]
-    by_name, by_index = real_pairs[name], real_pairs[-1]
+def test_shared_pair_by_name_and_negative_index(shared_pairs):
+    pairs, _ = shared_pairs
+    name = pairs.names[-1]
+    by_name, by_index = pairs[name], pairs[-1]
     assert by_name.metadata["name"] == name == by_index.metadata["name"]
     np.testing.assert_array_equal(by_name.source, by_index.source)
 

@@ -84,7 +84,8 @@ class _Recorder:
 @pytest.fixture(scope="module")
 def run():
     """(our model, recorded calls, our outputs, the fixture's outputs)."""
-    ref.require_fixture()
+    ref.require_fixture(f"run our GCNet with the weights and input batch of {ref.RELEASE} and compare every "
+                        "block's output with theirs (1e-4)")
     torch.set_num_threads(2)
     model = _reference_model()
     recorder = _Recorder(model)
@@ -195,7 +196,7 @@ def test_authors_checkpoint_formats_load_and_give_the_releases_outputs(tmp_path,
 
 
 def test_a_checkpoint_for_another_configuration_is_refused_with_the_keys(tmp_path):
-    ref.require_fixture()
+    ref.require_fixture(f"check that the checkpoint of {ref.RELEASE} is refused for another configuration")
     path = _write_reference(tmp_path / "m.pth", "bare")
     with pytest.raises(ValueError, match=r"does not fit the 'kitti' configuration.*encoder_blocks\.\d+\."):
         load_checkpoint(path, config="kitti")
@@ -228,7 +229,7 @@ def test_a_pth_whose_pickle_runs_code_is_refused_without_running_it(tmp_path):
 
 
 def test_convert_weights_writes_a_native_checkpoint(tmp_path, capsys):
-    ref.require_fixture()
+    ref.require_fixture(f"convert the checkpoint of {ref.RELEASE} with gcnet convert-weights")
     source = _write_reference(tmp_path / "theirs.pth", "module")
     target = tmp_path / "ours.pt"
     assert cli_main(["convert-weights", str(source), str(target), "--config", "3dmatch"]) == 0

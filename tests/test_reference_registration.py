@@ -15,7 +15,7 @@ pytest.importorskip("open3d")
 
 @pytest.fixture(scope="module")
 def authors_pth(tmp_path_factory):
-    ref.require_fixture()
+    ref.require_fixture(f"register with method='gcnet' and the weights of {ref.RELEASE}")
     path = tmp_path_factory.mktemp("weights") / "3dmatch.pth"
     torch.save({"state_dict": ref.state_dict()}, path)
     return path
@@ -23,7 +23,7 @@ def authors_pth(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def small_pair():
-    ref.require_fixture()
+    ref.require_fixture(f"register with method='gcnet' and the weights of {ref.RELEASE}")
     # Every fourth point: a sparser pair keeps the test quick; the weights are random anyway.
     return np.load(ref.PAIR_DIR / "source.npy")[::4], np.load(ref.PAIR_DIR / "target.npy")[::4]
 
