@@ -111,13 +111,6 @@ def read_real_pair(name: str, what: str):
             np.loadtxt(folder / "T_target_source.txt"))
 
 
-@pytest.fixture(scope="session")
-def real_pair():
-    """(source, target) float32 (N, 3) clouds of the real 3DMatch pair redkitchen 6 -> 0."""
-    source, target, _ = read_real_pair(REAL_PAIR, f"run this test on the real 3DMatch pair {REAL_PAIR}")
-    return source, target
-
-
 # The sources of the data fixtures below: "synthetic" is made where the tests run and runs
 # everywhere; "shared" reads ../shared/data, and skips without it saying what it would run.
 SOURCES = ["synthetic", "shared"]

@@ -1,5 +1,8 @@
-"""gcnet.features.fpfh: Open3D agreement on a real fragment, the multi-radius and keypoint
-properties, the per-sub-histogram normalisation, rotation invariance and argument checks."""
+"""gcnet.features.fpfh: Open3D agreement on a 3DMatch-like fragment, the multi-radius and keypoint
+properties, the per-sub-histogram normalisation, rotation invariance and argument checks.
+
+The fragment tests run twice (conftest's `scan_pair`): on a synthetic indoor fragment made here,
+and on the real 3DMatch fragment redkitchen 6 where ../shared/data is."""
 
 from __future__ import annotations
 
@@ -51,9 +54,10 @@ def assert_descriptors_close(ours, ref, *, rel_total=1e-3, rel_row=1e-3, row_fra
 
 
 @pytest.fixture(scope="module")
-def fragment_f64(real_pair):
-    """A real 3DMatch fragment grid-subsampled at 5 cm (numpy oracle) with Open3D normals."""
-    points, _, _ = oracles.grid_subsample_cloud(real_pair[0], VOXEL)
+def fragment_f64(scan_pair):
+    """A 3DMatch-like fragment (synthetic, or the real one) grid-subsampled at 5 cm (numpy
+    oracle) with Open3D normals."""
+    points, _, _ = oracles.grid_subsample_cloud(scan_pair[0], VOXEL)
     pcd = o3d_cloud(points)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * VOXEL, max_nn=30))
     normals = np.asarray(pcd.normals).copy()
@@ -80,7 +84,7 @@ def fragment(fragment_f64):
 
 
 @pytest.mark.parametrize("max_nn", [100, None])
-def test_matches_open3d_on_real_fragment(fragment, max_nn):
+def test_matches_open3d_on_a_fragment(fragment, max_nn):
     points, normals = fragment
     radius = 5 * VOXEL
     ref = o3d_fpfh(points, normals, radius, max_nn)
@@ -214,8 +218,9 @@ def test_empty_keypoints(fragment, keypoints):
 def test_rotation_invariance(fragment):
     points, normals = fragment
     rng = np.random.default_rng(3)
-    # 1 mm jitter breaks the 6 mm lattice of the fragment, whose exact-radius distances would
-    # otherwise fall either side of the radius after a rotation.
+    # 1 mm jitter breaks any lattice of the fragment (the real one's coordinates sit on 6 mm
+    # steps), whose exact-radius distances would otherwise fall either side of the radius after
+    # a rotation.
     pts = points + rng.normal(scale=1e-3, size=points.shape)
     R = random_rotation(rng)
     t = np.array([3.0, -2.0, 5.0])

@@ -190,8 +190,10 @@ def test_small_pyramids(batch, first_voxel, num_levels, conv_radius, data):
     check_pyramid(points, lengths, first_voxel, num_levels, conv_radius, limits, upsample)
 
 
-def test_real_pair(real_pair):
-    source, target = real_pair
+def test_a_3dmatch_like_pair(scan_pair):
+    """A pair of 2.5 cm fragments (conftest's `scan_pair`: synthetic everywhere, the real 3DMatch
+    pair where ../shared/data is) with the 3DMatch configuration's levels and limits."""
+    source, target = scan_pair
     points = np.concatenate([source, target])
     lengths = np.array([len(source), len(target)])
     limits = [38, 36, 35, 38]
@@ -302,8 +304,8 @@ def test_small_release_pyramids(batch, first_voxel, num_levels, data):
     check_release_pyramid(points, lengths, first_voxel, num_levels, 2.5, limits, data.draw(st.integers(1, 3)))
 
 
-def test_release_pyramid_of_a_real_pair_at_any_thread_count(real_pair):
-    source, target = real_pair
+def test_release_pyramid_of_a_3dmatch_like_pair_at_any_thread_count(scan_pair):
+    source, target = scan_pair
     points = np.concatenate([source, target])
     lengths = np.array([len(source), len(target)])
     one = check_release_pyramid(points, lengths, 0.025, 4, 2.5, [38, 36, 35, 38], threads=1)
@@ -312,7 +314,23 @@ def test_release_pyramid_of_a_real_pair_at_any_thread_count(real_pair):
     for a, b in zip(one.points + one.neighbors + one.subsampling + one.upsampling + one.parents,
                     two.points + two.neighbors + two.subsampling + two.upsampling + two.parents):
         assert a.tobytes() == b.tobytes()
-    np.testing.assert_array_equal(one.points[0], points)  # a voxelised fragment keeps its file order
+    # A voxelised fragment keeps its file order: level 0 is the input, except that points sharing
+    # a 2.5 cm cell (numpy: floor(p / voxel)) become their barycentre, in the row of the first.
+    # The real fragments have no such points; the synthetic source has one pair, a voxel
+    # centroid of its generator lying on a cell face once rounded to float32.
+    expected = []
+    for cloud in (source, target):
+        cloud = np.asarray(cloud, dtype=np.float64)
+        _, first, inverse = np.unique(oracles.voxel_keys(cloud, 0.025), axis=0, return_index=True,
+                                      return_inverse=True)
+        inverse = inverse.reshape(-1)
+        sums = np.stack([np.bincount(inverse, weights=cloud[:, d]) for d in range(3)], axis=1)
+        expected.append((sums / np.bincount(inverse)[:, None])[np.argsort(first)])
+    expected = np.concatenate(expected)
+    assert len(one.points[0]) == len(expected) >= len(points) - 5
+    np.testing.assert_allclose(one.points[0], expected, rtol=0, atol=1e-6)
+    if len(expected) == len(points):  # the real pair: exactly the file's rows
+        np.testing.assert_array_equal(one.points[0], points)
 
 
 def test_row_order_and_search_are_independent_options():
