@@ -1,12 +1,17 @@
-"""gcnet.register end to end: real pairs against their ground truth, inputs, bad input."""
+"""gcnet.register end to end: synthetic pairs (everywhere) and real pairs (where ../shared/data is)
+against their ground truth, inputs, bad input."""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import gcnet
+import synthetic_sources
+from conftest import read_real_pair
 from gcnet import geometry
 
 
@@ -16,24 +21,51 @@ def errors(T, T_gt):
     return angle, float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3]))
 
 
-def load_pair(data_dir, name):
-    folder = data_dir / "pairs" / name
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return (np.load(folder / "source.npy"), np.load(folder / "target.npy"),
-            np.loadtxt(folder / "T_target_source.txt"))
+# The synthetic pairs run everywhere; the real ones (../shared/data/pairs) where the data is.
+# Synthetic: tests/synthetic_sources.py, poses exact by construction. The indoor pair's source
+# is put under a further random motion (indoor_pair_moved) so that registration cannot lean on
+# the fragments' camera frames.
+
+
+def load_pair(name, what="register the real pair {name} and compare with its ground truth"):
+    """``(source, target, T_target_source)`` of a synthetic pair or of ``pairs/<name>``; without
+    the shared data a real pair skips, saying ``what`` would run (``{name}``: the pair)."""
+    if name == "synthetic-indoor":
+        return synthetic_sources.indoor_pair_moved()[:3]
+    if name == "synthetic-lidar":
+        return synthetic_sources.lidar_scans()[:3]
+    return read_real_pair(name, what.format(name=name))
+
+
+@functools.lru_cache(maxsize=None)
+def default_result(name):
+    """gcnet.register(source, target) with every default, once per pair and process: several
+    tests read it (register is deterministic for a seed, test_same_seed_... checks that)."""
+    source, target, _ = load_pair(name)
+    return gcnet.register(source, target)
+
+
+# Synthetic tolerances, from the generator's seeds 0-9 (indoor: 40-80 % overlap, the source
+# moved as here) and 0-7 (LiDAR): fpfh-gc stayed within 1.4 deg / 0.065 m indoors (registration
+# voxels ~6 cm), 2.0 deg / 0.094 m with the target 3.7 km away (test_frames_far_from_the_origin),
+# and within 0.6 deg / 0.12 m on LiDAR (0.3 m scan voxels, ~0.56 m registration voxels). The
+# bounds keep a margin of 1.5x or more and are still far tighter than 3DMatch's success rule
+# (15 deg, 0.3 m) that the real pairs use.
+INDOOR_TOLERANCE = (3.0, 0.15)
 
 
 @pytest.mark.parametrize("name, max_rre, max_rte", [
+    ("synthetic-indoor", *INDOOR_TOLERANCE),
+    ("synthetic-lidar", 2, 0.3),
     ("3dmatch-redkitchen-6-0", 15, 0.3),
     ("3dmatch-redkitchen-5-0", 15, 0.3),
     ("3dmatch-hotel3-15-8", 15, 0.3),
     ("lidar-outdoor-small_gicp", 15, 0.5),
     ("object-bunny-045-000", 5, 0.01),
 ])
-def test_fpfh_gc_registers_the_real_pairs(data_dir, name, max_rre, max_rte):
-    source, target, T_gt = load_pair(data_dir, name)
-    result = gcnet.register(source, target)
+def test_fpfh_gc_registers_the_pairs(name, max_rre, max_rte):
+    _, _, T_gt = load_pair(name, "register the real pair {name} with fpfh-gc and compare with its ground truth")
+    result = default_result(name)
     rre, rte = errors(result.transformation, T_gt)
     assert rre < max_rre and rte < max_rte, (rre, rte)
     # Whether the verification trusts the pose is its calibrated call (measured on many pairs
@@ -53,26 +85,35 @@ def _inlier_ratio(source, target, result, T_gt, radius=0.10):
     return float(np.mean(np.linalg.norm(moved - tgt[c[:, 1]], axis=1) < radius)) if len(c) else 0.0
 
 
-def test_consistent_voting_lifts_the_inlier_ratio(data_dir):
+# The real pairs: fpfh-gc's inlier ratio averages at least 1.4x fpfh's over three 3DMatch pairs.
+# One synthetic pair alone varies more: over the generator's seeds 0-9 the lift was 1.16x - 3.7x
+# (2.05x on the seed used here), so the single pair must show at least 1.1x.
+@pytest.mark.parametrize("names, min_lift", [
+    (("synthetic-indoor",), 1.1),
+    (("3dmatch-redkitchen-6-0", "3dmatch-redkitchen-5-0", "3dmatch-hotel3-15-8"), 1.4),
+], ids=["synthetic", "3dmatch"])
+def test_consistent_voting_lifts_the_inlier_ratio(names, min_lift):
     ratios = {"fpfh": [], "fpfh-gc": []}
-    for name in ("3dmatch-redkitchen-6-0", "3dmatch-redkitchen-5-0", "3dmatch-hotel3-15-8"):
-        source, target, T_gt = load_pair(data_dir, name)
-        for method in ratios:
-            result = gcnet.register(source, target, method=method)
-            ratios[method].append(_inlier_ratio(source, target, result, T_gt))
-    assert np.mean(ratios["fpfh-gc"]) >= 1.4 * np.mean(ratios["fpfh"]), ratios
+    for name in names:
+        source, target, T_gt = load_pair(name, "compare fpfh-gc's inlier ratio with fpfh's on three real 3DMatch "
+                                               "pairs ({name}, ...)")
+        ratios["fpfh"].append(_inlier_ratio(source, target, gcnet.register(source, target, method="fpfh"), T_gt))
+        ratios["fpfh-gc"].append(_inlier_ratio(source, target, default_result(name), T_gt))  # fpfh-gc: the default
+    assert np.mean(ratios["fpfh-gc"]) >= min_lift * np.mean(ratios["fpfh"]), ratios
 
 
-def test_refine_polishes_the_pose(data_dir):
-    source, target, T_gt = load_pair(data_dir, "3dmatch-hotel3-15-8")
-    plain = gcnet.register(source, target)
+@pytest.mark.parametrize("name", ["synthetic-indoor", "3dmatch-hotel3-15-8"])
+def test_refine_polishes_the_pose(name):
+    source, target, T_gt = load_pair(name, "check that refine=True polishes the pose of the real pair {name}")
+    plain = default_result(name)
     refined = gcnet.register(source, target, refine=True)
     assert "icp" in refined.timings
     assert errors(refined.transformation, T_gt)[1] <= errors(plain.transformation, T_gt)[1] + 0.01
 
 
-def test_same_seed_same_result_at_any_thread_count(data_dir):
-    source, target, _ = load_pair(data_dir, "3dmatch-redkitchen-6-0")
+@pytest.mark.parametrize("name", ["synthetic-indoor", "3dmatch-redkitchen-6-0"])
+def test_same_seed_same_result_at_any_thread_count(name):
+    source, target, _ = load_pair(name, "register the real pair {name} with 1 and 2 threads and compare")
     one = gcnet.register(source, target, seed=3, num_threads=1)
     two = gcnet.register(source, target, seed=3, num_threads=2)
     np.testing.assert_array_equal(one.transformation, two.transformation)
@@ -127,16 +168,17 @@ def test_every_input_form_of_the_same_points_gives_the_identical_pose(tmp_path, 
     assert np.array_equal(result.transformation, reference.transformation)
 
 
-def test_frames_far_from_the_origin(data_dir):
+@pytest.mark.parametrize("name, max_rre, max_rte", [("synthetic-indoor", *INDOOR_TOLERANCE), ("3dmatch-hotel3-15-8", 15, 0.3)])
+def test_frames_far_from_the_origin(name, max_rre, max_rte):
     # Kilometre offsets must not cost accuracy: the pipeline re-centres before float32 work.
-    source, target, T_gt = load_pair(data_dir, "3dmatch-hotel3-15-8")
+    source, target, T_gt = load_pair(name, "register the real pair {name} with its target 3.7 km from the origin")
     offset = np.array([3.0e3, -2.0e3, 1.0e3])
     shifted_target = target.astype(np.float64) + offset
     T_shift = np.eye(4)
     T_shift[:3, 3] = offset
     result = gcnet.register(source.astype(np.float64), shifted_target)
     rre, rte = errors(result.transformation, T_shift @ T_gt)
-    assert rre < 15 and rte < 0.3
+    assert rre < max_rre and rte < max_rte, (rre, rte)
 
 
 def test_bad_input_is_refused_clearly():
