@@ -26,6 +26,7 @@ figures reported in RESULTS.md for the current model come from seeds the design 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import re
@@ -61,13 +62,21 @@ def _pairs(seed: int, count: int, real: bool, start: int = 0):
             yield f"{kind}-s{seed}-{i:05d}", meta, src, tgt, T
 
 
+def _meets_rule(T, *, has_pose: bool, rule: str, T_gt, radius: float) -> bool:
+    """Whether the pose T meets its kind's success rule (False without a pose)."""
+    from gcnet.evaluation.records import pose_within_rule
+    from gcnet.transforms import transformation_errors
+
+    return bool(has_pose and pose_within_rule(rule, *transformation_errors(np.array(T), T_gt), None, radius))
+
+
 def collect(args) -> None:
     import gcnet
     from gcnet import registration
 
     if args.contender_support is not None:  # an experiment on the back end's constant
         registration.CONTENDER_SUPPORT = args.contender_support
-    from gcnet.evaluation.records import object_radius, pose_within_rule, rule_for
+    from gcnet.evaluation.records import object_radius, rule_for
     from gcnet.transforms import transformation_errors
 
     with open(args.out, "w", encoding="utf-8") as out:
@@ -81,9 +90,7 @@ def collect(args) -> None:
                 rre, rte = transformation_errors(result.transformation, T_gt)
                 has_pose = "verification" in result.info
                 radius = object_radius(src)
-
-                def right(T):  # the pose meets the kind's rule
-                    return bool(has_pose and pose_within_rule(rule, *transformation_errors(np.array(T), T_gt), None, radius))
+                right = functools.partial(_meets_rule, has_pose=has_pose, rule=rule, T_gt=T_gt, radius=radius)
 
                 # The pose before the settling ICP moved it (the back end's settled_from), and
                 # RANSAC's own best, had the verification not chosen among the hypotheses.

@@ -118,6 +118,8 @@ def test_an_integer_npy_is_refused_like_an_integer_array(tmp_path, capsys, regis
     np.save(files[which], integers)
     with pytest.raises(TypeError, match="float32 or float64"):  # what the API says of the array
         gcnet.register(integers, integers)
+    with pytest.raises(ValueError, match="float32 or float64"):  # and of the file, by its path
+        gcnet.register(*files)
     assert cli.main(["register", *files]) == 2
     line = one_error_line(capsys, "register")
     name = ("source", "target")[which]

@@ -17,6 +17,22 @@ import numpy as np
 from ._validation import as_finite_points
 
 
+def refuse_integer_npy(path, name: str) -> None:
+    """An integer .npy is refused as an integer array is (gcnet.io would read it as float64:
+    integer coordinates are almost always a unit or quantisation mistake the user should see).
+    A file that is no readable .npy is left to gcnet.io to report."""
+    if not str(path).lower().endswith(".npy"):
+        return
+    try:
+        dtype = np.load(path, mmap_mode="r", allow_pickle=False).dtype
+    except Exception:  # noqa: BLE001 - io.read_points says what is wrong with the file
+        return
+    if dtype.kind in "biu":
+        raise ValueError(f"{path}: the {name} holds {dtype.name} coordinates; gcnet registers float32 or float64 "
+                         f"points only, as register() refuses integer arrays: save them as floats "
+                         f"(np.save(path, points.astype(np.float64))), in a unit you know")
+
+
 def _open3d_points(value) -> np.ndarray:
     """The positions of a legacy ``open3d.geometry.PointCloud`` or a tensor
     ``open3d.t.geometry.PointCloud`` (whose ``.point.positions`` is an o3c.Tensor)."""
@@ -32,10 +48,12 @@ def _open3d_points(value) -> np.ndarray:
 def as_cloud(value, name: str) -> np.ndarray:
     """(N, 3) float64 C-contiguous points from an array (float32 / float64), an Open3D
     PointCloud (legacy or tensor), a torch tensor (any device, gradients dropped) or a path
-    (any format :func:`gcnet.io.read_points` reads). NaN / inf and integer arrays are refused."""
+    (any format :func:`gcnet.io.read_points` reads). NaN / inf, integer arrays and integer
+    .npy files are refused."""
     if isinstance(value, (str, os.PathLike)):
         from .io import read_points
 
+        refuse_integer_npy(value, name)
         value = read_points(value)
     elif not isinstance(value, np.ndarray) and (hasattr(value, "points") or hasattr(value, "point")):
         value = _open3d_points(value)

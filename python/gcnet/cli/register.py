@@ -17,6 +17,7 @@ import sys
 
 import numpy as np
 
+from .._inputs import refuse_integer_npy
 from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
 from . import options
 
@@ -35,21 +36,6 @@ def _check_output_folder(path, option: str) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise ValueError(f"{option} {path}: the folder {folder} does not exist")
-
-
-def _refuse_integer_npy(path: str, name: str) -> None:
-    """An integer .npy is refused as register() refuses integer arrays (gcnet.io would read it as
-    float64); a file that is no readable .npy is left to gcnet.io to report."""
-    if not str(path).lower().endswith(".npy"):
-        return
-    try:
-        dtype = np.load(path, mmap_mode="r", allow_pickle=False).dtype
-    except Exception:  # noqa: BLE001 - io.read_points says what is wrong with the file
-        return
-    if dtype.kind in "biu":
-        raise ValueError(f"{path}: the {name} holds {dtype.name} coordinates; gcnet registers float32 or float64 "
-                         f"points only, as register() refuses integer arrays: save them as floats "
-                         f"(np.save(path, points.astype(np.float64))), in a unit you know")
 
 
 def extent(points: np.ndarray) -> float:
@@ -106,8 +92,8 @@ def run(args) -> int:
         raise ValueError(f"--plot {args.plot}: name a picture file ({', '.join(PLOT_SUFFIXES)})")
     if args.show:
         _check_show()
-    _refuse_integer_npy(args.source, "source")
-    _refuse_integer_npy(args.target, "target")
+    refuse_integer_npy(args.source, "source")  # before any work, as register() would
+    refuse_integer_npy(args.target, "target")
     source = io.read_points(args.source)
     target = io.read_points(args.target)
     warning = unit_warning(source, target)
