@@ -119,6 +119,18 @@ def test_register_front_door_with_an_untrained_model(weights, pair):
     assert result.correspondences.ndim == 2 and result.correspondences.shape[1] == 2
 
 
+def test_settle_false_returns_the_pose_before_settling(weights, pair):
+    """The native estimator's pose is settled by default (info["settled_from"] is the pose
+    before, when it moved); settle=False returns that pose itself, the same RANSAC run."""
+    src, tgt, _ = pair
+    settled = gcnet.register(src, tgt, method="gcnet", weights=str(weights), num_samples=400)
+    plain = gcnet.register(src, tgt, method="gcnet", weights=str(weights), num_samples=400, settle=False)
+    assert "settle" not in plain.timings and "settled_from" not in plain.info
+    # Whether or not settling ran (it runs once RANSAC found a pose) and moved the pose:
+    before = settled.info.get("settled_from", settled.transformation)
+    np.testing.assert_array_equal(np.asarray(before), plain.transformation)
+
+
 def test_missing_weights_and_bad_device_are_clear_errors(weights):
     with pytest.raises(ValueError, match="needs weights=PATH"):
         make_gcnet()

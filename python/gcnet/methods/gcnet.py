@@ -67,11 +67,15 @@ class GCNetRegistration:
     ``estimator``: "authors" (Open3D's feature-matching RANSAC as the release's evaluation runs
     it, :mod:`.authors_ransac`), "native" (this project's seeded RANSAC, ``max_iterations`` /
     ``confidence``), or "auto": the authors' for their weights (read from their .pth or
-    converted by ``gcnet convert-weights``), the native one for checkpoints trained here."""
+    converted by ``gcnet convert-weights``), the native one for checkpoints trained here.
+    ``settle``: with the native estimator and no ``refine``, return the pose the verification's
+    settling ICP moves RANSAC's to (the back end's default); the authors' estimator's pose is
+    returned as it gives it."""
 
     def __init__(self, weights, *, device: str = "cpu", voxel_size="auto", num_samples: int | None = None,
                  max_iterations: int = 1_000_000, confidence: float = 0.999, refine: bool = False, seed: int = 0,
-                 num_threads=None, use_voting: bool | None = None, config=None, estimator: str = "auto"):
+                 num_threads=None, use_voting: bool | None = None, config=None, estimator: str = "auto",
+                 settle: bool = True):
         torch = require("learned", "method 'gcnet'")
 
         from ..model.checkpoint import from_authors, load_checkpoint, model_from_checkpoint
@@ -89,7 +93,7 @@ class GCNetRegistration:
         self.scale = 1.0 if voxel_size == "auto" else self.config.inputs.first_voxel / float(voxel_size)
         self.num_samples = int(num_samples or self.config.inference.num_samples)
         self.max_iterations, self.confidence = int(max_iterations), float(confidence)
-        self.refine, self.seed, self.num_threads = bool(refine), int(seed), num_threads
+        self.refine, self.settle, self.seed, self.num_threads = bool(refine), bool(settle), int(seed), num_threads
         self.use_voting = self.config.inference.use_voting if use_voting is None else bool(use_voting)
 
     def describe(self, source: np.ndarray, target: np.ndarray, timer: StageTimer | None = None):
@@ -153,7 +157,8 @@ class GCNetRegistration:
             source_keys=src_keys, target_keys=tgt_keys,
             voting_distance=self.config.voting_distance_m / self.scale if self.use_voting else None,
             match_level=0, mutual=False, max_iterations=self.max_iterations, confidence=self.confidence,
-            seed=self.seed, refine=self.refine, target_normals=target_normals, estimator=self._estimator(),
+            seed=self.seed, refine=self.refine, settle=self.settle, target_normals=target_normals,
+            estimator=self._estimator(),
             num_threads=self.num_threads, timer=timer)
         result.info.update(method="gcnet", estimator=self.estimator, voxel_size=self.config.inputs.first_voxel / self.scale,
                            source_points=len(src.points), target_points=len(tgt.points))
