@@ -113,17 +113,23 @@ def test_back_end_bad_input_names_the_argument():
         register_descriptors(source, target, src_desc, tgt_desc, inlier_threshold=0.02, refine=True)
 
 
-def _kitchen(data_dir):
-    folder = data_dir / "pairs" / "3dmatch-redkitchen-5-0"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return np.load(folder / "source.npy"), np.load(folder / "target.npy")
+@pytest.fixture(scope="module", params=["synthetic", "shared"])
+def kitchen(request):
+    """(source, target) of an indoor pair: a synthetic room pair everywhere, and the real
+    3dmatch-redkitchen-5-0 where ../shared/data is present."""
+    import synthetic_sources
+    from conftest import read_real_pair
+
+    if request.param == "synthetic":
+        return synthetic_sources.indoor_pair_moved()[:2]
+    return read_real_pair("3dmatch-redkitchen-5-0", "check the refined inlier mask and the classical "
+                          "fitness on the real pair 3dmatch-redkitchen-5-0")[:2]
 
 
 @pytest.mark.parametrize("method", ["fpfh", "fpfh-gc"])
-def test_refine_recomputes_the_inlier_mask_at_the_refined_pose(data_dir, method):
+def test_refine_recomputes_the_inlier_mask_at_the_refined_pose(kitchen, method):
     """With refine=True the mask used to stay RANSAC's, computed at the pose before ICP."""
-    source, target = _kitchen(data_dir)
+    source, target = kitchen
     result = gcnet.register(source, target, method=method, refine=True)
     assert result.converged and "icp" in result.timings
     threshold = 1.5 * result.info["voxel_size"]
@@ -132,8 +138,8 @@ def test_refine_recomputes_the_inlier_mask_at_the_refined_pose(data_dir, method)
     np.testing.assert_array_equal(result.inlier_mask, residual < threshold)
 
 
-def test_classical_fitness_is_the_evaluation_of_the_voxelised_source(data_dir):
-    source, target = _kitchen(data_dir)
+def test_classical_fitness_is_the_evaluation_of_the_voxelised_source(kitchen):
+    source, target = kitchen
     result = gcnet.register(source, target)
     voxel = result.info["voxel_size"]
     src = gcnet.geometry.grid_subsample(source, voxel).points.astype(np.float64)
