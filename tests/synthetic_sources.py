@@ -27,7 +27,11 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
+
+# The suite's float64 references: a scipy-drawn rigid pose (scipy_rigid takes a seed or a
+# Generator) and T applied to points.
+from registration_oracles import apply
+from registration_oracles import scipy_rigid as rigid
 
 # The synthetic 3DMatch-like pair: seed and overlap range (at 3.75 cm, 3DMatch's radius) chosen
 # so that the default registration succeeds on it and on its neighbouring seeds (see
@@ -36,18 +40,6 @@ from scipy.spatial.transform import Rotation
 INDOOR_SEED = 1
 INDOOR_OVERLAP = (0.4, 0.8)
 LIDAR_SEED = 0
-
-
-def rigid(rng: np.random.Generator, max_translation: float = 1.0) -> np.ndarray:
-    """A random rigid 4x4 (scipy's uniform rotation, a uniform translation)."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
-    T[:3, 3] = rng.uniform(-max_translation, max_translation, 3)
-    return T
-
-
-def apply(T: np.ndarray, points) -> np.ndarray:
-    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
 def scipy_overlap(source, target, T, radius: float) -> float:

@@ -28,8 +28,9 @@ matches. Whether the pose can be trusted is a separate question, judged here at 
   correspondences the best leaves unexplained); one nearly as strong means the scene offers two
   answers (a symmetric room, a corridor), and ``runner_up_ratio`` (its inliers / this pose's)
   lowers the score. Where such a rival was verified too (``rival_verified``: the back end
-  verifies a runner-up with 70 % of the best's support), its score replaces its inlier count, the two cannot both be right: with
-  ``s`` this pose's score and ``r`` the rival's (``rival_score``), the score becomes
+  verifies a runner-up with 70 % of the best's support), its score replaces its inlier count,
+  and as the two cannot both be right, with ``s`` this pose's score and ``r`` the rival's
+  (``rival_score``), the score becomes
   ``s (1 - r) / (1 - s r)``, the chance that this pose is the right one given that at most one
   of the two is (two poses that verify equally well are a coin toss, and say so; a runner-up
   with as many inliers that verifies badly is no reason to doubt this pose).
