@@ -8,7 +8,7 @@ the values in a file) also run on what this module makes, so that a plain clone 
   (:func:`gcnet.data.synthetic.indoor_pair`, fixed seed, both fragments in their cameras' frames
   as 3DMatch stores them) and a KITTI-like LiDAR pair (:func:`gcnet.data.synthetic.lidar_pair`).
   Their poses are exact by construction (the generator casts rays from known camera poses);
-  :func:`moved_frame` puts a source under a further rigid motion drawn here with numpy.
+  :func:`moved_frame` turns a source's frame about its sensor by a rotation drawn here with numpy.
 * files in the published layouts, written here with plain numpy / text formatting and never
   with gcnet's writers: the pair folders of shared/data/README.md (:func:`write_pair_folder`),
   the 3DMatch benchmark ground truth gt.log / gt.info / gt_overlap.log (:func:`write_benchmark_gt`)
@@ -93,10 +93,13 @@ def scaled(pair, factor: float):
 
 
 def moved_frame(pair, seed: int):
-    """The pair with its source put under a random rigid motion M (seeded): the source becomes
-    ``M s`` and the pose ``T M^-1``, so registration cannot lean on the camera frames."""
+    """The pair with its source's frame turned by a random rotation M about its sensor (seeded):
+    the source becomes ``M s`` and the pose ``T M^-1``, so registration cannot lean on the camera
+    frames' upright axes. The sensor stays at the origin, as in every scan a sensor writes (and
+    as the FPFH methods' normal orientation assumes)."""
     source, target, T, meta = pair
     M = rigid(np.random.default_rng(seed), 1.0)
+    M[:3, 3] = 0.0
     return apply(M, source).astype(np.float32), target, T @ np.linalg.inv(M), meta
 
 

@@ -283,3 +283,19 @@ def test_camera_frames_keep_the_scene_and_change_only_the_source_frame():
     # In camera frames the relative pose is the camera motion: far from a random rotation.
     angle = np.degrees(np.arccos(np.clip((np.trace(b[2][:3, :3]) - 1) / 2, -1, 1)))
     assert angle < 90
+
+
+def test_indoor_fragments_keep_their_sensor_at_the_origin():
+    """Both frames of a default indoor pair have the camera at the origin (scans come in their
+    sensor's frame): the ground truth maps the source's origin to the source camera, which lies
+    camera_baseline from the target camera at the target's origin; the source frame is still
+    turned (no pair starts near identity)."""
+    from gcnet.data.synthetic import indoor_pair
+
+    for seed in (5, 11):
+        _, _, T, meta = indoor_pair(seed)
+        assert np.linalg.norm(T[:3, 3]) == pytest.approx(meta["camera_baseline"], abs=1e-6)
+        _, _, T_cam, _ = indoor_pair(seed, camera_frames=True)
+        # The two variants differ by a turn about the source camera only: same translation.
+        np.testing.assert_allclose(T[:3, 3], T_cam[:3, 3], atol=1e-9)
+        assert not np.allclose(T[:3, :3], T_cam[:3, :3], atol=1e-3)

@@ -42,7 +42,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write the pair folders into")
     p.add_argument("--camera-frames", action="store_true",
                    help="indoor: keep both fragments in their cameras' frames (3DMatch's convention) "
-                   "instead of putting the source in a random frame")
+                   "instead of turning the source's frame at random about its camera")
     options.add_quiet(p, shows="the progress bar on stderr")
     p.set_defaults(
         run=lambda args: run_synth(args.kind, args.pairs, args.overlap, args.seed, args.out, options.progress(args),

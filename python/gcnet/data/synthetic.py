@@ -6,8 +6,8 @@ Three kinds, each mimicking a public benchmark:
   Kinect-like depth camera (320 x 240 rays, 60 deg FOV, depth noise
   sigma = 0.0012 + 0.0019 (z - 0.4)^2 m, 5 % random and grazing-angle dropouts); each fragment
   fuses 5 frames of a short handheld sweep in the first camera's frame and is grid-subsampled
-  at 2.5 cm. The source fragment is then put under a random rotation (uniform on SO(3)) and a
-  random translation (up to 1 m per axis).
+  at 2.5 cm. The source fragment's frame is then turned by a random rotation (uniform on
+  SO(3)) about its camera, which stays at the origin: scans come in their sensor's frame.
 * ``lidar_pair``: KITTI-like scans of a procedural street by a 64-beam spinning LiDAR
   (-25..+3 deg, 1800 azimuth steps, 80 m range, 2 cm range noise) on a car 1.73 m up, the
   source scan 2-10 m further along the street with a small yaw change; sensor frames
@@ -257,8 +257,12 @@ def _indoor_candidates(rng, camera_frames: bool = False):
         extra = {"voxel_size": VOXEL_SIZE["indoor"], "frames_per_fragment": INDOOR_FRAMES,
                  "room_size": room.size.round(3).tolist(),
                  "camera_baseline": float(np.linalg.norm(T_world_source[:3, 3] - T_world_target[:3, 3]))}
-        # The random frame is drawn even for camera frames, so both variants of a seed share the scene.
+        # The random frame is drawn even for camera frames, so both variants of a seed share the
+        # scene. It turns the source about its camera and keeps the camera at the origin: a scan
+        # comes in its sensor's frame (what a normal orientation towards the viewpoint relies on),
+        # only not upright, so a registration cannot lean on the pair starting near identity.
         reframe = _random_rigid(rng, 1.0)
+        reframe[:3, 3] = 0.0
         return _make_pair(source, T_world_source, target, T_world_target,
                           reframe_source=None if camera_frames else reframe, extra=extra)
 
@@ -274,12 +278,13 @@ def indoor_pair(seed: int, overlap=DEFAULT_OVERLAP["indoor"], *, camera_frames: 
             3DLoMatch: (0.1, 0.3)).
         camera_frames: keep the source in its first camera's frame too (3DMatch's own
             convention: the relative pose is then the camera motion, mostly a turn about the
-            vertical axis) instead of a uniformly random frame.
+            vertical axis) instead of a frame turned uniformly at random about that camera.
 
     Returns:
         ``(source (N, 3) float32, target (M, 3) float32, T_target_source (4, 4) float64, meta)``;
-        the target is in its first camera's frame (OpenCV axes), the source in a random frame
-        (or its camera's, with ``camera_frames``).
+        the target is in its first camera's frame (OpenCV axes), the source in its first
+        camera's frame turned by a uniformly random rotation about the camera (or not turned,
+        with ``camera_frames``): either way each cloud's origin is its sensor's position.
     """
     lo, hi = _overlap_range(overlap)
     candidates = functools.partial(_indoor_candidates, camera_frames=bool(camera_frames))

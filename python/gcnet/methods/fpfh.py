@@ -28,6 +28,7 @@ class FPFHConfig:
     voting_distance: float = 2.0
     normal_radius: float = 2.0
     normal_neighbors: int = 30
+    viewpoint: object = "auto"  # where the normals face: see orientation_viewpoint
     inlier_threshold: float = 1.5
     num_samples: int = 5000
     max_iterations: int = 1_000_000
@@ -66,6 +67,52 @@ def _shape_rank(points: np.ndarray) -> int:
     return int(np.sum(sv > 1e-3 * sv[0])) if sv[0] > 0 else 0
 
 
+# The origin of a cloud's frame is taken for its sensor when it lies within this many bounding-box
+# diagonals of the box: a depth camera sits a little in front of what it sees, a LiDAR inside its
+# scan; an origin much farther away (map or geodetic coordinates, a cloud shifted far off) is no
+# viewpoint of it.
+SENSOR_ORIGIN_REACH = 1.0
+
+VIEWPOINTS = ("auto", "origin", "centroid")
+
+
+def orientation_viewpoint(points: np.ndarray, viewpoint="auto") -> tuple[np.ndarray, str]:
+    """The point the normals of ``points`` are turned to face, and the rule that chose it.
+
+    FPFH depends on the normals' signs, so both clouds must orient the same surface alike.
+    Facing the sensor does that whatever the overlap: scans come in their sensor's frame
+    (3DMatch fragments in their first camera's, KITTI scans in the LiDAR's), which is also
+    what Open3D's and PCL's normal estimators assume. Facing each cloud's centroid does not:
+    two scans of one wall have different centroids, most of all at low overlap, so the wall's
+    normals flip between them.
+
+    Args:
+        points: (N, 3) float array in its own frame.
+        viewpoint: ``"auto"`` (the frame's origin when it lies within SENSOR_ORIGIN_REACH
+            bounding-box diagonals of the cloud, else the centroid), ``"origin"``,
+            ``"centroid"``, or a (3,) point in the cloud's frame (the sensor's position, e.g. a
+            PCD file's VIEWPOINT).
+
+    Returns:
+        ``(point (3,) float64, rule)`` with rule ``"origin"``, ``"centroid"`` or ``"given"``.
+    """
+    if isinstance(viewpoint, str):
+        if viewpoint not in VIEWPOINTS:
+            raise ValueError(f"viewpoint must be one of {VIEWPOINTS} or a (3,) point, got {viewpoint!r}")
+        if viewpoint == "auto":
+            low, high = points.min(axis=0), points.max(axis=0)
+            outside = np.linalg.norm(np.maximum(0.0, np.maximum(low, -high)))  # origin to the box
+            viewpoint = "origin" if outside <= SENSOR_ORIGIN_REACH * np.linalg.norm(high - low) else "centroid"
+        return (np.zeros(3) if viewpoint == "origin" else points.mean(axis=0)), viewpoint
+    try:
+        point = np.asarray(viewpoint, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"viewpoint must be a rule name or a (3,) point, got {viewpoint!r}") from exc
+    if point.shape != (3,) or not np.isfinite(point).all():
+        raise ValueError(f"viewpoint must be a finite (3,) point, got {viewpoint!r}")
+    return point, "given"
+
+
 def _failed(reason: str, timings: dict, info: dict) -> RegistrationResult:
     info = dict(info, reason=reason)
     return RegistrationResult(np.eye(4), converged=False, timings=timings, info=info)
@@ -93,11 +140,11 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
     if min(_shape_rank(src), _shape_rank(tgt)) < 3:
         return _failed("degenerate geometry: a cloud is collinear or planar, so the pose is ambiguous", timings, info)
 
-    # Normals face each cloud's centroid: a rule that rotates with the cloud, so descriptors of
-    # the same surface agree between the two scans.
     kw = dict(k=config.normal_neighbors, radius=config.normal_radius * voxel_size, num_threads=threads)
-    src_normals = geometry.estimate_normals(src, orient_towards=src.mean(axis=0), **kw)
-    tgt_normals = geometry.estimate_normals(tgt, orient_towards=tgt.mean(axis=0), **kw)
+    (src_view, src_rule), (tgt_view, tgt_rule) = (orientation_viewpoint(c, config.viewpoint) for c in (src, tgt))
+    info["viewpoint"] = [src_rule, tgt_rule]
+    src_normals = geometry.estimate_normals(src, orient_towards=src_view, **kw)
+    tgt_normals = geometry.estimate_normals(tgt, orient_towards=tgt_view, **kw)
     lap("normals")
 
     rng = np.random.default_rng(config.seed)
