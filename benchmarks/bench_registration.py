@@ -1,5 +1,6 @@
 #!/usr/bin/env python
-"""Time gcnet's registration pipeline and its RANSAC against Open3D, in one process, on the same inputs.
+"""Time gcnet's registration pipeline against KISS-Matcher and Open3D, and its RANSAC against Open3D, in one
+process, on the same inputs.
 
 Run from anywhere (the package must be importable; nothing is built or installed here)::
 
@@ -14,7 +15,11 @@ Run from anywhere (the package must be importable; nothing is built or installed
 The plumbing (threads, load monitoring, version header, tables, RESULTS.md) is benchmarks/timing.py.
 Every library runs on ``--threads`` threads, 2 by default: gcnet ``num_threads`` (and
 ``gcnet.set_num_threads``), ``open3d.utility.set_max_threads`` (Open3D's TBB threads ignore
-OMP_NUM_THREADS), and ``OMP_NUM_THREADS`` set before anything is imported. The CPU time other
+OMP_NUM_THREADS), and ``OMP_NUM_THREADS`` set before anything is imported. KISS-Matcher runs on
+TBB with no thread setting of its own (none in ``KISSMatcherConfig`` or the module): when the
+process may use more CPUs than ``--threads``, it is pinned to that many with ``os.sched_setaffinity``
+before any registration (TBB sizes its pool from the affinity mask), which every library then
+shares; the table's threads line says whether that happened. The CPU time other
 processes took while timing is measured (``others' CPU`` column): a method timed while others
 took more than 10 % is timed again (``--retries``, default 2) and the least disturbed attempt is
 kept; above 5 % over the kept measurements the run is flagged as disturbed.
@@ -25,6 +30,14 @@ kept; above 5 % over the kept measurements the run is flagged as disturbed.
 
    * ours: ``gcnet.register(method="fpfh-gc")`` and ``gcnet.register(method="fpfh")``, default
      settings except the voxel and the threads;
+   * KISS-Matcher (``pip install kiss-matcher``; skipped with a note when it is not installed):
+     ``kiss_matcher.KISSMatcher(KISSMatcherConfig(v)).estimate(source, target)``, defaults except
+     the voxel, through ``timing.kiss_register`` (the clouds cast to float32 inside the timed region;
+     below a 1 cm voxel, i.e. on the bunny, both clouds are scaled up for it and its translation
+     scaled back, see there).
+     Its per-stage times are its own timers (``get_extraction_time``, ``get_matching_time``,
+     ``get_rejection_time``, ``get_solver_time``); its success needs ``valid``. It takes no seed:
+     its runs repeat one deterministic estimate;
    * Open3D: the "Global registration" tutorial recipe, method "open3d-fpfh"
      (``gcnet.methods.get_method("open3d-fpfh", ...)``, i.e. ``gcnet.methods.open3d_fpfh``:
      voxel_down_sample; normals KDTreeSearchParamHybrid(2v, 30); FPFH KDTreeSearchParamHybrid(5v, 100);
@@ -33,7 +46,7 @@ kept; above 5 % over the kept measurements the run is flagged as disturbed.
      RANSACConvergenceCriteria(100000, 0.999)).
 
    The voxel v is ``gcnet.methods.fpfh.auto_voxel_size(source, target)``, computed once per pair
-   outside the timed region and passed to all three, so every method works at the same
+   outside the timed region and passed to all four, so every method works at the same
    resolution (its cost, a few ms, is printed apart). The timed region starts from the raw
    float arrays (Open3D's ``Vector3dVector`` conversion is inside it, as is gcnet's input
    validation). The Open3D wrapper also recomputes the putative correspondences after RANSAC
@@ -44,8 +57,12 @@ kept; above 5 % over the kept measurements the run is flagged as disturbed.
    RRE < 15 deg and RTE < 0.3 m (LiDAR: RTE < 0.5 m; bunny: RRE < 5 deg). "IR" is the inlier
    ratio of each method's putative correspondences under the ground truth at 1.5 v.
 
-   Target: fpfh-gc's total median time over the 3DMatch pairs <= 0.3 x Open3D's, with at least
-   as many successful runs.
+   Targets: fpfh-gc's total median time over the 3DMatch pairs <= 0.3 x Open3D's, with at least
+   as many successful runs; fpfh-gc's median time per 3DMatch pair (the median over the three
+   pairs of each pair's median) <= 0.8 x KISS-Matcher's (0.5 x is the aim); on
+   3dmatch-hotel3-15-8, fpfh-gc's FPFH stage (``timings["fpfh"]``, all scales) and its voting
+   (``timings["voting"]``) <= 60 ms each (the issue sets these at 2 threads); and over every pair
+   run, fpfh-gc at least as many successful runs as each peer.
 
 2. RANSAC alone, on correspondences given to both (conversion to Open3D types outside the
    timed region):
@@ -75,6 +92,7 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import timing
 
@@ -90,17 +108,26 @@ from gcnet.methods.fpfh import auto_voxel_size  # noqa: E402
 
 import open3d as o3d  # noqa: E402
 
+try:  # a benchmark peer only (pip install kiss-matcher); its rows are left out without it
+    import kiss_matcher  # noqa: E402
+except ImportError:
+    kiss_matcher = None
+PIN_NOTE = timing.pin_to_cores(THREADS)  # before any TBB pool exists: KISS-Matcher's only thread cap
+
 reg = o3d.pipelines.registration
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 
 OURS_GC = "gcnet fpfh-gc"
 OURS_FPFH = "gcnet fpfh"
 O3D_FPFH = "open3d fpfh+ransac"
+KISS = "kiss-matcher"
 GC_RANSAC = "gcnet estimation.ransac"
 O3D_RANSAC = "open3d ransac_based_on_correspondence"
 O3D_RANSAC_1M = "open3d, 1M draws (info)"
 O3D_RANSAC_MS_BEFORE = 25.0  # the figure the RANSAC target was set against
 TARGET_RATIO = 0.3
+KISS_RATIO, KISS_RATIO_AIM = 0.8, 0.5  # fpfh-gc's median per 3DMatch pair over KISS-Matcher's
+STAGE_PAIR, STAGE_MAX_MS = "3dmatch-hotel3-15-8", 60.0  # fpfh-gc's "fpfh" and "voting" stages there
 WARMUP_SEED = 1000
 STAGE_ORDER = ["voxelize", "normals", "fpfh", "voting", "matching", "ransac", "icp", "evaluate"]
 SYNTHETIC = "synthetic 5k, 10 %"
@@ -129,24 +156,11 @@ class Pair:
         return self.name + (" (info)" if self.info_only else "")
 
 
-def pair_kind(name: str) -> tuple[str, float, float] | None:
-    """(kind, max RRE deg, max RTE m) of a shared pair, from its name; None: not benchmarked."""
-    if name.startswith("3dmatch-"):
-        return "3dmatch", 15.0, 0.3
-    if name.startswith("3dlomatch-"):
-        return "3dlomatch", 15.0, 0.3
-    if name.startswith("lidar-"):
-        return "lidar", 15.0, 0.5
-    if "bunny" in name:
-        return "bunny", 5.0, 0.3
-    return None
-
-
 def load_pairs(quick: bool) -> list[Pair]:
     pairs = []
     for p in timing.shared_pairs():
         name = p.metadata["name"]
-        kind = pair_kind(name)
+        kind = timing.real_pair_rule(name)
         if kind is None or (quick and kind[0] != "3dmatch"):
             continue
         pairs.append(Pair(name, kind[0], p.source, p.target, p.T_target_source, kind[1], kind[2]))
@@ -277,13 +291,21 @@ def e2e_run(pair: Pair, voxel: float, seconds: float, result, putative_s: float 
                points=(result.info.get("source_points"), result.info.get("target_points")))
 
 
-def e2e_columns(row: timing.Row) -> dict[str, str]:
+def e2e_columns(row: timing.Row, kiss: timing.Row | None = None) -> dict[str, str]:
     stages = stage_medians(row)
     slowest = max(stages, key=stages.get) if stages else "?"
     share = sum(stages.values()) or 1.0
+    vs_kiss = f"{row.median_ms / kiss.median_ms:.2f}x" if kiss is not None and row.ours else ""
     return {"success": f"{successes(row)}/{row.runs}", "RRE deg": fmt_median(row, "rre", ".2f"),
-            "RTE m": fmt_median(row, "rte", ".3f"), "IR": fmt_median(row, "ir", ".1%"),
+            "RTE m": fmt_median(row, "rte", ".3f"), "IR": fmt_median(row, "ir", ".1%"), "ours/KISS": vs_kiss,
             "slowest stage": f"{slowest} ({stages.get(slowest, 0) / share:.0%})"}
+
+
+def kiss_result(source, target, voxel: float):
+    """KISS-Matcher's estimate as the parts of a RegistrationResult that e2e_run reads."""
+    out = timing.kiss_register(source, target, voxel)
+    return SimpleNamespace(transformation=out.transformation, converged=out.valid, info={"kiss_scale": out.scale},
+                           timings=out.stages)
 
 
 def bench_pair(b: Bench, pair: Pair) -> float:
@@ -299,13 +321,16 @@ def bench_pair(b: Bench, pair: Pair) -> float:
         (O3D_FPFH, False, lambda s: get_method("open3d-fpfh", voxel_size=voxel, seed=s,
                                                num_threads=THREADS)(pair.source, pair.target)),
     ]
+    if kiss_matcher is not None:  # no seed: each run repeats the same estimate
+        methods.insert(2, (KISS, False, lambda _s: kiss_result(pair.source, pair.target, voxel)))
     rows = {}
     for name, ours, fn in methods:
         outs, share = b.timed(fn, seeds)
         runs = [e2e_run(pair, voxel, sec, res, res.info.get("putative_seconds", 0.0)) for sec, res in outs]
-        note = "putative-correspondence report subtracted" if not ours else ""
+        note = "putative-correspondence report subtracted" if name == O3D_FPFH else ""
         rows[name] = b.row(b.e2e, (pair.label,), name, ours, runs, share, note)
-        rows[name].columns = e2e_columns(rows[name])
+    for row in rows.values():
+        row.columns = e2e_columns(row, rows.get(KISS))
     line = "; ".join(summary(r) for r in rows.values())
     print(f"  {pair.name} (voxel {voxel * 100:.2f} cm, auto_voxel_size {voxel_ms:.1f} ms): {line}", flush=True)
     # sanity: both pipelines saw about the same number of voxels
@@ -375,12 +400,64 @@ def bench_ransac(b: Bench, input_name: str, src, tgt, T_gt, threshold, *, min_ru
 def stage_table(rows: list[timing.Row]) -> str:
     body = []
     for r in rows:
+        if r.impl == KISS:
+            continue
         stages = stage_medians(r)
         body.append([r.key[0].removesuffix(" (info)"), r.impl]
                     + [timing.fmt_ms(stages[s]) if s in stages else "-" for s in STAGE_ORDER if s != "icp"]
                     + [timing.fmt_ms(sum(stages.values()))])
     return timing.markdown_table(["pair", "method"] + [s for s in STAGE_ORDER if s != "icp"] + ["sum"], body,
                                  align="ll" + "r" * 8)
+
+
+def kiss_stage_table(rows: list[timing.Row]) -> str:
+    """KISS-Matcher's per-stage medians (its own timers), ms, beside its wall-clock median."""
+    body = []
+    for r in rows:
+        if r.impl != KISS:
+            continue
+        stages = stage_medians(r)
+        body.append([r.key[0].removesuffix(" (info)")] + [timing.fmt_ms(stages.get(s, float("nan")))
+                                                          for s in timing.KISS_STAGES]
+                    + [timing.fmt_ms(sum(stages.values())), timing.fmt_ms(r.median_ms)])
+    return timing.markdown_table(["pair", *timing.KISS_STAGES, "sum", "wall"], body, align="l" + "r" * 6)
+
+
+def kiss_verdicts(b: Bench, threads: int) -> list[timing.Verdict]:
+    """The issue's targets against KISS-Matcher, and the stage and success targets."""
+    out = []
+    at = f"{threads} threads" + ("" if threads == 2 else " (the targets are set at 2)")
+    keys = sorted({r.key for r in b.e2e if r.key[0].startswith("3dmatch-")})
+    ours = [timing.find_row(b.e2e, k, OURS_GC) for k in keys]
+    kiss = [timing.find_row(b.e2e, k, KISS) for k in keys]
+    if keys and None not in kiss:
+        m_ours = statistics.median(r.median_ms for r in ours)
+        m_kiss = statistics.median(r.median_ms for r in kiss)
+        x = m_ours / m_kiss
+        out.append(timing.Verdict(
+            f"fpfh-gc's median time per 3DMatch pair <= {KISS_RATIO:g}x KISS-Matcher's (aim {KISS_RATIO_AIM:g}x)",
+            f"{len(keys)} 3DMatch pairs, {at}",
+            f"{timing.fmt_ms(m_ours)} / {timing.fmt_ms(m_kiss)} ms = {x:.2f}x"
+            + (" (aim met)" if x <= KISS_RATIO_AIM else ""), f"<= {KISS_RATIO:g}x", x <= KISS_RATIO))
+    row = timing.find_row(b.e2e, (STAGE_PAIR,), OURS_GC)
+    if row is not None:
+        stages = stage_medians(row)
+        for stage, what in (("fpfh", "FPFH stage (all scales)"), ("voting", "voting")):
+            ms = stages.get(stage, float("nan"))
+            out.append(timing.Verdict(f"fpfh-gc's {what}, `timings[\"{stage}\"]`", f"{STAGE_PAIR}, {at}",
+                                      f"{timing.fmt_ms(ms)} ms", f"<= {STAGE_MAX_MS:g} ms", ms <= STAGE_MAX_MS))
+    all_keys = sorted({r.key for r in b.e2e})
+    ours_all = [timing.find_row(b.e2e, k, OURS_GC) for k in all_keys]
+    for peer in (KISS, O3D_FPFH):
+        rows = [timing.find_row(b.e2e, k, peer) for k in all_keys]
+        if not all_keys or None in rows:
+            continue
+        s_ours, s_peer = sum(map(successes, ours_all)), sum(map(successes, rows))
+        n = sum(r.runs for r in ours_all)
+        out.append(timing.Verdict(f"fpfh-gc at least as many successful runs as {peer}",
+                                  f"{len(all_keys)} pairs x runs", f"{s_ours}/{n} vs {s_peer}/{n}",
+                                  f">= {peer}'s", s_ours >= s_peer))
+    return out
 
 
 def verdicts(b: Bench) -> list[timing.Verdict]:
@@ -422,14 +499,17 @@ def main(argv=None) -> int:
         ap.error("--runs must be >= 1")
     cfg = dict(runs=runs, ransac_min_runs=7, ransac_max_runs=10 if args.quick else 30,
                ransac_budget_s=0.3 if args.quick else 1.0, demo_seeds=10, o3d_1m_seeds=0 if args.quick else 3)
-    session = timing.Session(__file__, args, "gcnet registration benchmark", argv=argv, retries=args.retries)
+    session = timing.Session(__file__, args, "gcnet registration benchmark", argv=argv, retries=args.retries,
+                             packages=["kiss-matcher"], thread_notes=[PIN_NOTE])
+    if kiss_matcher is None:
+        session.warn("kiss_matcher is not installed (pip install kiss-matcher): KISS-Matcher's rows and targets are left out")
     b = Bench(session, cfg)
     print(f"{runs} timed runs per pair and method after 1 warm-up")
 
     pairs = load_pairs(args.quick)
     if not pairs:
         print(f"  (no pairs under {timing.SHARED_DATA / 'pairs'}: skipping the end-to-end part)")
-    print("end to end (gcnet.register vs Open3D's tutorial recipe, same voxel):", flush=True)
+    print("end to end (gcnet.register vs KISS-Matcher and Open3D's tutorial recipe, same voxel):", flush=True)
     voxels = {p.name: bench_pair(b, p) for p in pairs}
 
     print("RANSAC on given correspondences:", flush=True)
@@ -445,19 +525,21 @@ def main(argv=None) -> int:
 
     e2e_table = timing.comparison_table(b.e2e, ["pair"], direction="ours/peer", peer=O3D_FPFH, impl_header="method",
                                         ratio_header="ours/Open3D", note_header=None,
-                                        column_headers=["success", "RRE deg", "RTE m", "IR", "slowest stage"],
-                                        column_align="rrrrl")
+                                        column_headers=["success", "RRE deg", "RTE m", "IR", "ours/KISS",
+                                                        "slowest stage"],
+                                        column_align="rrrrrl")
     r_table = timing.comparison_table(b.ransac, ["correspondences"], note_header="settings",
                                       column_headers=["success", "RRE deg", "RTE m", "inliers", "draws"],
                                       column_align="rrrrr")
     voxel_line = ", ".join(f"{n.split('-', 1)[1]} {v * 100:.2f} cm" for n, v in voxels.items())
     method_lines = [
-        "- End to end: `gcnet.register` (fpfh-gc, fpfh; defaults) vs Open3D's global-registration tutorial "
-        "recipe (method `open3d-fpfh`, `gcnet.methods.open3d_fpfh`), all at the voxel of "
+        "- End to end: `gcnet.register` (fpfh-gc, fpfh; defaults) vs KISS-Matcher (`KISSMatcherConfig(voxel)` "
+        "defaults, its own `valid` required, no seed: its runs repeat one estimate) and Open3D's global-registration "
+        "tutorial recipe (method `open3d-fpfh`, `gcnet.methods.open3d_fpfh`), all at the voxel of "
         f"`gcnet.methods.fpfh.auto_voxel_size` ({voxel_line}); from raw numpy arrays; median of {runs} runs "
         "(seed k in run k) after one warm-up; success RRE < 15 deg and RTE < 0.3 m (LiDAR RTE < 0.5 m, bunny "
         "RRE < 5 deg) over those runs; IR = putative correspondences' inlier ratio at 1.5 voxels. Ratio = ours / "
-        "Open3D (< 1: gcnet faster; the inverse of this file's usual peer/ours).",
+        "Open3D (< 1: gcnet faster; the inverse of this file's usual peer/ours); ours/KISS likewise.",
         "- RANSAC: on given correspondences (Open3D types built outside the timed region); synthetic = 5,000 "
         "pairs in a 2 m cube, 10 % inliers with 1 cm noise, threshold 5 cm, median of >= 7 runs; MAC 3DLoMatch "
         "demo = 6,614 pairs, 1.3 % inliers, threshold 10 cm, 10 seeds; success RRE < 5 deg and RTE < 10 cm. "
@@ -465,8 +547,13 @@ def main(argv=None) -> int:
         "Others' CPU per method.",
     ]
     blocks = [e2e_table, "Per-stage medians, ms (gcnet: RegistrationResult.timings; Open3D: the wrapper's stage laps):",
-              stage_table(b.e2e), r_table]
-    return session.finish(blocks, verdicts(b), method_lines, kept=timing.kept_share(b.e2e + b.ransac), quick=args.quick)
+              stage_table(b.e2e)]
+    if kiss_matcher is not None:
+        blocks += ["KISS-Matcher's per-stage medians, ms (its own timers; wall = the whole timed call):",
+                   kiss_stage_table(b.e2e)]
+    blocks.append(r_table)
+    return session.finish(blocks, verdicts(b) + kiss_verdicts(b, THREADS), method_lines,
+                          kept=timing.kept_share(b.e2e + b.ransac), quick=args.quick)
 
 
 if __name__ == "__main__":

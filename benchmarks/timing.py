@@ -9,7 +9,11 @@
 * the machine: ``environment`` (gcnet version and git commit, library versions, CPU, threads, date);
 * tables: ``Row`` (one implementation on one input: ours or a peer), ``comparison_table`` (medians
   and the peer/ours or ours/peer ratio), ``Verdict`` and ``verdict_table`` (PASS/FAIL per target);
-* inputs: ``shared_pairs`` (the real pairs of ``<repo>/../shared/data/pairs``, through PairFolder);
+* inputs: ``shared_pairs`` (the real pairs of ``<repo>/../shared/data/pairs``, through PairFolder)
+  and ``real_pair_rule`` (how the benchmarks judge each);
+* KISS-Matcher, a peer no thread setting reaches: ``pin_to_cores`` (caps its TBB pool through the
+  process's CPU affinity), ``kiss_register`` (one registration, clouds scaled up where the voxel is
+  below what it accepts, ``kiss_scale``), ``widest_simd`` for the machine line;
 * ``Session``: the above for one run of a script, ending in ``finish`` (summary, RESULTS.md section).
 
 This module imports only the standard library at load; gcnet, torch and Open3D are touched only by
@@ -100,6 +104,26 @@ def apply_threads(threads: int) -> list[str]:
         sys.modules["open3d"].utility.set_max_threads(threads)
         applied.append("`open3d.utility.set_max_threads`")
     return applied
+
+
+def pin_to_cores(threads: int) -> str:
+    """Pin this process to ``threads`` of its usable CPUs (the lowest-numbered ones) when it may
+    use more; returns a note for the report's threads line saying which it was.
+
+    Why: KISS-Matcher runs on TBB, and kiss_matcher 1.0.2 offers no thread setting (none in
+    KISSMatcherConfig, no module function) while TBB ignores OMP_NUM_THREADS; TBB sizes its pool
+    from the process's CPU affinity when it first runs, so the pin must come before any
+    registration. Every library of the process then shares those CPUs, which keeps the
+    comparison fair.
+    """
+    usable = sorted(os.sched_getaffinity(0))
+    if threads >= len(usable):
+        return (f"KISS-Matcher's TBB (no thread setting) on the process's {len(usable)} usable CPUs: "
+                "no pinning needed")
+    cores = usable[:threads]
+    os.sched_setaffinity(0, cores)
+    return (f"process pinned to CPUs {','.join(map(str, cores))} with `os.sched_setaffinity`: the cap of "
+            "KISS-Matcher's TBB, which has no thread setting")
 
 
 def import_gcnet(attempts: int = 5, pause_s: float = 60.0):
@@ -491,6 +515,21 @@ def machine_line() -> str:
     return f"`{platform.machine()}`, {cpu_model()}, {usable} usable cores ({logical} logical CPUs)"
 
 
+# CPU flag (from /proc/cpuinfo) -> name, widest first
+_SIMD_FLAGS = (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("avx", "AVX"), ("sse4_2", "SSE4.2"), ("sve", "SVE"),
+               ("asimd", "NEON"))
+
+
+def widest_simd() -> str:
+    """The widest SIMD extension the CPU reports ("AVX2", "AVX-512", ...; "unknown" without /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            flags = next((set(ln.split(":", 1)[1].split()) for ln in f if ln.startswith(("flags", "Features"))), set())
+    except OSError:
+        return "unknown"
+    return next((name for flag, name in _SIMD_FLAGS if flag in flags), "none")
+
+
 # --------------------------------------------------------------------------------------------
 # Tables
 
@@ -628,6 +667,21 @@ def verdict_table(verdicts: Sequence[Verdict], measured_header: str = "measured"
 # Inputs
 
 
+def real_pair_rule(name: str) -> tuple[str, float, float] | None:
+    """(kind, max RRE deg, max RTE m) by which the benchmarks judge a shared real pair, from its
+    name: 3DMatch and 3DLoMatch 15 deg / 0.3 m, LiDAR 15 deg / 0.5 m, the bunny 5 deg / 0.3 m;
+    None: a pair no benchmark uses. Both bounds are strict."""
+    if name.startswith("3dmatch-"):
+        return "3dmatch", 15.0, 0.3
+    if name.startswith("3dlomatch-"):
+        return "3dlomatch", 15.0, 0.3
+    if name.startswith("lidar-"):
+        return "lidar", 15.0, 0.5
+    if "bunny" in name:
+        return "bunny", 5.0, 0.3
+    return None
+
+
 def shared_pairs(prefixes: Sequence[str] = ()) -> list:
     """The real pairs under ``<repo>/../shared/data/pairs`` (gcnet.data.Pair tuples, in name order),
     those whose name starts with one of ``prefixes`` when given; [] when the folder is absent."""
@@ -638,6 +692,66 @@ def shared_pairs(prefixes: Sequence[str] = ()) -> list:
 
     folder = PairFolder(root)
     return [folder[name] for name in folder.names if not prefixes or name.startswith(tuple(prefixes))]
+
+
+# --------------------------------------------------------------------------------------------
+# KISS-Matcher (a benchmark peer only; gcnet never imports it)
+
+
+KISS_MIN_VOXEL = 0.01  # KISS-Matcher refuses small voxels ("Too small voxel size"); kept above 1 cm
+KISS_STAGES = ("extraction", "matching", "rejection", "solver")  # its per-stage timers (get_<stage>_time)
+
+
+def kiss_scale(voxel: float, min_voxel: float = KISS_MIN_VOXEL) -> float:
+    """The factor KISS-Matcher's inputs are multiplied by: 1 when ``voxel`` (m) >= ``min_voxel``,
+    else ``min_voxel / voxel`` (the voxel, scaled with the clouds, is then exactly ``min_voxel``)."""
+    if not voxel > 0:
+        raise ValueError(f"voxel must be > 0, got {voxel}")
+    return 1.0 if voxel >= min_voxel else min_voxel / voxel
+
+
+@dataclass
+class KissOutcome:
+    """One KISS-Matcher registration, in the caller's units (the scale undone)."""
+
+    transformation: Any  # float64 (4, 4) T_target_source: p_target = R p_source + t
+    valid: bool  # KISS-Matcher's own verdict (its "converged")
+    stages: dict[str, float]  # seconds per stage (KISS_STAGES), KISS-Matcher's own timers
+    scale: float  # the factor both clouds and the voxel were multiplied by (kiss_scale)
+
+
+def _kiss_estimate(source, target, voxel: float):
+    """(rotation (3, 3), translation (3,), valid, stage seconds) of kiss_matcher on float32 clouds."""
+    import kiss_matcher
+
+    matcher = kiss_matcher.KISSMatcher(kiss_matcher.KISSMatcherConfig(float(voxel)))
+    sol = matcher.estimate(source, target)
+    stages = {s: float(getattr(matcher, f"get_{s}_time")()) for s in KISS_STAGES}
+    return sol.rotation, sol.translation, bool(sol.valid), stages
+
+
+def kiss_register(source, target, voxel: float, *, min_voxel: float = KISS_MIN_VOXEL,
+                  estimate: Callable | None = None) -> KissOutcome:
+    """Register (N, 3) ``source`` onto (M, 3) ``target`` (any float dtype, metres) with KISS-Matcher
+    at ``voxel``; ``estimate`` (the same signature as ``_kiss_estimate``) replaces it in tests.
+
+    Below ``min_voxel`` both clouds and the voxel are multiplied by ``kiss_scale(voxel)``: a rigid
+    motion of the scaled clouds has the same rotation and its translation times the scale, so the
+    translation is divided by it again. The clouds go in as float32 (KISS-Matcher's type).
+    """
+    import numpy as np
+
+    for name, cloud in (("source", source), ("target", target)):
+        if np.shape(cloud)[0] < 3:  # kiss_matcher 1.0.2 segfaults on an empty cloud
+            raise ValueError(f"{name} must hold at least 3 points, got {np.shape(cloud)[0]}")
+    scale = kiss_scale(voxel, min_voxel)
+    src = np.ascontiguousarray(np.asarray(source, dtype=np.float64) * scale, dtype=np.float32)
+    tgt = np.ascontiguousarray(np.asarray(target, dtype=np.float64) * scale, dtype=np.float32)
+    R, t, valid, stages = (estimate or _kiss_estimate)(src, tgt, voxel * scale)
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64)
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3) / scale
+    return KissOutcome(T, bool(valid), dict(stages), scale)
 
 
 # --------------------------------------------------------------------------------------------
