@@ -4,7 +4,7 @@ process, on the same inputs.
 
 Run from anywhere (the package must be importable; nothing is built or installed here)::
 
-    python benchmarks/bench_registration.py                 # full run (~4-6 min on 2 cores), updates RESULTS.md
+    python benchmarks/bench_registration.py                 # full run (~5-7 min on 2 cores), updates RESULTS.md
     python benchmarks/bench_registration.py --quick         # 3DMatch pairs only, 3 runs (~1-2 min)
     python benchmarks/bench_registration.py --no-write      # print only, leave RESULTS.md alone
     python benchmarks/bench_registration.py --wait-idle 60  # on a shared machine: wait (<= 60 s) for idle
