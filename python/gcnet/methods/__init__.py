@@ -37,7 +37,7 @@ _BUILTIN_SPECS = {
 }
 _SUMMARIES = {
     "fpfh": "single-scale FPFH (5 voxels) + mutual matching + RANSAC, training-free",
-    "fpfh-gc": "FPFH at 15, 10 and 5 voxels + GCNet's consistent voting + RANSAC, training-free (the default)",
+    "fpfh-gc": "FPFH at 8, 5 and 3 voxels + GCNet's consistent voting + RANSAC, training-free (the default)",
     "gcnet": "a trained GCNet (weights=PATH): learned h/m/l descriptors + consistent voting + RANSAC",
     "open3d-fpfh": "Open3D's global-registration recipe (FPFH + feature-matching RANSAC), the peer baseline",
 }

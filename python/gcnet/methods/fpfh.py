@@ -22,7 +22,7 @@ MIN_POINTS = 10
 class FPFHConfig:
     """How the classical pipeline runs; radii and thresholds are in voxels."""
 
-    radii: tuple[float, ...] = (15.0, 10.0, 5.0)  # one FPFH level per radius, coarsest first
+    radii: tuple[float, ...] = (8.0, 5.0, 3.0)  # one FPFH level per radius, coarsest first
     max_neighbors: int | None = None  # per radius; None keeps all (levels stay distinct)
     voting: bool = True  # consistent voting across levels, else mutual matching on the last
     voting_distance: float = 2.0
@@ -184,5 +184,14 @@ def _factory(voting: bool, radii: tuple[float, ...], max_neighbors):
 
 # "fpfh": the Open3D-style baseline (one level at 5 voxels, 100 neighbours, mutual matching).
 make_fpfh = _factory(voting=False, radii=(5.0,), max_neighbors=100)
-# "fpfh-gc": FPFH at 15, 10 and 5 voxels with consistent voting (the paper's FPFH + GC).
-make_fpfh_gc = _factory(voting=True, radii=(15.0, 10.0, 5.0), max_neighbors=None)
+# "fpfh-gc": FPFH at three radii with consistent voting (the paper's FPFH + GC). The paper's radii
+# are 15, 10 and 5 voxels of 2.5 cm on 3DMatch (37.5 / 25 / 12.5 cm); the automatic voxel here is
+# about twice as coarse (~4.5 cm on a 3DMatch fragment), and 8, 5 and 3 voxels keep the paper's
+# sizes in metres (36 / 23 / 14 cm) and its ratios between levels (about 1.6: levels that close
+# vote alike, so voting would select less). Measured on dev pairs (seeds 9101 / 9102, 16 each,
+# normals facing the sensor): indoor 10-30 % overlap 8/16 -> 11/16 against 15 / 10 / 5 voxels,
+# 30-100 % 16/16 -> 15/16, LiDAR 8/8 both, the real pairs 12/12 both; the voted inlier ratio on
+# the three 3DMatch pairs is 1.73x fpfh's (2.5x at 15 / 10 / 5, 1.33x at 7 / 5 / 3.5), at a
+# third of the FPFH time (a descriptor's cost grows with its radius squared, and one that sees
+# 15 voxels far reaches past the overlap's edge). radii=(15, 10, 5) gives the old levels.
+make_fpfh_gc = _factory(voting=True, radii=(8.0, 5.0, 3.0), max_neighbors=None)
