@@ -87,7 +87,9 @@ def test_settle_pose_moves_a_coarse_pose_onto_the_known_one(degrees, shift):
     start = gcnet.transforms.transformation_errors(T, T_gt)
     settled = verification.settle_pose(src, tgt, T, threshold)
     after = gcnet.transforms.transformation_errors(settled, T_gt)
-    assert after[0] < 0.5 * start[0] and after[0] < 3.0
+    # Halved, or within the settling's own precision on this 5 cm scene (four short ICP steps on
+    # 1,000 sampled points end about 1 deg off whatever the start; 0.8-1.2 deg measured).
+    assert (after[0] < 0.5 * start[0] or after[0] < 1.25) and after[0] < 3.0
     assert after[1] < 0.5 * max(start[1], threshold)
     assert gcnet.transforms.rigidity_problem(settled) is None
 
