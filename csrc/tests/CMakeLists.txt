@@ -1,7 +1,7 @@
 # The C++ tests of gcnet_core (cmake -DGCNET_BUILD_TESTS=ON, then ctest): each links the core
 # only (no Python) and compares a kernel with an independent oracle (a known transform, a
 # brute-force count or search); check.hpp is their whole framework.
-set(GCNET_TESTS rigid grid search fpfh ransac limits)
+set(GCNET_TESTS rigid grid search fpfh ransac limits nearest_features)
 add_custom_target(gcnet_tests)
 foreach(name IN LISTS GCNET_TESTS)
   add_executable(test_${name} test_${name}.cpp)
@@ -10,3 +10,6 @@ foreach(name IN LISTS GCNET_TESTS)
   add_test(NAME ${name} COMMAND test_${name})
   add_dependencies(gcnet_tests test_${name})
 endforeach()
+# The descriptor search's oracle is the search it replaced: compiled as the core's search is
+# (fused multiply-adds where the CPU has them), so that both must agree bit for bit.
+set_source_files_properties(test_nearest_features.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast;-Wno-psabi")
