@@ -104,35 +104,40 @@ std::pair<float, int64_t> exact_scan(const float* q, const float* refs, size_t m
   return {best, index};
 }
 
-// THE BOUND. u = 2^-24, k = dim, gamma_j = j u / (1 - j u), nq = |q|^2, nr = |r|^2 (exact reals),
-// t(r) = |q - r|^2 = nq + nr - 2p(r), p = q.r. For finite inputs whose squares and sums stay in
-// float range (checked: |x| <= 2^44, k <= 2^16) and ignoring underflow for now:
-//  * e(r), the exact form above: each diff carries (1 + d), |d| <= u, its square (1 + d)^2, and the
-//    k-term recursive sum (fused or not) gamma_k, so |e - t| <= gamma_{k+2} t <= 2 gamma_{k+2} (nq + nr)
-//    (t <= (|q| + |r|)^2 <= 2 (nq + nr)).
+// THE BOUND. u = 2^-24, k = dim, gamma_j = j u / (1 - j u). The screen sees the rows less a common
+// vector mu (the refs' mean): q' = fl(q - mu), r' = fl(r - mu); nq = |q'|^2, nr = |r'|^2 (exact reals
+// of those floats), p = q'.r', t' = |q' - r'|^2 = nq + nr - 2p, and t = |q - r|^2 the true distance.
+// For finite inputs whose squares and sums stay in float range (checked: |x| <= 2^44, k <= 2^16),
+// and ignoring underflow for now:
+//  * Centring: each coordinate of q' - r' is off that of q - r by <= u (|q_d - mu_d| + |r_d - mu_d|),
+//    so |t' - t| <= 2u |b| |q - r| + u^2 |b|^2 with |b|, |q - r| <= (1 + u)(|q'| + |r'|): <= 5u (nq + nr).
+//  * e(r), the exact form above (on the original rows): each diff carries (1 + d), |d| <= u, its
+//    square (1 + d)^2, the k-term recursive sum (fused or not) gamma_k, so |e - t| <= gamma_{k+2} t,
+//    and t <= (|q - mu| + |r - mu|)^2 <= 2 (1 + u)^2 (nq + nr).
 //  * The screen: norms in double, L = float(nr (1 - c)), U = float(nr (1 + c)) (error <= 2u nr);
-//    the float dot p^ has |p^ - p| <= gamma_k sum |q_d r_d| <= gamma_k (nq + nr) / 2; lo = fl(L - 2p^),
-//    hi = fl(U - 2p^) round once more, by <= u |L - 2p^| <= 3u (nq + nr). So with e1 = gamma_k + 5u,
-//    lo = t - nq - c nr + E_lo, hi = t - nq + c nr + E_hi, |E_lo|, |E_hi| <= e1 (nq + nr).
+//    the float dot p^ has |p^ - p| <= gamma_k sum |q'_d r'_d| <= gamma_k (nq + nr) / 2; lo = fl(L - 2p^)
+//    and hi = fl(U - 2p^) round once more, by <= u |L - 2p^| <= 3u (nq + nr). So with e1 = gamma_k + 5u,
+//    lo = t' - nq - c nr + E_lo, hi = t' - nq + c nr + E_hi, |E_lo|, |E_hi| <= e1 (nq + nr).
 //  * Per query s = float(2c nq (1 + 2^-20)) + sigma >= 2c nq, and the threshold thr = fl(hi(r*) + s)
 //    >= hi(r*) + s - 4u (nq + nr*) for any ref r* (|hi + s| <= 4 (nq + nr*)).
-// Let w be the answer: e(w) <= e(r*) for every r*. Then
-//    lo(w) <= t(w) - nq - c nw + e1 (nq + nw)
-//          <= t(r*) - nq - c nw + e1 (nq + nw) + 2 gamma_{k+2} (2 nq + nw + nr*)
-//          <= hi(r*) - c (nw + nr*) + (e1 + 2 gamma_{k+2}) (2 nq + nw + nr*),
-// and this is <= thr(r*) as soon as c (2 nq + nw + nr*) >= (e1 + 2 gamma_{k+2} + 4u) (2 nq + nw + nr*),
-// i.e. c >= gamma_k + 2 gamma_{k+2} + 9u ~ (3k + 13) u. We take twice that, c = 2 (3k + 16) u: the
-// spare half absorbs the first-order slack above ((1 + c) factors, gamma's denominators) and,
-// with sigma = (16 k + 64) 2^-149, underflow (each of the < 8k + 8 roundings on the way is off by at
-// most 2^-150 absolutely when its result is subnormal). So the answer is never screened out when
-// a ref is kept iff lo(r) <= min over the refs seen so far of fl(hi + s): a running minimum only
-// decreases, so a ref dropped early is dropped by the final threshold too, and only a kept ref can
-// lower the threshold (hi >= lo). For k = 33, c ~ 1.4e-5: a handful of candidates per query.
+// Let w be the answer: e(w) <= e(r*) for every r*, so t(w) <= t(r*) + 2 gamma_{k+2} (1 + u)^2 (2 nq + nw + nr*)
+// and, with e2 = 2 gamma_{k+2} (1 + u)^2 + 5u for that and the two centring errors,
+//    lo(w) <= t'(w) - nq - c nw + e1 (nq + nw)
+//          <= t'(r*) - nq - c nw + e1 (nq + nw) + e2 (2 nq + nw + nr*)
+//          <= hi(r*) - c (nw + nr*) + (e1 + e2) (2 nq + nw + nr*),
+// which is <= thr(r*) as soon as c >= e1 + e2 + 4u ~ (3k + 18) u. We take c = 2 (3k + 24) u, more than
+// twice that: the spare absorbs the first-order slack above ((1 + c) factors, gamma's denominators)
+// and, with sigma = (16 k + 64) 2^-149, underflow (each of the < 8k + 8 roundings on the way is off by
+// at most 2^-150 absolutely when its result is subnormal; a subnormal difference is exact). So the
+// answer is never screened out when a ref is kept iff lo(r) <= the minimum over the refs seen so far
+// of fl(hi + s): a running minimum only decreases, so a ref dropped early is dropped by the final
+// threshold too, and only a kept ref can lower the threshold (hi >= lo). For k = 33, c ~ 1.5e-5 and,
+// the rows centred, the window is a small fraction of the distances: ~1-2 candidates per query.
 struct Bound {
   double c;
   float sigma;
   explicit Bound(size_t dim)
-      : c(2.0 * (3.0 * static_cast<double>(dim) + 16.0) * 0x1p-24),
+      : c(2.0 * (3.0 * static_cast<double>(dim) + 24.0) * 0x1p-24),
         sigma(static_cast<float>((16.0 * static_cast<double>(dim) + 64.0) * 0x1p-149)) {}
   float slack(double nq) const { return static_cast<float>(2.0 * c * nq * (1.0 + 0x1p-20)) + sigma; }
 };
@@ -143,14 +148,16 @@ double sq_norm(const float* x, size_t dim) {
   return s;
 }
 
-// The refs, packed for the screen: values (groups x dim x kLanes, zero padded) and per ref the
-// bound's L and U (groups x kLanes, padding NaN so that it is never kept).
+// The refs, packed for the screen: values less the common mean (groups x dim x kLanes, zero
+// padded) and per ref the bound's L and U of that centred row (groups x kLanes, padding NaN so
+// that it is never kept).
 struct PackedRefs {
   size_t groups = 0;
   std::vector<float> values, low, high;
 };
 
-PackedRefs pack_refs(const float* refs, size_t m, size_t dim, const Bound& bound, int num_threads) {
+PackedRefs pack_refs(const float* refs, size_t m, size_t dim, const float* mean, const Bound& bound,
+                     int num_threads) {
   PackedRefs p;
   p.groups = (m + kGroups * kLanes - 1) / (kGroups * kLanes) * kGroups;  // whole tiles
   p.values.assign(p.groups * dim * kLanes, 0.0f);
@@ -160,8 +167,12 @@ PackedRefs pack_refs(const float* refs, size_t m, size_t dim, const Bound& bound
   for (int64_t g = 0; g < static_cast<int64_t>(p.groups); ++g)
     for (size_t l = 0; l < kLanes && g * kLanes + l < m; ++l) {
       const float* r = refs + (g * kLanes + l) * dim;
-      for (size_t d = 0; d < dim; ++d) p.values[(g * dim + d) * kLanes + l] = r[d];
-      const double nr = sq_norm(r, dim);
+      double nr = 0.0;
+      for (size_t d = 0; d < dim; ++d) {
+        const float v = r[d] - mean[d];
+        p.values[(g * dim + d) * kLanes + l] = v;
+        nr += static_cast<double>(v) * static_cast<double>(v);
+      }
       p.low[g * kLanes + l] = static_cast<float>(nr * (1.0 - bound.c));
       p.high[g * kLanes + l] = static_cast<float>(nr * (1.0 + bound.c));
     }
@@ -268,20 +279,25 @@ void screen_tile<6, 1>(const float* const* q, size_t rows, const PackedRefs& ref
   }
   const float* low = refs.low.data() + g * kLanes;
   const __m256 l0 = _mm256_loadu_ps(low), l1 = _mm256_loadu_ps(low + 8), minus2 = _mm256_set1_ps(-2.0f);
-  __m256 hit = _mm256_setzero_ps();
+  uint32_t hits[R], any = 0;  // per row, bit l: ref g * kLanes + l within the threshold
 #pragma GCC unroll 6
   for (size_t t = 0; t < R; ++t) {
     const __m256 threshold =
         _mm256_set1_ps(t < rows ? state[t].threshold : -std::numeric_limits<float>::infinity());
-    hit = _mm256_or_ps(hit, _mm256_cmp_ps(_mm256_fmadd_ps(sum[t][0], minus2, l0), threshold, _CMP_LE_OQ));
-    hit = _mm256_or_ps(hit, _mm256_cmp_ps(_mm256_fmadd_ps(sum[t][1], minus2, l1), threshold, _CMP_LE_OQ));
+    const auto m0 = static_cast<uint32_t>(
+        _mm256_movemask_ps(_mm256_cmp_ps(_mm256_fmadd_ps(sum[t][0], minus2, l0), threshold, _CMP_LE_OQ)));
+    const auto m1 = static_cast<uint32_t>(
+        _mm256_movemask_ps(_mm256_cmp_ps(_mm256_fmadd_ps(sum[t][1], minus2, l1), threshold, _CMP_LE_OQ)));
+    hits[t] = m0 | m1 << 8;
+    any |= hits[t];
   }
-  if (_mm256_testz_ps(hit, hit)) return;
+  if (!any) return;
   alignas(32) float dot[R][kLanes];
 #pragma GCC unroll 6
   for (size_t t = 0; t < R; ++t) _mm256_store_ps(dot[t], sum[t][0]), _mm256_store_ps(dot[t] + 8, sum[t][1]);
   for (size_t t = 0; t < rows; ++t)
-    for (size_t l = 0; l < kLanes; ++l) {
+    for (uint32_t bits = hits[t]; bits; bits &= bits - 1) {
+      const size_t l = static_cast<size_t>(__builtin_ctz(bits));
       const size_t k = g * kLanes + l;
       const float lo = refs.low[k] - 2.0f * dot[t][l];
       if (lo <= state[t].threshold) state[t].offer(static_cast<int64_t>(k), lo, refs.high[k] - 2.0f * dot[t][l]);
@@ -316,11 +332,25 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
     for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) answer(i, exact_scan(queries + i * dim, refs, m, dim));
     return;
   }
+  // The screen works on rows less the refs' mean: distances do not change, but the norms, which
+  // set the bound's window (c (2|q|^2 + |r|^2 + |r*|^2)), shrink from |x|^2 to the spread around
+  // the mean (for FPFH levels about 50x), and with them the candidates per query.
   const Bound bound(dim);
+  std::vector<float> mean(dim), centred;
   PackedRefs packed;
   ParallelErrors errors;
-  errors.run([&] { packed = pack_refs(refs, m, dim, bound, num_threads); });
+  errors.run([&] {
+    std::vector<double> total(dim, 0.0);
+    for (size_t r = 0; r < m; ++r)
+      for (size_t d = 0; d < dim; ++d) total[d] += refs[r * dim + d];
+    for (size_t d = 0; d < dim; ++d) mean[d] = static_cast<float>(total[d] / static_cast<double>(m));
+    centred.resize(n * dim);
+    packed = pack_refs(refs, m, dim, mean.data(), bound, num_threads);
+  });
   errors.rethrow();
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+  for (int64_t i = 0; i < static_cast<int64_t>(n); ++i)
+    for (size_t d = 0; d < dim; ++d) centred[i * dim + d] = queries[i * dim + d] - mean[d];
   const size_t chunk_groups =
       std::max(kGroups, kChunkBytes / (dim * kLanes * sizeof(float)) / kGroups * kGroups);  // whole tiles
   const int64_t blocks = static_cast<int64_t>((n + kBlock - 1) / kBlock);
@@ -333,13 +363,13 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
       if (errors.failed()) continue;
       const size_t q0 = static_cast<size_t>(qb) * kBlock;
       const size_t qn = std::min(kBlock, n - q0);
-      for (size_t i = 0; i < qn; ++i) state[i].reset(bound.slack(sq_norm(queries + (q0 + i) * dim, dim)));
+      for (size_t i = 0; i < qn; ++i) state[i].reset(bound.slack(sq_norm(centred.data() + (q0 + i) * dim, dim)));
       for (size_t g0 = 0; g0 < packed.groups; g0 += chunk_groups) {
         const size_t g1 = std::min(packed.groups, g0 + chunk_groups);
         for (size_t t0 = 0; t0 < qn; t0 += kRows) {
           const size_t rows = std::min(kRows, qn - t0);
           const float* q[kRows];
-          for (size_t t = 0; t < kRows; ++t) q[t] = queries + (q0 + t0 + std::min(t, rows - 1)) * dim;
+          for (size_t t = 0; t < kRows; ++t) q[t] = centred.data() + (q0 + t0 + std::min(t, rows - 1)) * dim;
           for (size_t g = g0; g < g1; g += kGroups)
             screen_tile<kRows, kGroups>(q, rows, packed, dim, g, state.data() + t0);
         }
