@@ -8,9 +8,11 @@
 namespace gcnet {
 
 // For each row of `queries` (n x dim, row-major), the index of its nearest row of `refs`
-// (m x dim) in Euclidean distance, ties to the lower index, and that squared distance.
-// Exact brute force in cache-sized tiles (each distance a plain sum of squares), so memory
-// stays O((n + m) dim) whatever n and m are.
+// (m x dim) in Euclidean distance, ties to the lower index, and that squared distance. Exact:
+// the answer is that of a brute force over every ref of the float sum over d of (q_d - r_d)^2
+// in dimension order (one fma per term where the CPU has FMA), bit for bit. A GEMM-form screen
+// in register tiles finds the few refs a rounding bound cannot rule out, and only those are
+// summed so (feature_match.cpp derives the bound). Memory stays O((n + m) dim).
 void nearest_features(const float* queries, size_t n, const float* refs, size_t m, size_t dim, int64_t* nearest,
                       float* sq_distance, int num_threads);
 
