@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import statistics
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,14 @@ def main(argv=None) -> int:
                             min_runs=5, budget_s=2.0)
     indices, distances = kernel.result
     rows.append(["kernel 5000 x 5000 x 33", timing.fmt_ms(kernel.median_ms), timing.fmt_ms(kernel.min_ms)])
+    # On a shared machine wall time depends on the others' load; one thread's CPU time much less.
+    cpu = []
+    for _ in range(5):
+        t0 = time.process_time()
+        matching.nearest_features(queries, refs, num_threads=1)
+        cpu.append(time.process_time() - t0)
+    rows.append(["kernel, 1 thread, CPU time", timing.fmt_ms(statistics.median(cpu) * 1e3),
+                 timing.fmt_ms(min(cpu) * 1e3)])
     if args.save:
         np.savez(args.save, indices=indices, distances=distances)
     if args.check_against:

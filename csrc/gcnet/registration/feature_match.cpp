@@ -31,7 +31,11 @@ namespace {
 // portable SSE2 build. A chunk of refs (~96 KiB packed) stays in L2 while every tile of a
 // query block streams over it.
 constexpr size_t kLanes = 16;
-#if defined(__AVX512F__)
+#if defined(GCNET_NN_TILE_ROWS) && defined(GCNET_NN_TILE_GROUPS)
+// Tests only (csrc/tests): another target's tile shape, run through the generic tile here.
+constexpr size_t kRows = GCNET_NN_TILE_ROWS;
+constexpr size_t kGroups = GCNET_NN_TILE_GROUPS;
+#elif defined(__AVX512F__)
 constexpr size_t kRows = 12;
 constexpr size_t kGroups = 2;
 #elif defined(__AVX2__)
@@ -253,7 +257,7 @@ void screen_tile(const float* const* q, size_t rows, const PackedRefs& refs, siz
       }
 }
 
-#if defined(__AVX2__) && defined(__FMA__) && !defined(__AVX512F__)
+#if defined(__AVX2__) && defined(__FMA__) && !defined(__AVX512F__) && !defined(GCNET_NN_TILE_ROWS)
 // AVX2 has 16 ymm registers, and GCC's split of a 16-float vector value into two of them spills
 // the 6 x 2 sums of the generic tile to the stack: written with intrinsics they stay in 12
 // registers (2 for the ref loads, 1 for the broadcast query value). Same arithmetic as the
