@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _atomic
 from .errors import FileFormatError
 
 _PLY_TYPES = {
@@ -400,7 +401,7 @@ def write_ply(path, points: np.ndarray) -> None:
         "ply\nformat binary_little_endian 1.0\ncomment written by gcnet\n"
         f"element vertex {len(points)}\n" + "".join(f"property {kind} {a}\n" for a in "xyz") + "end_header\n"
     )
-    with open(path, "wb") as f:
+    with _atomic.atomic_open(path, "wb") as f:
         f.write(header.encode("ascii"))
         f.write(np.ascontiguousarray(points, dtype=points.dtype.newbyteorder("<")).tobytes())
 
@@ -563,6 +564,6 @@ def write_pcd(path, points: np.ndarray) -> None:
         f"SIZE {size} {size} {size}\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(points)}\nHEIGHT 1\n"
         f"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\nDATA binary\n"
     )
-    with open(path, "wb") as f:
+    with _atomic.atomic_open(path, "wb") as f:
         f.write(header.encode("ascii"))
         f.write(np.ascontiguousarray(points, dtype=points.dtype.newbyteorder("<")).tobytes())

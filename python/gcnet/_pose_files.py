@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _atomic
 from .errors import FileFormatError
 from .transforms import RIGID_ATOL, _matrix, as_transform, rigidity_problem
 
@@ -108,9 +109,12 @@ def read_pose(path, atol: float = RIGID_ATOL) -> np.ndarray:
 
 def write_pose(path, T, atol: float = RIGID_ATOL) -> None:
     """Write the (4, 4) rigid transform ``T`` as 4 lines of 4 numbers (exactly re-readable)."""
-    T = as_transform(T, "T", atol)
-    with open(path, "w", encoding="ascii") as f:
-        f.writelines(_fmt(row) + "\n" for row in T)
+    _atomic.write_text(path, format_pose(T, atol), encoding="ascii")  # atomic: a failed write keeps the old file
+
+
+def format_pose(T, atol: float = RIGID_ATOL) -> str:
+    """The text of a pose file for the (4, 4) rigid ``T``: 4 lines of 4 numbers, exactly re-readable."""
+    return "".join(_fmt(row) + "\n" for row in as_transform(T, "T", atol))
 
 
 # ------------------------------------------------------------------------- 3DMatch benchmark
@@ -139,8 +143,7 @@ def _write_pair_blocks(path, entries, size: int, check) -> None:
             raise ValueError(f"entries[{index}] must be (i, j, n, matrix), got {entry!r:.80}") from None
         matrix = check(matrix, f"entries[{index}] matrix")
         text.append(f"{int(i)}\t{int(j)}\t{int(n)}\n" + "".join(_fmt(row) + "\n" for row in matrix))
-    with open(path, "w", encoding="ascii") as f:
-        f.writelines(text)
+    _atomic.write_text(path, "".join(text), encoding="ascii")
 
 
 def read_gt_log(path, atol: float = RIGID_ATOL) -> list[LogEntry]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _ply_pcd, _safe_pickle
+from . import _atomic, _ply_pcd, _safe_pickle
 from ._pose_files import (
     InfoEntry,
     LogEntry,
@@ -34,6 +34,7 @@ from ._pose_files import (
     read_gt_overlap,
     read_kitti_calibration,
     read_kitti_poses,
+    format_pose,
     read_pose,
     write_gt_info,
     write_gt_log,
@@ -50,6 +51,7 @@ __all__ = [
     "write_points",
     "read_pose",
     "write_pose",
+    "format_pose",
     "read_gt_log",
     "write_gt_log",
     "read_gt_info",
@@ -308,22 +310,26 @@ def read_points(path) -> np.ndarray:
 def _write_text(path, points: np.ndarray) -> None:
     # 9 / 17 significant digits give back the exact float32 / float64 values.
     digits = 9 if points.dtype == np.float32 else 17
-    np.savetxt(path, points, fmt=f"%.{digits}g")
+    with _atomic.atomic_open(path, "wb") as f:
+        np.savetxt(f, points, fmt=f"%.{digits}g")
 
 
 def _write_npy(path, points: np.ndarray) -> None:
-    with open(path, "wb") as f:  # a file object: np.save would append .npy to other names
+    with _atomic.atomic_open(path, "wb") as f:  # a file object: np.save would append .npy to other names
         np.save(f, points, allow_pickle=False)
 
 
 _WRITERS = {".ply": _ply_pcd.write_ply, ".pcd": _ply_pcd.write_pcd, ".xyz": _write_text, ".npy": _write_npy}
+WRITABLE_EXTENSIONS = tuple(_WRITERS)  # what write_points writes (the CLI checks outputs against it first)
 
 
 def write_points(path, points) -> None:
     """Write (N, 3) float32/float64 ``points`` to ``.ply`` / ``.pcd`` (binary), ``.xyz`` or ``.npy``.
 
     The dtype is kept (float32 or float64 properties / fields); :func:`read_points` gives back
-    exactly the same array. Parent folders must exist.
+    exactly the same array. Parent folders must exist. The file is written atomically (a
+    temporary file in its folder, synced, then renamed over ``path``): a failed write leaves
+    an existing ``path`` as it was, and its OSError names ``path``.
     """
     path = Path(os.fspath(path))
     writer = _WRITERS.get(path.suffix.lower())

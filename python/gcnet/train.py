@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._atomic import atomic_path, write_text
 from .model.inputs import batch_to_device, calibrate_neighbor_limits
 from .model.checkpoint import load_checkpoint, save_checkpoint
 from .model.config import GCNetConfig, get_config
@@ -228,8 +229,11 @@ def _plot_history(history: list[dict], path: Path) -> None:
     if ax_ir.lines:
         ax_ir.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=100)
+    finally:
+        plt.close(fig)
 
 
 def train(config, train_set, val_set=None, options: TrainOptions | None = None) -> GCNet:
@@ -347,7 +351,7 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
             if metric > best:
                 best = metric
                 save_checkpoint(out_dir / "best.pt", model, **save_state)
-            (out_dir / "history.json").write_text(json.dumps(history, indent=1))
+            write_text(out_dir / "history.json", json.dumps(history, indent=1))
             _plot_history(history, out_dir / "curve.png")
             log.info("%s", epoch_line(record, epochs))
         if world > 1:

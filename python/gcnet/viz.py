@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from ._atomic import atomic_path
 from .transforms import apply
 
 __all__ = ["before_after_figure", "plot_before_after", "show_registration", "display_problem"]
@@ -102,7 +103,8 @@ def plot_before_after(source, target, T_target_source, path, *, title: str = "",
                               target_corr=target_corr, inlier_mask=inlier_mask, max_points=max_points,
                               max_lines=max_lines)
     try:
-        fig.savefig(path, dpi=110)
+        with atomic_path(path) as tmp:  # a failed write keeps the previous picture
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
 

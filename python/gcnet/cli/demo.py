@@ -8,11 +8,12 @@ in metres, the inlier correspondences drawn) to --out, whose folder must exist.
 
 from __future__ import annotations
 
-import os
 import time
 
 from ..evaluation.metrics import relative_rotation_error, relative_translation_error
 from . import options
+from .outputs import check_outputs
+from .register import PLOT_SUFFIXES
 
 
 def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, threads: int | None) -> int:
@@ -20,9 +21,7 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     from ..data.synthetic import indoor_pair
     from ..viz import plot_before_after
 
-    folder = os.path.dirname(os.path.abspath(out))
-    if not os.path.isdir(folder):  # refused before the work, not after it
-        raise ValueError(f"--out {out}: the folder {folder} does not exist")
+    check_outputs([("--out", out, PLOT_SUFFIXES, "picture")])  # refused before the work, not after it
     started = time.perf_counter()
     source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)
     print(f"synthetic indoor pair (seed {seed}): {len(source):,} + {len(target):,} points, "

@@ -1,7 +1,9 @@
 """``gcnet register SRC TGT``: register two point files and print T_target_source.
 
 Before registering: integer ``.npy`` files are refused (as ``register()`` refuses integer
-arrays), output folders must exist, ``--show`` needs a display and Open3D, and clouds whose
+arrays), the output paths are checked (:mod:`.outputs`: never an input or one another, a
+writable folder, an extension their writer knows; ``--out -`` is standard output, and the
+report then goes to stderr), ``--show`` needs a display and Open3D, and clouds whose
 extents differ more than 20x get a warning naming the likely unit mismatch. After: the pose is
 printed, written only when trusted (``--write-anyway`` otherwise); ``--plot`` writes the
 before/after picture with the inlier correspondences in any case (it helps to look at a
@@ -12,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 
 import numpy as np
@@ -20,6 +21,7 @@ import numpy as np
 from .._inputs import refuse_integer_npy
 from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
 from . import options
+from .outputs import STDOUT, check_outputs
 
 # Ratios of common units, for the warning's guess at a mismatch.
 _UNIT_PAIRS = ((1000.0, "millimetres and metres"), (100.0, "centimetres and metres"),
@@ -29,13 +31,6 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 def _format_matrix(T: np.ndarray) -> str:
     return "\n".join(" ".join(f"{v: .8f}" for v in row) for row in T)
-
-
-def _check_output_folder(path, option: str) -> None:
-    """Refuse an output path whose folder does not exist before the registration runs, not after."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ValueError(f"{option} {path}: the folder {folder} does not exist")
 
 
 def extent(points: np.ndarray) -> float:
@@ -85,11 +80,13 @@ def _plot(args, source, target, result) -> None:
 def run(args) -> int:
     from .. import api, io, transforms
 
-    for path, option in ((args.out, "--out"), (args.save_aligned, "--save-aligned"), (args.plot, "--plot")):
-        if path:
-            _check_output_folder(path, option)
-    if args.plot and not args.plot.lower().endswith(PLOT_SUFFIXES):
-        raise ValueError(f"--plot {args.plot}: name a picture file ({', '.join(PLOT_SUFFIXES)})")
+    if args.out == STDOUT and args.json:
+        raise ValueError("--out - and --json both write to standard output: name a file for one of them")
+    check_outputs([("--out", args.out, None), ("--save-aligned", args.save_aligned, io.WRITABLE_EXTENSIONS,
+                    "point cloud"), ("--plot", args.plot, PLOT_SUFFIXES, "picture")],
+                  inputs=[("the source", args.source), ("the target", args.target)], stdout_ok=("--out",))
+    # With the pose on standard output, the report goes to stderr so that stdout is the pose file.
+    report = sys.stderr if args.out == STDOUT else sys.stdout
     if args.show:
         _check_show()
     refuse_integer_npy(args.source, "source")  # before any work, as register() would
@@ -104,7 +101,10 @@ def run(args) -> int:
     T = result.transformation
     # An untrusted pose is not written where a pipeline would pick it up as a result.
     write = result.converged or args.write_anyway
-    if write and args.out:
+    if write and args.out == STDOUT:
+        sys.stdout.write(io.format_pose(T))
+        sys.stdout.flush()
+    elif write and args.out:
         io.write_pose(args.out, T)
     if write and args.save_aligned:
         io.write_points(args.save_aligned, transforms.apply(T, source))
@@ -113,18 +113,18 @@ def run(args) -> int:
         # values plain Python (a method's numpy scalars would not serialise).
         print(json.dumps(result.to_dict(), indent=2))
     else:
-        print("T_target_source =")
-        print(_format_matrix(T))
+        print("T_target_source =", file=report)
+        print(_format_matrix(T), file=report)
         score = "n/a" if result.score is None else f"{result.score:.3f}"
         print(f"converged: {result.converged}   score: {score}   fitness: {result.fitness:.3f}   "
-              f"inlier RMSE: {result.inlier_rmse:.4f}")
+              f"inlier RMSE: {result.inlier_rmse:.4f}", file=report)
         print(f"voxel size: {result.info.get('voxel_size', float('nan')):.4f}   correspondences: "
-              f"{result.num_correspondences} ({result.num_inliers} inliers)")
-        print("timings: " + ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in result.timings.items()))
+              f"{result.num_correspondences} ({result.num_inliers} inliers)", file=report)
+        print("timings: " + ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in result.timings.items()), file=report)
     if args.plot:  # written whatever the verdict: a picture helps to see why a pose failed
         _plot(args, source, target, result)
         if not args.json:
-            print(f"before/after picture: {args.plot}")
+            print(f"before/after picture: {args.plot}", file=report)
     if not result.converged:
         reason = result.info.get("reason", "no trustworthy pose found")
         unwritten = [f"{option} {path}" for path, option in ((args.out, "--out"), (args.save_aligned, "--save-aligned"))
@@ -150,7 +150,8 @@ def add_parser(subparsers) -> None:
     options.add_threads(p)
     options.add_quiet(p, shows=None)
     p.add_argument("--out", default=None, metavar="FILE",
-                   help="also write the 4x4 T_target_source to this text file (default: print only)")
+                   help="also write the 4x4 T_target_source to this text file; - writes it to standard output, "
+                        "and the report to stderr (default: print only)")
     p.add_argument("--save-aligned", default=None, metavar="FILE",
                    help="also write the transformed source cloud here (default: not written)")
     p.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, metavar="S",

@@ -17,8 +17,9 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
+from .._atomic import write_text
 from .._validation import as_points
-from ..io import read_pose, write_pose
+from ..io import read_pose, write_points, write_pose
 from ..transforms import as_transform
 
 PAIR_FILES = ("source.npy", "target.npy", "T_target_source.txt", "meta.json")
@@ -132,10 +133,10 @@ def write_pair(folder, source, target, T_target_source, meta: dict | None = None
     text = json.dumps(meta, indent=1, default=_json_default)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    np.save(folder / "source.npy", src.astype(np.float32, copy=False))
-    np.save(folder / "target.npy", tgt.astype(np.float32, copy=False))
+    write_points(folder / "source.npy", src.astype(np.float32, copy=False))  # each file atomically
+    write_points(folder / "target.npy", tgt.astype(np.float32, copy=False))
     write_pose(folder / "T_target_source.txt", T)
-    (folder / "meta.json").write_text(text + "\n")
+    write_text(folder / "meta.json", text + "\n")
     return folder
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_path
 from .records import RULES
 
 
@@ -27,6 +28,15 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(plt, fig, path: Path) -> None:
+    # savefig into a temporary file that is renamed: a failed write keeps the previous picture
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _cdf(records, key: str, threshold_index: int, unit: str, path: Path, title: str) -> None:
@@ -56,8 +66,7 @@ def _cdf(records, key: str, threshold_index: int, unit: str, path: Path, title: 
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _inlier_hist(records, path: Path, title: str, fmr_threshold: float) -> None:
@@ -73,8 +82,7 @@ def _inlier_hist(records, path: Path, title: str, fmr_threshold: float) -> None:
     ax.set_title(f"{title}: inlier ratio of {len(ratios)} pairs", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _reliability(records, path: Path, title: str, bins: int = 10) -> None:
@@ -100,8 +108,7 @@ def _reliability(records, path: Path, title: str, bins: int = 10) -> None:
     ax.legend(fontsize=8, loc="upper left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def write_plots(records: list[dict], out_dir, title: str = "", fmr_threshold: float = 0.05) -> list[Path]:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 
+from .._atomic import atomic_path
 from .config import GCNetConfig, as_config
 from .gcnet import GCNet
 from .reference_weights import convert_reference, looks_like_reference, unwrap_reference
@@ -47,9 +48,8 @@ def save_checkpoint(path, model: GCNet, **state) -> Path:
     module = getattr(model, "module", model)  # unwrap DistributedDataParallel
     payload = {"format": FORMAT, "version": VERSION, "config": module.config.to_dict(),
                "model": module.state_dict(), **state}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:  # a killed or failed save keeps the previous checkpoint
+        torch.save(payload, tmp)
     return path
 
 
