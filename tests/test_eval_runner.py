@@ -338,3 +338,101 @@ def test_data_specs_open_each_dataset_and_mvp_gets_its_losses(pairs_dir, tmp_pat
     point_errors = [np.mean(np.linalg.norm(apply(np.eye(4), s) - apply(T, s), axis=1)) for s, _, T, _ in mvp]
     assert summary["mvp"]["L_R"] == pytest.approx(np.mean(rre))
     assert summary["mvp"]["L_RMSE"] == pytest.approx(np.mean(point_errors), rel=1e-6)
+
+
+# ----------------------------------------------- run files: named records, lock, damaged run.json (issue 26)
+
+
+def test_every_record_names_its_method_and_settings(pairs_dir, tmp_path):
+    out = tmp_path / "out"
+    _run(PairFolder(pairs_dir), "fake-kabsch", out, options={"voxel_size": 0.25}, limit=2, plots=False,
+         data_label="pairs", inlier_threshold=0.2)
+    header = json.loads((out / "run.json").read_text())
+    for record in read_records(out / "pairs.jsonl"):
+        assert record["method"] == "fake-kabsch"
+        assert record["settings"] == {"options": {"voxel_size": 0.25}, "data": "pairs", "inlier_threshold": 0.2}
+        assert {"method": record["method"], **record["settings"]} == header
+
+
+def test_records_of_another_method_appended_are_refused_not_summarised(pairs_dir, tmp_path):
+    dataset = PairFolder(pairs_dir)
+    _run(dataset, "fake-kabsch", tmp_path / "a", limit=2, plots=False)
+    _run(dataset, "fake-identity", tmp_path / "b", plots=False)
+    summary = (tmp_path / "a" / "summary.json").read_text()
+    with open(tmp_path / "a" / "pairs.jsonl", "a") as f:  # what a user's `cat b/pairs.jsonl >> a/pairs.jsonl` does
+        f.write((tmp_path / "b" / "pairs.jsonl").read_text())
+    with pytest.raises(ValueError, match=r"record 3 \(pair a-big\) is of another run .*fake-identity") as caught:
+        _run(dataset, "fake-kabsch", tmp_path / "a", plots=False)
+    assert "\n" not in str(caught.value)
+    assert (tmp_path / "a" / "summary.json").read_text() == summary  # no summary of mixed records
+
+
+def _hold_lock(out):
+    """A separate process that holds out/run.lock as a running eval does, until killed."""
+    import subprocess
+    import sys
+
+    code = ("import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode()); print('held', flush=True); "
+            "sys.stdin.read()")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(out / "run.lock")], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_a_second_run_on_one_folder_stops_at_once_and_a_killed_run_leaves_no_stale_lock(pairs_dir, tmp_path,
+                                                                                       capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = _hold_lock(out)
+    fake_methods.CALLS.clear()
+    try:
+        argv = ["eval", "--data", str(pairs_dir), "--method", "fake-kabsch", "--out", str(out), "--quiet"]
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "in use by another gcnet eval" in err and f"process {holder.pid}" in err
+        assert fake_methods.CALLS == [] and not (out / "pairs.jsonl").exists()
+    finally:
+        holder.kill()  # as a crash or kill -9 would end it
+        holder.wait()
+    assert _run(PairFolder(pairs_dir), "fake-kabsch", out, plots=False)["pairs"] == 5
+    assert len(read_records(out / "pairs.jsonl")) == 5
+
+
+@pytest.mark.parametrize("damage", ["", "{\"method\": ", "[1, 2]"])
+def test_a_damaged_run_json_is_rebuilt_from_the_records_and_the_run_resumes(pairs_dir, tmp_path, damage, caplog):
+    out, dataset = tmp_path / "out", PairFolder(pairs_dir)
+    _run(dataset, "fake-kabsch", out, limit=2, plots=False)
+    header = (out / "run.json").read_text()
+    (out / "run.json").write_text(damage)
+    fake_methods.CALLS.clear()
+    with caplog.at_level("WARNING"):
+        assert _run(dataset, "fake-kabsch", out, plots=False)["pairs"] == 5
+    assert fake_methods.CALLS == [140, 150, 160]  # the two recorded pairs were not redone
+    assert (out / "run.json").read_text() == header
+    assert str(out / "run.json") in caplog.text and "rewritten from the records" in caplog.text
+
+
+def test_a_damaged_run_json_with_records_of_another_run_is_refused_naming_it(pairs_dir, tmp_path):
+    out, dataset = tmp_path / "out", PairFolder(pairs_dir)
+    _run(dataset, "fake-identity", out, limit=2, plots=False)
+    (out / "run.json").write_text("")
+    with pytest.raises(ValueError, match="another run"):
+        _run(dataset, "fake-kabsch", out, plots=False)
+    legacy = tmp_path / "legacy"  # records of a gcnet that did not name their run
+    _run(dataset, "fake-kabsch", legacy, limit=1, plots=False)
+    line = json.loads((legacy / "pairs.jsonl").read_text())
+    del line["method"], line["settings"]
+    (legacy / "pairs.jsonl").write_text(json.dumps(line) + "\n")
+    (legacy / "run.json").write_text("")
+    with pytest.raises(ValueError, match=r"run\.json is damaged \(empty\)"):
+        _run(dataset, "fake-kabsch", legacy, plots=False)
+
+
+def test_an_empty_run_json_of_a_run_killed_at_start_does_not_block(pairs_dir, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text("")
+    assert _run(PairFolder(pairs_dir), "fake-kabsch", out, plots=False)["pairs"] == 5
+    assert json.loads((out / "run.json").read_text())["method"] == "fake-kabsch"

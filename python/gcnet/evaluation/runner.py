@@ -5,9 +5,16 @@ ThreeDMatch, KITTIOdometry, MVPRG): item k is ``(source, target, T_target_source
 Into ``out/`` go:
 
 * ``run.json``: method, options and data of the run; a later run into the same folder must
-  match it (else ValueError), so records of different settings never mix;
+  match it (else ValueError), so records of different settings never mix. A damaged one (a
+  run killed as it began leaves it empty) is named and rewritten from the records, which
+  carry the same settings;
 * ``pairs.jsonl``: one record per pair (:mod:`.records`), appended and flushed as each pair
-  ends. Re-running skips the pairs already recorded (a torn last line is dropped and redone);
+  ends, each naming its run (``method`` and ``settings``: options, data, inlier threshold),
+  so records of another run appended to the file are refused, not summarised under this
+  run's name. Re-running skips the pairs already recorded (a torn last line is dropped and redone);
+* ``run.lock``: held (``fcntl.flock``) while a run works in the folder, so a second run on
+  the same folder stops at once with a message instead of computing every pair again; the
+  kernel releases it when the process ends, however it ends, so no stale lock survives;
 * ``summary.json`` (:func:`.summary.summarise` of the selected pairs' records) and the plots
   ``rre_cdf.png``, ``rte_cdf.png``, ``inlier_ratio_hist.png``, ``score_reliability.png`` and ``before_after.png`` (the
   first successful pair, else the first with an estimate, moved by its estimate).
@@ -22,6 +29,7 @@ The method is built once in this process first, so bad options fail before any p
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import multiprocessing
 import os
@@ -31,10 +39,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import methods
+from .._atomic import write_text
+from ..errors import GCNetError
 from .records import append_record, failed_record, json_safe, make_record, read_records
 from .summary import summarise
 
-PAIRS_FILE, RUN_FILE, SUMMARY_FILE = "pairs.jsonl", "run.json", "summary.json"
+PAIRS_FILE, RUN_FILE, SUMMARY_FILE, LOCK_FILE = "pairs.jsonl", "run.json", "summary.json", "run.lock"
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 _worker_method = None
@@ -145,14 +155,88 @@ def _same_run(previous: dict, header: dict) -> bool:
     return a == b
 
 
-def _check_run_file(path: Path, header: dict) -> None:
-    if path.is_file():
-        previous = json.loads(path.read_text())
-        if not _same_run(previous, header):
-            raise ValueError(f"{path.parent} holds results of another run ({previous}); "
-                             f"this run is {header}: choose another output folder")
-    else:
-        path.write_text(json.dumps(header, indent=1) + "\n")
+def record_run(record: dict) -> dict | None:
+    """The run header a record names (None for records of a gcnet that did not name them)."""
+    if "method" not in record or not isinstance(record.get("settings"), dict):
+        return None
+    return {"method": record["method"], **record["settings"]}
+
+
+def _read_run_file(path: Path) -> tuple[dict | None, str | None]:
+    """(header, None), (None, None) when there is no run.json, or (None, why it is damaged)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, None
+    except UnicodeDecodeError:
+        return None, "not UTF-8 text"
+    if not text.strip():
+        return None, "empty"
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        return None, f"not JSON: {exc}"
+    if not isinstance(value, dict) or "method" not in value:
+        return None, "not a run header (no method)"
+    return value, None
+
+
+def _recover_header(path: Path, damage: str, records: list[dict], header: dict) -> dict:
+    """The header a damaged run.json held, from the records (this run's when there are none)."""
+    if not records:
+        return header  # killed before its first pair: nothing to keep apart
+    runs = [record_run(r) for r in records]
+    if any(run is None for run in runs) or any(not _same_run(run, runs[0]) for run in runs):
+        raise ValueError(f"{path} is damaged ({damage}) and the records of {path.parent / PAIRS_FILE} do not all "
+                         f"name one run: remove {path} if they are this run's, else choose another output folder")
+    return runs[0]
+
+
+def _check_run_file(path: Path, header: dict, records: list[dict]) -> None:
+    """Refuse a folder of another run; write run.json for a new one, or rewrite a damaged one."""
+    previous, damage = _read_run_file(path)
+    if damage:
+        previous = _recover_header(path, damage, records, header)
+    if previous is not None and not _same_run(previous, header):
+        raise ValueError(f"{path.parent} holds results of another run ({previous}); "
+                         f"this run is {header}: choose another output folder")
+    if damage:
+        import logging
+
+        logging.getLogger(__name__).warning("%s was damaged (%s): rewritten from the records", path, damage)
+    if previous is None or damage:
+        write_text(path, json.dumps(header, indent=1) + "\n")
+    for number, record in enumerate(records, start=1):
+        run = record_run(record)
+        if run is not None and not _same_run(run, header):
+            raise ValueError(f"{path.parent / PAIRS_FILE}: record {number} (pair {record['name']}) is of another run "
+                             f"({run}); this run is {header}: keep each run's records in its own folder")
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Hold ``out/run.lock`` exclusively, or fail at once naming the process that holds it."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock (two runs on one folder are then the user's to avoid)
+        yield
+        return
+    path = out / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            raise GCNetError(f"{out} is in use by another gcnet eval (process {holder or 'unknown'}, lock {path}): "
+                             "wait for it to end, or choose another output folder") from None
+        # The process id is a hint for that message; the lock itself is the flock, which the
+        # kernel drops when this process ends, so the file is rewritten in place, never renamed.
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        yield
+    finally:
+        os.close(fd)
 
 
 def _progress(enabled: bool):
@@ -206,11 +290,20 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
         threads = max(1, (os.cpu_count() or 1) // workers)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    header = {"method": method, "options": json_safe(options), "data": data_label, "inlier_threshold": inlier_threshold}
-    _check_run_file(out / RUN_FILE, header)
+    with _locked(out):
+        return _run_in(out, dataset, method, options, workers, limit, threads, inlier_threshold, data_label,
+                       progress, plots)
+
+
+def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit, threads, inlier_threshold: float,
+            data_label: str, progress: bool, plots: bool) -> dict:
+    """run_evaluation's work, in ``out`` and under its lock."""
+    settings = {"options": json_safe(options), "data": data_label, "inlier_threshold": inlier_threshold}
+    header = {"method": method, **settings}
+    pairs_path = out / PAIRS_FILE
+    _check_run_file(out / RUN_FILE, header, read_records(pairs_path))
     names = _names(dataset)
     selected = range(len(names) if limit is None else min(int(limit), len(names)))
-    pairs_path = out / PAIRS_FILE
     done = {r["name"] for r in read_records(pairs_path, repair=True)}
     todo = [k for k in selected if names[k] not in done]
 
@@ -226,6 +319,7 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
             pending: collections.deque = collections.deque()
 
             def finish(record: dict) -> None:
+                record = dict(record, method=method, settings=settings)  # each record names its run
                 append_record(pairs_path, record)
                 counts[outcome(record)] += 1
                 bar.update(task_id, advance=1, status=progress_status(counts))
@@ -252,7 +346,7 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
     records = [by_name[names[k]] for k in selected if names[k] in by_name]
     summary = {"method": method, "data": data_label, "options": header["options"], "workers": workers,
                "threads": threads, **summarise(records)}
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1, allow_nan=False) + "\n")
     if plots and records:
         from .plots import write_plots
 
