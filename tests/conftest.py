@@ -53,11 +53,22 @@ def _top_level_needs(path: Path) -> set[str]:
 collect_ignore = sorted(p.name for p in Path(__file__).parent.glob("test_*.py") if _top_level_needs(p) & _MISSING)
 
 
-def pytest_report_header(config):
+def _not_collected() -> str | None:
     if collect_ignore:
         extras = ", ".join(sorted(f"{m} (pip install '.[{_EXTRA_OF[m]}]')" for m in _MISSING))
         return f"not installed: {extras}; not collected: {', '.join(collect_ignore)}"
     return None
+
+
+def pytest_report_header(config):
+    return _not_collected()
+
+
+def pytest_terminal_summary(terminalreporter):
+    # -q hides the header: the line goes at the end too, where every verbosity shows it
+    line = _not_collected()
+    if line:
+        terminalreporter.write_line(line)
 
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -134,7 +134,7 @@ def test_empty_root(tmp_path):
         PairFolder(tmp_path)
 
 
-@pytest.mark.parametrize("missing", ["source.npy", "target.npy", "T_target_source.txt", "meta.json"])
+@pytest.mark.parametrize("missing", ["source.npy", "target.npy", "T_target_source.txt"])
 def test_folder_missing_a_file(tmp_path, pair_arrays, missing):
     folder = write_pair(tmp_path / "pair-0", *pair_arrays)
     (folder / missing).unlink()
@@ -234,3 +234,29 @@ def test_overlap_errors(rng):
     with pytest.raises(TypeError, match="source"):
         measure_overlap(cloud.astype(int), cloud, np.eye(4), 0.1)
 
+
+
+def test_a_pair_folder_of_ply_clouds_without_meta_json_is_read(tmp_path, pair_arrays):
+    """The layout a user makes by hand (issue 26): any readable point format, meta.json optional."""
+    from gcnet import io
+
+    source, target, T = pair_arrays[:3]
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    io.write_points(folder / "source.ply", source)
+    (folder / "target.xyz").write_text("".join(f"{x!r},{y!r},{z!r}\n" for x, y, z in np.asarray(target, float).tolist()))
+    io.write_pose(folder / "T_target_source.txt", T)
+    pair = PairFolder(tmp_path)[0]
+    np.testing.assert_array_equal(pair.source, source)
+    np.testing.assert_array_equal(pair.target, np.asarray(target, float))
+    np.testing.assert_array_equal(pair.T_target_source, T)
+    assert pair.metadata == {"name": "mine"}
+
+
+def test_two_files_for_one_cloud_are_refused(tmp_path, pair_arrays):
+    from gcnet import io
+
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    io.write_points(folder / "source.ply", pair_arrays[0])
+    with pytest.raises(ValueError, match=r"source\.ply, source\.npy: keep one file per cloud"):
+        PairFolder(tmp_path)

@@ -169,6 +169,9 @@ def cloud_cases(tmp_path) -> list[Case]:
                           b"DATA binary_compressed\n" + (int.from_bytes(compressed_size, "little") - 1).to_bytes(4, "little")),)))
     data = _written(tmp_path, "w.xyz", ascii_points)
     cases.append(Case("ours.xyz", data, items(ascii_points), _line_rows(data, 0), prefix_ok=True))
+    for name in ("spreadsheet.csv", "commas.txt"):  # comma-separated, as spreadsheets write them
+        text = "".join(f"{x!r},{y!r},{z!r}\n" for x, y, z in ascii_points.tolist()).encode()
+        cases.append(Case(name, text, items(ascii_points), _line_rows(text, 0), prefix_ok=True))
     text = f"{len(ascii_points)}\n" + "".join(f"{x!r} {y!r} {z!r} 0.5\n" for x, y, z in ascii_points.tolist())
     cases.append(Case("count.pts", text.encode(), items(ascii_points), _line_rows(text.encode(), 1), empty_ok=True,
                       lies=((f"{len(ascii_points)}\n".encode(), f"{len(ascii_points) + 1}\n".encode()),)))

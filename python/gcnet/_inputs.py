@@ -10,6 +10,7 @@ the answer depend on the points alone, never on the file format or container the
 
 from __future__ import annotations
 
+import logging
 import os
 
 import numpy as np
@@ -33,7 +34,30 @@ def refuse_integer_npy(path, name: str) -> None:
                          f"(np.save(path, points.astype(np.float64))), in a unit you know")
 
 
-def _open3d_points(value) -> np.ndarray:
+def drop_nonfinite(points: np.ndarray) -> tuple[np.ndarray, int]:
+    """(the rows of the (N, 3) ``points`` whose coordinates are all finite, how many were dropped).
+
+    Files keep invalid points as NaN: an organised PCD (what depth cameras write) has one per
+    pixel without a return. Open3D's reader drops them; so do gcnet's doors for files."""
+    keep = np.isfinite(points).all(axis=1)
+    dropped = int(len(points) - keep.sum())
+    return (points[keep] if dropped else points), dropped
+
+
+def read_cloud(path, name: str) -> np.ndarray:
+    """The points of the file ``path`` as register() takes them: integer .npy refused, rows with
+    NaN or infinite coordinates dropped with a warning that says how many."""
+    from .io import read_points
+
+    refuse_integer_npy(path, name)
+    points, dropped = drop_nonfinite(read_points(path))
+    if dropped:
+        logging.getLogger("gcnet").warning("%s: dropped %d of %d points with NaN or infinite coordinates (the %s)",
+                                           path, dropped, dropped + len(points), name)
+    return points
+
+
+def open3d_points(value) -> np.ndarray:
     """The positions of a legacy ``open3d.geometry.PointCloud`` or a tensor
     ``open3d.t.geometry.PointCloud`` (whose ``.point.positions`` is an o3c.Tensor)."""
     point = getattr(value, "point", None)
@@ -49,12 +73,10 @@ def as_cloud(value, name: str) -> np.ndarray:
     """(N, 3) float64 C-contiguous points from an array (float32 / float64), an Open3D
     PointCloud (legacy or tensor), a torch tensor (any device, gradients dropped) or a path
     (any format :func:`gcnet.io.read_points` reads). NaN / inf, integer arrays and integer
-    .npy files are refused."""
+    .npy files are refused; a file's points with NaN or inf coordinates are dropped (a warning
+    says how many), an array's are refused."""
     if isinstance(value, (str, os.PathLike)):
-        from .io import read_points
-
-        refuse_integer_npy(value, name)
-        value = read_points(value)
+        value = read_cloud(value, name)
     elif not isinstance(value, np.ndarray) and (hasattr(value, "points") or hasattr(value, "point")):
-        value = _open3d_points(value)
+        value = open3d_points(value)
     return np.ascontiguousarray(as_finite_points(value, name), dtype=np.float64)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numbers
 import time
 
+import numpy as np
+
 from ._inputs import as_cloud
 from ._validation import positive_float, positive_int, thread_count
 from .methods import as_result, get_method
@@ -73,8 +75,11 @@ def register(
         source, target: (N, 3) float arrays (metres or any unit), Open3D point clouds, torch
             tensors or paths to point files. They may start in any relative pose.
         method: "fpfh-gc" (multi-scale FPFH + consistent voting + RANSAC, the default),
-            "fpfh" (single-scale FPFH + mutual matching + RANSAC), or any method registered
-            with :func:`gcnet.methods.register_method`.
+            "fpfh" (single-scale FPFH + mutual matching + RANSAC), "gcnet" (the learned
+            network: needs ``weights=`` a checkpoint and the learned extra), "open3d-fpfh"
+            (Open3D's FPFH + RANSAC recipe, the peer baseline: the open3d extra), or any method
+            registered with :func:`gcnet.methods.register_method`
+            (:func:`gcnet.methods.available_methods` lists them).
         voxel_size: working resolution in the clouds' unit, or "auto" (chosen from the clouds'
             extent and density; reported in ``result.info["voxel_size"]``).
         num_samples: points per cloud that get descriptors.
@@ -124,5 +129,31 @@ def register(
         _verify_foreign(result, src, tgt, min_score, settings["num_threads"])
     else:
         apply_min_score(result, min_score)
+    if not result.converged and voxel_size != "auto":
+        _explain_small_voxel(result, src, voxel_size)
     result.info.setdefault("total_seconds", time.perf_counter() - started)
     return result
+
+
+# A chosen voxel this many times below the cloud's point spacing voxelises nothing away, and
+# descriptors over a few voxels describe noise: the failure's likely cause, worth saying.
+SMALL_VOXEL_RATIO = 0.1
+
+
+def point_spacing(points, sample: int = 2000) -> float:
+    """The median distance from a point to its nearest other point (an evenly strided subset
+    of at most ``sample`` points of the (N, 3) ``points`` as queries, all points as supports)."""
+    from .geometry import knn
+
+    queries = points[:: max(1, len(points) // sample)]
+    _, distances = knn(queries, points, 2)
+    return float(np.median(distances[:, 1]))
+
+
+def _explain_small_voxel(result: RegistrationResult, src, voxel_size: float) -> None:
+    spacing = point_spacing(src)
+    if voxel_size < SMALL_VOXEL_RATIO * spacing:
+        reason = result.info.get("reason") or "no trustworthy pose found"
+        result.info["reason"] = (f"{reason}; note: voxel_size={voxel_size:g} is far below the source's point spacing "
+                                 f"({spacing:.3g}, the median nearest-neighbour distance): try voxel_size='auto' "
+                                 "or a value near the spacing")

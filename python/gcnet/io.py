@@ -40,7 +40,7 @@ from ._pose_files import (
     write_gt_log,
     write_pose,
 )
-from ._validation import as_points
+from ._validation import as_points as _as_points
 from .errors import FileFormatError, GCNetError, UnsafeFileError
 
 __all__ = [
@@ -234,13 +234,36 @@ def _read_pth(path):
     return _pick(path, value) if isinstance(value, dict) else value
 
 
+_UTF8_BOM = b"\xef\xbb\xbf"
+
+
+def _text_rows(path) -> str:
+    """The text of a points file: a UTF-8 byte-order mark dropped (editors on Windows write one),
+    commas read as separators (.csv, and .xyz / .txt that spreadsheets wrote)."""
+    data = Path(path).read_bytes()
+    if data.startswith(_UTF8_BOM):
+        data = data[len(_UTF8_BOM):]
+    return data.decode("latin1").replace(",", " ")
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_text(path) -> np.ndarray:
     # .xyz: "x y z [more columns]" per line. .pts: the same after an optional point-count line.
     # Parsed strictly here: Open3D skips unparsable lines without an error.
-    text = Path(path).read_text(encoding="latin1")
+    text = _text_rows(path)
     if text.strip() and not text[-1].isspace():
         raise _fail(path, f"line {text.count(chr(10)) + 1}: the file ends inside a value, without a line break after it (truncated?)")
     rows = [line for line in text.splitlines() if line.strip()]
+    header = 0
+    if Path(path).suffix.lower() == ".csv" and rows and not any(_is_number(word) for word in rows[0].split()):
+        header, rows = 1, rows[1:]  # a spreadsheet's column names ("x,y,z")
     expected = None
     if rows and len(rows[0].split()) == 1 and rows[0].strip().isascii() and rows[0].strip().isdigit():
         expected, rows = int(rows[0]), rows[1:]
@@ -249,7 +272,7 @@ def _read_text(path) -> np.ndarray:
     if not rows:
         return np.zeros((0, 3), np.float64)
     # every line has the columns of the first (two lines run together would read as one)
-    first = 1 if expected is not None else 0
+    first = header + (1 if expected is not None else 0)
     widths = [len(row.split()) for row in rows]
     for number, width in enumerate(widths):
         if width != widths[0]:
@@ -266,6 +289,8 @@ _READERS = {
     ".pcd": _ply_pcd.read_pcd,
     ".xyz": _read_text,
     ".pts": _read_text,
+    ".txt": _read_text,
+    ".csv": _read_text,
     ".npy": _read_npy,
     ".npz": _read_npz,
     ".bin": _read_kitti_bin,
@@ -273,11 +298,15 @@ _READERS = {
 }
 
 
+READABLE_EXTENSIONS = tuple(_READERS)  # what read_points reads
+
+
 def read_points(path) -> np.ndarray:
     """Read the (N, 3) points of a cloud file, in the file's frame and unit.
 
     Formats by extension (case-insensitive): ``.ply`` (ASCII or binary), ``.pcd`` (ascii,
-    binary, binary_compressed), ``.xyz`` / ``.pts`` (text, x y z first on each line), ``.npy``,
+    binary, binary_compressed), ``.xyz`` / ``.pts`` / ``.txt`` / ``.csv`` (text, x y z first on
+    each line, separated by spaces, tabs or commas; a UTF-8 byte-order mark is ignored), ``.npy``,
     ``.npz`` (key "points", "xyz" or "pcd", else the first array), KITTI velodyne ``.bin``
     (float32 x, y, z, reflectance; reflectance dropped) and 3DMatch ``.pth`` fragments (pickled
     numpy arrays, plain or in either torch.save container; read without torch and without
@@ -288,7 +317,7 @@ def read_points(path) -> np.ndarray:
         .bin), float64 where it stores float64 or text; other numeric types become float64.
 
     Raises:
-        FileNotFoundError: ``path`` does not exist.
+        FileNotFoundError: ``path`` does not exist. IsADirectoryError: it is a folder.
         FileFormatError: unknown extension; malformed, truncated or empty file; not (N, 3).
         UnsafeFileError: a pickle that names anything but numpy's array rebuilders.
     """
@@ -296,8 +325,13 @@ def read_points(path) -> np.ndarray:
     reader = _READERS.get(path.suffix.lower())
     if reader is None:
         raise _fail(path, f"unknown point cloud extension {path.suffix!r}; readable: {', '.join(_READERS)}")
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder, not a point cloud file")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    if path.stat().st_size == 0 and path.suffix.lower() in (".ply", ".pcd", ".npy", ".npz", ".pth"):
+        # these formats begin with a header: an empty file is none of them (a failed copy, a full disk)
+        raise _fail(path, "the file is empty (0 bytes)")
     try:
         array = reader(path)
     except (GCNetError, OSError, MemoryError):
@@ -324,7 +358,8 @@ WRITABLE_EXTENSIONS = tuple(_WRITERS)  # what write_points writes (the CLI check
 
 
 def write_points(path, points) -> None:
-    """Write (N, 3) float32/float64 ``points`` to ``.ply`` / ``.pcd`` (binary), ``.xyz`` or ``.npy``.
+    """Write (N, 3) float32/float64 ``points`` (an array, or an Open3D cloud) to ``.ply`` /
+    ``.pcd`` (binary), ``.xyz`` or ``.npy``.
 
     The dtype is kept (float32 or float64 properties / fields); :func:`read_points` gives back
     exactly the same array. Parent folders must exist. The file is written atomically (a
@@ -335,4 +370,8 @@ def write_points(path, points) -> None:
     writer = _WRITERS.get(path.suffix.lower())
     if writer is None:
         raise _fail(path, f"unknown point cloud extension {path.suffix!r}; writable: {', '.join(_WRITERS)}")
-    writer(path, as_points(points, "points"))
+    if not isinstance(points, np.ndarray) and (hasattr(points, "points") or hasattr(points, "point")):
+        from ._inputs import open3d_points
+
+        points = open3d_points(points)  # an Open3D cloud, as register() takes it
+    writer(path, _as_points(points, "points"))

@@ -226,6 +226,14 @@ def _plot_history(history: list[dict], path: Path) -> None:
         curve(ax_ir, f"val_ir_{name}", f"validation IR ({name})")
     ax_ir.set_xlabel("epoch")
     ax_ir.set_ylim(0, 1)
+    from matplotlib.ticker import MaxNLocator
+
+    epochs = sorted({h["epoch"] for h in history})
+    for ax in (ax_loss, ax_ir):  # epochs are whole numbers, also when there is one
+        if len(epochs) <= 12:
+            ax.set_xticks(epochs)
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     if ax_ir.lines:
         ax_ir.legend()
     fig.tight_layout()

@@ -46,6 +46,28 @@ def _inlier_pairs(source_corr, target_corr, inlier_mask, limit: int):
     return src, tgt
 
 
+# The share of points each side of a view may leave outside it: a few stray points (a sensor's
+# zero returns at the origin) must not squash the cloud into a corner.
+ROBUST_TAIL = 0.005
+
+
+def view_limits(clouds, axes: tuple[int, int], tail: float = ROBUST_TAIL) -> tuple[tuple, tuple]:
+    """((lo, hi), (lo, hi)) of the view on coordinates ``axes`` that holds all but the ``tail``
+    fraction of points at either end of each axis of the (N, 3) ``clouds`` taken together,
+    with a 5 % margin; one range for every panel that shows these clouds."""
+    points = np.concatenate([np.asarray(c, np.float64).reshape(-1, 3) for c in clouds])
+    points = points[np.isfinite(points).all(axis=1)]
+    limits = []
+    for axis in axes:
+        if not len(points):
+            limits.append((-1.0, 1.0))
+            continue
+        lo, hi = np.quantile(points[:, axis], [tail, 1 - tail])
+        pad = 0.05 * (hi - lo) if hi > lo else max(abs(lo), 1.0) * 0.05
+        limits.append((float(lo - pad), float(hi + pad)))
+    return limits[0], limits[1]
+
+
 def before_after_figure(source, target, T_target_source, *, title: str = "", unit: str = "input units",
                         source_corr=None, target_corr=None, inlier_mask=None, max_points: int = 20000,
                         max_lines: int = 300):
@@ -62,8 +84,11 @@ def before_after_figure(source, target, T_target_source, *, title: str = "", uni
     moved = apply(T, src)
     pairs = _inlier_pairs(source_corr, target_corr, inlier_mask, max_lines)
     fig, axes = plt.subplots(2, 2, figsize=(11, 9))
+    views = ((0, 1, "top view (x, y)"), (0, 2, "side view (x, z)"))
+    # One range per view, before and after alike, robust to stray points.
+    limits = [view_limits((tgt, src, moved), (i, j)) for i, j, _ in views]
     for column, (label, s) in enumerate((("before", src), ("after", moved))):
-        for row, (i, j, plane) in enumerate(((0, 1, "top view (x, y)"), (0, 2, "side view (x, z)"))):
+        for row, (i, j, plane) in enumerate(views):
             ax = axes[row, column]
             ax.scatter(tgt[:, i], tgt[:, j], s=0.3, c=TARGET_COLOUR, alpha=0.5, label="target", rasterized=True)
             ax.scatter(s[:, i], s[:, j], s=0.3, c=SOURCE_COLOUR, alpha=0.5, label="source", rasterized=True)
@@ -72,12 +97,15 @@ def before_after_figure(source, target, T_target_source, *, title: str = "", uni
                 segments = np.stack([ends[:, [i, j]], pairs[1][:, [i, j]]], axis=1)
                 ax.add_collection(LineCollection(segments, colors=INLIER_COLOUR, linewidths=0.5, alpha=0.8,
                                                  label=f"inlier correspondences ({len(segments)} drawn)"))
-            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlim(*limits[row][0])
+            ax.set_ylim(*limits[row][1])
+            ax.set_aspect("equal", adjustable="box")
             ax.set_title(f"{label}: {plane}")
             ax.set_xlabel(f"{'xyz'[i]} ({unit})", fontsize=8)
             ax.set_ylabel(f"{'xyz'[j]} ({unit})", fontsize=8)
             ax.tick_params(labelsize=7)
-    axes[0, 0].legend(loc="upper right", markerscale=15, fontsize=8)
+    for ax in axes[0]:  # before and after each say what is drawn
+        ax.legend(loc="upper right", markerscale=15, fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -44,7 +44,7 @@ COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "g
 # train writes last.pt after every epoch).
 INTERRUPTED = {
     "eval": "The records of the pairs already done are kept: run the same command again to resume.",
-    "train": "The last finished epoch is kept in OUT/last.pt: run again with --resume auto to go on.",
+    "train": "The last finished epoch is kept in {out}/last.pt: run again with --resume auto to go on.",
 }
 
 
@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:
         # Ctrl-C is the user's choice, not a bug: one line, and what is kept.
-        print(f"gcnet {args.command}: interrupted. {INTERRUPTED.get(args.command, '')}".rstrip(), file=sys.stderr)
+        kept = INTERRUPTED.get(args.command, "").format(out=getattr(args, "out", None) or "OUT")
+        print(f"gcnet {args.command}: interrupted. {kept}".rstrip(), file=sys.stderr)
         return 130
     except (GCNetError, ValueError, TypeError, OSError, MissingExtraError) as exc:
         print(f"gcnet {args.command}: error: {_one_line(exc)}", file=sys.stderr)

@@ -21,6 +21,9 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     from ..data.synthetic import indoor_pair
     from ..viz import plot_before_after
 
+    if method in options.WEIGHTED_METHODS:
+        raise ValueError(f"--method {method} needs weights, which gcnet demo does not take: run "
+                         f"`gcnet register SOURCE TARGET --method {method} --weights CKPT`")
     check_outputs([("--out", out, PLOT_SUFFIXES, "picture")])  # refused before the work, not after it
     started = time.perf_counter()
     source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)
@@ -47,7 +50,7 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
 
 def add_parser(subparsers) -> None:
     p = options.add_command(subparsers, "demo", "register a synthetic indoor scan pair (no data needed)")
-    options.add_method(p)
+    options.add_method(p, weights=False)
     options.add_seed(p, help="seed of the synthetic pair and of the registration")
     p.add_argument("--overlap", type=float, nargs=2, default=(0.4, 0.8), metavar=("LO", "HI"),
                    help="overlap range of the generated pair")

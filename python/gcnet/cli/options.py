@@ -17,7 +17,9 @@ from collections.abc import Sequence
 
 # What gcnet.data.open_dataset reads (its docstring is the reference: importing gcnet.data
 # would load the native extension while the parser is built).
-DATA_SPEC_HELP = "a folder of pair folders (or pairs:DIR), 3dmatch:ROOT, 3dlomatch:ROOT, kitti:ROOT or mvp:FILE"
+DATA_SPEC_HELP = ("a folder of pair folders (or pairs:DIR; each DIR/NAME/ holds source.EXT and target.EXT in any "
+                  "point format gcnet reads, T_target_source.txt (4x4, p_target = R p_source + t) and optionally "
+                  "meta.json), 3dmatch:ROOT, 3dlomatch:ROOT, kitti:ROOT or mvp:FILE")
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -98,12 +100,17 @@ def progress(args) -> bool:
     return not args.quiet
 
 
-def add_method(parser, *, factories: bool = False) -> None:
+# The methods that cannot run without --weights (a command without that option does not offer them).
+WEIGHTED_METHODS = ("gcnet",)
+
+
+def add_method(parser, *, factories: bool = False, weights: bool = True) -> None:
     """--method: a registered method's name (``factories``: or "module:factory", which
-    ``gcnet eval`` registers)."""
+    ``gcnet eval`` registers; ``weights=False``: a command without --weights, whose help leaves
+    out the methods that need one)."""
     from ..methods import available_methods  # numpy only: the registry imports methods on lookup
 
-    names = ", ".join(available_methods())
+    names = ", ".join(m for m in available_methods() if weights or m not in WEIGHTED_METHODS)
     parser.add_argument("--method", default="fpfh-gc",
                         help=f"registration method: {names}" + (", or module:factory" if factories else ""))
 
@@ -140,6 +147,9 @@ def register_options(args) -> dict:
     its own defaults."""
     if args.config is not None and args.weights is None:
         raise ValueError("--config names the configuration of --weights: give --weights too")
+    if getattr(args, "method", None) in WEIGHTED_METHODS and args.weights is None:
+        raise ValueError(f"--method {args.method} needs --weights CKPT: a checkpoint written by `gcnet train` or "
+                         "`gcnet convert-weights`, or an authors' GCNet .pth")
     options = {key: getattr(args, key) for key in ("voxel_size", "seed", "weights", "config", "device", "estimator")
                if getattr(args, key) is not None}
     if args.refine:

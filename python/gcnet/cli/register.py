@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 
-from .._inputs import refuse_integer_npy
+from .._inputs import drop_nonfinite, refuse_integer_npy
 from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
 from . import options
 from .outputs import STDOUT, check_outputs
@@ -41,7 +41,7 @@ def extent(points: np.ndarray) -> float:
 def unit_warning(source: np.ndarray, target: np.ndarray) -> str | None:
     """The warning for two clouds whose extents differ more than UNIT_RATIO (20x), else None."""
     sizes = extent(source), extent(target)
-    if min(sizes) <= 0:
+    if not min(sizes) > 0 or not math.isfinite(max(sizes)):  # NaN compares false: no ratio to speak of
         return None
     ratio = max(sizes) / min(sizes)
     if ratio <= UNIT_RATIO:
@@ -77,6 +77,17 @@ def _plot(args, source, target, result) -> None:
                       inlier_mask=result.inlier_mask)
 
 
+def _read(path, name: str) -> np.ndarray:
+    """A cloud file's points, rows with NaN / inf coordinates dropped with a note on stderr."""
+    from .. import io
+
+    points, dropped = drop_nonfinite(io.read_points(path))
+    if dropped:
+        print(f"gcnet register: note: dropped {dropped:,} of {dropped + len(points):,} points of the {name} "
+              f"{path} with NaN or infinite coordinates (points without a return)", file=sys.stderr)
+    return points
+
+
 def run(args) -> int:
     from .. import api, io, transforms
 
@@ -91,8 +102,8 @@ def run(args) -> int:
         _check_show()
     refuse_integer_npy(args.source, "source")  # before any work, as register() would
     refuse_integer_npy(args.target, "target")
-    source = io.read_points(args.source)
-    target = io.read_points(args.target)
+    source = _read(args.source, "source")
+    target = _read(args.target, "target")
     warning = unit_warning(source, target)
     if warning:
         print(warning, file=sys.stderr)

@@ -4,7 +4,8 @@
                 [--epochs N] [--device cpu|cuda] [--out runs/NAME] [--resume auto|CKPT | --overwrite]
 
 Without --config the paper's 3dmatch network (8.9 M parameters, for a GPU) is trained; on a CPU
-a note on stderr names ``small``, which trains there in minutes. An --out that already holds a
+a note on stderr names ``small``, which fits a CPU (its first epoch of 16 synthetic pairs took
+83 s on 2 cores, issue 26). An --out that already holds a
 run is refused unless it is resumed (--resume) or replaced (--overwrite). Each epoch prints one
 line, the end the best checkpoint.
 
@@ -39,7 +40,7 @@ PRESET_NOTES = {
     "3dmatch": "the paper's indoor network, 8.9 M parameters: for a GPU",
     "kitti": "LiDAR, 23.6 M parameters: for a GPU",
     "mvp": "objects, 24.1 M parameters: for a GPU",
-    "small": "0.56 M parameters: fits a CPU, trains there in minutes",
+    "small": "0.56 M parameters: fits a CPU (measured: 83 s for a first epoch of 16 synthetic pairs on 2 cores)",
     "tiny": "0.14 M parameters: for tests and overfitting checks",
 }
 DEFAULT_CONFIG = "3dmatch"

@@ -2,10 +2,12 @@
 
 Each pair folder holds:
 
-* ``source.npy``, ``target.npy``: float32 (N, 3) points, in the source and target frames;
+* ``source.EXT``, ``target.EXT``: (N, 3) points, in the source and target frames, in any format
+  :func:`gcnet.io.read_points` reads (``.npy``, ``.ply``, ``.pcd``, ``.xyz``, ``.csv``, ...; one
+  file per cloud); :func:`write_pair` writes float32 ``.npy``;
 * ``T_target_source.txt``: the 4x4 ground truth, ``p_target = R @ p_source + t`` (read and
   written by :func:`gcnet.io.read_pose` / :func:`gcnet.io.write_pose`, exact round trip);
-* ``meta.json``: a JSON object (kind, point counts, overlap, ...).
+* ``meta.json`` (optional): a JSON object (kind, point counts, overlap, ...).
 """
 
 from __future__ import annotations
@@ -19,26 +21,27 @@ import numpy as np
 
 from .._atomic import write_text
 from .._validation import as_points
-from ..io import read_pose, write_points, write_pose
+from ..io import READABLE_EXTENSIONS, read_points, read_pose, write_points, write_pose
 from ..transforms import as_transform
 
-PAIR_FILES = ("source.npy", "target.npy", "T_target_source.txt", "meta.json")
+POSE_FILE, META_FILE = "T_target_source.txt", "meta.json"
+PAIR_FILES = ("source.npy", "target.npy", POSE_FILE, META_FILE)  # what write_pair writes
 
 
 class Pair(NamedTuple):
     """One scan pair; unpacks as ``source, target, T_target_source, metadata``."""
 
-    source: np.ndarray  # (N, 3) float32, source frame
-    target: np.ndarray  # (M, 3) float32, target frame
+    source: np.ndarray  # (N, 3) float32 (.npy as written) or as the file stores it, source frame
+    target: np.ndarray  # (M, 3), target frame
     T_target_source: np.ndarray  # (4, 4) float64
-    metadata: dict  # meta.json plus "name" (the folder name)
+    metadata: dict  # meta.json (if any) plus "name" (the folder name)
 
 
 class PairFolder:
-    """A read-only dataset over ``root/<name>/{source.npy, target.npy, T_target_source.txt, meta.json}``.
+    """A read-only dataset over ``root/<name>/{source.EXT, target.EXT, T_target_source.txt[, meta.json]}``.
 
     Pairs are the non-hidden sub-folders of ``root`` in sorted name order. Every folder is
-    checked for its four files when the dataset is opened; the files themselves are read (and
+    checked for its files when the dataset is opened; the files themselves are read (and
     validated) on access.
 
     ``len(ds)``, ``ds[i]`` (negative indices allowed), ``ds["name"]`` and ``iter(ds)`` yield
@@ -46,7 +49,8 @@ class PairFolder:
 
     Raises:
         FileNotFoundError: ``root`` does not exist, holds no pair folders, or a pair folder
-            lacks one of the four files (the message names the folder and the files).
+            lacks a cloud or the pose (the message names the folder and the files).
+        ValueError: a pair folder holds two files for one cloud (source.npy and source.ply).
         NotADirectoryError: ``root`` is not a folder.
     """
 
@@ -60,7 +64,9 @@ class PairFolder:
         if not folders:
             raise FileNotFoundError(f"PairFolder root {self.root} holds no pair folders")
         for folder in folders:
-            missing = [f for f in PAIR_FILES if not (folder / f).is_file()]
+            missing = [f"{stem}.npy (or {stem} in another point format)" for stem in ("source", "target")
+                       if _cloud_file(folder, stem) is None]
+            missing += [POSE_FILE] if not (folder / POSE_FILE).is_file() else []
             if missing:
                 raise FileNotFoundError(f"pair folder {folder} is missing {', '.join(missing)}")
         self.folders: list[Path] = folders
@@ -96,10 +102,17 @@ class PairFolder:
 def read_pair(folder) -> Pair:
     """Read and validate one pair folder; errors name the file at fault."""
     folder = Path(folder)
-    source = _read_points(folder / "source.npy")
-    target = _read_points(folder / "target.npy")
-    T = read_pose(folder / "T_target_source.txt")
-    meta_path = folder / "meta.json"
+    clouds = []
+    for stem in ("source", "target"):
+        path = _cloud_file(folder, stem)
+        if path is None:
+            raise FileNotFoundError(f"pair folder {folder} has no {stem} cloud ({stem}.npy, {stem}.ply, ...)")
+        clouds.append(_read_points(path))
+    source, target = clouds
+    T = read_pose(folder / POSE_FILE)
+    meta_path = folder / META_FILE
+    if not meta_path.exists():
+        return Pair(source, target, T, {"name": folder.name})
     try:
         metadata = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
@@ -140,11 +153,22 @@ def write_pair(folder, source, target, T_target_source, meta: dict | None = None
     return folder
 
 
+def _cloud_file(folder: Path, stem: str) -> Path | None:
+    """``folder/stem.EXT`` for the one readable point extension present (None: none is)."""
+    found = [folder / f"{stem}{ext}" for ext in READABLE_EXTENSIONS if (folder / f"{stem}{ext}").is_file()]
+    if len(found) > 1:
+        raise ValueError(f"pair folder {folder} holds {', '.join(p.name for p in found)}: keep one file per cloud")
+    return found[0] if found else None
+
+
 def _read_points(path: Path) -> np.ndarray:
-    try:
-        points = np.load(path, allow_pickle=False)
-    except ValueError as exc:  # a pickled or corrupt file
-        raise ValueError(f"{path}: not a plain .npy array ({exc})") from exc
+    if path.suffix == ".npy":  # numpy's reader: an integer .npy stays a TypeError, as an integer array is
+        try:
+            points = np.load(path, allow_pickle=False)
+        except ValueError as exc:  # a pickled or corrupt file
+            raise ValueError(f"{path}: not a plain .npy array ({exc})") from exc
+    else:
+        points = read_points(path)  # gcnet.io's strict readers; their errors name the file
     try:
         return _finite_points(points, path.name)
     except (TypeError, ValueError) as exc:

@@ -20,6 +20,7 @@ are accepted, so a checkpoint from an untrusted source cannot run code while it 
 
 from __future__ import annotations
 
+import errno
 import re
 import warnings
 import zipfile
@@ -86,6 +87,15 @@ def _read(path: Path, map_location):
     if path.is_dir():
         raise ValueError(f"{path}: a folder, not a checkpoint file")
     if not path.is_file():
+        if path.is_symlink():
+            try:
+                path.resolve(strict=True)
+                why = "a symbolic link to something that is not a file"
+            except RuntimeError:  # Python < 3.13 reports a loop so
+                why = "a symbolic link loop"
+            except OSError as exc:
+                why = "a symbolic link loop" if exc.errno == errno.ELOOP else "a symbolic link to a missing file"
+            raise FileNotFoundError(f"{path}: no checkpoint there: {why}")
         raise FileNotFoundError(f"{path}: no such checkpoint")
     why = _not_a_checkpoint(path)
     if why is not None:
@@ -166,9 +176,27 @@ def load_checkpoint(path, map_location="cpu", *, config=None) -> dict:
             "source": "reference"}
 
 
+def _check_weights(weights, expected, path) -> None:
+    """Refuse what load_state_dict would take silently: a tensor of another dtype (it casts
+    float16, int64 or bool to float32) or with NaN / inf values (which fail much later, in a
+    layer far from the file)."""
+    if not isinstance(weights, dict):
+        raise ValueError(f"{path}: the checkpoint's 'model' entry is a {type(weights).__name__}, not a state dict")
+    for key, value in weights.items():
+        want = expected.get(key)
+        if want is None or not isinstance(value, torch.Tensor):
+            continue  # load_state_dict names missing and unexpected keys
+        if value.dtype != want.dtype:
+            raise ValueError(f"{path}: weight {key} is {str(value.dtype).replace('torch.', '')}, the network's is "
+                             f"{str(want.dtype).replace('torch.', '')}: not a checkpoint this gcnet wrote")
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"{path}: weight {key} holds NaN or infinite values (a training run that diverged?)")
+
+
 def model_from_checkpoint(payload: dict, map_location="cpu", *, path="checkpoint") -> GCNet:
     """The network of a loaded checkpoint dict, weights loaded, in eval mode."""
     model = GCNet(GCNetConfig.from_dict(payload["config"]))
+    _check_weights(payload["model"], model.state_dict(), path)
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as exc:
