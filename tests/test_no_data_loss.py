@@ -211,3 +211,14 @@ def test_a_checkpoint_save_that_fails_keeps_the_previous_checkpoint(tmp_path, mo
     with pytest.raises(OSError, match="last.pt"):
         checkpoint.save_checkpoint(path, Tiny())
     assert path.read_bytes() == b"previous checkpoint" and os.listdir(tmp_path) == ["last.pt"]
+
+
+def test_convert_weights_onto_its_own_source_is_refused(tmp_path, capsys):
+    weights = tmp_path / "authors.pth"
+    weights.write_bytes(b"the authors' weights")
+    os.symlink(weights, tmp_path / "link.pt")
+    for destination in (weights, tmp_path / "link.pt"):
+        assert cli.main(["convert-weights", str(weights), str(destination)]) == 2
+        err = capsys.readouterr().err
+        assert "is the SOURCE" in err and str(weights) in err
+    assert weights.read_bytes() == b"the authors' weights"

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import sys
 
+from .._atomic import same_file
 from ..extras import require
 from . import options
 
 
 def run(args) -> int:
+    if same_file(args.source, args.destination):  # the authors' file is an input: never written over
+        raise ValueError(f"DESTINATION {args.destination} is the SOURCE {args.source}: an output never replaces an "
+                         "input, name another file")
     require("learned", "gcnet convert-weights")
     from ..model.checkpoint import convert_reference_checkpoint, load_checkpoint
 
