@@ -222,3 +222,14 @@ def test_convert_weights_onto_its_own_source_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "is the SOURCE" in err and str(weights) in err
     assert weights.read_bytes() == b"the authors' weights"
+
+
+def test_an_atomic_write_through_a_symbolic_link_keeps_the_link(tmp_path):
+    (tmp_path / "data").mkdir()
+    real = tmp_path / "data" / "T.txt"
+    real.write_text("old\n")
+    os.symlink(real, tmp_path / "T.txt")
+    io.write_pose(tmp_path / "T.txt", _pose([1.0, 2.0, 3.0]))
+    assert (tmp_path / "T.txt").is_symlink()
+    np.testing.assert_array_equal(io.read_pose(real)[:3, 3], [1.0, 2.0, 3.0])
+    assert sorted(os.listdir(tmp_path / "data")) == ["T.txt"]

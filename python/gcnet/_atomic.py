@@ -75,7 +75,10 @@ def _commit(tmp: Path, path: Path) -> None:
 def _staged(path: Path, suffix: str) -> Iterator[tuple[Path, int]]:
     """(temporary path, its open descriptor) next to ``path``; the caller writes and closes the
     descriptor, then on a clean exit the file is synced and renamed over ``path``; on an
-    exception it is removed. Every OSError names ``path``."""
+    exception it is removed. Every OSError names ``path``. A symbolic link is written through
+    (its target replaced, the link kept), as ``open(path, "w")`` would."""
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     try:
         tmp, fd = _create(path, suffix)
     except OSError as exc:
@@ -152,6 +155,8 @@ def probe_writable(path) -> str | None:
     """Why ``path`` cannot be written atomically (None when it can): checked by creating and
     removing a temporary file in its folder, which is what the real write will do."""
     path = Path(os.fspath(path))
+    if path.is_symlink():  # written through, as _staged does
+        path = Path(os.path.realpath(path))
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         return f"the folder {os.path.abspath(folder)} does not exist"
