@@ -8,11 +8,12 @@ in metres, the inlier correspondences drawn) to --out, whose folder must exist.
 
 from __future__ import annotations
 
-import os
 import time
 
 from ..evaluation.metrics import relative_rotation_error, relative_translation_error
 from . import options
+from .outputs import check_outputs
+from .register import PLOT_SUFFIXES
 
 
 def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, threads: int | None) -> int:
@@ -20,9 +21,10 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
     from ..data.synthetic import indoor_pair
     from ..viz import plot_before_after
 
-    folder = os.path.dirname(os.path.abspath(out))
-    if not os.path.isdir(folder):  # refused before the work, not after it
-        raise ValueError(f"--out {out}: the folder {folder} does not exist")
+    if method in options.WEIGHTED_METHODS:
+        raise ValueError(f"--method {method} needs weights, which gcnet demo does not take: run "
+                         f"`gcnet register SOURCE TARGET --method {method} --weights CKPT`")
+    check_outputs([("--out", out, PLOT_SUFFIXES, "picture")])  # refused before the work, not after it
     started = time.perf_counter()
     source, target, T_gt, meta = indoor_pair(seed, overlap=overlap)
     print(f"synthetic indoor pair (seed {seed}): {len(source):,} + {len(target):,} points, "
@@ -48,7 +50,7 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
 
 def add_parser(subparsers) -> None:
     p = options.add_command(subparsers, "demo", "register a synthetic indoor scan pair (no data needed)")
-    options.add_method(p)
+    options.add_method(p, weights=False)
     options.add_seed(p, help="seed of the synthetic pair and of the registration")
     p.add_argument("--overlap", type=float, nargs=2, default=(0.4, 0.8), metavar=("LO", "HI"),
                    help="overlap range of the generated pair")
