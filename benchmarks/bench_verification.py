@@ -18,7 +18,8 @@ Three steps, each a sub-command:
   the tables to RESULTS.md.
 
 Design seeds used while building the verification: 1000, 2000, 5000, 6000, 424242 and 777001
-(the current model is fitted on 777001, with the settled poses and the verified rivals). The
+(the current model is fitted on 777001, 60 pairs per kind and the real pairs, after the FPFH methods' normals came to
+face the sensor and fpfh-gc's radii became 8 / 5 / 3 voxels). The
 figures reported in RESULTS.md for the current model come from seeds the design never saw
 (31337 first), and the shared real pairs.
 """

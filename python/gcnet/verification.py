@@ -81,8 +81,9 @@ SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the 
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
 # maximum likelihood (benchmarks/bench_verification.py fit; the design used seeds 1000, 2000, 5000,
-# 6000 and 424242; this model is fitted on seed 777001: 612 settled poses of fpfh and fpfh-gc on
-# indoor, LiDAR, object and the shared real pairs), then conditioned on a verified rival:
+# 6000 and 424242; this model is refitted on seed 777001's 372 settled poses of fpfh and fpfh-gc
+# on indoor, LiDAR, object and the shared real pairs after the FPFH methods' normals came to face
+# the sensor and fpfh-gc's radii became 8 / 5 / 3 voxels), then conditioned on a verified rival:
 #   score = exclusive(sigmoid(correspondences) * sigmoid(geometry), rival_score),
 #   correspondences = bias + significance * log10(-log10_nfa) + log_spread * ln(spread)
 #                     + runner_up_ratio * (runner-up inliers / inliers, when it was not verified),
@@ -94,8 +95,8 @@ SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the 
 # without correspondences spread off it. (Fitness and coincidence are correlated: at a given
 # coincidence more overlap adds nothing, hence the small negative weight on fitness.)
 SCORE_MODEL = {
-    "correspondences": {"bias": -2.326, "significance": 2.175, "log_spread": 1.884, "runner_up_ratio": 0.157},
-    "geometry": {"bias": -16.391, "settled_coincidence": 26.893, "settled_fitness": -1.461},
+    "correspondences": {"bias": -3.747, "significance": 3.468, "log_spread": 0.421, "runner_up_ratio": -2.165},
+    "geometry": {"bias": -12.114, "settled_coincidence": 24.251, "settled_fitness": -3.819},
 }
 FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
                    "geometry": ("settled_coincidence", "settled_fitness")}
