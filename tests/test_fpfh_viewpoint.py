@@ -102,3 +102,65 @@ def test_a_given_viewpoint_follows_a_moved_frame():
     assert orientation_viewpoint(moved)[1] == "centroid"
     agree = _agreeing_signs(moved, target, T @ np.linalg.inv(M), M[:3, 3], np.zeros(3))
     assert agree > 0.97, agree
+
+
+def _write_pcd(path, points, viewpoint=None):
+    """A binary PCD written here (not with gcnet's writer), with a VIEWPOINT line when given."""
+    pts = np.ascontiguousarray(points, dtype="<f4")
+    lines = ["VERSION 0.7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1 1 1", f"WIDTH {len(pts)}",
+             "HEIGHT 1"]
+    if viewpoint is not None:
+        lines.append("VIEWPOINT " + " ".join(str(float(v)) for v in viewpoint) + " 1 0 0 0")
+    lines += [f"POINTS {len(pts)}", "DATA binary"]
+    path.write_bytes(("\n".join(lines) + "\n").encode() + pts.tobytes())
+
+
+def test_a_pcd_viewpoint_is_read_and_passed_on(tmp_path, monkeypatch):
+    from gcnet import io
+    from gcnet.methods import fpfh as fpfh_method
+
+    source, target, T, _ = synthetic_sources.indoor_pair_moved()
+    shift = np.array([40.0, -25.0, 7.0])  # the source far from its sensor: "auto" alone would not know
+    _write_pcd(tmp_path / "s.pcd", np.asarray(source) + shift, viewpoint=shift)
+    _write_pcd(tmp_path / "t.pcd", target)  # no VIEWPOINT line
+    _write_pcd(tmp_path / "t0.pcd", target, viewpoint=(0, 0, 0))  # PCL's default
+    np.testing.assert_allclose(io.read_viewpoint(tmp_path / "s.pcd"), shift, rtol=1e-6)
+    assert io.read_viewpoint(tmp_path / "t.pcd") is None and io.read_viewpoint(tmp_path / "t0.pcd") is None
+    seen = []
+    real = fpfh_method.orientation_viewpoint
+    monkeypatch.setattr(fpfh_method, "orientation_viewpoint",
+                        lambda points, viewpoint="auto": seen.append(viewpoint) or real(points, viewpoint))
+    result = gcnet.register(tmp_path / "s.pcd", tmp_path / "t.pcd")
+    assert result.info["viewpoint"] == ["given", "origin"]
+    np.testing.assert_allclose(np.asarray(seen[0], float), shift, rtol=1e-6)
+    # The file's viewpoint is the sensor's: with it the pair registers (against the known pose).
+    M = np.eye(4)
+    M[:3, 3] = shift
+    errors = gcnet.transforms.transformation_errors(result.transformation, T @ np.linalg.inv(M))
+    assert errors[0] < 5 and errors[1] < 0.1, errors
+    # viewpoint= given by the user wins over the file's.
+    assert gcnet.register(tmp_path / "s.pcd", tmp_path / "t.pcd", viewpoint="centroid").info["viewpoint"] == \
+        ["centroid", "centroid"]
+
+
+def test_a_malformed_pcd_viewpoint_names_the_file(tmp_path):
+    from gcnet import io
+    from gcnet.errors import FileFormatError
+
+    path = tmp_path / "bad.pcd"
+    path.write_bytes(b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\n"
+                     b"VIEWPOINT 0 0 nan 1 0 0 0\nPOINTS 1\nDATA ascii\n0 0 0\n")
+    with pytest.raises(FileFormatError, match="bad.pcd.*VIEWPOINT"):
+        io.read_viewpoint(path)
+
+
+def test_the_command_line_takes_viewpoint_and_auto_voxel(tmp_path):
+    from gcnet.cli import build_parser
+    from gcnet.cli.options import register_options
+
+    parser = build_parser()
+    args = parser.parse_args(["register", "a.ply", "b.ply", "--viewpoint", "1,2,3", "--voxel-size", "auto"])
+    assert register_options(args) == {"voxel_size": "auto", "seed": 0, "viewpoint": (1.0, 2.0, 3.0)}
+    for bad in (["--viewpoint", "sensor"], ["--viewpoint", "1,2"], ["--voxel-size", "-1"], ["--voxel-size", "x"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["register", "a.ply", "b.ply", *bad])

@@ -557,6 +557,25 @@ def read_pcd(path) -> np.ndarray:
     return np.ascontiguousarray(np.stack([table[f"f{k}"] for k in axes], axis=1), dtype=out_dtype)
 
 
+def read_pcd_viewpoint(path) -> np.ndarray | None:
+    """The sensor's position in a PCD file's frame (VIEWPOINT's translation, as PCL's
+    ``sensor_origin_``), or None where the header has no VIEWPOINT or the default one at the
+    origin. Reads only the header."""
+    with open(path, "rb") as stream:
+        head = stream.read(1 << 16)
+    header, _, _ = _pcd_header(path, head)
+    words = header.get("VIEWPOINT")
+    if words is None:
+        return None
+    try:
+        values = np.array([float(w) for w in words], dtype=np.float64)
+    except ValueError:
+        values = np.zeros(0)
+    if values.shape != (7,) or not np.isfinite(values).all():
+        raise _fail(path, f"malformed PCD header: VIEWPOINT {' '.join(words)[:60]} (expected tx ty tz qw qx qy qz)")
+    return values[:3] if values[:3].any() else None
+
+
 def write_pcd(path, points: np.ndarray) -> None:
     size = points.dtype.itemsize
     header = (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numbers
+import os
 import time
 
 import numpy as np
@@ -90,7 +91,14 @@ def register(
             converged (:data:`gcnet.verification.DEFAULT_MIN_SCORE` by default; lower accepts
             more poses and more wrong ones).
         num_threads: OpenMP threads (None: :func:`gcnet.set_num_threads`'s default).
-        **options: method-specific settings (e.g. ``weights=`` for "gcnet").
+        **options: method-specific settings (e.g. ``weights=`` for "gcnet"). The FPFH methods
+            turn their normals to face each cloud's sensor: ``viewpoint="auto"`` (the default:
+            the origin of each cloud's frame, where scans put their sensor, unless it lies more
+            than a bounding-box diagonal off the cloud, then its centroid), ``"origin"``,
+            ``"centroid"``, or one (3,) point for both; ``source_viewpoint=`` /
+            ``target_viewpoint=`` give each cloud its own, and a ``.pcd`` path whose header
+            names a VIEWPOINT passes its translation as that cloud's (unless ``viewpoint`` is
+            given). ``info["viewpoint"]`` says which rule each cloud got.
 
     Returns:
         RegistrationResult: ``transformation`` is T_target_source (4x4 float64,
@@ -124,6 +132,8 @@ def register(
     if not 0 < settings["confidence"] < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     min_score = check_min_score(min_score)
+    if method in VIEWPOINT_METHODS and "viewpoint" not in options:
+        settings.update(_file_viewpoints(source, target, options))
     result = as_result(get_method(method, **settings)(src, tgt))
     if result.score is None:
         _verify_foreign(result, src, tgt, min_score, settings["num_threads"])
@@ -133,6 +143,24 @@ def register(
         _explain_small_voxel(result, src, voxel_size)
     result.info.setdefault("total_seconds", time.perf_counter() - started)
     return result
+
+
+# The methods whose normals face a viewpoint (FPFHConfig.viewpoint): a cloud file that names its
+# sensor's position (a PCD's VIEWPOINT) gives them that point.
+VIEWPOINT_METHODS = ("fpfh", "fpfh-gc")
+
+
+def _file_viewpoints(source, target, options) -> dict:
+    """source_viewpoint / target_viewpoint from the files that name one, unless given."""
+    from .io import read_viewpoint
+
+    found = {}
+    for value, key in ((source, "source_viewpoint"), (target, "target_viewpoint")):
+        if key not in options and isinstance(value, (str, os.PathLike)):
+            point = read_viewpoint(value)
+            if point is not None:
+                found[key] = point
+    return found
 
 
 # A chosen voxel this many times below the cloud's point spacing voxelises nothing away, and

@@ -341,6 +341,17 @@ def read_points(path) -> np.ndarray:
     return _as_cloud(path, array)
 
 
+def read_viewpoint(path) -> np.ndarray | None:
+    """Where the sensor stood in a cloud file's frame, when the file says: the translation of a
+    ``.pcd`` file's VIEWPOINT (PCL's sensor origin), as a float64 (3,) array; None for other
+    formats and for the default VIEWPOINT at the origin. The FPFH methods turn their normals to
+    face it (``register(path_a, path_b)`` passes it on)."""
+    path = Path(os.fspath(path))
+    if path.suffix.lower() != ".pcd" or not path.is_file():
+        return None
+    return _ply_pcd.read_pcd_viewpoint(path)
+
+
 def _write_text(path, points: np.ndarray) -> None:
     # 9 / 17 significant digits give back the exact float32 / float64 values.
     digits = 9 if points.dtype == np.float32 else 17

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 from collections.abc import Sequence
 
 # What gcnet.data.open_dataset reads (its docstring is the reference: importing gcnet.data
@@ -115,14 +116,45 @@ def add_method(parser, *, factories: bool = False, weights: bool = True) -> None
                         help=f"registration method: {names}" + (", or module:factory" if factories else ""))
 
 
+def voxel_size(text: str):
+    """--voxel-size's value: "auto" or a positive number."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or auto, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a positive number or auto, got {text!r}")
+    return value
+
+
+def viewpoint(text: str):
+    """--viewpoint's value: a rule name or a point "X,Y,Z"."""
+    if text in ("auto", "origin", "centroid"):
+        return text
+    try:
+        point = [float(word) for word in text.split(",")]
+    except ValueError:
+        point = []
+    if len(point) != 3 or not all(math.isfinite(v) for v in point):
+        raise argparse.ArgumentTypeError(f"expected auto, origin, centroid or a point X,Y,Z, got {text!r}")
+    return tuple(point)
+
+
 def add_method_options(parser, *, factories: bool = False, seed_default: int | None = 0,
                        seed_help: str | None = None) -> None:
     """--method, --voxel-size, --refine, --seed and the learned method's options (read back by
     :func:`register_options`)."""
     add_method(parser, factories=factories)
-    parser.add_argument("--voxel-size", type=float, default=None, metavar="V",
-                        help="working voxel in the clouds' unit (default: the method's; auto: chosen from the clouds)")
+    parser.add_argument("--voxel-size", type=voxel_size, default=None, metavar="V",
+                        help="working voxel in the clouds' unit, or auto: chosen from the clouds (default: the "
+                             "method's)")
     parser.add_argument("--refine", action="store_true", help="polish the pose with point-to-plane ICP")
+    parser.add_argument("--viewpoint", type=viewpoint, default=None, metavar="RULE|X,Y,Z",
+                        help="FPFH methods: where the normals face: auto (each cloud's frame origin, its sensor, "
+                             "unless far off the cloud, then its centroid; a .pcd's VIEWPOINT when it has one), "
+                             "origin, centroid, or a point X,Y,Z for both clouds (default: auto)")
     if seed_help:
         add_seed(parser, seed_default, seed_help)
     else:
@@ -150,8 +182,9 @@ def register_options(args) -> dict:
     if getattr(args, "method", None) in WEIGHTED_METHODS and args.weights is None:
         raise ValueError(f"--method {args.method} needs --weights CKPT: a checkpoint written by `gcnet train` or "
                          "`gcnet convert-weights`, or an authors' GCNet .pth")
-    options = {key: getattr(args, key) for key in ("voxel_size", "seed", "weights", "config", "device", "estimator")
-               if getattr(args, key) is not None}
+    options = {key: getattr(args, key)
+               for key in ("voxel_size", "seed", "weights", "config", "device", "estimator", "viewpoint")
+               if getattr(args, key, None) is not None}
     if args.refine:
         options["refine"] = True
     return options

@@ -29,6 +29,8 @@ class FPFHConfig:
     normal_radius: float = 2.0
     normal_neighbors: int = 30
     viewpoint: object = "auto"  # where the normals face: see orientation_viewpoint
+    source_viewpoint: object = None  # per cloud, in place of viewpoint (e.g. a PCD's VIEWPOINT)
+    target_viewpoint: object = None
     inlier_threshold: float = 1.5
     num_samples: int = 5000
     max_iterations: int = 1_000_000
@@ -141,7 +143,9 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
         return _failed("degenerate geometry: a cloud is collinear or planar, so the pose is ambiguous", timings, info)
 
     kw = dict(k=config.normal_neighbors, radius=config.normal_radius * voxel_size, num_threads=threads)
-    (src_view, src_rule), (tgt_view, tgt_rule) = (orientation_viewpoint(c, config.viewpoint) for c in (src, tgt))
+    (src_view, src_rule), (tgt_view, tgt_rule) = (
+        orientation_viewpoint(cloud, config.viewpoint if own is None else own)
+        for cloud, own in ((src, config.source_viewpoint), (tgt, config.target_viewpoint)))
     info["viewpoint"] = [src_rule, tgt_rule]
     src_normals = geometry.estimate_normals(src, orient_towards=src_view, **kw)
     tgt_normals = geometry.estimate_normals(tgt, orient_towards=tgt_view, **kw)
