@@ -164,3 +164,20 @@ def test_the_command_line_takes_viewpoint_and_auto_voxel(tmp_path):
     for bad in (["--viewpoint", "sensor"], ["--viewpoint", "1,2"], ["--voxel-size", "-1"], ["--voxel-size", "x"]):
         with pytest.raises(SystemExit):
             parser.parse_args(["register", "a.ply", "b.ply", *bad])
+
+
+def test_duplicated_points_leave_the_automatic_voxel_alone():
+    # Every point written twice (a merge of a cloud with itself, a reader that repeats rows) is
+    # the same surface: the voxel must not chase a point count the cloud cannot reach.
+    from gcnet.methods.fpfh import auto_voxel_size
+
+    source, target, _, _ = synthetic_sources.indoor_pair_moved()
+    sparse = np.asarray(target)[::8]  # fewer points than the voxel's target count
+    once = auto_voxel_size(sparse, sparse)
+    twice = auto_voxel_size(np.repeat(sparse, 2, axis=0), np.repeat(sparse, 2, axis=0))
+    assert twice == pytest.approx(once, rel=0.25), (once, twice)
+    dense = auto_voxel_size(source, target)
+    assert auto_voxel_size(np.repeat(source, 3, axis=0), target) == pytest.approx(dense, rel=0.1)
+    # Two distinct points repeated: a voxel at their scale, never a vanishing one.
+    two = np.repeat(np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]), 10_000, axis=0)
+    assert auto_voxel_size(two, two) > 1e-3

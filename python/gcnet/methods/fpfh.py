@@ -54,10 +54,16 @@ def auto_voxel_size(source: np.ndarray, target: np.ndarray, wanted_points: int =
     if not diagonal > 0:
         raise ValueError("the clouds have no extent: all points coincide")
     voxel = diagonal / np.sqrt(wanted_points)
+    previous = None  # (voxel, count) of the last step
     for _ in range(6):
         count = len(geometry.grid_subsample(cloud, voxel).points)
         if abs(count - wanted_points) < 0.1 * wanted_points or count >= len(cloud) * 0.95:
             break
+        if previous is not None and voxel < previous[0] and count < 1.05 * previous[1]:
+            # A finer voxel kept no more points: the cloud has fewer distinct points than it
+            # has rows (duplicates), and the voxel has reached their spacing.
+            return float(previous[0])
+        previous = (voxel, count)
         voxel *= np.sqrt(count / wanted_points)
     return float(voxel)
 
