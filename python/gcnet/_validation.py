@@ -149,6 +149,15 @@ def positive_int(value, name: str, maximum: int | None = INT64_MAX) -> int:
     return value
 
 
+def non_negative_int(value, name: str) -> int:
+    """An integer >= 0 (bools refused: True is no count)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return int(value)
+
+
 def count_limit(value, name: str, largest: int) -> int:
     """An upper bound on a count (``max_neighbors``, ``k`` of a hybrid search): an integer >= 1,
     clamped to ``largest`` (>= 1), the most any result can hold, so that an absurd bound costs

@@ -10,7 +10,7 @@ from . import _native
 from ._validation import as_array, as_finite_points, as_float32_offsets, positive_float, power_of_two_scale, thread_count
 
 
-def _features(value, name: str) -> np.ndarray:
+def checked_features(value, name: str) -> np.ndarray:
     """(N, D) finite float32/float64 descriptors, in their own dtype (see :func:`_float32_pair`)."""
     arr = as_array(value)
     if arr.dtype not in (np.float32, np.float64):
@@ -50,8 +50,8 @@ def nearest_features(queries, refs, *, num_threads=None) -> tuple[np.ndarray, np
         the lower index) and float32 (N,) Euclidean distances (inf where one exceeds float32's
         range). Memory stays O((N + M) D).
     """
-    q = _features(queries, "queries")
-    r = _features(refs, "refs")
+    q = checked_features(queries, "queries")
+    r = checked_features(refs, "refs")
     if q.shape[1] != r.shape[1]:
         raise ValueError(f"queries and refs must have the same dimension, got {q.shape[1]} and {r.shape[1]}")
     if len(r) == 0 and len(q):
@@ -73,6 +73,12 @@ def match_features(source_features, target_features, *, mutual: bool = False, nu
     Returns:
         int64 (M, 2) array of (source index, target index).
     """
+    # Checked under the caller's names here: nearest_features would call them queries / refs.
+    source_features = checked_features(source_features, "source_features")
+    target_features = checked_features(target_features, "target_features")
+    if source_features.shape[1] != target_features.shape[1]:
+        raise ValueError(f"source_features and target_features must have the same dimension, got "
+                         f"{source_features.shape[1]} and {target_features.shape[1]}")
     forward, _ = nearest_features(source_features, target_features, num_threads=num_threads)
     source = np.arange(len(forward), dtype=np.int64)
     if mutual and len(forward):
@@ -114,8 +120,8 @@ def consistent_voting(
                          f"({len(source_levels)} vs {len(target_levels)})")
     if len(source_levels) < 2:
         raise ValueError(f"consistent voting needs at least 2 feature levels, got {len(source_levels)}")
-    src = [_features(f, f"source_levels[{i}]") for i, f in enumerate(source_levels)]
-    tgt = [_features(f, f"target_levels[{i}]") for i, f in enumerate(target_levels)]
+    src = [checked_features(f, f"source_levels[{i}]") for i, f in enumerate(source_levels)]
+    tgt = [checked_features(f, f"target_levels[{i}]") for i, f in enumerate(target_levels)]
     sp = as_finite_points(source_points, "source_points")
     tp = as_finite_points(target_points, "target_points")
     for i, (s, t) in enumerate(zip(src, tgt)):

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import estimation, geometry, matching, transforms
 from ._timing import StageTimer
-from ._validation import as_points, positive_float
+from ._validation import as_points, non_negative_int, positive_float
 from .result import RegistrationResult
 from .verification import DEFAULT_MIN_SCORE, settle_pose, verify_pose
 
@@ -134,7 +134,8 @@ def _levels(levels, rows: int, name: str) -> list[np.ndarray]:
     for i, level in enumerate(levels):
         if np.ndim(level) != 2 or len(level) != rows:
             raise ValueError(f"{name}[{i}] must be ({rows}, C), one row per key point; got shape {np.shape(level)}")
-    return levels
+    # Checked here under the caller's names (matching would call them queries / refs).
+    return [matching.checked_features(level, f"{name}[{i}]") for i, level in enumerate(levels)]
 
 
 def register_descriptors(
@@ -217,6 +218,11 @@ def register_descriptors(
     if len(src_levels) != len(tgt_levels):
         raise ValueError(f"source_levels has {len(src_levels)} levels but target_levels {len(tgt_levels)}")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
+    alternative_hypotheses = non_negative_int(alternative_hypotheses, "alternative_hypotheses")
+    if isinstance(match_level, bool) or not isinstance(match_level, (int, np.integer)) \
+            or not -len(src_levels) <= match_level < len(src_levels):
+        raise ValueError(f"match_level must index the {len(src_levels)} descriptor levels "
+                         f"({-len(src_levels)} to {len(src_levels) - 1}), got {match_level!r}")
     if refine and target_normals is None:
         raise ValueError("refine=True needs target_normals (one unit normal per target point)")
     info: dict = {}

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import transforms
-from ._validation import as_finite_points, positive_float, unit_interval
+from ._validation import as_finite_points, non_negative_int, positive_float, unit_interval
 
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
@@ -70,6 +70,7 @@ __all__ = ["DEFAULT_MIN_SCORE", "SCORE_MODEL", "Verification", "apply_min_score"
 
 DEFAULT_MIN_SCORE = 0.5
 UNIT_RATIO = 20.0  # extents differing more than this: a unit mismatch
+MIN_INLIER_SPREAD = 0.25  # in inlier thresholds: inliers flatter than this lie on one plane or line
 CHANCE_SAMPLES = 500  # correspondences sampled to measure the chance rate p0
 COINCIDENCE_RADIUS = 4.0  # in inlier thresholds
 SURFACE_SAMPLES = 1000  # source points the settling ICP moves
@@ -284,11 +285,17 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
         bigger, smaller = ("source", "target") if ratio > 1 else ("target", "source")
         factor = "infinitely" if ratio in (0.0, math.inf) else f"{max(ratio, 1 / ratio):.0f}x"
         return f"the {bigger} looks {factor} larger than the {smaller}: check the units"
+    if evidence.get("threshold_extent_ratio", 0.0) >= 1.0:
+        return (f"the inlier threshold is {evidence['threshold_extent_ratio']:.3g}x the smaller cloud's extent "
+                "(its bounding-box diagonal): every pose fits within it, so no pose can be verified")
     k, n = evidence["num_inliers"], evidence["num_correspondences"]
     if n == 0:
         return "there are no correspondences to verify the pose with"
     if k < 3:
         return f"only {k} of {n} correspondences agree with the pose"
+    if evidence["inlier_spread"] < MIN_INLIER_SPREAD:
+        return (f"the {k} inliers lie on one plane or line: the pose is ambiguous "
+                f"(score {score:.2f} < min_score={min_score:g})")
     factors = _factor_scores(evidence)
     rival = evidence.get("rival_score", 0.0)
     if rival > 0 and math.prod(factors.values()) >= min_score:
@@ -361,9 +368,21 @@ def verify_pose(
         raise ValueError(f"source_corr_points and target_corr_points differ in length ({len(sc)} vs {len(tc)})")
     min_score = check_min_score(min_score)
     threshold = positive_float(inlier_threshold, "inlier_threshold")
+    num_tests = non_negative_int(num_tests, "num_tests")
+    if runner_up_inliers is not None:
+        runner_up_inliers = non_negative_int(runner_up_inliers, "runner_up_inliers")
+    if nearest_distances is not None:
+        nearest_distances = np.asarray(nearest_distances, np.float64)
+        if nearest_distances.shape != (len(src),):
+            raise ValueError(f"nearest_distances must hold one distance per source point ({len(src)},), "
+                             f"got shape {nearest_distances.shape}")
+        if np.isnan(nearest_distances).any() or (nearest_distances < 0).any():
+            raise ValueError("nearest_distances must be non-negative distances (no NaN)")
     src_extent, tgt_extent = _extent(src), _extent(tgt)
     ratio = src_extent / tgt_extent if tgt_extent > 0 else (math.inf if src_extent > 0 else 1.0)
-    evidence = {"extent_ratio": ratio, "num_correspondences": len(sc)}
+    evidence = {"extent_ratio": ratio, "num_correspondences": len(sc),
+                "threshold_extent_ratio": threshold / min(src_extent, tgt_extent) if min(src_extent, tgt_extent) > 0
+                else math.inf}
 
     moved = transforms.apply(T if correspondence_pose is None else np.asarray(correspondence_pose, np.float64), sc)
     inliers = np.linalg.norm(moved - tc, axis=1) < threshold
@@ -391,11 +410,17 @@ def verify_pose(
     evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"], at_start = \
         settled[:4] if settled else (0.0, 0.0, 0.0, (0.0, 0.0))
     if nearest_distances is not None:  # every source point's: exact, rather than the sample's
-        at_start = _surface_agreement(np.asarray(nearest_distances, np.float64), threshold)
+        at_start = _surface_agreement(nearest_distances, threshold)
     evidence["fitness"], evidence["coincidence"] = at_start
 
     units_ok = 1 / UNIT_RATIO <= evidence["extent_ratio"] <= UNIT_RATIO
-    score = score_from_evidence(evidence) if k >= 3 and units_ok else 0.0
+    # A threshold as long as a cloud's diagonal makes every pose fit: nothing to verify with.
+    threshold_ok = evidence["threshold_extent_ratio"] < 1.0
+    # Inliers within a fraction of a threshold of one plane (or line) fix no pose, whatever the
+    # fitted weights say: one right pose in 461 of design seed 777001 and fresh seed 27182 lies
+    # below MIN_INLIER_SPREAD, 138 wrong ones do.
+    spread_ok = evidence["inlier_spread"] >= MIN_INLIER_SPREAD
+    score = score_from_evidence(evidence) if k >= 3 and units_ok and threshold_ok and spread_ok else 0.0
     return _verdict(score, evidence, min_score)
 
 
