@@ -49,12 +49,15 @@ def test_classical_registration_and_cli_run_without_torch_or_open3d(tmp_path):
         import gcnet
         from gcnet.cli import main
         rng = np.random.default_rng(0)
-        # three walls of a room corner and a box in it: enough structure for FPFH
+        # three walls of a room corner and a box off its diagonal (a box on it would make the scene
+        # 3-fold symmetric: a 120 deg turn fits as well), in the frame of a sensor in the room
+        # (at 0.9, 0.8, 0.7), as scans are; the target's sensor moved and turned a little
         pts = rng.uniform(0, 1, size=(20000, 3))
         pts[np.arange(20000), rng.integers(0, 3, 20000)] = 0.0
-        box = rng.uniform(0.3, 0.5, size=(4000, 3))
-        box[np.arange(4000), rng.integers(0, 3, 4000)] = 0.5
-        pts = np.concatenate([pts, box])
+        box = rng.uniform((0.2, 0.5, 0.0), (0.45, 0.8, 0.3), size=(4000, 3))
+        side = rng.integers(0, 3, 4000)
+        box[np.arange(4000), side] = np.array([0.45, 0.8, 0.3])[side]
+        pts = np.concatenate([pts, box]) - [0.9, 0.8, 0.7]
         theta = 0.3
         T = np.eye(4)
         T[:3, :3] = [[np.cos(theta), -np.sin(theta), 0], [np.sin(theta), np.cos(theta), 0], [0, 0, 1]]
