@@ -5,6 +5,9 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 #include "gcnet/core/errors.hpp"
 #include "gcnet/core/parallel.hpp"
@@ -104,13 +107,106 @@ constexpr size_t kBatch = 64;
 // neighbours (positions x/y/z, normals nx/ny/nz, structure of arrays), as indices into the 33
 // bins: theta[j] in [0, 11), alpha[j] in [11, 22), phi[j] in [22, 33). The frame sits on
 // whichever point's normal makes the smaller angle with the line joining them. A degenerate
-// pair (coincident points, or a normal along the joining line) gets the zero feature. Every
-// branch is a select, so the compiler vectorises the loop.
+// pair (coincident points, or a normal along the joining line) gets the zero feature.
+#if defined(__AVX2__)
+// pair_feature_bins for 8 neighbours at once, written out in AVX2 because GCC leaves the
+// portable loop scalar (with trapping math on it will not if-convert the arithmetic that its
+// own partial redundancy elimination sinks under the selects). The same IEEE operations in the
+// same order (the build turns off contraction into FMA), so every bin equals the scalar one's:
+// where a select's inputs differ (NaN in a degenerate pair) the result is selected away.
+namespace simd {
+inline __m256 abs(__m256 v) { return _mm256_andnot_ps(_mm256_set1_ps(-0.0f), v); }
+inline __m256 neg(__m256 v) { return _mm256_xor_ps(v, _mm256_set1_ps(-0.0f)); }
+// mask ? a : b
+inline __m256 select(__m256 mask, __m256 a, __m256 b) { return _mm256_blendv_ps(b, a, mask); }
+inline __m256 dot(__m256 ax, __m256 ay, __m256 az, __m256 bx, __m256 by, __m256 bz) {
+  return _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(ax, bx), _mm256_mul_ps(ay, by)), _mm256_mul_ps(az, bz));
+}
+// a * b - c * d
+inline __m256 cross_term(__m256 a, __m256 b, __m256 c, __m256 d) {
+  return _mm256_sub_ps(_mm256_mul_ps(a, b), _mm256_mul_ps(c, d));
+}
+inline __m256 fast_atan2(__m256 y, __m256 x) {
+  const __m256 zero = _mm256_setzero_ps();
+  const __m256 ax = abs(x), ay = abs(y);
+  const __m256 hi = _mm256_max_ps(ax, ay), lo = _mm256_min_ps(ax, ay);
+  // hi == 0 means lo == 0: 0 / 1 is the scalar version's 0.
+  const __m256 a = _mm256_div_ps(lo, select(_mm256_cmp_ps(hi, zero, _CMP_GT_OQ), hi, _mm256_set1_ps(1.0f)));
+  const __m256 s = _mm256_mul_ps(a, a);
+  __m256 r = _mm256_mul_ps(_mm256_set1_ps(-0.0117212f), s);
+  r = _mm256_mul_ps(_mm256_add_ps(r, _mm256_set1_ps(0.05265332f)), s);
+  r = _mm256_mul_ps(_mm256_sub_ps(r, _mm256_set1_ps(0.11643287f)), s);
+  r = _mm256_mul_ps(_mm256_add_ps(r, _mm256_set1_ps(0.19354346f)), s);
+  r = _mm256_mul_ps(_mm256_sub_ps(r, _mm256_set1_ps(0.33262347f)), s);
+  r = _mm256_add_ps(r, _mm256_set1_ps(0.99997726f));
+  r = _mm256_mul_ps(r, a);
+  r = select(_mm256_cmp_ps(ay, ax, _CMP_GT_OQ), _mm256_sub_ps(_mm256_set1_ps(1.57079637f), r), r);
+  r = select(_mm256_cmp_ps(x, zero, _CMP_LT_OQ), _mm256_sub_ps(_mm256_set1_ps(3.14159274f), r), r);
+  return select(_mm256_cmp_ps(y, zero, _CMP_LT_OQ), neg(r), r);
+}
+// min(kBins - 1, max(0, trunc(v))) + offset
+inline __m256i bin(__m256 v, int32_t offset) {
+  const __m256i b = _mm256_min_epi32(_mm256_set1_epi32(kBins - 1),
+                                     _mm256_max_epi32(_mm256_setzero_si256(), _mm256_cvttps_epi32(v)));
+  return _mm256_add_epi32(b, _mm256_set1_epi32(offset));
+}
+}  // namespace simd
+
+// The first count / 8 * 8 neighbours of pair_feature_bins; returns how many it did.
+size_t pair_feature_bins_avx2(const float* p1, const float* n1, const float* x, const float* y, const float* z,
+                              const float* nx, const float* ny, const float* nz, size_t count, int32_t* theta_bin,
+                              int32_t* alpha_bin, int32_t* phi_bin) {
+  using namespace simd;
+  const __m256 px = _mm256_set1_ps(p1[0]), py = _mm256_set1_ps(p1[1]), pz = _mm256_set1_ps(p1[2]);
+  const __m256 mx = _mm256_set1_ps(n1[0]), my = _mm256_set1_ps(n1[1]), mz = _mm256_set1_ps(n1[2]);
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f), bins = _mm256_set1_ps(static_cast<float>(kBins));
+  size_t j = 0;
+  for (; j + 8 <= count; j += 8) {
+    const __m256 qnx = _mm256_loadu_ps(nx + j), qny = _mm256_loadu_ps(ny + j), qnz = _mm256_loadu_ps(nz + j);
+    __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(x + j), px);
+    __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(y + j), py);
+    __m256 dz = _mm256_sub_ps(_mm256_loadu_ps(z + j), pz);
+    const __m256 d = _mm256_sqrt_ps(dot(dx, dy, dz, dx, dy, dz));
+    const __m256 a1 = _mm256_div_ps(dot(mx, my, mz, dx, dy, dz), d);
+    const __m256 a2 = _mm256_div_ps(dot(qnx, qny, qnz, dx, dy, dz), d);
+    const __m256 swap = _mm256_cmp_ps(abs(a1), abs(a2), _CMP_LT_OQ);
+    const __m256 ux = select(swap, qnx, mx), uy = select(swap, qny, my), uz = select(swap, qnz, mz);
+    const __m256 ox = select(swap, mx, qnx), oy = select(swap, my, qny), oz = select(swap, mz, qnz);
+    dx = select(swap, neg(dx), dx);
+    dy = select(swap, neg(dy), dy);
+    dz = select(swap, neg(dz), dz);
+    const __m256 phi = select(swap, neg(a2), a1);
+    __m256 vx = cross_term(dy, uz, dz, uy), vy = cross_term(dz, ux, dx, uz), vz = cross_term(dx, uy, dy, ux);
+    const __m256 vn = _mm256_sqrt_ps(dot(vx, vy, vz, vx, vy, vz));
+    vx = _mm256_div_ps(vx, vn);
+    vy = _mm256_div_ps(vy, vn);
+    vz = _mm256_div_ps(vz, vn);
+    const __m256 wx = cross_term(uy, vz, uz, vy), wy = cross_term(uz, vx, ux, vz), wz = cross_term(ux, vy, uy, vx);
+    const __m256 valid = _mm256_and_ps(_mm256_cmp_ps(d, zero, _CMP_GT_OQ), _mm256_cmp_ps(vn, zero, _CMP_GT_OQ));
+    const __m256 alpha = _mm256_and_ps(valid, dot(vx, vy, vz, ox, oy, oz));
+    const __m256 theta = _mm256_and_ps(valid, fast_atan2(dot(wx, wy, wz, ox, oy, oz), dot(ux, uy, uz, ox, oy, oz)));
+    const __m256 phi_v = _mm256_and_ps(valid, phi);
+    const __m256 s0 = _mm256_div_ps(_mm256_mul_ps(bins, _mm256_add_ps(theta, _mm256_set1_ps(kPi))), _mm256_set1_ps(2 * kPi));
+    const __m256 half = _mm256_set1_ps(0.5f);
+    const __m256 s1 = _mm256_mul_ps(_mm256_mul_ps(bins, _mm256_add_ps(alpha, one)), half);
+    const __m256 s2 = _mm256_mul_ps(_mm256_mul_ps(bins, _mm256_add_ps(phi_v, one)), half);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(theta_bin + j), bin(s0, 0));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(alpha_bin + j), bin(s1, kBins));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(phi_bin + j), bin(s2, 2 * kBins));
+  }
+  return j;
+}
+#endif
+
 void pair_feature_bins(const float* p1, const float* n1, const float* __restrict x, const float* __restrict y,
                        const float* __restrict z, const float* __restrict nx, const float* __restrict ny,
                        const float* __restrict nz, size_t count, int32_t* __restrict theta_bin,
                        int32_t* __restrict alpha_bin, int32_t* __restrict phi_bin) {
-  for (size_t j = 0; j < count; ++j) {
+  size_t first = 0;
+#if defined(__AVX2__)
+  first = pair_feature_bins_avx2(p1, n1, x, y, z, nx, ny, nz, count, theta_bin, alpha_bin, phi_bin);
+#endif
+  for (size_t j = first; j < count; ++j) {
     float dx = x[j] - p1[0], dy = y[j] - p1[1], dz = z[j] - p1[2];
     const float d = std::sqrt(dx * dx + dy * dy + dz * dz);
     const float a1 = (n1[0] * dx + n1[1] * dy + n1[2] * dz) / d;
