@@ -202,6 +202,45 @@ def test_sparse_cloud_matches_open3d(fragment, max_neighbors):
     assert_descriptors_close(ours, ref[keys % len(points)], rel_total=3e-3, rel_row=1e-2, row_fraction=0.98)
 
 
+def tied_frames_grid():
+    """A 12 x 12 grid in z = 0 whose columns alternate normals (0.6, 0, 0.8) and (0.6, 0, -0.8):
+    for every pair from neighbouring columns both normals make the same angle with the line
+    joining them (|n_i . d| == |n_j . d| = 0.6 |dx|, exactly in float32 and float64), the tie
+    where Open3D keeps the Darboux frame on the point being described, so the pair's feature
+    differs between its two points."""
+    ix, iy = np.meshgrid(np.arange(12), np.arange(12), indexing="ij")
+    points = np.stack([ix.ravel() * 0.05, iy.ravel() * 0.05, np.zeros(ix.size)], axis=1) + [1.0, 2.0, 3.0]
+    normals = np.where((ix.ravel() % 2 == 0)[:, None], [0.6, 0.0, 0.8], [0.6, 0.0, -0.8])
+    return points, normals
+
+
+def test_tied_frames_match_open3d():
+    """With every point described (the kernel then describes each pair once for both of its
+    points) the ties must still be described from each point's own frame."""
+    points, normals = tied_frames_grid()
+    radii = [0.12, 0.08]
+    ours = fpfh(points, normals, radii)
+    for radius, desc in zip(radii, ours):
+        assert_descriptors_close(desc, o3d_fpfh(points, normals, radius))
+    # and bit for bit what the point-by-point pass (a few keypoints) gives
+    keys = np.arange(0, len(points), 5)
+    for full, sub in zip(ours, fpfh(points, normals, radii, keypoints=keys)):
+        np.testing.assert_array_equal(sub, full[keys])
+
+
+@pytest.mark.parametrize("max_neighbors", [None, 30])
+@pytest.mark.parametrize("every_point", [True, False])
+def test_same_bits_at_any_thread_count(fragment, max_neighbors, every_point):
+    points, normals = fragment
+    keys = None if every_point else np.arange(0, len(points), 7)
+    radii = [0.25, 0.15, 0.1]
+    one = fpfh(points, normals, radii, keypoints=keys, max_neighbors=max_neighbors, num_threads=1)
+    for threads in (2, 3):
+        many = fpfh(points, normals, radii, keypoints=keys, max_neighbors=max_neighbors, num_threads=threads)
+        for a, b in zip(one, many):
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("keypoints", [[], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int32)])
 def test_empty_keypoints(fragment, keypoints):
     points, normals = fragment

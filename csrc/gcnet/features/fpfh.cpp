@@ -5,6 +5,8 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+
+#include <omp.h>
 #if defined(__AVX2__)
 #include <immintrin.h>
 #endif
@@ -109,6 +111,8 @@ constexpr size_t kBatch = 64;
 // bins: theta[j] in [0, 11), alpha[j] in [11, 22), phi[j] in [22, 33). The frame sits on
 // whichever point's normal makes the smaller angle with the line joining them. A degenerate
 // pair (coincident points, or a normal along the joining line) gets the zero feature.
+// tie[j]: -1 where both normals make the same angle with the line (the frame stays on p1, so
+// described from the neighbour the pair's feature may differ), else 0.
 #if defined(__AVX2__)
 // pair_feature_bins for 8 neighbours at once, written out in AVX2 because GCC leaves the
 // portable loop scalar (with trapping math on it will not if-convert the arithmetic that its
@@ -156,7 +160,7 @@ inline __m256i bin(__m256 v, int32_t offset) {
 // The first count / 8 * 8 neighbours of pair_feature_bins; returns how many it did.
 size_t pair_feature_bins_avx2(const float* p1, const float* n1, const float* x, const float* y, const float* z,
                               const float* nx, const float* ny, const float* nz, size_t count, int32_t* theta_bin,
-                              int32_t* alpha_bin, int32_t* phi_bin) {
+                              int32_t* alpha_bin, int32_t* phi_bin, int32_t* tie) {
   using namespace simd;
   const __m256 px = _mm256_set1_ps(p1[0]), py = _mm256_set1_ps(p1[1]), pz = _mm256_set1_ps(p1[2]);
   const __m256 mx = _mm256_set1_ps(n1[0]), my = _mm256_set1_ps(n1[1]), mz = _mm256_set1_ps(n1[2]);
@@ -171,6 +175,8 @@ size_t pair_feature_bins_avx2(const float* p1, const float* n1, const float* x, 
     const __m256 a1 = _mm256_div_ps(dot(mx, my, mz, dx, dy, dz), d);
     const __m256 a2 = _mm256_div_ps(dot(qnx, qny, qnz, dx, dy, dz), d);
     const __m256 swap = _mm256_cmp_ps(abs(a1), abs(a2), _CMP_LT_OQ);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(tie + j),
+                        _mm256_castps_si256(_mm256_cmp_ps(abs(a1), abs(a2), _CMP_EQ_OQ)));
     const __m256 ux = select(swap, qnx, mx), uy = select(swap, qny, my), uz = select(swap, qnz, mz);
     const __m256 ox = select(swap, mx, qnx), oy = select(swap, my, qny), oz = select(swap, mz, qnz);
     dx = select(swap, neg(dx), dx);
@@ -202,10 +208,10 @@ size_t pair_feature_bins_avx2(const float* p1, const float* n1, const float* x, 
 void pair_feature_bins(const float* p1, const float* n1, const float* __restrict x, const float* __restrict y,
                        const float* __restrict z, const float* __restrict nx, const float* __restrict ny,
                        const float* __restrict nz, size_t count, int32_t* __restrict theta_bin,
-                       int32_t* __restrict alpha_bin, int32_t* __restrict phi_bin) {
+                       int32_t* __restrict alpha_bin, int32_t* __restrict phi_bin, int32_t* __restrict tie) {
   size_t first = 0;
 #if defined(__AVX2__)
-  first = pair_feature_bins_avx2(p1, n1, x, y, z, nx, ny, nz, count, theta_bin, alpha_bin, phi_bin);
+  first = pair_feature_bins_avx2(p1, n1, x, y, z, nx, ny, nz, count, theta_bin, alpha_bin, phi_bin, tie);
 #endif
   for (size_t j = first; j < count; ++j) {
     float dx = x[j] - p1[0], dy = y[j] - p1[1], dz = z[j] - p1[2];
@@ -214,6 +220,7 @@ void pair_feature_bins(const float* p1, const float* n1, const float* __restrict
     const float a2 = (nx[j] * dx + ny[j] * dy + nz[j] * dz) / d;
     // Frame on the neighbour when its normal is closer to the joining line (seen from it).
     const bool swap = std::fabs(a1) < std::fabs(a2);
+    tie[j] = std::fabs(a1) == std::fabs(a2) ? -1 : 0;
     const float ux = swap ? nx[j] : n1[0], uy = swap ? ny[j] : n1[1], uz = swap ? nz[j] : n1[2];
     const float ox = swap ? n1[0] : nx[j], oy = swap ? n1[1] : ny[j], oz = swap ? n1[2] : nz[j];
     dx = swap ? -dx : dx;
@@ -257,6 +264,31 @@ inline void levels_reached(const Neighbor* nbrs, size_t count, uint32_t self, co
 // mostly fall in the same bins, and one copy would make each increment wait for the last.
 constexpr size_t kCopies = 4;
 
+// SPFH at each level from shell counts: a pair is counted once, in the shell of the smallest
+// radius it reaches (counts[(l * copies + c) * 33 + b]: shell l, in `copies` interleaved
+// copies), and a radius's histogram (hist, L x 33) is the sum of its shell and every smaller
+// one's, scaled to 100 over its pairs. Counts are small integers, so the sums are exact.
+void spfh_from_shells(const float* counts, size_t copies, size_t L, float* hist) {
+  const size_t stride = copies * kDims;
+  for (size_t l = L; l-- > 0;) {
+    const float* shell = counts + l * stride;
+    float* h = hist + l * kDims;
+    for (size_t b = 0; b < kDims; ++b) {
+      float total = l + 1 < L ? h[kDims + b] : 0.0f;
+      for (size_t c = 0; c < copies; ++c) total += shell[c * kDims + b];
+      h[b] = total;
+    }
+  }
+  for (size_t l = 0; l < L; ++l) {
+    float* h = hist + l * kDims;
+    // Every pair adds one count to each sub-histogram: the first one's total is the pairs'.
+    float pairs = 0;
+    for (int b = 0; b < kBins; ++b) pairs += h[b];
+    const float scale = pairs > 0 ? 100.0f / pairs : 0.0f;
+    for (size_t b = 0; b < kDims; ++b) h[b] *= scale;
+  }
+}
+
 // The SPFH of (p, n) at each descending radius, from its neighbours in (pts, normals) other
 // than the point `self`: hist (L x 33 floats, level after level) gets each level's bin counts
 // scaled to 100 over its pairs. scratch: any vector, reused between calls.
@@ -268,7 +300,7 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
   scratch.assign(L * stride, 0.0f);
   alignas(64) float x[kBatch], y[kBatch], z[kBatch], nx[kBatch], ny[kBatch], nz[kBatch];
   alignas(64) int32_t theta[kBatch], alpha[kBatch], phi[kBatch];
-  alignas(64) int32_t levels[kBatch], reached[kBatch];
+  alignas(64) int32_t levels[kBatch], reached[kBatch], tie[kBatch];
   for (size_t start = 0; start < nbrs.size(); start += kBatch) {
     const size_t count = std::min(kBatch, nbrs.size() - start);
     levels_reached(nbrs.data() + start, count, self, radii_sq_desc, levels);
@@ -281,7 +313,7 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
       x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
       reached[m++] = levels[j];
     }
-    pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, theta, alpha, phi);
+    pair_feature_bins(p, n, x, y, z, nx, ny, nz, m, theta, alpha, phi, tie);
     for (size_t j = 0; j < m; ++j) {
       float* copy = scratch.data() + (reached[j] - 1) * stride + (j % kCopies) * kDims;
       ++copy[theta[j]];
@@ -289,26 +321,7 @@ void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nb
       ++copy[phi[j]];
     }
   }
-  // A pair is counted once, in the shell of the smallest radius it reaches; a radius's
-  // histogram is the sum of its shell and every smaller one's. Counts are small integers, so
-  // the sums are exact.
-  for (size_t l = L; l-- > 0;) {
-    const float* copies = scratch.data() + l * stride;
-    float* h = hist + l * kDims;
-    for (size_t b = 0; b < kDims; ++b) {
-      float total = l + 1 < L ? h[kDims + b] : 0.0f;
-      for (size_t c = 0; c < kCopies; ++c) total += copies[c * kDims + b];
-      h[b] = total;
-    }
-  }
-  for (size_t l = 0; l < L; ++l) {
-    float* h = hist + l * kDims;
-    // Every pair adds one count to each sub-histogram: the first one's total is the pairs'.
-    float pairs = 0;
-    for (int b = 0; b < kBins; ++b) pairs += h[b];
-    const float scale = pairs > 0 ? 100.0f / pairs : 0.0f;
-    for (size_t b = 0; b < kDims; ++b) h[b] *= scale;
-  }
+  spfh_from_shells(scratch.data(), kCopies, L, hist);
 }
 
 template <size_t Len>
@@ -479,6 +492,105 @@ std::vector<float> spfh_of_needed(const std::vector<std::atomic<uint8_t>>& neede
   return spfh;
 }
 
+// The tables spfh_symmetric keeps per thread may take this many bytes in all; beyond it the
+// SPFH are computed point by point (spfh_of_needed).
+constexpr size_t kSymmetricBudget = size_t{256} << 20;
+
+// SPFH of every point (the layout of spfh_of_needed) when every point's is needed and the
+// lists are uncapped, so symmetric: j is in i's list exactly when i is in j's, at the same
+// squared distance (the same float32 arithmetic on negated differences). Each unordered pair
+// is then described once, from its lower index i, and counted in both points' shells:
+// f(j, i) equals f(i, j) bit for bit, since every term of one is the exact negation of the
+// other's and the frame test |a1| < |a2| flips with them; only at a tie, |a1| == |a2|, does
+// each point keep the frame on itself (as Open3D does), and there f(j, i) is described again
+// from j. So the SPFH are those of the point-by-point pass exactly. Counts go to one shell
+// table per thread, summed after: integer counts are exact in float32, so which thread
+// counted a pair changes nothing. Keypoints' lists go to `cache`.
+std::vector<float> spfh_symmetric(const std::vector<uint8_t>& is_key, const NeighborhoodSearch& search,
+                                  const float* pts, const float* normals, const std::vector<float>& radii_sq,
+                                  NeighborhoodCache& cache, int num_threads) {
+  const size_t n = is_key.size();
+  const size_t L = radii_sq.size();
+  const size_t row = L * kDims;
+  const size_t stride = kCopies * kDims;
+  const auto threads = static_cast<size_t>(std::max(1, num_threads));
+  std::vector<std::vector<float>> tables(threads, std::vector<float>(n * row, 0.0f));
+  ParallelErrors errors;
+#pragma omp parallel num_threads(num_threads)
+  {
+    float* const table = tables[static_cast<size_t>(omp_get_thread_num())].data();
+    std::vector<Neighbor> nbrs;
+    std::vector<float> local;  // point i's own shells, kCopies interleaved copies
+    alignas(64) float x[kBatch], y[kBatch], z[kBatch], nx[kBatch], ny[kBatch], nz[kBatch];
+    alignas(64) int32_t theta[kBatch], alpha[kBatch], phi[kBatch];
+    alignas(64) int32_t levels[kBatch], reached[kBatch], tie[kBatch];
+    alignas(64) int32_t theta_back, alpha_back, phi_back, tie_back;
+    alignas(64) uint32_t partner[kBatch];
+#pragma omp for schedule(dynamic, 32)
+    for (int64_t ii = 0; ii < static_cast<int64_t>(n); ++ii) errors.run([&] {
+      const auto i = static_cast<uint32_t>(ii);
+      const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
+      local.assign(L * stride, 0.0f);
+      for (size_t start = 0; start < found.size(); start += kBatch) {
+        const size_t count = std::min(kBatch, found.size() - start);
+        levels_reached(found.data() + start, count, i, radii_sq, levels);
+        size_t m = 0;  // gather the partners above i within the largest radius
+        for (size_t j = 0; j < count; ++j) {
+          const uint32_t index = candidate_index(found[start + j]);
+          if (levels[j] == 0 || index < i) continue;
+          const float* q = pts + 3 * index;
+          const float* qn = normals + 3 * index;
+          x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
+          partner[m] = index;
+          reached[m++] = levels[j];
+        }
+        pair_feature_bins(pts + 3 * i, normals + 3 * i, x, y, z, nx, ny, nz, m, theta, alpha, phi, tie);
+        for (size_t j = 0; j < m; ++j) {
+          const size_t shell = static_cast<size_t>(reached[j] - 1);
+          float* own = local.data() + shell * stride + (j % kCopies) * kDims;
+          ++own[theta[j]];
+          ++own[alpha[j]];
+          ++own[phi[j]];
+          float* other = table + partner[j] * row + shell * kDims;
+          if (tie[j]) {  // rare: the partner's own frame gives another feature, described from it
+            const float* p = pts + 3 * i;
+            const float* pn = normals + 3 * i;
+            pair_feature_bins(pts + 3 * partner[j], normals + 3 * partner[j], p, p + 1, p + 2, pn, pn + 1, pn + 2, 1,
+                              &theta_back, &alpha_back, &phi_back, &tie_back);
+            ++other[theta_back];
+            ++other[alpha_back];
+            ++other[phi_back];
+          } else {
+            ++other[theta[j]];
+            ++other[alpha[j]];
+            ++other[phi[j]];
+          }
+        }
+      }
+      float* mine = table + i * row;
+      for (size_t l = 0; l < L; ++l)
+        for (size_t b = 0; b < kDims; ++b) {
+          float total = 0;
+          for (size_t c = 0; c < kCopies; ++c) total += local[l * stride + c * kDims + b];
+          mine[l * kDims + b] += total;
+        }
+      if (is_key[i] && &found == &nbrs) cache.offer(i, nbrs);
+    });
+  }
+  errors.rethrow();
+  // Sum the tables into the first, then each point's shells into its SPFH.
+  std::vector<float> spfh(n * row, 0.0f);
+  float* const total = tables[0].data();
+#pragma omp parallel for num_threads(num_threads) schedule(static)
+  for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) {
+    float* shells = total + static_cast<size_t>(i) * row;
+    for (size_t t = 1; t < threads; ++t)
+      for (size_t e = 0; e < row; ++e) shells[e] += tables[t][static_cast<size_t>(i) * row + e];
+    spfh_from_shells(shells, 1, L, spfh.data() + static_cast<size_t>(i) * row);
+  }
+  return spfh;
+}
+
 // The weighting: each keypoint's FPFH at every radius from its own and its neighbours' SPFH,
 // into row k of out[radii.order[l]] (the caller's radius order and keypoint order).
 void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& key_order,
@@ -545,8 +657,14 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   NeighborhoodCache cache(n);
   const std::vector<std::atomic<uint8_t>> needed =
       mark_needed(keys, key_order, n, search, pts, cache, num_threads);
+  const bool all_needed = 2 * num_keys >= n;  // as mark_needed decides
+  const size_t threads = static_cast<size_t>(std::max(1, num_threads));
+  const bool symmetric = max_neighbors == 0 && all_needed &&
+                         threads * n * radii.size() * kDims * sizeof(float) <= kSymmetricBudget;
   const std::vector<float> spfh =
-      spfh_of_needed(needed, is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache, num_threads);
+      symmetric ? spfh_symmetric(is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache, num_threads)
+                : spfh_of_needed(needed, is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache,
+                                 num_threads);
   weight_spfh(keys, key_order, sorted_radii, spfh, search, pts, cache, out, num_threads);
   return out;
 }
