@@ -22,8 +22,12 @@ import textwrap
 import pytest
 
 # Hostile values by the kind of argument they replace (Python source, evaluated in the child).
-BAD_POINTS = ["P_nan", "P_inf", "np.zeros((0, 3))", "P[:, :2]", "P.astype(np.int64)", "P * 1e39", "P.tolist()",
+# Coordinates of no real type, beyond float64's exact integers, or ragged (issue 26's rule, which
+# transforms.apply's float64 cast does not follow: it is not given these).
+BAD_POINT_TYPES = ["P > 0", "np.full(P.shape, 2**62, np.int64)", "P.astype(np.complex64)", "[[1.0, 2.0, 3.0], [4.0]]"]
+ANY_POINTS = ["P_nan", "P_inf", "np.zeros((0, 3))", "P[:, :2]", "P.astype(np.int64)", "P * 1e39", "P.tolist()",
               "None", "'points'", "P[:1]", "np.zeros((5, 3))", "P.T"]
+BAD_POINTS = ANY_POINTS + BAD_POINT_TYPES
 BAD_COUNTS = ["0", "-1", "2**31", "2**62", "2**64", "1.5", "float('nan')", "None", "'3'", "True"]
 BAD_LENGTHS = ["0", "-1.0", "1e100", "float('nan')", "float('inf')", "None", "'0.1'", "2**70"]
 
@@ -61,7 +65,7 @@ CALLS = {
                                        "normals": ("N", BAD_POINTS), "threshold": ("0.05", BAD_LENGTHS)}),
     "transforms.apply": ("transforms.apply({T}, {points})",
                          {"T": ("np.eye(4)", ["np.full((4, 4), np.nan)", "np.eye(3)", "None", "'T'"]),
-                          "points": ("P", BAD_POINTS)}),
+                          "points": ("P", ANY_POINTS)}),
     "registration.evaluate_registration": ("registration.evaluate_registration({source}, {target}, np.eye(4), {threshold})",
                                            {"source": ("P", BAD_POINTS), "target": ("P", BAD_POINTS),
                                             "threshold": ("0.05", BAD_LENGTHS)}),

@@ -108,24 +108,43 @@ def unrelated_pair(folder, scale=1.0):
     return str(folder / "a.npy"), str(folder / "b.npy")
 
 
-@pytest.mark.parametrize("dtype", [np.int32, np.int64, np.uint16, np.bool_])
+@pytest.mark.parametrize("dtype", [np.int32, np.int64, np.uint16, np.float16])
 @pytest.mark.parametrize("which", [0, 1])
-def test_an_integer_npy_is_refused_like_an_integer_array(tmp_path, capsys, register_calls, dtype, which):
-    import gcnet
-
+def test_an_integer_or_float16_npy_is_read_exactly_as_its_float64_values(tmp_path, capsys, register_calls, dtype, which):
+    """The command line reads any numeric .npy, converted exactly as register() converts an
+    array: the oracle is the same command on the float64 file of the same values."""
     files = list(unrelated_pair(tmp_path))
-    integers = (np.load(files[which]) * 100).astype(dtype)
-    np.save(files[which], integers)
-    with pytest.raises(TypeError, match="float32 or float64"):  # what the API says of the array
-        gcnet.register(integers, integers)
-    with pytest.raises(ValueError, match="float32 or float64"):  # and of the file, by its path
-        gcnet.register(*files)
+    values = (np.load(files[which]) * 100).astype(dtype)
+    np.save(files[which], values.astype(np.float64))
+    assert cli.main(["register", *files]) == 1  # unrelated clouds: not converged, but a pose
+    np.save(files[which], values)
+    assert cli.main(["register", *files]) == 1
+    assert "error" not in capsys.readouterr().err
+    oracle, got = register_calls
+    assert np.array_equal(got.transformation, oracle.transformation)
+    assert got.score == oracle.score
+
+
+@pytest.mark.parametrize("dtype", [np.bool_, np.complex64])
+@pytest.mark.parametrize("which", [0, 1])
+def test_a_npy_of_no_real_numbers_is_refused_naming_the_file(tmp_path, capsys, register_calls, dtype, which):
+    files = list(unrelated_pair(tmp_path))
+    np.save(files[which], (np.load(files[which]) > 0.5).astype(dtype))
     assert cli.main(["register", *files]) == 2
     line = one_error_line(capsys, "register")
-    name = ("source", "target")[which]
-    assert f"{files[which]}: the {name} holds {np.dtype(dtype).name} coordinates" in line
-    assert "float32 or float64" in line
+    assert files[which] in line and np.dtype(dtype).name in line
     assert register_calls == []  # refused before any work
+
+
+def test_a_npy_integer_beyond_2_to_the_53_is_refused_naming_the_file(tmp_path, capsys, register_calls):
+    files = list(unrelated_pair(tmp_path))
+    values = (np.load(files[1]) * 100).astype(np.int64)
+    values[9, 0] = 2**53 + 1  # float64 would round it
+    np.save(files[1], values)
+    assert cli.main(["register", *files]) == 2
+    line = one_error_line(capsys, "register")
+    assert files[1] in line and "2**53" in line
+    assert register_calls == []
 
 
 # ----------------------------------------------------------- gcnet register: unit mismatch

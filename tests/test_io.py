@@ -385,6 +385,20 @@ def test_pcd_with_padding_fields_and_multi_count_fields(tmp_path):
     np.testing.assert_array_equal(back, points)
 
 
+@pytest.mark.parametrize("kind", ["I", "U"])
+def test_64_bit_integer_pcd_coordinates_are_read_exactly_or_refused(tmp_path, kind):
+    values = np.array([[1, 2, 3], [2**53, 0, 7]], "<i8" if kind == "I" else "<u8")
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE {kind} {kind} {kind}\nCOUNT 1 1 1\n"
+              "WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA binary\n").encode()
+    (tmp_path / "c.pcd").write_bytes(header + values.tobytes())
+    back = io.read_points(tmp_path / "c.pcd")
+    assert back.dtype == np.float64
+    np.testing.assert_array_equal(back, [[1.0, 2.0, 3.0], [2.0**53, 0.0, 7.0]])
+    values[1, 1] = 2**53 + 1  # float64 would round it to 2**53
+    (tmp_path / "c.pcd").write_bytes(header + values.tobytes())
+    assert "2**53" in _error(tmp_path / "c.pcd")
+
+
 def test_integer_ply_coordinates_become_float64(tmp_path):
     body = np.array([(1, -2, 3), (70000, 0, -70000)], dtype=[("x", "<i4"), ("y", "<i4"), ("z", "<i4")])
     (tmp_path / "c.ply").write_bytes(ply_bytes("binary_little_endian", [("int", "x"), ("int", "y"), ("int", "z")], body))
@@ -602,11 +616,39 @@ def test_unknown_extension_and_missing_file(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "points, error", [(np.zeros((3, 2)), ValueError), (np.zeros((3, 3), np.int32), TypeError)], ids=["shape", "dtype"]
+    "points, error", [(np.zeros((3, 2)), ValueError), (np.zeros((3, 3), np.bool_), TypeError)], ids=["shape", "dtype"]
 )
 def test_write_points_validates_its_argument(tmp_path, points, error):
     with pytest.raises(error, match="points"):
         io.write_points(tmp_path / "c.ply", points)
+
+
+@pytest.mark.parametrize("ext", [".ply", ".pcd", ".npy", ".xyz"])
+def test_integer_points_are_written_as_their_float64_values(tmp_path, ext):
+    values = np.array([[1, -2, 3], [2**31 - 1, 0, -(2**31)]], np.int32)  # beyond float32's exact 2**24
+    io.write_points(tmp_path / f"c{ext}", values)
+    back = io.read_points(tmp_path / f"c{ext}")
+    assert back.dtype == np.float64
+    np.testing.assert_array_equal(back, values.astype(np.float64))
+
+
+@pytest.mark.parametrize("dtype", ["<f2", ">f2", "<i8", ">u4", "i1"])
+def test_npy_of_any_real_dtype_is_read_exactly(tmp_path, dtype):
+    values = np.array([[1, 2, 3], [100, 0, 7], [-3, 5, 1]]).astype(dtype) if "u" not in dtype else \
+        np.array([[1, 2, 3], [4_000_000_000, 0, 7]]).astype(dtype)
+    np.save(tmp_path / "c.npy", values)
+    back = io.read_points(tmp_path / "c.npy")
+    assert back.dtype == (np.float32 if "f2" in dtype else np.float64) and back.dtype.isnative
+    np.testing.assert_array_equal(back, values.astype(np.float64))
+
+
+def test_npy_integers_float64_cannot_hold_are_refused_naming_the_file(tmp_path):
+    values = np.zeros((3, 3), np.int64)
+    values[1, 2] = -(2**53) - 1
+    np.save(tmp_path / "c.npy", values)
+    assert "2**53" in _error(tmp_path / "c.npy")
+    np.save(tmp_path / "c.npy", np.zeros((3, 3), np.bool_))
+    assert "bool" in _error(tmp_path / "c.npy")
 
 
 @given(payload=st.binary(max_size=200), ext=st.sampled_from([".ply", ".pcd", ".npy", ".npz", ".pth", ".xyz", ".bin"]))

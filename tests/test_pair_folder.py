@@ -168,12 +168,28 @@ def test_bad_points_file(tmp_path, pair_arrays):
     np.save(folder / "target.npy", np.zeros((5, 2), np.float32))
     with pytest.raises(ValueError, match="target.npy"):
         PairFolder(tmp_path)[0]
-    np.save(folder / "target.npy", np.zeros((5, 3), np.int32))
+    np.save(folder / "target.npy", np.zeros((5, 3), np.bool_))
     with pytest.raises(TypeError, match="target.npy"):
+        PairFolder(tmp_path)[0]
+    huge = np.zeros((5, 3), np.int64)
+    huge[2, 1] = 2**53 + 1
+    np.save(folder / "target.npy", huge)
+    with pytest.raises(ValueError, match="target.npy"):
         PairFolder(tmp_path)[0]
     np.save(folder / "target.npy", np.array([{"points": 1}], dtype=object))
     with pytest.raises(ValueError, match="target.npy"):
         PairFolder(tmp_path)[0]
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.int64, np.uint32, np.float16])
+def test_an_integer_or_float16_points_file_is_read_exactly(tmp_path, pair_arrays, dtype):
+    folder = write_pair(tmp_path / "pair-0", *pair_arrays)
+    values = (pair_arrays[1] * 1000 + 1000).astype(dtype)  # non-negative for the unsigned type
+    np.save(folder / "target.npy", values)
+    target = PairFolder(tmp_path)[0].target
+    oracle = values.astype(np.float32 if dtype == np.float16 else np.float64)  # exact either way
+    assert target.dtype == oracle.dtype
+    np.testing.assert_array_equal(target, oracle)
 
 
 @pytest.mark.parametrize("text", ["[1, 2]", "{not json"])
@@ -232,7 +248,11 @@ def test_overlap_errors(rng):
     with pytest.raises(ValueError, match="radius"):
         measure_overlap(cloud, cloud, np.eye(4), 0.0)
     with pytest.raises(TypeError, match="source"):
-        measure_overlap(cloud.astype(int), cloud, np.eye(4), 0.1)
+        measure_overlap(cloud > 0, cloud, np.eye(4), 0.1)
+    grid = np.round(cloud * 4)  # integer coordinates are their values as float64
+    other = np.round(rng.normal(size=(10, 3)) * 4)
+    assert measure_overlap(grid.astype(np.int32), other.tolist(), np.eye(4), 1.5) \
+        == measure_overlap(grid, other, np.eye(4), 1.5)
 
 
 

@@ -126,7 +126,8 @@ def _every_form_of(points: np.ndarray, folder) -> dict:
     from gcnet import io
 
     forms = {"float32": points, "float64": points.astype(np.float64),
-             "float64 Fortran order": np.asfortranarray(points.astype(np.float64))}
+             "float64 Fortran order": np.asfortranarray(points.astype(np.float64)),
+             "list": points.tolist(), "tuple": tuple(map(tuple, points.tolist()))}
     # Binary formats keep the float32 values; a text .xyz holds decimals, other numbers.
     for suffix in (".ply", ".pcd", ".npy"):
         path = folder / f"cloud{suffix}"
@@ -168,6 +169,45 @@ def test_every_input_form_of_the_same_points_gives_the_identical_pose(tmp_path, 
     assert np.array_equal(result.transformation, reference.transformation)
 
 
+def test_integer_coordinates_give_the_pose_of_their_float_values(tmp_path):
+    """Integer coordinates (millimetres, as a scanner's quantised output) are converted exactly:
+    int32 / int64 / uint16 arrays, a list of ints and an integer .npy give bit for bit the pose
+    of the same values as float64 (the oracle) and float32 (exact below 2**24)."""
+    from gcnet.data.synthetic import indoor_pair
+
+    source, target, _, _ = indoor_pair(11, (0.5, 1.0))
+    mm = np.round((source - source.min(axis=0)) * 1000).astype(np.int64)  # non-negative, < 2**16
+    target_mm = np.round((target - source.min(axis=0)) * 1000)
+    assert mm.max() < 2**16
+    reference = gcnet.register(mm.astype(np.float64), target_mm, method="fpfh")
+    np.save(tmp_path / "mm.npy", mm.astype(np.int32))
+    forms = {"float32": mm.astype(np.float32), "int32": mm.astype(np.int32), "int64": mm, "uint16": mm.astype(np.uint16),
+             "list of ints": mm.tolist(), "int32 .npy": str(tmp_path / "mm.npy")}
+    for name, form in forms.items():
+        result = gcnet.register(form, target_mm, method="fpfh")
+        assert np.array_equal(result.transformation, reference.transformation), name
+        assert result.score == reference.score, name
+    result = gcnet.register(mm, target_mm.astype(np.int32), method="fpfh")  # the target side too
+    assert np.array_equal(result.transformation, reference.transformation)
+
+
+def test_what_float64_cannot_hold_is_refused_naming_the_argument():
+    cloud = np.random.default_rng(0).random((500, 3))
+    huge = np.zeros((500, 3), np.int64)
+    huge[7, 2] = 2**53 + 1
+    with pytest.raises(ValueError, match=r"source.*2\*\*53"):
+        gcnet.register(huge, cloud)
+    with pytest.raises(ValueError, match=r"target.*2\*\*53"):
+        gcnet.register(cloud, huge.tolist())
+    mixed = cloud.tolist()
+    mixed[3][0] = 2**60 + 1  # numpy would round it silently among floats
+    with pytest.raises(ValueError, match="source"):
+        gcnet.register(mixed, cloud)
+    for dtype in (np.bool_, np.complex128, object, "U8"):
+        with pytest.raises(TypeError, match="target"):
+            gcnet.register(cloud, cloud.astype(dtype) if dtype != "U8" else cloud.astype(str))
+
+
 @pytest.mark.parametrize("name, max_rre, max_rte", [("synthetic-indoor", *INDOOR_TOLERANCE), ("3dmatch-hotel3-15-8", 15, 0.3)])
 def test_frames_far_from_the_origin(name, max_rre, max_rte):
     # Kilometre offsets must not cost accuracy: the pipeline re-centres before float32 work.
@@ -195,7 +235,9 @@ def test_bad_input_is_refused_clearly():
     with pytest.raises(ValueError, match="voxel_size"):
         gcnet.register(cloud, cloud, voxel_size=-1.0)
     with pytest.raises(TypeError, match="source"):
-        gcnet.register(np.zeros((10, 3), np.int32), cloud)
+        gcnet.register(np.zeros((10, 3), np.bool_), cloud)
+    with pytest.raises(ValueError, match="source"):  # a ragged list
+        gcnet.register([[0.0, 1.0, 2.0], [3.0, 4.0]], cloud)
 
 
 @pytest.mark.parametrize("shape", ["collinear", "coplanar"])

@@ -58,10 +58,74 @@ def test_wrong_shape(call, name, shape):
 
 
 @pytest.mark.parametrize("call, name", [(c, n) for _, c, n in POINT_ARGS], ids=POINT_IDS)
-@pytest.mark.parametrize("dtype", [np.int32, np.int64, np.complex128, np.float16, np.bool_, object])
+@pytest.mark.parametrize("dtype", [np.complex128, np.bool_, object, "U8", [("x", "f8"), ("y", "f8"), ("z", "f8")]],
+                         ids=["complex", "bool", "object", "str", "structured"])
 def test_wrong_dtype(call, name, dtype):
     with raises_naming(TypeError, name):
-        call(GOOD.astype(dtype))
+        call(GOOD.astype(dtype) if not isinstance(dtype, list) else np.zeros((20, 3), dtype))
+
+
+def same(a, b) -> bool:
+    """Bit-equal results: arrays (dtype and values, NaN equal to NaN), tuples / lists / dicts of
+    them, and result objects field by field."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if isinstance(a, (tuple, list)):
+        return type(a) is type(b) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if hasattr(a, "__dict__") or hasattr(a, "_fields"):
+        fields = a._asdict() if hasattr(a, "_asdict") else vars(a)
+        other = b._asdict() if hasattr(b, "_asdict") else vars(b)
+        return same(fields, other)
+    return a == b
+
+
+# Integer-valued points (quarter units: the kernels' radii still find neighbours).
+QUARTERS = np.round(GOOD * 4)
+
+
+@pytest.mark.parametrize("call, name", [(c, n) for _, c, n in POINT_ARGS], ids=POINT_IDS)
+@pytest.mark.parametrize("dtype", [np.int8, np.int32, np.int64, np.uint16, "list"])
+def test_integers_and_lists_are_converted_exactly(call, name, dtype):
+    """An integer array (any width) or a nested list is its values as float64: the oracle is
+    the call on the float64 array of the same values, bit for bit."""
+    points = QUARTERS - QUARTERS.min() if dtype == np.uint16 else QUARTERS
+    given = points.tolist() if dtype == "list" else points.astype(dtype)
+    assert same(call(given), call(points.astype(np.float64)))
+
+
+@pytest.mark.parametrize("call, name", [(c, n) for _, c, n in POINT_ARGS], ids=POINT_IDS)
+def test_float16_is_converted_exactly_to_float32(call, name):
+    half = GOOD.astype(np.float16)
+    assert same(call(half), call(half.astype(np.float32)))
+
+
+@pytest.mark.parametrize("call, name", [(c, n) for _, c, n in POINT_ARGS], ids=POINT_IDS)
+def test_integers_float64_cannot_hold_are_refused(call, name):
+    huge = QUARTERS.astype(np.int64)
+    huge[5, 1] = -(2**53) - 1
+    with raises_naming(ValueError, name):
+        call(huge)
+    listed = GOOD.tolist()
+    listed[2][0] = 2**53 + 1  # among floats, numpy would round it to 2**53 without a word
+    with raises_naming(ValueError, name):
+        call(listed)
+
+
+
+def test_the_exact_integer_bound_is_2_to_the_53():
+    from gcnet._validation import as_points
+
+    edge = np.array([[2**53, -(2**53), 0]], np.int64)  # the largest magnitude below which float64 holds every integer
+    assert same(as_points(edge), np.array([[2.0**53, -(2.0**53), 0.0]]))
+    assert same(as_points(edge.astype(np.uint64)[:, :1].repeat(3, axis=1)), np.full((1, 3), 2.0**53))
+    for beyond in (edge + [[1, 0, 0]], edge - [[0, 1, 0]]):
+        with raises_naming(ValueError, "points"):
+            as_points(beyond)
+    with raises_naming(ValueError, "points"):
+        as_points(np.array([[2**64 - 1, 0, 0]], np.uint64))
 
 
 # --------------------------------------------------------------------------------------------

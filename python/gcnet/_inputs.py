@@ -18,22 +18,6 @@ import numpy as np
 from ._validation import as_finite_points
 
 
-def refuse_integer_npy(path, name: str) -> None:
-    """An integer .npy is refused as an integer array is (gcnet.io would read it as float64:
-    integer coordinates are almost always a unit or quantisation mistake the user should see).
-    A file that is no readable .npy is left to gcnet.io to report."""
-    if not str(path).lower().endswith(".npy"):
-        return
-    try:
-        dtype = np.load(path, mmap_mode="r", allow_pickle=False).dtype
-    except Exception:  # noqa: BLE001 - io.read_points says what is wrong with the file
-        return
-    if dtype.kind in "biu":
-        raise ValueError(f"{path}: the {name} holds {dtype.name} coordinates; gcnet registers float32 or float64 "
-                         f"points only, as register() refuses integer arrays: save them as floats "
-                         f"(np.save(path, points.astype(np.float64))), in a unit you know")
-
-
 def drop_nonfinite(points: np.ndarray) -> tuple[np.ndarray, int]:
     """(the rows of the (N, 3) ``points`` whose coordinates are all finite, how many were dropped).
 
@@ -45,11 +29,11 @@ def drop_nonfinite(points: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def read_cloud(path, name: str) -> np.ndarray:
-    """The points of the file ``path`` as register() takes them: integer .npy refused, rows with
-    NaN or infinite coordinates dropped with a warning that says how many."""
+    """The points of the file ``path`` as register() takes them (any numeric type, converted
+    exactly by :func:`gcnet.io.read_points`), rows with NaN or infinite coordinates dropped with
+    a warning that says how many."""
     from .io import read_points
 
-    refuse_integer_npy(path, name)
     points, dropped = drop_nonfinite(read_points(path))
     if dropped:
         logging.getLogger("gcnet").warning("%s: dropped %d of %d points with NaN or infinite coordinates (the %s)",
@@ -70,11 +54,14 @@ def open3d_points(value) -> np.ndarray:
 
 
 def as_cloud(value, name: str) -> np.ndarray:
-    """(N, 3) float64 C-contiguous points from an array (float32 / float64), an Open3D
-    PointCloud (legacy or tensor), a torch tensor (any device, gradients dropped) or a path
-    (any format :func:`gcnet.io.read_points` reads). NaN / inf, integer arrays and integer
-    .npy files are refused; a file's points with NaN or inf coordinates are dropped (a warning
-    says how many), an array's are refused."""
+    """(N, 3) float64 C-contiguous points from an array, a nested list / tuple of numbers, an
+    Open3D PointCloud (legacy or tensor), a torch tensor (any device, gradients dropped) or a
+    path (any format :func:`gcnet.io.read_points` reads). Coordinates are real numbers,
+    converted exactly (:func:`gcnet._validation.as_real_array`): float16 / float32 / float64
+    and integers of any width are taken, an integer beyond 2**53 in magnitude is refused
+    (ValueError), bool, complex, object, string and structured dtypes too (TypeError). An
+    array's NaN / inf are refused; a file's points with NaN or inf coordinates are dropped (a
+    warning says how many)."""
     if isinstance(value, (str, os.PathLike)):
         value = read_cloud(value, name)
     elif not isinstance(value, np.ndarray) and (hasattr(value, "points") or hasattr(value, "point")):

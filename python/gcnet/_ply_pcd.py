@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _atomic
+from ._validation import EXACT_INTEGER
 from .errors import FileFormatError
 
 _PLY_TYPES = {
@@ -548,13 +549,25 @@ def read_pcd(path) -> np.ndarray:
         return _narrowed(path, table[:, [starts[k] for k in axes]], out_dtype, text.lines)
     if layout.data == "binary_compressed":
         columns = _read_pcd_compressed(path, data, offset, layout, record)
-        return np.ascontiguousarray(np.stack([columns[k] for k in axes], axis=1), dtype=out_dtype)
+        return _xyz_exactly(path, [columns[k] for k in axes], out_dtype)
     _bytes_at(path, data, offset, n * record, f"{n} points of {record} bytes")
     _check_trailing(path, data, offset + n * record, "points")
     # Field names may repeat (PCL pads with "_" fields), so the record uses positional names.
     fields = [(f"f{k}", "<" + t, (c,) if c > 1 else ()) for k, (t, c) in enumerate(zip(layout.types, layout.counts))]
     table = np.frombuffer(data, np.dtype(fields), n, offset)
-    return np.ascontiguousarray(np.stack([table[f"f{k}"] for k in axes], axis=1), dtype=out_dtype)
+    return _xyz_exactly(path, [table[f"f{k}"] for k in axes], out_dtype)
+
+
+def _xyz_exactly(path, columns: list, dtype: np.dtype) -> np.ndarray:
+    """(N, 3) ``dtype`` of the x, y, z columns, converted exactly: a 64-bit integer beyond 2**53
+    in magnitude (which float64 would round) is refused, as gcnet refuses it in an array."""
+    for column in columns:
+        if column.dtype.kind in "iu" and column.dtype.itemsize == 8 and column.size:
+            peak = max(-int(column.min()), int(column.max()))
+            if peak > EXACT_INTEGER:
+                raise _fail(path, f"an integer coordinate of magnitude {peak}, beyond the 2**53 up to which float64 "
+                                  "holds every integer exactly")
+    return np.ascontiguousarray(np.stack(columns, axis=1), dtype=dtype)
 
 
 def read_pcd_viewpoint(path) -> np.ndarray | None:

@@ -7,7 +7,7 @@ import numbers
 
 import numpy as np
 
-FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))  # what the kernels take as they are
 
 # The largest coordinate (after re-centring) and radius the kernels' float32 working precision
 # holds: squared distances, and sums of them over 2**31 points, stay far below float32's
@@ -32,11 +32,67 @@ def as_array(value) -> np.ndarray:
     return np.asarray(value)
 
 
+# The largest integer magnitude below which every integer is a float64 (its 53-bit significand).
+EXACT_INTEGER = 2**53
+
+
+def _beyond_exact(name: str, peak) -> ValueError:
+    return ValueError(f"{name} holds the integer {peak}, beyond the 2**53 up to which float64 holds every integer "
+                      "exactly; coordinates are converted exactly or refused (rescale them, another unit)")
+
+
+def _exact_list_values(value, arr: np.ndarray, name: str) -> np.ndarray:
+    """``arr``, numpy's reading of the nested list / tuple ``value``, checked exact: numpy rounds
+    a Python int beyond 2**53 mixed with floats, and keeps ints beyond int64 as objects."""
+    if arr.dtype == object or (arr.dtype.kind == "f" and arr.size and float(np.abs(arr).max()) >= EXACT_INTEGER):
+        flat = arr.ravel().tolist() if arr.dtype == object else np.asarray(value, dtype=object).ravel().tolist()
+        for item in flat:
+            if isinstance(item, numbers.Integral) and not isinstance(item, (bool, np.bool_)) and abs(int(item)) > EXACT_INTEGER:
+                raise _beyond_exact(name, int(item))
+        if arr.dtype == object:
+            if not all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) for v in flat):
+                raise TypeError(f"{name} must hold real numbers, got dtype object")
+            arr = np.array(flat, dtype=np.float64).reshape(arr.shape)
+    return arr
+
+
+def as_real_array(value, name: str) -> np.ndarray:
+    """``value`` (array, torch tensor, nested list / tuple of numbers) as a float32 or float64
+    array of the same shape, converted EXACTLY: float32 / float64 as they are (native byte
+    order), float16 to float32, integers of any width to float64. Refused: an integer beyond
+    2**53 in magnitude (float64 cannot hold it; ValueError), and bool, complex, object, string
+    and structured dtypes (TypeError); each error names ``name``. NaN / inf pass (callers check)."""
+    listed = not isinstance(value, np.ndarray) and not (hasattr(value, "detach") and hasattr(value, "cpu"))
+    try:
+        arr = as_array(value)
+    except (ValueError, OverflowError) as exc:  # a ragged list; numpy's message does not name the argument
+        raise ValueError(f"{name} must be an (N, 3) array of numbers ({exc})") from None
+    if listed:
+        arr = _exact_list_values(value, arr, name)
+    dtype = arr.dtype
+    if dtype.kind == "f" and dtype.itemsize in (4, 8):
+        return arr if dtype.isnative else arr.astype(dtype.newbyteorder("="))
+    if dtype.kind == "f" and dtype.itemsize == 2:  # float16: every value is a float32
+        return arr.astype(np.float32)
+    if dtype.kind in "iu":
+        if dtype.itemsize >= 8 and arr.size:  # narrower integers are all float64s
+            low, high = int(arr.min()), int(arr.max())
+            if max(-low, high) > EXACT_INTEGER:
+                raise _beyond_exact(name, low if -low > high else high)
+        return arr.astype(np.float64)
+    if dtype.kind == "f":  # long double: kept only where float64 holds every value
+        out = arr.astype(np.float64)
+        if not np.array_equal(out, arr, equal_nan=True):
+            raise ValueError(f"{name} holds {dtype} values that float64 cannot hold exactly")
+        return out
+    raise TypeError(f"{name} must hold real numbers (float16/32/64 or integer), got dtype {dtype}")
+
+
 def as_points(value, name: str = "points") -> np.ndarray:
-    """Return ``value`` as a C-contiguous float32/float64 (N, 3) array, copying only if needed."""
-    value = as_array(value)
-    if value.dtype not in FLOAT_DTYPES:
-        raise TypeError(f"{name} must be a float32 or float64 array, got dtype {value.dtype}")
+    """``value`` (an (N, 3) array, torch tensor or nested list of numbers) as a C-contiguous
+    float32 or float64 (N, 3) array, converted exactly (:func:`as_real_array`: float16 becomes
+    float32, integers float64), copying only if needed."""
+    value = as_real_array(value, name)
     if value.ndim != 2 or value.shape[1] != 3:
         raise ValueError(f"{name} must have shape (N, 3), got {value.shape}")
     return np.ascontiguousarray(value)

@@ -73,8 +73,9 @@ def register(
     """Find the rigid transform that aligns ``source`` onto ``target``.
 
     Args:
-        source, target: (N, 3) float arrays (metres or any unit), Open3D point clouds, torch
-            tensors or paths to point files. They may start in any relative pose.
+        source, target: (N, 3) arrays of real numbers (float16/32/64 or integers, converted
+            exactly to float64; metres or any unit), nested lists of numbers, Open3D point
+            clouds, torch tensors or paths to point files. They may start in any relative pose.
         method: "fpfh-gc" (multi-scale FPFH + consistent voting + RANSAC, the default),
             "fpfh" (single-scale FPFH + mutual matching + RANSAC), "gcnet" (the learned
             network: needs ``weights=`` a checkpoint and the learned extra), "open3d-fpfh"
@@ -107,8 +108,8 @@ def register(
         ``score >= min_score``, False when no trustworthy pose was found, with the reason in
         words in ``info["reason"]``.
 
-    Every input form of the same points (float32 or float64 arrays, Open3D clouds, torch
-    tensors, .ply / .pcd / .npy / ... files) is brought to one float64 form first, so they all
+    Every input form of the same points (float32, float64 or integer arrays, lists, Open3D
+    clouds, torch tensors, .ply / .pcd / .npy / ... files) is brought to one float64 form first, so they all
     give bit-identical poses.
     """
     started = time.perf_counter()

@@ -41,6 +41,7 @@ from ._pose_files import (
     write_pose,
 )
 from ._validation import as_points as _as_points
+from ._validation import as_real_array
 from .errors import FileFormatError, GCNetError, UnsafeFileError
 
 __all__ = [
@@ -80,17 +81,19 @@ def _cause(exc: BaseException) -> str:
 
 
 def _as_cloud(path, array) -> np.ndarray:
-    """An (N, 3) float32/float64 array from what a file held (other real dtypes -> float64)."""
+    """An (N, 3) float32/float64 array from what a file held, converted exactly as register()
+    converts an array (:func:`~gcnet._validation.as_real_array`: float16 -> float32, integers
+    -> float64, an integer beyond 2**53 refused)."""
     if not isinstance(array, np.ndarray):
         raise _fail(path, f"expected a numpy array of points, found {type(array).__name__}")
     if array.ndim != 2 or array.shape[1] != 3:
         raise _fail(path, f"expected points of shape (N, 3), found shape {array.shape}")
-    if not (array.dtype.kind == "f" and array.dtype.itemsize in (4, 8)):  # float32 / float64, either byte order
-        if array.dtype.kind not in "iuf":
-            raise _fail(path, f"expected real-valued points, found dtype {array.dtype}")
-        with np.errstate(all="ignore"):  # the values are the file's, whatever they are
-            array = array.astype(np.float64)
-    return np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("="))
+    if array.dtype.kind not in "iuf":
+        raise _fail(path, f"expected real-valued points, found dtype {array.dtype}")
+    try:
+        return np.ascontiguousarray(as_real_array(array, "the file"))
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, str(exc)) from None
 
 
 def _pick(path, named: dict):
@@ -314,7 +317,8 @@ def read_points(path) -> np.ndarray:
 
     Returns:
         (N, 3) C-contiguous array, float32 where the file stores float32 (binary PLY/PCD, .npy,
-        .bin), float64 where it stores float64 or text; other numeric types become float64.
+        .bin), float64 where it stores float64 or text; converted exactly: float16 becomes
+        float32, integers float64 (one beyond 2**53 in magnitude is refused).
 
     Raises:
         FileNotFoundError: ``path`` does not exist. IsADirectoryError: it is a folder.

@@ -1,7 +1,6 @@
 """``gcnet register SRC TGT``: register two point files and print T_target_source.
 
-Before registering: integer ``.npy`` files are refused (as ``register()`` refuses integer
-arrays), the output paths are checked (:mod:`.outputs`: never an input or one another, a
+Before registering: the output paths are checked (:mod:`.outputs`: never an input or one another, a
 writable folder, an extension their writer knows; ``--out -`` is standard output, and the
 report then goes to stderr), ``--show`` needs a display and Open3D, and clouds whose
 extents differ more than 20x get a warning naming the likely unit mismatch. After: the pose is
@@ -18,7 +17,7 @@ import sys
 
 import numpy as np
 
-from .._inputs import drop_nonfinite, refuse_integer_npy
+from .._inputs import drop_nonfinite
 from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
 from . import options
 from .outputs import STDOUT, check_outputs
@@ -78,7 +77,8 @@ def _plot(args, source, target, result) -> None:
 
 
 def _read(path, name: str) -> np.ndarray:
-    """A cloud file's points, rows with NaN / inf coordinates dropped with a note on stderr."""
+    """A cloud file's points (any numeric type, converted exactly, as register() converts an
+    array), rows with NaN / inf coordinates dropped with a note on stderr."""
     from .. import io
 
     points, dropped = drop_nonfinite(io.read_points(path))
@@ -100,8 +100,6 @@ def run(args) -> int:
     report = sys.stderr if args.out == STDOUT else sys.stdout
     if args.show:
         _check_show()
-    refuse_integer_npy(args.source, "source")  # before any work, as register() would
-    refuse_integer_npy(args.target, "target")
     source = _read(args.source, "source")
     target = _read(args.target, "target")
     warning = unit_warning(source, target)
