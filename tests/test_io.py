@@ -318,19 +318,66 @@ def test_ascii_rows_are_checked_one_by_one(tmp_path, kind):
     assert f"line {line}: expected 3 values" in _error(path)
 
 
+TEXT_KINDS = ["ply", "pcd", "xyz", "csv", "pts"]
+
+
+def _text_file(kind: str, points: np.ndarray) -> bytes:
+    rows = points.tolist()
+    return {"ply": lambda: ply_mesh(points, [], fmt="ascii").data, "pcd": lambda: ascii_pcd(points).data,
+            "xyz": lambda: b"".join(f"{x!r} {y!r} {z!r}\n".encode() for x, y, z in rows),
+            "csv": lambda: b"x,y,z\n" + b"".join(f"{x!r},{y!r},{z!r}\r\n".encode() for x, y, z in rows),
+            "pts": lambda: f"{len(rows)}\n".encode() + b"".join(f"{x!r} {y!r} {z!r} 7\n".encode() for x, y, z in rows),
+            }[kind]()
+
+
 @pytest.mark.parametrize("kind", ["ply", "pcd", "xyz"])
-def test_ascii_files_with_more_rows_or_a_cut_last_value_are_errors(tmp_path, kind):
+def test_ascii_files_with_more_rows_are_errors(tmp_path, kind):
     points = cloud(5, np.float64)
-    data = {"ply": lambda: ply_mesh(points, [], fmt="ascii").data, "pcd": lambda: ascii_pcd(points).data,
-            "xyz": lambda: b"".join(f"{x!r} {y!r} {z!r}\n".encode() for x, y, z in points.tolist())}[kind]()
+    data = _text_file(kind, points)
     path = tmp_path / f"c.{kind}"
     path.write_bytes(data)
     np.testing.assert_array_equal(io.read_points(path), points)
     if kind != "xyz":  # .xyz has no count: more lines are more points
         path.write_bytes(data + data.splitlines(keepends=True)[-1])
         assert "more rows than the header announces" in _error(path)
-    path.write_bytes(data[:-3])  # inside the last value, which would still read as a number
-    assert "ends inside a value" in _error(path)
+
+
+@pytest.mark.parametrize("kind", TEXT_KINDS)
+def test_a_last_line_without_a_line_break_is_read_when_whole(tmp_path, kind):
+    """Many writers omit the final line break: the file without it is the same file."""
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points)
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data.rstrip(b"\r\n"))
+    np.testing.assert_array_equal(io.read_points(path), points)
+
+
+@pytest.mark.parametrize("kind", ["xyz", "csv"])
+def test_a_cut_inside_the_last_value_reads_as_the_number_left(tmp_path, kind):
+    """A cut inside the last value leaves a whole row: it reads as the number its digits make
+    (no reader can tell), the rows before exactly."""
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points).rstrip(b"\r\n")
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data[:-3])
+    words = data[:-3].rsplit(b"\n", 1)[-1].replace(b",", b" ").split()
+    assert len(words) == 3 and len(data.rsplit(b"\n", 1)[-1].replace(b",", b" ").split()) == 3
+    expected = points.copy()
+    expected[-1, 2] = float(words[2])
+    assert expected[-1, 2] != points[-1, 2]
+    np.testing.assert_array_equal(io.read_points(path), expected)
+
+
+@pytest.mark.parametrize("kind", TEXT_KINDS)
+def test_a_last_line_with_fewer_values_is_refused_as_truncated(tmp_path, kind):
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points).rstrip(b"\r\n")
+    path = tmp_path / f"c.{kind}"
+    last_value = data.rsplit(b" " if kind != "csv" else b",", 1)[0]  # the last line loses its last value
+    path.write_bytes(last_value)
+    line = last_value.count(b"\n") + 1
+    message = _error(path)
+    assert str(path) in message and f"line {line}:" in message and "truncated?" in message
 
 
 def test_binary_files_longer_than_their_header_says_are_errors(tmp_path):

@@ -13,6 +13,8 @@ size changed). The outcome must be a clear error from gcnet.errors, or else:
   without a checksum can tell);
 - for a truncation of a format that declares no count (KITTI .bin, .xyz, the pose lists): a
   prefix of the rows;
+- for a text file cut inside a value (a last line without a line break is read, as many
+  writers omit it): the rows before it, and its row with that value as the digits left make;
 - for .npy and pickles: the whole array byte-swapped (a flipped bit turns '<' into '>'), for
   pickles also in Fortran order (is_fortran is one bit), and
   for the pair list: no overlaps (a flip in the optional key's name), each with the rows
@@ -57,6 +59,7 @@ class Case(NamedTuple):
     prefix_ok: bool = False  # no declared count: a cut at a row boundary is a shorter, valid file
     alternatives: tuple = ()  # other valid readings a flip can lead to (the byte order, an optional key)
     empty_ok: bool = False  # an empty file is a valid one
+    text: bool = False  # text rows: a cut inside the last value of a whole row is a valid file
 
 
 def items(result) -> list:
@@ -155,10 +158,11 @@ def cloud_cases(tmp_path) -> list[Case]:
                      (b"property float nx", b"property double nx"))
         else:
             lies += ((b"property uchar red\n", b"property uchar red\nproperty uchar green\n"),)
-        cases.append(Case(f"mesh-{label}.ply", built.data, items(points), built.rows, lies=lies))
+        cases.append(Case(f"mesh-{label}.ply", built.data, items(points), built.rows, lies=lies,
+                          text=layout["fmt"] == "ascii"))
     ascii_points = _points(20, np.float64, 4)
     built = ascii_pcd(ascii_points)
-    cases.append(Case("ascii.pcd", built.data, items(ascii_points), built.rows,
+    cases.append(Case("ascii.pcd", built.data, items(ascii_points), built.rows, text=True,
                       lies=_count_lies(built.data, b"POINTS ") + ((b"COUNT 1 1 1 1", b"COUNT 1 1 1 2"),)))
     built = compressed_pcd(points)
     sizes = built.data.index(b"DATA binary_compressed\n") + 23
@@ -168,12 +172,13 @@ def cloud_cases(tmp_path) -> list[Case]:
                       + ((b"DATA binary_compressed\n" + compressed_size,
                           b"DATA binary_compressed\n" + (int.from_bytes(compressed_size, "little") - 1).to_bytes(4, "little")),)))
     data = _written(tmp_path, "w.xyz", ascii_points)
-    cases.append(Case("ours.xyz", data, items(ascii_points), _line_rows(data, 0), prefix_ok=True))
+    cases.append(Case("ours.xyz", data, items(ascii_points), _line_rows(data, 0), prefix_ok=True, text=True))
     for name in ("spreadsheet.csv", "commas.txt"):  # comma-separated, as spreadsheets write them
         text = "".join(f"{x!r},{y!r},{z!r}\n" for x, y, z in ascii_points.tolist()).encode()
-        cases.append(Case(name, text, items(ascii_points), _line_rows(text, 0), prefix_ok=True))
+        cases.append(Case(name, text, items(ascii_points), _line_rows(text, 0), prefix_ok=True, text=True))
     text = f"{len(ascii_points)}\n" + "".join(f"{x!r} {y!r} {z!r} 0.5\n" for x, y, z in ascii_points.tolist())
     cases.append(Case("count.pts", text.encode(), items(ascii_points), _line_rows(text.encode(), 1), empty_ok=True,
+                      text=True,
                       lies=((f"{len(ascii_points)}\n".encode(), f"{len(ascii_points) + 1}\n".encode()),)))
     for dtype in (np.float32, np.float64):
         points = _points(30, dtype, 5)
@@ -333,6 +338,8 @@ def verdict(case: Case, kind: str, touched: set, outcome) -> str | None:
     if kind == "truncate":
         if (case.prefix_ok and got == case.expected[: len(got)]) or (case.empty_ok and not got):
             return None
+        if case.text and _cut_in_last_value(case, got, min(touched, default=len(case.data))):
+            return None
         return f"a truncated file gave {len(got)} rows of {len(case.expected)}, not a prefix"
     if len(got) != len(case.expected):
         return f"{len(got)} rows instead of {len(case.expected)}"
@@ -341,6 +348,24 @@ def verdict(case: Case, kind: str, touched: set, outcome) -> str | None:
     for base in (case.expected, *(case.alternatives if kind == "flip" else ())):
         changed = min(changed, {k for k, (g, e) in enumerate(zip(got, base)) if g != e}, key=lambda c: len(c - allowed))
     return None if changed <= allowed else f"rows {sorted(changed - allowed)[:5]} changed, untouched by the mutation"
+
+
+def _cut_in_last_value(case: Case, got: list, cut: int) -> bool:
+    """A text file cut inside a value with no line break after it is read (writers omit the
+    final one): it is right when the rows before the cut's row are the expected ones (all of
+    them, for a format that declares a count) and the cut row differs from its expected row only
+    in one value, the number the cut token's text reads as."""
+    k = len(got) - 1
+    if k < 0 or (not case.prefix_ok and len(got) != len(case.expected)) or got[:k] != case.expected[:k]:
+        return False
+    if not any(a < cut <= b for a, b in case.rows[k]):
+        return False
+    words = case.data[:cut].replace(b",", b" ").split()
+    (kind, row), (expected_kind, expected_row) = got[k], case.expected[k]
+    values, wanted = np.frombuffer(row, kind), np.frombuffer(expected_row, expected_kind)
+    differ = np.flatnonzero(values != wanted)
+    return kind == expected_kind and (len(differ) == 0 or (len(differ) == 1 and words
+                                                            and values[differ[0]] == np.array(float(words[-1]), kind)))
 
 
 def fuzz(case: Case, path, index: int) -> list[str]:
@@ -397,3 +422,22 @@ def test_the_oracle_catches_a_reader_that_returns_garbage():
     one_row[4, 1] += 1
     assert verdict(case, "flip", {case.rows[4][0][0] + 5}, one_row) is None
     assert verdict(case, "flip", {case.rows[3][0][0]}, one_row) is not None
+
+
+def test_the_oracle_takes_a_cut_last_value_only_as_the_number_left():
+    # a text file cut inside a value reads that row with the value's remaining digits, no other
+    case = next(c for c in CASES if c.name == "ours.xyz")
+    points = np.frombuffer(b"".join(r for _, r in case.expected), np.float64).reshape(-1, 3)
+    cut = case.rows[5][0][1] - 4  # inside row 5's z, before its line break
+    touched = set(range(cut, len(case.data)))
+    read = points[:6].copy()
+    read[5, 2] = float(case.data[:cut].split()[-1])
+    assert read[5, 2] != points[5, 2]
+    assert verdict(case, "truncate", touched, read) is None
+    wrong = read.copy()
+    wrong[5, 2] = np.nextafter(read[5, 2], np.inf)
+    assert verdict(case, "truncate", touched, wrong) is not None
+    wrong = read.copy()
+    wrong[5, 0] += 1  # a value before the cut
+    assert verdict(case, "truncate", touched, wrong) is not None
+    assert verdict(case, "truncate", set(range(case.rows[5][0][0], len(case.data))), read) is not None  # cut elsewhere

@@ -70,9 +70,9 @@ class _TextRows:
     def __init__(self, path, data: bytes, offset: int, first_line: int):
         body = data[offset:]
         self.tokens = body.split()
-        if self.tokens and not _WHITESPACE[body[-1]]:
-            raise _fail(path, f"line {first_line + body.count(10)}: the file ends inside a value, "
-                              "without a line break after it (truncated?)")
+        # Many writers omit the final line break: the last row is then read if it is whole (the
+        # row checks below say "truncated?" when it is not).
+        self.unterminated = bool(self.tokens) and not _WHITESPACE[body[-1]]
         buffer = np.frombuffer(body, np.uint8)
         space = _WHITESPACE[buffer]
         token_starts = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
@@ -85,6 +85,13 @@ class _TextRows:
 
     def __len__(self) -> int:
         return len(self.counts)
+
+    def cut_short(self, k: int) -> str:
+        """The note "(truncated?)" for an error in row ``k`` when it is the last and the file ends
+        inside it: a short last row is then most likely a file cut short."""
+        if self.unterminated and k == len(self) - 1:
+            return ", and the file ends there without a line break (truncated?)"
+        return ""
 
     def row(self, k: int) -> list[bytes]:
         return self.tokens[self.ends[k] - self.counts[k] : self.ends[k]]
@@ -105,7 +112,8 @@ class _TextRows:
         wrong = np.flatnonzero(self.counts[rows.start : rows.stop] != width)
         if len(wrong):
             k = rows.start + int(wrong[0])
-            raise _fail(path, f"line {self.lines[k]}: expected {width} values for one {what}, found {self.counts[k]}")
+            raise _fail(path, f"line {self.lines[k]}: expected {width} values for one {what}, found {self.counts[k]}"
+                              + (self.cut_short(k) if self.counts[k] < width else ""))
         first = self.ends[rows.start] - self.counts[rows.start] if len(rows) else 0
         return _numbers(path, self.tokens[first : first + width * len(rows)], self.lines[rows.start : rows.stop], width)
 
@@ -223,14 +231,15 @@ def _ply_ascii_element(path, element: _Element, text: _TextRows, rows: range, ve
         for prop in props:
             if prop.count_type is None:
                 if at >= len(tokens):
-                    raise _fail(path, f"line {text.lines[k]}: too few values for one '{element.name}' row")
+                    raise _fail(path, f"line {text.lines[k]}: too few values for one '{element.name}' row"
+                                      + text.cut_short(k))
                 scalars.append(tokens[at])
                 at += 1
                 continue
             length = tokens[at].decode("latin1") if at < len(tokens) else ""
             if not _is_count(length) or at + 1 + int(length) > len(tokens):
                 raise _fail(path, f"line {text.lines[k]}: list {prop.name!r} announces {length[:20]!r} values, "
-                                  f"{max(len(tokens) - at - 1, 0)} follow")
+                                  f"{max(len(tokens) - at - 1, 0)} follow" + text.cut_short(k))
             if element.name == "face" and prop.name in _PLY_FACE_LISTS:
                 indices += tokens[at + 1 : at + 1 + int(length)]
             at += 1 + int(length)

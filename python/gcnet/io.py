@@ -261,8 +261,9 @@ def _read_text(path) -> np.ndarray:
     # .xyz: "x y z [more columns]" per line. .pts: the same after an optional point-count line.
     # Parsed strictly here: Open3D skips unparsable lines without an error.
     text = _text_rows(path)
-    if text.strip() and not text[-1].isspace():
-        raise _fail(path, f"line {text.count(chr(10)) + 1}: the file ends inside a value, without a line break after it (truncated?)")
+    # Many writers omit the final line break: such a last line is read when it holds as many
+    # values as the lines before it; fewer is a file cut short (checked below).
+    unterminated = bool(text.strip()) and not text[-1].isspace()
     rows = [line for line in text.splitlines() if line.strip()]
     header = 0
     if Path(path).suffix.lower() == ".csv" and rows and not any(_is_number(word) for word in rows[0].split()):
@@ -280,6 +281,9 @@ def _read_text(path) -> np.ndarray:
     for number, width in enumerate(widths):
         if width != widths[0]:
             line = [k for k, line in enumerate(text.splitlines(), start=1) if line.strip()][number + first]
+            if unterminated and number == len(widths) - 1:
+                raise _fail(path, f"line {line}: the file ends inside a value, without a line break after it, with "
+                                  f"{width} values where the lines before have {widths[0]} (truncated?)")
             raise _fail(path, f"line {line}: {width} values, the first line has {widths[0]}")
     try:
         return np.loadtxt(rows, usecols=(0, 1, 2), ndmin=2, dtype=np.float64)
