@@ -459,7 +459,7 @@ def test_bad_input_raises_naming_the_argument(rng):
     with pytest.raises(ValueError, match=str(MIN_POINTS)):
         prepare_pair(source[:2], target, cfg)
     with pytest.raises(TypeError, match="source"):
-        prepare_pair(source.astype(np.int32), target, cfg)
+        prepare_pair(source > 0, target, cfg)  # bool: no coordinates (integers are converted)
     with pytest.raises(ValueError, match="num_pairs"):
         calibrate_neighbor_limits([(source, target, T, {})], cfg, num_pairs=0)
     with pytest.raises(ValueError, match="percentile"):

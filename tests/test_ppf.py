@@ -253,11 +253,11 @@ def _with(array, row, value):
         ({"points": _with(GOOD_POINTS, 3, np.nan)}, ValueError, "points"),
         ({"points": _with(GOOD_POINTS, 3, np.inf)}, ValueError, "points"),
         ({"points": GOOD_POINTS[:, :2]}, ValueError, "points"),
-        ({"points": GOOD_POINTS.astype(np.int64)}, TypeError, "points"),
+        ({"points": GOOD_POINTS > 0}, TypeError, "points"),  # bool: integers are converted, not refused
         ({"normals": _with(GOOD_NORMALS, 2, np.nan)}, ValueError, "normals"),
         ({"normals": GOOD_NORMALS[:9]}, ValueError, "normals"),
         ({"normals": GOOD_NORMALS[:, :2]}, ValueError, "normals"),
-        ({"normals": GOOD_NORMALS.astype(np.int32)}, TypeError, "normals"),
+        ({"normals": GOOD_NORMALS.astype(np.complex128)}, TypeError, "normals"),
         ({"radius": 0.0}, ValueError, "radius"),
         ({"radius": -1.0}, ValueError, "radius"),
         ({"radius": float("nan")}, ValueError, "radius"),
@@ -276,6 +276,16 @@ def test_bad_input(kwargs, error, name):
     args = {"points": GOOD_POINTS, "normals": GOOD_NORMALS, "radius": 0.5, "k": 4, "lengths": None, **kwargs}
     with pytest.raises(error, match=name):
         geometry.ppf(**args)
+
+
+def test_integer_points_and_normals_are_their_float64_values():
+    """Integer arrays are converted exactly (issue 26): the oracle is the float64 call."""
+    grid = np.round(GOOD_POINTS * 3)
+    exact = geometry.ppf(grid, GOOD_NORMALS, 1.5, k=4)
+    given = geometry.ppf(grid.astype(np.int16), GOOD_NORMALS.astype(np.int8).tolist(), 1.5, k=4)
+    np.testing.assert_array_equal(given.neighbors, exact.neighbors)
+    np.testing.assert_array_equal(given.features, exact.features)
+    assert (exact.neighbors < len(grid)).sum() > len(grid)  # neighbours were found: the check bites
 
 
 # --------------------------------------------------------------------------------------------
