@@ -115,6 +115,19 @@ def test_integers_float64_cannot_hold_are_refused(call, name):
 
 
 
+def test_torch_tensors_follow_the_same_rule():
+    torch = pytest.importorskip("torch")
+    from gcnet._validation import as_points
+
+    grid = np.round(GOOD * 4)
+    assert same(as_points(torch.from_numpy(grid.astype(np.int32))), grid)
+    half = GOOD.astype(np.float16)
+    assert same(as_points(torch.from_numpy(half)), half.astype(np.float32))
+    for tensor in (torch.zeros(4, 3, dtype=torch.bool), torch.zeros(4, 3, dtype=torch.bfloat16)):
+        with raises_naming(TypeError, "points"):
+            as_points(tensor)
+
+
 def test_the_exact_integer_bound_is_2_to_the_53():
     from gcnet._validation import as_points
 

@@ -67,6 +67,8 @@ def as_real_array(value, name: str) -> np.ndarray:
         arr = as_array(value)
     except (ValueError, OverflowError) as exc:  # a ragged list; numpy's message does not name the argument
         raise ValueError(f"{name} must be an (N, 3) array of numbers ({exc})") from None
+    except TypeError as exc:  # a torch dtype numpy has not (bfloat16): named, as any other refusal
+        raise TypeError(f"{name} must hold real numbers (float16/32/64 or integer), got {exc}") from None
     if listed:
         arr = _exact_list_values(value, arr, name)
     dtype = arr.dtype
