@@ -318,19 +318,66 @@ def test_ascii_rows_are_checked_one_by_one(tmp_path, kind):
     assert f"line {line}: expected 3 values" in _error(path)
 
 
+TEXT_KINDS = ["ply", "pcd", "xyz", "csv", "pts"]
+
+
+def _text_file(kind: str, points: np.ndarray) -> bytes:
+    rows = points.tolist()
+    return {"ply": lambda: ply_mesh(points, [], fmt="ascii").data, "pcd": lambda: ascii_pcd(points).data,
+            "xyz": lambda: b"".join(f"{x!r} {y!r} {z!r}\n".encode() for x, y, z in rows),
+            "csv": lambda: b"x,y,z\n" + b"".join(f"{x!r},{y!r},{z!r}\r\n".encode() for x, y, z in rows),
+            "pts": lambda: f"{len(rows)}\n".encode() + b"".join(f"{x!r} {y!r} {z!r} 7\n".encode() for x, y, z in rows),
+            }[kind]()
+
+
 @pytest.mark.parametrize("kind", ["ply", "pcd", "xyz"])
-def test_ascii_files_with_more_rows_or_a_cut_last_value_are_errors(tmp_path, kind):
+def test_ascii_files_with_more_rows_are_errors(tmp_path, kind):
     points = cloud(5, np.float64)
-    data = {"ply": lambda: ply_mesh(points, [], fmt="ascii").data, "pcd": lambda: ascii_pcd(points).data,
-            "xyz": lambda: b"".join(f"{x!r} {y!r} {z!r}\n".encode() for x, y, z in points.tolist())}[kind]()
+    data = _text_file(kind, points)
     path = tmp_path / f"c.{kind}"
     path.write_bytes(data)
     np.testing.assert_array_equal(io.read_points(path), points)
     if kind != "xyz":  # .xyz has no count: more lines are more points
         path.write_bytes(data + data.splitlines(keepends=True)[-1])
         assert "more rows than the header announces" in _error(path)
-    path.write_bytes(data[:-3])  # inside the last value, which would still read as a number
-    assert "ends inside a value" in _error(path)
+
+
+@pytest.mark.parametrize("kind", TEXT_KINDS)
+def test_a_last_line_without_a_line_break_is_read_when_whole(tmp_path, kind):
+    """Many writers omit the final line break: the file without it is the same file."""
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points)
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data.rstrip(b"\r\n"))
+    np.testing.assert_array_equal(io.read_points(path), points)
+
+
+@pytest.mark.parametrize("kind", ["xyz", "csv"])
+def test_a_cut_inside_the_last_value_reads_as_the_number_left(tmp_path, kind):
+    """A cut inside the last value leaves a whole row: it reads as the number its digits make
+    (no reader can tell), the rows before exactly."""
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points).rstrip(b"\r\n")
+    path = tmp_path / f"c.{kind}"
+    path.write_bytes(data[:-3])
+    words = data[:-3].rsplit(b"\n", 1)[-1].replace(b",", b" ").split()
+    assert len(words) == 3 and len(data.rsplit(b"\n", 1)[-1].replace(b",", b" ").split()) == 3
+    expected = points.copy()
+    expected[-1, 2] = float(words[2])
+    assert expected[-1, 2] != points[-1, 2]
+    np.testing.assert_array_equal(io.read_points(path), expected)
+
+
+@pytest.mark.parametrize("kind", TEXT_KINDS)
+def test_a_last_line_with_fewer_values_is_refused_as_truncated(tmp_path, kind):
+    points = cloud(5, np.float64)
+    data = _text_file(kind, points).rstrip(b"\r\n")
+    path = tmp_path / f"c.{kind}"
+    last_value = data.rsplit(b" " if kind != "csv" else b",", 1)[0]  # the last line loses its last value
+    path.write_bytes(last_value)
+    line = last_value.count(b"\n") + 1
+    message = _error(path)
+    assert str(path) in message and f"line {line}:" in message and "truncated?" in message
 
 
 def test_binary_files_longer_than_their_header_says_are_errors(tmp_path):
@@ -383,6 +430,20 @@ def test_pcd_with_padding_fields_and_multi_count_fields(tmp_path):
     back = io.read_points(tmp_path / "c.pcd")
     assert back.dtype == np.float64
     np.testing.assert_array_equal(back, points)
+
+
+@pytest.mark.parametrize("kind", ["I", "U"])
+def test_64_bit_integer_pcd_coordinates_are_read_exactly_or_refused(tmp_path, kind):
+    values = np.array([[1, 2, 3], [2**53, 0, 7]], "<i8" if kind == "I" else "<u8")
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE {kind} {kind} {kind}\nCOUNT 1 1 1\n"
+              "WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA binary\n").encode()
+    (tmp_path / "c.pcd").write_bytes(header + values.tobytes())
+    back = io.read_points(tmp_path / "c.pcd")
+    assert back.dtype == np.float64
+    np.testing.assert_array_equal(back, [[1.0, 2.0, 3.0], [2.0**53, 0.0, 7.0]])
+    values[1, 1] = 2**53 + 1  # float64 would round it to 2**53
+    (tmp_path / "c.pcd").write_bytes(header + values.tobytes())
+    assert "2**53" in _error(tmp_path / "c.pcd")
 
 
 def test_integer_ply_coordinates_become_float64(tmp_path):
@@ -602,11 +663,39 @@ def test_unknown_extension_and_missing_file(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "points, error", [(np.zeros((3, 2)), ValueError), (np.zeros((3, 3), np.int32), TypeError)], ids=["shape", "dtype"]
+    "points, error", [(np.zeros((3, 2)), ValueError), (np.zeros((3, 3), np.bool_), TypeError)], ids=["shape", "dtype"]
 )
 def test_write_points_validates_its_argument(tmp_path, points, error):
     with pytest.raises(error, match="points"):
         io.write_points(tmp_path / "c.ply", points)
+
+
+@pytest.mark.parametrize("ext", [".ply", ".pcd", ".npy", ".xyz"])
+def test_integer_points_are_written_as_their_float64_values(tmp_path, ext):
+    values = np.array([[1, -2, 3], [2**31 - 1, 0, -(2**31)]], np.int32)  # beyond float32's exact 2**24
+    io.write_points(tmp_path / f"c{ext}", values)
+    back = io.read_points(tmp_path / f"c{ext}")
+    assert back.dtype == np.float64
+    np.testing.assert_array_equal(back, values.astype(np.float64))
+
+
+@pytest.mark.parametrize("dtype", ["<f2", ">f2", "<i8", ">u4", "i1"])
+def test_npy_of_any_real_dtype_is_read_exactly(tmp_path, dtype):
+    values = np.array([[1, 2, 3], [100, 0, 7], [-3, 5, 1]]).astype(dtype) if "u" not in dtype else \
+        np.array([[1, 2, 3], [4_000_000_000, 0, 7]]).astype(dtype)
+    np.save(tmp_path / "c.npy", values)
+    back = io.read_points(tmp_path / "c.npy")
+    assert back.dtype == (np.float32 if "f2" in dtype else np.float64) and back.dtype.isnative
+    np.testing.assert_array_equal(back, values.astype(np.float64))
+
+
+def test_npy_integers_float64_cannot_hold_are_refused_naming_the_file(tmp_path):
+    values = np.zeros((3, 3), np.int64)
+    values[1, 2] = -(2**53) - 1
+    np.save(tmp_path / "c.npy", values)
+    assert "2**53" in _error(tmp_path / "c.npy")
+    np.save(tmp_path / "c.npy", np.zeros((3, 3), np.bool_))
+    assert "bool" in _error(tmp_path / "c.npy")
 
 
 @given(payload=st.binary(max_size=200), ext=st.sampled_from([".ply", ".pcd", ".npy", ".npz", ".pth", ".xyz", ".bin"]))

@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _atomic
+from ._validation import EXACT_INTEGER
 from .errors import FileFormatError
 
 _PLY_TYPES = {
@@ -69,9 +70,9 @@ class _TextRows:
     def __init__(self, path, data: bytes, offset: int, first_line: int):
         body = data[offset:]
         self.tokens = body.split()
-        if self.tokens and not _WHITESPACE[body[-1]]:
-            raise _fail(path, f"line {first_line + body.count(10)}: the file ends inside a value, "
-                              "without a line break after it (truncated?)")
+        # Many writers omit the final line break: the last row is then read if it is whole (the
+        # row checks below say "truncated?" when it is not).
+        self.unterminated = bool(self.tokens) and not _WHITESPACE[body[-1]]
         buffer = np.frombuffer(body, np.uint8)
         space = _WHITESPACE[buffer]
         token_starts = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
@@ -84,6 +85,13 @@ class _TextRows:
 
     def __len__(self) -> int:
         return len(self.counts)
+
+    def cut_short(self, k: int) -> str:
+        """The note "(truncated?)" for an error in row ``k`` when it is the last and the file ends
+        inside it: a short last row is then most likely a file cut short."""
+        if self.unterminated and k == len(self) - 1:
+            return ", and the file ends there without a line break (truncated?)"
+        return ""
 
     def row(self, k: int) -> list[bytes]:
         return self.tokens[self.ends[k] - self.counts[k] : self.ends[k]]
@@ -104,7 +112,8 @@ class _TextRows:
         wrong = np.flatnonzero(self.counts[rows.start : rows.stop] != width)
         if len(wrong):
             k = rows.start + int(wrong[0])
-            raise _fail(path, f"line {self.lines[k]}: expected {width} values for one {what}, found {self.counts[k]}")
+            raise _fail(path, f"line {self.lines[k]}: expected {width} values for one {what}, found {self.counts[k]}"
+                              + (self.cut_short(k) if self.counts[k] < width else ""))
         first = self.ends[rows.start] - self.counts[rows.start] if len(rows) else 0
         return _numbers(path, self.tokens[first : first + width * len(rows)], self.lines[rows.start : rows.stop], width)
 
@@ -222,14 +231,15 @@ def _ply_ascii_element(path, element: _Element, text: _TextRows, rows: range, ve
         for prop in props:
             if prop.count_type is None:
                 if at >= len(tokens):
-                    raise _fail(path, f"line {text.lines[k]}: too few values for one '{element.name}' row")
+                    raise _fail(path, f"line {text.lines[k]}: too few values for one '{element.name}' row"
+                                      + text.cut_short(k))
                 scalars.append(tokens[at])
                 at += 1
                 continue
             length = tokens[at].decode("latin1") if at < len(tokens) else ""
             if not _is_count(length) or at + 1 + int(length) > len(tokens):
                 raise _fail(path, f"line {text.lines[k]}: list {prop.name!r} announces {length[:20]!r} values, "
-                                  f"{max(len(tokens) - at - 1, 0)} follow")
+                                  f"{max(len(tokens) - at - 1, 0)} follow" + text.cut_short(k))
             if element.name == "face" and prop.name in _PLY_FACE_LISTS:
                 indices += tokens[at + 1 : at + 1 + int(length)]
             at += 1 + int(length)
@@ -548,13 +558,25 @@ def read_pcd(path) -> np.ndarray:
         return _narrowed(path, table[:, [starts[k] for k in axes]], out_dtype, text.lines)
     if layout.data == "binary_compressed":
         columns = _read_pcd_compressed(path, data, offset, layout, record)
-        return np.ascontiguousarray(np.stack([columns[k] for k in axes], axis=1), dtype=out_dtype)
+        return _xyz_exactly(path, [columns[k] for k in axes], out_dtype)
     _bytes_at(path, data, offset, n * record, f"{n} points of {record} bytes")
     _check_trailing(path, data, offset + n * record, "points")
     # Field names may repeat (PCL pads with "_" fields), so the record uses positional names.
     fields = [(f"f{k}", "<" + t, (c,) if c > 1 else ()) for k, (t, c) in enumerate(zip(layout.types, layout.counts))]
     table = np.frombuffer(data, np.dtype(fields), n, offset)
-    return np.ascontiguousarray(np.stack([table[f"f{k}"] for k in axes], axis=1), dtype=out_dtype)
+    return _xyz_exactly(path, [table[f"f{k}"] for k in axes], out_dtype)
+
+
+def _xyz_exactly(path, columns: list, dtype: np.dtype) -> np.ndarray:
+    """(N, 3) ``dtype`` of the x, y, z columns, converted exactly: a 64-bit integer beyond 2**53
+    in magnitude (which float64 would round) is refused, as gcnet refuses it in an array."""
+    for column in columns:
+        if column.dtype.kind in "iu" and column.dtype.itemsize == 8 and column.size:
+            peak = max(-int(column.min()), int(column.max()))
+            if peak > EXACT_INTEGER:
+                raise _fail(path, f"an integer coordinate of magnitude {peak}, beyond the 2**53 up to which float64 "
+                                  "holds every integer exactly")
+    return np.ascontiguousarray(np.stack(columns, axis=1), dtype=dtype)
 
 
 def read_pcd_viewpoint(path) -> np.ndarray | None:

@@ -41,6 +41,7 @@ from ._pose_files import (
     write_pose,
 )
 from ._validation import as_points as _as_points
+from ._validation import as_real_array
 from .errors import FileFormatError, GCNetError, UnsafeFileError
 
 __all__ = [
@@ -80,17 +81,19 @@ def _cause(exc: BaseException) -> str:
 
 
 def _as_cloud(path, array) -> np.ndarray:
-    """An (N, 3) float32/float64 array from what a file held (other real dtypes -> float64)."""
+    """An (N, 3) float32/float64 array from what a file held, converted exactly as register()
+    converts an array (:func:`~gcnet._validation.as_real_array`: float16 -> float32, integers
+    -> float64, an integer beyond 2**53 refused)."""
     if not isinstance(array, np.ndarray):
         raise _fail(path, f"expected a numpy array of points, found {type(array).__name__}")
     if array.ndim != 2 or array.shape[1] != 3:
         raise _fail(path, f"expected points of shape (N, 3), found shape {array.shape}")
-    if not (array.dtype.kind == "f" and array.dtype.itemsize in (4, 8)):  # float32 / float64, either byte order
-        if array.dtype.kind not in "iuf":
-            raise _fail(path, f"expected real-valued points, found dtype {array.dtype}")
-        with np.errstate(all="ignore"):  # the values are the file's, whatever they are
-            array = array.astype(np.float64)
-    return np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("="))
+    if array.dtype.kind not in "iuf":
+        raise _fail(path, f"expected real-valued points, found dtype {array.dtype}")
+    try:
+        return np.ascontiguousarray(as_real_array(array, "the file"))
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, str(exc)) from None
 
 
 def _pick(path, named: dict):
@@ -258,8 +261,9 @@ def _read_text(path) -> np.ndarray:
     # .xyz: "x y z [more columns]" per line. .pts: the same after an optional point-count line.
     # Parsed strictly here: Open3D skips unparsable lines without an error.
     text = _text_rows(path)
-    if text.strip() and not text[-1].isspace():
-        raise _fail(path, f"line {text.count(chr(10)) + 1}: the file ends inside a value, without a line break after it (truncated?)")
+    # Many writers omit the final line break: such a last line is read when it holds as many
+    # values as the lines before it; fewer is a file cut short (checked below).
+    unterminated = bool(text.strip()) and not text[-1].isspace()
     rows = [line for line in text.splitlines() if line.strip()]
     header = 0
     if Path(path).suffix.lower() == ".csv" and rows and not any(_is_number(word) for word in rows[0].split()):
@@ -277,6 +281,9 @@ def _read_text(path) -> np.ndarray:
     for number, width in enumerate(widths):
         if width != widths[0]:
             line = [k for k, line in enumerate(text.splitlines(), start=1) if line.strip()][number + first]
+            if unterminated and number == len(widths) - 1:
+                raise _fail(path, f"line {line}: the file ends inside a value, without a line break after it, with "
+                                  f"{width} values where the lines before have {widths[0]} (truncated?)")
             raise _fail(path, f"line {line}: {width} values, the first line has {widths[0]}")
     try:
         return np.loadtxt(rows, usecols=(0, 1, 2), ndmin=2, dtype=np.float64)
@@ -314,7 +321,8 @@ def read_points(path) -> np.ndarray:
 
     Returns:
         (N, 3) C-contiguous array, float32 where the file stores float32 (binary PLY/PCD, .npy,
-        .bin), float64 where it stores float64 or text; other numeric types become float64.
+        .bin), float64 where it stores float64 or text; converted exactly: float16 becomes
+        float32, integers float64 (one beyond 2**53 in magnitude is refused).
 
     Raises:
         FileNotFoundError: ``path`` does not exist. IsADirectoryError: it is a folder.
