@@ -162,7 +162,7 @@ def _cloud_file(folder: Path, stem: str) -> Path | None:
 
 
 def _read_points(path: Path) -> np.ndarray:
-    if path.suffix == ".npy":  # numpy's reader: an integer .npy stays a TypeError, as an integer array is
+    if path.suffix == ".npy":  # numpy's reader; the values then follow the points rule (as_points)
         try:
             points = np.load(path, allow_pickle=False)
         except ValueError as exc:  # a pickled or corrupt file
