@@ -4,6 +4,7 @@ matching or consistent voting, RANSAC, optional point-to-plane ICP, evaluation."
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,7 @@ import numpy as np
 from .. import geometry
 from .._timing import StageTimer
 from ..features import fpfh
+from ..threads import get_num_threads
 from ..registration import register_descriptors
 from ..result import RegistrationResult
 
@@ -126,9 +128,24 @@ def _failed(reason: str, timings: dict, info: dict) -> RegistrationResult:
     return RegistrationResult(np.eye(4), converged=False, timings=timings, info=info)
 
 
-def _describe(points, normals, keypoints, config, voxel):
+def _describe(points, normals, keypoints, config, voxel, num_threads):
     radii = [r * voxel for r in config.radii]
-    return fpfh(points, normals, radii, keypoints, config.max_neighbors, num_threads=config.num_threads)
+    return fpfh(points, normals, radii, keypoints, config.max_neighbors, num_threads=num_threads)
+
+
+def _describe_both(source, target, config, voxel):
+    """The FPFH levels of both clouds ((points, normals, keypoints) each). With two or more
+    threads the clouds are described at the same time, each on half of them: one cloud's
+    kernel has serial stretches (its index, its sorts) and barriers, which the other fills, so
+    this takes about two thirds of describing them one after the other on all threads. The
+    descriptors are the same at any thread count, so the split changes no bit."""
+    threads = config.num_threads or get_num_threads()
+    if threads < 2:
+        return [_describe(*cloud, config, voxel, threads) for cloud in (source, target)]
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the native kernel releases the GIL
+        futures = [pool.submit(_describe, *cloud, config, voxel, share)
+                   for cloud, share in ((source, threads - threads // 2), (target, threads // 2))]
+        return [future.result() for future in futures]
 
 
 def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> RegistrationResult:
@@ -160,8 +177,8 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
     rng = np.random.default_rng(config.seed)
     src_keys = np.sort(rng.choice(len(src), min(config.num_samples, len(src)), replace=False))
     tgt_keys = np.sort(rng.choice(len(tgt), min(config.num_samples, len(tgt)), replace=False))
-    src_levels = _describe(src, src_normals, src_keys, config, voxel_size)
-    tgt_levels = _describe(tgt, tgt_normals, tgt_keys, config, voxel_size)
+    src_levels, tgt_levels = _describe_both((src, src_normals, src_keys), (tgt, tgt_normals, tgt_keys), config,
+                                            voxel_size)
     lap("fpfh")
 
     result = register_descriptors(
