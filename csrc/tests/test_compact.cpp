@@ -1,7 +1,8 @@
-// pack_within_fast and the radius result set on it (search/compact_avx2.hpp) against a brute
-// force: the keys of exactly the candidates with d2 <= bound, in input order, for every run
-// length around the 8-lane blocks, with candidates exactly at the bound, just above it,
-// duplicated distances, NaN and infinity; and the set's lists against CollectWithinResultSet's.
+// pack_within (search/candidates.hpp: AVX-512, AVX2 or plain, whichever this build targets) and
+// the radius result set on it against a brute force: the keys of exactly the candidates with
+// d2 <= bound, in input order, for every run length around the 8-lane blocks, with candidates
+// exactly at the bound, just above it, duplicated distances, NaN and infinity; and whole
+// queries of CollectWithinResultSet against the brute-force list of what it was offered.
 
 #include <cmath>
 #include <cstdint>
@@ -9,7 +10,7 @@
 #include <vector>
 
 #include "check.hpp"
-#include "gcnet/search/compact_avx2.hpp"
+#include "gcnet/search/candidates.hpp"
 #include "gcnet/search/result_sets.hpp"
 #include "random_data.hpp"
 
@@ -48,7 +49,7 @@ void pack_equals_brute_force() {
       for (size_t t = 0; t < m; ++t) index[t] = static_cast<uint32_t>(rng.uniform(0, 4e9));
       const std::vector<uint64_t> expected = brute_force(d2, index, bound);
       std::vector<uint64_t> keys(m + gcnet::kCompactSlack, ~uint64_t{0});
-      const size_t count = gcnet::pack_within_fast(d2.data(), index.data(), m, bound, keys.data());
+      const size_t count = gcnet::pack_within(d2.data(), index.data(), m, bound, keys.data());
       CHECK_EQ(count, expected.size());
       bool same = count == expected.size();
       for (size_t t = 0; same && t < count; ++t) same = keys[t] == expected[t];
@@ -56,32 +57,32 @@ void pack_equals_brute_force() {
     }
 }
 
-// Whole-query equivalence: the same runs offered to both result sets (and single points
-// between them) give the same list.
-void result_set_equals_collect_within() {
+// Whole queries: runs offered to the set (and single points between them) give exactly the
+// brute-force list of the offered candidates within the bound, in the order offered, whatever
+// the vector held before.
+void result_set_equals_brute_force() {
   gcnet_test::Random rng(11);
   for (int trial = 0; trial < 200; ++trial) {
     const float max_sq = static_cast<float>(rng.uniform(0.1, 2));
-    std::vector<uint64_t> fast_out(static_cast<size_t>(rng.uniform(0, 50))), ref_out;  // fast_out: stale contents
-    gcnet::CollectWithinFastResultSet fast(fast_out, max_sq);
-    gcnet::CollectWithinResultSet ref(ref_out, max_sq);
+    std::vector<uint64_t> out(static_cast<size_t>(rng.uniform(0, 50)), ~uint64_t{0}), expected;  // stale contents
+    gcnet::CollectWithinResultSet set(out, max_sq);
     const int runs = static_cast<int>(rng.uniform(0, 12));
     for (int r = 0; r < runs; ++r) {
       const auto m = static_cast<size_t>(rng.uniform(0, 100));
       const std::vector<float> d2 = distances(rng, m, max_sq);
       std::vector<uint32_t> index(m);
       for (size_t t = 0; t < m; ++t) index[t] = static_cast<uint32_t>(rng.uniform(0, 1e6));
-      fast.add_run(d2.data(), index.data(), m);
-      ref.add_run(d2.data(), index.data(), m);
+      set.add_run(d2.data(), index.data(), m);
+      const std::vector<uint64_t> run = brute_force(d2, index, max_sq);
+      expected.insert(expected.end(), run.begin(), run.end());
       if (m > 0) {
-        fast.addPoint(d2[0], index[0] + 1);
-        ref.addPoint(d2[0], index[0] + 1);
+        set.addPoint(d2[0], index[0] + 1);
+        if (d2[0] <= max_sq) expected.push_back(gcnet::pack_candidate(d2[0], index[0] + 1));
       }
     }
-    fast.finish();
-    ref.finish();
-    CHECK_EQ(fast.size(), ref.size());
-    CHECK(fast_out == ref_out);
+    set.finish();
+    CHECK_EQ(set.size(), expected.size());
+    CHECK(out == expected);
   }
 }
 
@@ -89,6 +90,6 @@ void result_set_equals_collect_within() {
 
 int main() {
   RUN(pack_equals_brute_force);
-  RUN(result_set_equals_collect_within);
+  RUN(result_set_equals_brute_force);
   return gcnet_test::finish();
 }

@@ -14,7 +14,6 @@
 #include "gcnet/core/errors.hpp"
 #include "gcnet/core/parallel.hpp"
 #include "gcnet/features/pair_features.hpp"
-#include "gcnet/search/compact_avx2.hpp"
 #include "gcnet/search/neighbors.hpp"
 #include "gcnet/search/result_sets.hpp"
 
@@ -35,7 +34,7 @@ class NeighborhoodSearch {
       : index_(index), max_sq_(static_cast<float>(radius * radius)), cap_(cap) {}
   void operator()(const float* query, std::vector<Neighbor>& out) const {
     if (cap_ == 0) {
-      CollectWithinFastResultSet result(out, max_sq_);
+      CollectWithinResultSet result(out, max_sq_);
       index_.with_cloud(0, [&](const auto& i) { i.search(result, query); });
       result.finish();
       return;
