@@ -22,6 +22,7 @@ if "OMP_WAIT_POLICY" not in os.environ:
 # name -> (module, attribute of it; None: the module itself)
 _LAZY = {
     "register": ("gcnet.api", "register"),
+    "register_many": ("gcnet.batch", "register_many"),
     "RegistrationResult": ("gcnet.result", "RegistrationResult"),
     "consistent_voting": ("gcnet.matching", "consistent_voting"),
     "ransac": ("gcnet.estimation", "ransac"),
@@ -30,7 +31,7 @@ _LAZY = {
 }
 # The public submodules, so that `import gcnet; gcnet.io.read_points(...)` works as the README
 # writes it. Each loads on first access (torch only with the network or the training loop).
-_SUBMODULES = ("cli", "data", "errors", "estimation", "evaluation", "extras", "features", "geometry", "io",
+_SUBMODULES = ("batch", "cli", "data", "errors", "estimation", "evaluation", "extras", "features", "geometry", "io",
                "matching", "methods", "model", "registration", "train", "transforms", "verification", "viz")
 _LAZY.update({name: (f"gcnet.{name}", None) for name in _SUBMODULES})
 

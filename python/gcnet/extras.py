@@ -1,13 +1,15 @@
 """The optional extras: which feature needs which package, and the one error when it is missing.
 
 ``pip install .`` gives the classical registration, the command line (register, synth, eval,
-demo) and every kernel with numpy alone. Two layers need more:
+demo) and every kernel with numpy alone. Three layers need more:
 
 * ``learned`` (torch): the GCNet model, ``method="gcnet"``, ``gcnet train`` and
   ``gcnet convert-weights``;
 * ``open3d`` (Open3D): the ``open3d-fpfh`` baseline and the authors' RANSAC for their
   weights (every point file format is read without it);
-* ``all``: both.
+* ``distributed`` (Dask): ``gcnet.register_many`` / ``gcnet batch`` / ``gcnet eval`` on a
+  ``scheduler`` ("local:N" or a cluster's "tcp://HOST:PORT");
+* ``all``: all of them.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ EXTRAS = {
     "learned": ("torch", "pip install 'gcnet[learned]'",
                 "CPU-only machines: pip install torch --index-url https://download.pytorch.org/whl/cpu first"),
     "open3d": ("open3d", "pip install 'gcnet[open3d]'", "Open3D also needs the system library libusb-1.0-0"),
+    "distributed": ("distributed", "pip install 'gcnet[distributed]'",
+                    "every machine of a cluster needs gcnet and the same version of dask"),
 }
 
 
