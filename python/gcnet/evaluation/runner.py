@@ -214,7 +214,7 @@ def _check_run_file(path: Path, header: dict, records: list[dict]) -> None:
 
 
 @contextlib.contextmanager
-def _locked(out: Path):
+def _locked(out: Path, command: str = "gcnet eval"):
     """Hold ``out/run.lock`` exclusively, or fail at once naming the process that holds it."""
     try:
         import fcntl
@@ -228,7 +228,7 @@ def _locked(out: Path):
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
-            raise GCNetError(f"{out} is in use by another gcnet eval (process {holder or 'unknown'}, lock {path}): "
+            raise GCNetError(f"{out} is in use by another {command} (process {holder or 'unknown'}, lock {path}): "
                              "wait for it to end, or choose another output folder") from None
         # The process id is a hint for that message; the lock itself is the flock, which the
         # kernel drops when this process ends, so the file is rewritten in place, never renamed.
