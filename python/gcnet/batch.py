@@ -29,7 +29,7 @@ import numpy as np
 
 from .result import RegistrationResult
 
-__all__ = ["register_many", "iter_register", "parse_scheduler", "Scheduler"]
+__all__ = ["register_many", "iter_register", "map_on_dask", "parse_scheduler", "Scheduler"]
 
 
 # ---------------------------------------------------------------------------- the scheduler
@@ -153,16 +153,45 @@ def iter_register(pairs: Iterable, *, method: str = "fpfh-gc", scheduler=None, p
         for index, source, target in tasks:
             yield register_pair(index, source, target, method, options)
         return
+    yield from map_on_dask(register_pair, ((i, s, t, method, options) for i, s, t in tasks), scheduler=scheduler,
+                           threads=options.get("num_threads"), failed=lambda call, exc: (call[0], _failed(exc), 0.0))
+
+
+def map_on_dask(function, calls: Iterable[tuple], *, scheduler, threads: int | None = None,
+                failed: Callable[[tuple, Exception], object]) -> Iterator:
+    """``function(*call)`` for each of ``calls`` on the Dask ``scheduler`` ("local:N" or an
+    address), yielded as they complete. At most two tasks per worker thread (at least 8) are in
+    flight, so a long list's inputs are never all held at once; ``calls`` is read as tasks end.
+    A task the scheduler gives up on (its workers died more often than Dask's
+    ``allowed-failures``) yields ``failed(call, exc)``; a worker that dies once has its task
+    re-run elsewhere by Dask. ``threads``: each worker's OpenMP threads (None: cores / tasks)."""
+    plan = parse_scheduler(scheduler)
+    if plan.kind == "inprocess":
+        raise ValueError("map_on_dask needs a scheduler: 'local:N' or a Dask scheduler address")
     distributed = _distributed(f"scheduler {plan!r}")
-    with _client(distributed, plan, options.get("num_threads")) as client:
-        futures = {client.submit(register_pair, i, s, t, method, options, pure=False): i for i, s, t in tasks}
-        for future in distributed.as_completed(futures):
+    with _client(distributed, plan, threads) as client:
+        window = max(8, 2 * sum(client.nthreads().values()))
+        calls = iter(calls)
+        running, call_of = distributed.as_completed(), {}
+
+        def submit_next() -> None:
+            call = next(calls, None)
+            if call is not None:
+                future = client.submit(function, *call, pure=False)
+                call_of[future.key] = call
+                running.add(future)
+
+        for _ in range(window):
+            submit_next()
+        for future in running:
+            call = call_of.pop(future.key)
             try:
-                yield future.result()
-            except Exception as exc:  # the scheduler gave up on it (e.g. KilledWorker): that pair's failure
-                yield futures[future], _failed(exc), 0.0
-            finally:
-                future.release()
+                value = future.result()
+            except Exception as exc:  # the scheduler gave up on it (e.g. KilledWorker): that call's failure
+                value = failed(call, exc)
+            future.release()
+            submit_next()
+            yield value
 
 
 class _client:

@@ -1,7 +1,8 @@
 """``gcnet eval``: run a method over a dataset, with resumable per-pair records and a summary.
 
     gcnet eval --data DIR|3dmatch:ROOT|3dlomatch:ROOT|kitti:ROOT|mvp:FILE --method NAME
-               [--weights CKPT] [--voxel-size V] [--workers N] [--limit N] --out results/
+               [--weights CKPT] [--voxel-size V] [--workers N | --scheduler local:N|tcp://HOST:PORT]
+               [--limit N] --out results/
 
 The progress bar goes to stderr, the summary table (and, for up to 20 pairs, one row per pair)
 to stdout; files under ``--out`` are described in :mod:`gcnet.evaluation.runner`; ``--data``
@@ -13,6 +14,7 @@ from __future__ import annotations
 import sys
 
 from . import options
+from .batch import add_scheduler
 
 PAIR_TABLE_LIMIT = 20
 PIPED_WIDTH = 400  # columns when stdout is not a terminal: wide enough that nothing wraps
@@ -25,11 +27,15 @@ def run(args) -> int:
     from ..evaluation.runner import run_evaluation
     from ..evaluation.summary import pairs_table, summary_table
 
+    if args.scheduler is not None:
+        from ..batch import parse_scheduler
+
+        parse_scheduler(args.scheduler)  # a bad --scheduler fails before the data is opened
     dataset = open_dataset(args.data, args.split, args.gt_root)
     summary = run_evaluation(dataset, args.method, args.out, options=options.register_options(args),
                              workers=args.workers, limit=args.limit, threads=args.threads,
                              inlier_threshold=args.inlier_threshold, data_label=args.data,
-                             progress=options.progress(args))
+                             progress=options.progress(args), scheduler=args.scheduler)
     # Piped to a file, rich would wrap the tables at 80 columns and fold the pair names.
     console = Console() if sys.stdout.isatty() else Console(width=PIPED_WIDTH)
     records = summary.pop("records")
@@ -53,7 +59,9 @@ def add_parser(subparsers) -> None:
                    help="inlier-ratio distance in the clouds' unit")
     options.add_method_options(p, factories=True, seed_default=None,
                                seed_help="random seed of the method (default: the method's, 0)")
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="worker processes on this machine (no Dask needed; --scheduler local:N is the same on Dask)")
+    add_scheduler(p)
     options.add_threads(p, help="threads per worker (default: cores / workers)")
     options.add_quiet(p, shows="the progress bar on stderr")
     p.set_defaults(run=run)

@@ -89,6 +89,20 @@ def _worker_task(task) -> dict:
     return _run_pair(_worker_method, task, _worker_threshold)
 
 
+_dask_methods: dict = {}
+
+
+def _dask_task(setup: tuple, task) -> dict:
+    """One pair on a Dask worker; the method is built once per worker process and ``setup``
+    (name, spec, options, threads, inlier threshold)."""
+    key = repr(setup)
+    if key not in _dask_methods:
+        name, spec, options, threads, _ = setup
+        methods.register_method(name, spec)
+        _dask_methods[key] = build_method(name, options, threads)
+    return _run_pair(_dask_methods[key], task, setup[4])
+
+
 # ------------------------------------------------------------------------------- the run
 
 
@@ -264,7 +278,7 @@ def _pool(workers: int, initargs: tuple, threads: int | None):
 
 def run_evaluation(dataset, method: str, out, *, options: dict | None = None, workers: int = 1,
                    limit: int | None = None, threads: int | None = None, inlier_threshold: float = 0.10,
-                   data_label: str = "", progress: bool = True, plots: bool = True) -> dict:
+                   data_label: str = "", progress: bool = True, plots: bool = True, scheduler: str | None = None) -> dict:
     """Evaluate ``method`` on the first ``limit`` pairs of ``dataset`` (all when None).
 
     Args:
@@ -272,9 +286,14 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
         method: a name known to :mod:`gcnet.methods` or a "module:factory" path.
         out: the results folder (created).
         options: keyword options for the method's factory (voxel_size, weights, ...).
-        workers: processes; 1 runs in this process.
+        workers: processes of a multiprocessing pool on this machine (no Dask needed); 1 runs
+            in this process.
         threads: threads per method (None: the method's default with one worker, else
-            ``cpu_count // workers``).
+            ``cpu_count // workers``; on Dask, cores / tasks per worker).
+        scheduler: run the pairs on Dask instead: "local:N" (the Dask spelling of
+            ``workers=N``) or a scheduler address "tcp://HOST:PORT" (see :mod:`gcnet.batch`);
+            the pairs are read here and sent to the workers, and the records written here, as
+            they complete. Not with ``workers > 1``.
         inlier_threshold: distance for the inlier ratio (0.10 m).
         data_label: how the data was named (recorded in run.json and the summary).
         progress: show a progress bar on stderr. plots: write the PNGs.
@@ -286,17 +305,49 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
     options = dict(options or {})
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if scheduler is not None:
+        from ..batch import parse_scheduler
+
+        parse_scheduler(scheduler)  # a bad scheduler fails before anything is written
+        if workers > 1:
+            raise ValueError(f"give workers ({workers}) or scheduler ({scheduler!r}), not both: "
+                             f"scheduler='local:{workers}' is workers={workers} on Dask")
     if workers > 1 and not threads:
         threads = max(1, (os.cpu_count() or 1) // workers)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with _locked(out):
         return _run_in(out, dataset, method, options, workers, limit, threads, inlier_threshold, data_label,
-                       progress, plots)
+                       progress, plots, scheduler)
+
+
+def _on_dask(dataset, names, todo, setup: tuple, scheduler: str, threads):
+    """The records of the ``todo`` pairs run on Dask, as they complete (unreadable pairs' too)."""
+    from ..batch import map_on_dask
+
+    unreadable: list[dict] = []
+
+    def calls():
+        for index in todo:
+            task, record = _load_task(dataset, index, names[index])
+            if record is not None:
+                unreadable.append(record)
+            else:
+                yield setup, task
+
+    def failed(call, exc):
+        index, *_, metadata = call[1]
+        return failed_record(index, metadata["name"], exc)
+
+    for record in map_on_dask(_dask_task, calls(), scheduler=scheduler, threads=threads, failed=failed):
+        yield from unreadable
+        unreadable.clear()
+        yield record
+    yield from unreadable
 
 
 def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit, threads, inlier_threshold: float,
-            data_label: str, progress: bool, plots: bool) -> dict:
+            data_label: str, progress: bool, plots: bool, scheduler: str | None = None) -> dict:
     """run_evaluation's work, in ``out`` and under its lock."""
     settings = {"options": json_safe(options), "data": data_label, "inlier_threshold": inlier_threshold}
     header = {"method": method, **settings}
@@ -324,6 +375,11 @@ def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit,
                 counts[outcome(record)] += 1
                 bar.update(task_id, advance=1, status=progress_status(counts))
 
+            if scheduler is not None and todo:
+                setup = (method, methods.method_spec(method), options, threads, inlier_threshold)
+                for record in _on_dask(dataset, names, todo, setup, scheduler, threads):
+                    finish(record)
+                todo = []
             for index in todo:
                 task, record = _load_task(dataset, index, names[index])
                 if record is not None:
@@ -345,7 +401,7 @@ def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit,
     by_name = {r["name"]: r for r in read_records(pairs_path)}
     records = [by_name[names[k]] for k in selected if names[k] in by_name]
     summary = {"method": method, "data": data_label, "options": header["options"], "workers": workers,
-               "threads": threads, **summarise(records)}
+               "scheduler": scheduler, "threads": threads, **summarise(records)}
     write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1, allow_nan=False) + "\n")
     if plots and records:
         from .plots import write_plots
