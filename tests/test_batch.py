@@ -141,3 +141,30 @@ def test_importing_gcnet_batch_does_not_import_dask():
     code = "import sys, gcnet.batch, gcnet.cli\ngcnet.cli.build_parser()\nassert 'distributed' not in sys.modules and 'dask' not in sys.modules"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
+
+
+def test_local_n_gives_each_worker_cores_over_n_threads():
+    pytest.importorskip("distributed")
+    import os
+
+    from gcnet.batch import map_on_dask
+
+    threads = list(map_on_dask(gcnet.get_num_threads, [()] * 4, scheduler="local:2", failed=lambda call, exc: exc))
+    assert threads == [max(1, (os.cpu_count() or 1) // 2)] * 4
+
+
+def test_a_task_whose_workers_keep_dying_is_that_tasks_failure():
+    distributed = pytest.importorskip("distributed")
+    import os
+
+    import dask
+
+    from gcnet.batch import map_on_dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                     dashboard_address=None) as local:
+        # os._exit(3) ends the worker process mid-task, as a crash or the OOM killer would
+        (outcome,) = map_on_dask(os._exit, [(3,)], scheduler=local.scheduler_address,
+                                 failed=lambda call, exc: ("failed", call, type(exc).__name__))
+    assert outcome == ("failed", (3,), "KilledWorker")
