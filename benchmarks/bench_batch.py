@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     for workers in (1, 2):
         started = time.perf_counter()
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                      dashboard_address=None) as cluster:
+                                      dashboard_address=":0") as cluster:
             startup = time.perf_counter() - started
             # the threads local:N gives each worker, on a cluster started outside the clock
             rows[f"local:{workers}"] = dict(measure(pairs, cluster.scheduler_address, workers,
@@ -90,7 +90,8 @@ def main(argv=None) -> int:
     identical = {name: all(np.array_equal(a, b) for a, b in zip(reference, row.pop("poses")))
                  for name, row in rows.items()}
     efficiency = rows["local:2"]["pairs_per_s"] / (2 * rows["local:1"]["pairs_per_s"])
-    print(f"gcnet {gcnet.__version__}, {count} {args.kind} pairs, fpfh-gc, {cores} cores, dask {distributed.__version__}")
+    print(f"gcnet {gcnet.__version__}, {count} {args.kind} pairs, fpfh-gc, {cores} cores, "
+          f"dask {distributed.__version__}")
     print(f"{'config':<11} {'wall s':>8} {'pairs/s':>8} {'pair s':>8} {'overhead/task s':>16} {'overhead %':>10} "
           f"{'start s':>8} {'converged':>9} {'bit-identical':>13}")
     for name, row in rows.items():
@@ -101,7 +102,8 @@ def main(argv=None) -> int:
           f"local:2 vs in-process: {rows['local:2']['pairs_per_s'] / rows['in-process']['pairs_per_s']:.2f}x")
     if args.json:
         write_text(args.json, json.dumps({"pairs": count, "kind": args.kind, "cores": cores, "rows": rows,
-                                         "bit_identical": identical, "scaling_efficiency": efficiency}, indent=1) + "\n")
+                                         "bit_identical": identical, "scaling_efficiency": efficiency},
+                                        indent=1) + "\n")
     return 0 if all(identical.values()) else 1
 
 

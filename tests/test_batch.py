@@ -35,7 +35,7 @@ def cluster():
     """One LocalCluster (2 worker processes, one task each) shared by the module: its start costs seconds."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as local:
+                                  dashboard_address=":0") as local:
         yield local
 
 
@@ -130,7 +130,8 @@ def test_without_dask_the_one_line_missing_extra_error_and_no_dask_at_import():
             "import gcnet, gcnet.batch, gcnet.cli\ngcnet.cli.build_parser()\n"
             "from gcnet.extras import MissingExtraError\n"
             "import numpy as np\n"
-            "try:\n    gcnet.register_many([(np.zeros((5, 3)), np.zeros((5, 3)))], scheduler='local:1', progress=False)\n"
+            "try:\n    gcnet.register_many([(np.zeros((5, 3)), np.zeros((5, 3)))], scheduler='local:1',\n"
+            "                        progress=False)\n"
             "except MissingExtraError as exc:\n    print('MISSING', exc)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -138,7 +139,8 @@ def test_without_dask_the_one_line_missing_extra_error_and_no_dask_at_import():
 
 
 def test_importing_gcnet_batch_does_not_import_dask():
-    code = "import sys, gcnet.batch, gcnet.cli\ngcnet.cli.build_parser()\nassert 'distributed' not in sys.modules and 'dask' not in sys.modules"
+    code = ("import sys, gcnet.batch, gcnet.cli\ngcnet.cli.build_parser()\n"
+            "assert 'distributed' not in sys.modules and 'dask' not in sys.modules")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
 
@@ -163,7 +165,7 @@ def test_a_task_whose_workers_keep_dying_is_that_tasks_failure():
 
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
             distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                     dashboard_address=None) as local:
+                                     dashboard_address=":0") as local:
         # os._exit(3) ends the worker process mid-task, as a crash or the OOM killer would
         (outcome,) = map_on_dask(os._exit, [(3,)], scheduler=local.scheduler_address,
                                  failed=lambda call, exc: ("failed", call, type(exc).__name__))

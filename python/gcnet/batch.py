@@ -61,7 +61,8 @@ def parse_scheduler(value) -> Scheduler:
         return Scheduler("local", workers=int(count))
     if "://" in value and value.split("://", 1)[1]:
         return Scheduler("address", address=value)
-    raise ValueError(f"scheduler must be None, 'local:N' or a scheduler address such as 'tcp://HOST:PORT', got {value!r}")
+    raise ValueError(f"scheduler must be None, 'local:N' or a scheduler address such as 'tcp://HOST:PORT', "
+                     f"got {value!r}")
 
 
 # ---------------------------------------------------------------------------- one pair
@@ -206,7 +207,7 @@ class _client:
         if self.plan.kind == "local":
             threads = self.threads or _thread_share(os.cpu_count(), self.plan.workers)
             self.cluster = d.LocalCluster(n_workers=self.plan.workers, threads_per_worker=1, processes=True,
-                                          host="127.0.0.1", dashboard_address=None)
+                                          host="127.0.0.1", dashboard_address=":0")  # any free port: 8787 may be taken
             self.client = d.Client(self.cluster)
         else:
             self.client, threads = d.Client(self.plan.address), self.threads

@@ -278,7 +278,8 @@ def _pool(workers: int, initargs: tuple, threads: int | None):
 
 def run_evaluation(dataset, method: str, out, *, options: dict | None = None, workers: int = 1,
                    limit: int | None = None, threads: int | None = None, inlier_threshold: float = 0.10,
-                   data_label: str = "", progress: bool = True, plots: bool = True, scheduler: str | None = None) -> dict:
+                   data_label: str = "", progress: bool = True, plots: bool = True,
+                   scheduler: str | None = None) -> dict:
     """Evaluate ``method`` on the first ``limit`` pairs of ``dataset`` (all when None).
 
     Args:
