@@ -170,3 +170,8 @@ def test_a_task_whose_workers_keep_dying_is_that_tasks_failure():
         (outcome,) = map_on_dask(os._exit, [(3,)], scheduler=local.scheduler_address,
                                  failed=lambda call, exc: ("failed", call, type(exc).__name__))
     assert outcome == ("failed", (3,), "KilledWorker")
+
+
+def test_an_unknown_method_is_refused_before_any_pair(pair_files):
+    with pytest.raises(ValueError, match="method must be one of .*fpfh-gc.* got 'fpfh-gx'"):
+        gcnet.register_many([(s, t) for s, t, _ in pair_files], method="fpfh-gx", progress=False)

@@ -149,8 +149,12 @@ def iter_register(pairs: Iterable, *, method: str = "fpfh-gc", scheduler=None, p
         on_start(len(tasks))
     if not tasks:
         return
+    from . import methods
+
+    if _method_name(method) not in methods.available_methods():  # a misspelt method fails once, not per pair
+        raise ValueError(f"method must be one of {', '.join(methods.available_methods())} or 'module:factory', "
+                         f"got {method!r}")
     if plan.kind == "inprocess":
-        _method_name(method)  # a bad method name fails here, before any pair
         for index, source, target in tasks:
             yield register_pair(index, source, target, method, options)
         return
