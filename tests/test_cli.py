@@ -221,6 +221,7 @@ MINIMAL_ARGV = {
     "eval": ["--data", "pairs", "--out", "results"],
     "train": ["--data", "pairs"],
     "convert-weights": ["in.pth", "out.pt"],
+    "batch": ["pairs.txt", "--out", "out"],
 }
 
 
