@@ -58,8 +58,6 @@ and >= Open3D's; on indoor 10-30 %, fpfh-gc's success >= 40 %.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 import sys
 import time
@@ -106,18 +104,12 @@ def record_key(record: dict) -> tuple[str, str, str, int]:
 
 
 def append_line(path: Path, record: dict) -> None:
-    """Append ``record`` to the JSON-lines file ``path`` as one complete line, in a single
-    ``os.write`` on an O_APPEND descriptor, then fsync: a kill leaves whole lines or a cut last
-    line (which ``load_journal`` drops), never two records run together."""
-    data = (json.dumps(record, allow_nan=False) + "\n").encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        written = os.write(fd, data)
-        if written != len(data):
-            raise OSError(f"{path}: short write ({written} of {len(data)} bytes)")
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    """Append ``record`` to the journal as one whole line (gcnet's own appender,
+    ``gcnet.evaluation.records.append_record``: one ``os.write``, then fsync), so that a kill
+    leaves whole lines or a cut last line, which ``load_journal`` drops."""
+    from gcnet.evaluation.records import append_record
+
+    append_record(path, record)
 
 
 def load_journal(path: Path) -> tuple[dict[tuple[str, str, str, int], dict], dict[tuple[str, str, str, int], int]]:

@@ -18,7 +18,6 @@ comments skipped; relative paths are relative to the file's folder). Into ``DIR`
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 import sys
@@ -54,20 +53,6 @@ def pair_name(index: int, source: str, target: str) -> str:
     return f"{index:05d}-{Path(source).stem}-{Path(target).stem}"
 
 
-def append_line(path: Path, record: dict) -> None:
-    """Append ``record`` as one JSON line with a single write (O_APPEND) and fsync: a kill leaves
-    the whole line or a torn tail that the reader drops, never a line split around another."""
-    data = (json.dumps(record, allow_nan=False) + "\n").encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
-    try:
-        written = os.write(fd, data)
-        if written != len(data):  # a short write (disk full): keep the file line-aligned for the reader
-            raise OSError(f"{path}: short write ({written} of {len(data)} bytes)")
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _done(records: list[dict], pairs, method: str, settings: dict, path: Path) -> set[int]:
     """The indices already recorded, after checking that each record is of this run and pair."""
     done = set()
@@ -91,7 +76,7 @@ def run_batch(pairs_file, out, *, method: str = "fpfh-gc", scheduler=None, regis
     pair, in list order."""
     from .._pose_files import write_pose
     from ..batch import iter_register, parse_scheduler
-    from ..evaluation.records import json_safe, read_records
+    from ..evaluation.records import append_record, json_safe, read_records
     from ..evaluation.runner import _locked, _progress
 
     parse_scheduler(scheduler)  # a bad --scheduler fails before anything is written
@@ -112,7 +97,7 @@ def run_batch(pairs_file, out, *, method: str = "fpfh-gc", scheduler=None, regis
                 name = pair_name(index, source, target)
                 if result.converged:
                     write_pose(out / POSES_FOLDER / f"{name}.txt", result.transformation)
-                append_line(path, {"index": index, "name": name, "source": source, "target": target,
+                append_record(path, {"index": index, "name": name, "source": source, "target": target,
                                    "method": method, "settings": settings, "converged": bool(result.converged),
                                    "score": json_safe(result.score), "reason": result.info.get("reason"),
                                    "transformation": json_safe(result.transformation), "seconds": seconds})

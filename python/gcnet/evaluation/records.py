@@ -183,11 +183,19 @@ def failed_record(index: int, name: str, error: BaseException, T_gt=None, metada
 
 
 def append_record(path, record: dict) -> None:
-    """Append one record as a line and flush it to disk (a killed run keeps what it wrote)."""
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record, allow_nan=False) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    """Append ``record`` as one JSON line with a single ``os.write`` on an O_APPEND descriptor,
+    then fsync: a kill leaves whole lines or a torn last line (which :func:`read_records` drops),
+    never a line split around another. The one appender of gcnet eval, gcnet batch and the
+    benchmarks' journals."""
+    data = (json.dumps(record, allow_nan=False) + "\n").encode("utf-8")
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    try:
+        written = os.write(fd, data)
+        if written != len(data):  # a short write (disk full): keep the file line-aligned for the reader
+            raise OSError(f"{path}: short write ({written} of {len(data)} bytes)")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def read_records(path, repair: bool = False) -> list[dict]:
