@@ -23,6 +23,7 @@ if "OMP_WAIT_POLICY" not in os.environ:
 _LAZY = {
     "register": ("gcnet.api", "register"),
     "register_many": ("gcnet.batch", "register_many"),
+    "register_multiway": ("gcnet.multiway", "register_multiway"),
     "RegistrationResult": ("gcnet.result", "RegistrationResult"),
     "consistent_voting": ("gcnet.matching", "consistent_voting"),
     "ransac": ("gcnet.estimation", "ransac"),
@@ -32,7 +33,7 @@ _LAZY = {
 # The public submodules, so that `import gcnet; gcnet.io.read_points(...)` works as the README
 # writes it. Each loads on first access (torch only with the network or the training loop).
 _SUBMODULES = ("batch", "cli", "data", "errors", "estimation", "evaluation", "extras", "features", "geometry", "io",
-               "matching", "methods", "model", "registration", "train", "transforms", "verification", "viz")
+               "matching", "methods", "model", "multiway", "registration", "train", "transforms", "verification", "viz")
 _LAZY.update({name: (f"gcnet.{name}", None) for name in _SUBMODULES})
 
 # Submodules stay out of __all__: `from gcnet import *` would otherwise import torch and Open3D.

@@ -1,7 +1,7 @@
 """The optional extras: which feature needs which package, and the one error when it is missing.
 
 ``pip install .`` gives the classical registration, the command line (register, synth, eval,
-demo) and every kernel with numpy alone. Three layers need more:
+demo) and every kernel with numpy alone. These layers need more:
 
 * ``learned`` (torch): the GCNet model, ``method="gcnet"``, ``gcnet train`` and
   ``gcnet convert-weights``;
@@ -9,6 +9,8 @@ demo) and every kernel with numpy alone. Three layers need more:
   weights (every point file format is read without it);
 * ``distributed`` (Dask): ``gcnet.register_many`` / ``gcnet batch`` / ``gcnet eval`` on a
   ``scheduler`` ("local:N" or a cluster's "tcp://HOST:PORT");
+* ``multiway`` (GTSAM): ``gcnet.register_multiway`` / ``gcnet multiway``'s pose-graph optimiser
+  (``optimizer="open3d"`` takes Open3D's instead);
 * ``all``: all of them.
 """
 
@@ -26,6 +28,7 @@ EXTRAS = {
     "open3d": ("open3d", "pip install 'gcnet[open3d]'", "Open3D also needs the system library libusb-1.0-0"),
     "distributed": ("distributed", "pip install 'gcnet[distributed]'",
                     "every machine of a cluster needs gcnet and the same version of dask"),
+    "multiway": ("gtsam", "pip install 'gcnet[multiway]'", "or pass optimizer='open3d' with the open3d extra"),
 }
 
 

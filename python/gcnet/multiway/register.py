@@ -1,0 +1,127 @@
+"""``gcnet.register_multiway``: many clouds into one frame (issue 29).
+
+The pairs (:mod:`.edges`) are registered on the batch engine (:func:`gcnet.batch.iter_register`,
+in this process or on Dask through ``scheduler``), each becomes an :class:`~.result.Edge` with
+its score and information matrix, and :func:`.solve.solve_multiway` builds and optimises the
+pose graph, switching off what disagrees.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable
+
+import numpy as np
+
+from .._inputs import as_cloud
+from ..verification import DEFAULT_MIN_SCORE, check_min_score
+from .edges import ALL_PAIRS_UP_TO, loop_candidates, make_edge, sequence_pairs
+from .pose_graph import OPTIMIZERS
+from .result import Edge, MultiwayResult
+from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway
+
+__all__ = ["register_multiway", "register_edges", "load_clouds"]
+
+
+def load_clouds(clouds) -> tuple[list, list]:
+    """(the inputs as the batch engine takes them: paths stay paths, (N, 3) float64 arrays of every
+    cloud). Fewer than 2 clouds, or a cloud that is no point set, is a ValueError / TypeError
+    naming ``clouds[k]``."""
+    if isinstance(clouds, (str, os.PathLike, np.ndarray)) or not hasattr(clouds, "__len__"):
+        raise TypeError(f"clouds must be a list of clouds (arrays or paths), got {type(clouds).__name__}")
+    clouds = list(clouds)
+    if len(clouds) < 2:
+        raise ValueError(f"clouds must hold at least 2 clouds, got {len(clouds)}")
+    arrays = [as_cloud(c, f"clouds[{k}]") for k, c in enumerate(clouds)]
+    inputs = [c if isinstance(c, (str, os.PathLike)) else a for c, a in zip(clouds, arrays)]
+    return inputs, arrays
+
+
+def register_edges(inputs, arrays, pairs, *, method: str = "fpfh-gc", scheduler=None, optimizer: str = "gtsam",
+                   on_edge: Callable[[Edge], None] | None = None, **options) -> list[Edge]:
+    """Register each (i, j) of ``pairs`` (``register(clouds[j], clouds[i])``, so the pose is
+    ``T_i_j``) through the batch engine; the edges in the order they complete. ``on_edge`` is
+    called with each new edge (the CLI records it)."""
+    from ..batch import iter_register
+
+    pairs = list(pairs)
+    tasks = [(k, inputs[j], inputs[i]) for k, (i, j) in enumerate(pairs)]
+    edges = []
+    for k, result, seconds in iter_register(tasks, method=method, scheduler=scheduler, **options):
+        i, j = pairs[k]
+        started = time.perf_counter()
+        edge = make_edge(i, j, result.transformation, result.score, result.converged, result.info.get("reason"),
+                         result.info.get("voxel_size"), arrays, optimizer, seconds)
+        edge.information_seconds = time.perf_counter() - started
+        edges.append(edge)
+        if on_edge:
+            on_edge(edge)
+    return edges
+
+
+def _progress(enabled: bool):
+    from ..evaluation.runner import _progress as bar
+
+    return bar(enabled)
+
+
+def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", scheduler=None,
+                      min_score: float = DEFAULT_MIN_SCORE, optimizer: str = "gtsam", progress: bool = True,
+                      rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE, translation_tolerance: float | None = None,
+                      max_loop_edges: int | None = None, **options) -> MultiwayResult:
+    """Register many clouds into cloud 0's frame through a pose graph.
+
+    Args:
+        clouds: n >= 2 clouds, each an (N, 3) array of real numbers or a path to a point file
+            (any format :func:`gcnet.io.read_points` reads), in acquisition order when there is one.
+        method: the pairwise method (as :func:`gcnet.register`).
+        edges: "auto" (every pair up to 8 clouds; else the neighbours (i, i+1), (i, i+2) and
+            loop-closure candidates where the chained clouds overlap: :mod:`gcnet.multiway.edges`),
+            or a list of (i, j) index pairs.
+        scheduler: where the pairs run (:func:`gcnet.register_many`'s: None, "local:N", an address).
+        min_score: an edge scoring below it is no constraint (also the pairwise ``min_score``).
+        optimizer: "gtsam" (the ``multiway`` extra; Cauchy kernel, Levenberg-Marquardt) or
+            "open3d" (Open3D's global optimisation with a line process).
+        progress: a progress bar over the edges (on stderr).
+        rotation_tolerance, translation_tolerance: residuals (degrees; the clouds' unit, None: 4
+            voxels) beyond which an edge is switched off after optimisation.
+        max_loop_edges: cap on the automatic loop-closure candidates (None: 2n).
+        **options: :func:`gcnet.register`'s options for every pair (``seed``, ``voxel_size``, ...).
+            ``refine`` defaults to True here: a pose graph is only as good as its edges, and the
+            point-to-plane polish halves the edges' errors on the synthetic sequences at no
+            measurable cost.
+
+    Returns:
+        :class:`~gcnet.multiway.result.MultiwayResult`: ``poses`` (n, 4, 4) float64 ``T_0_i``
+        (NaN for a cloud not connected to cloud 0 by trusted edges), ``placed``, the edges used and
+        rejected with their scores, residuals and reasons, ``unplaced`` with the reason, timings.
+    """
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {optimizer!r}")
+    min_score = check_min_score(min_score)
+    inputs, arrays = load_clouds(clouds)
+    options.setdefault("refine", True)
+    n = len(arrays)
+    auto = isinstance(edges, str)
+    if auto and edges != "auto":
+        raise ValueError(f"edges must be 'auto' or a list of (i, j) pairs, got {edges!r}")
+    first = sequence_pairs(n) if auto else check_pairs(n, edges)
+    started = time.perf_counter()
+    bar = _progress(progress)
+    with bar:
+        task = bar.add_task("multiway", total=len(first), status="")
+        done = register_edges(inputs, arrays, first, method=method, scheduler=scheduler, optimizer=optimizer,
+                              min_score=min_score, on_edge=lambda e: bar.advance(task), **options)
+        if auto and n > ALL_PAIRS_UP_TO:
+            trusted = [e for e in done if e.converged and e.score >= min_score and e.information is not None]
+            loops = loop_candidates(arrays, chain_poses(n, trusted), [(e.i, e.j) for e in done], max_loop_edges)
+            bar.update(task, total=len(first) + len(loops))
+            done += register_edges(inputs, arrays, loops, method=method, scheduler=scheduler, optimizer=optimizer,
+                                   min_score=min_score, on_edge=lambda e: bar.advance(task), **options)
+    seconds = time.perf_counter() - started
+    information = sum(e.information_seconds for e in done)
+    timings = {"pairwise": seconds - information, "information": information}
+    done.sort(key=lambda e: (e.i, e.j))
+    return solve_multiway(n, done, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
+                          translation_tolerance=translation_tolerance, timings=timings)

@@ -1,0 +1,177 @@
+"""From registered edges to placed clouds: trust, connect, optimise, switch off what disagrees.
+
+:func:`solve_multiway` is the lower level of :func:`gcnet.register_multiway`: it takes the
+edges already registered (so a test, or a resumed run, can hand it any edges, a wrong one
+included) and
+
+1. trusts an edge as a constraint only if it converged, its score is at least ``min_score``
+   and it has an information matrix;
+2. places the clouds that trusted edges connect to cloud 0 (the others are reported not
+   placed, their pose NaN: never guessed);
+3. starts from poses chained along a spanning tree that prefers neighbours in the sequence
+   (then higher scores), and optimises the graph (:mod:`.pose_graph`: GTSAM with a Cauchy
+   kernel, or Open3D's line process);
+4. computes each trusted edge's residual (the rotation and translation between its pose and
+   the optimised ``inv(P_i) @ P_j``); while the worst exceeds the tolerance, that edge is
+   switched off (it disagrees with the rest) and the graph re-optimised from step 2.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+
+import numpy as np
+
+from ..transforms import invert, relative_rotation_error, relative_translation_error
+from .pose_graph import optimize
+from .result import Edge, MultiwayResult
+
+__all__ = ["solve_multiway", "chain_poses", "edge_residual", "DEFAULT_ROTATION_TOLERANCE"]
+
+DEFAULT_ROTATION_TOLERANCE = 5.0  # degrees
+TRANSLATION_TOLERANCE_VOXELS = 4.0  # an edge's translation residual beyond this many voxels disagrees
+
+
+def check_pairs(n: int, pairs) -> list[tuple[int, int]]:
+    """The (i, j) index pairs as ints, each 0 <= i, j < n, i != j, no pair twice (either order);
+    else a ValueError naming ``edges``."""
+    out, seen = [], set()
+    for k, pair in enumerate(pairs):
+        try:
+            i, j = pair
+            if isinstance(i, bool) or isinstance(j, bool) or int(i) != i or int(j) != j:
+                raise TypeError
+            i, j = int(i), int(j)
+        except (TypeError, ValueError):
+            raise ValueError(f"edges[{k}] must be a pair of cloud indices (i, j), got {pair!r}") from None
+        if not (0 <= i < n and 0 <= j < n):
+            raise ValueError(f"edges[{k}] = ({i}, {j}): indices must be in [0, {n - 1}] for {n} clouds")
+        if i == j:
+            raise ValueError(f"edges[{k}] = ({i}, {j}) is a self edge: a cloud is not registered to itself")
+        key = (min(i, j), max(i, j))
+        if key in seen:
+            raise ValueError(f"edges[{k}] = ({i}, {j}) joins clouds already joined by an earlier edge")
+        seen.add(key)
+        out.append((i, j))
+    return out
+
+
+def edge_residual(edge: Edge, poses: np.ndarray) -> tuple[float, float]:
+    """(rotation degrees, translation) between the edge's ``T_i_j`` and ``inv(P_i) @ P_j``."""
+    predicted = invert(poses[edge.i]) @ poses[edge.j]
+    return (float(relative_rotation_error(edge.pose[:3, :3], predicted[:3, :3])),
+            float(relative_translation_error(edge.pose[:3, 3], predicted[:3, 3])))
+
+
+def chain_poses(n: int, edges) -> np.ndarray:
+    """Poses ``T_0_i`` chained from cloud 0 along a spanning tree of ``edges`` that takes
+    neighbours in the sequence first (smallest ``|i - j|``), then the highest score (Prim's
+    algorithm); (n, 4, 4) float64, NaN for clouds the edges do not reach."""
+    by_node: dict[int, list[Edge]] = {}
+    for e in edges:
+        by_node.setdefault(e.i, []).append(e)
+        by_node.setdefault(e.j, []).append(e)
+    poses = np.full((n, 4, 4), np.nan)
+    poses[0] = np.eye(4)
+    reached, heap, counter = {0}, [], 0
+
+    def push(node: int) -> None:
+        nonlocal counter
+        for e in by_node.get(node, []):
+            other = e.j if e.i == node else e.i
+            if other not in reached:
+                heapq.heappush(heap, (abs(e.i - e.j), -e.score, counter, node, e))
+                counter += 1
+
+    push(0)
+    while heap:
+        _, _, _, node, e = heapq.heappop(heap)
+        other = e.j if e.i == node else e.i
+        if other in reached:
+            continue
+        # P_j = P_i @ T_i_j, and P_i = P_j @ inv(T_i_j)
+        poses[other] = poses[node] @ (e.pose if node == e.i else invert(e.pose))
+        reached.add(other)
+        push(other)
+    return poses
+
+
+def _trust(edge: Edge, min_score: float) -> str | None:
+    """Why an edge is no constraint, or None."""
+    if not edge.converged:
+        return f"registration did not converge ({edge.reason or 'no reason given'})"
+    if not np.isfinite(edge.pose).all():
+        return "no pose"
+    if edge.score < min_score:
+        return f"score {edge.score:.3f} below min_score {min_score:g}"
+    if edge.information is None:
+        return edge.reason or "no information matrix"
+    return None
+
+
+def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "gtsam",
+                   rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE,
+                   translation_tolerance: float | None = None, timings: dict | None = None) -> MultiwayResult:
+    """Place ``n`` clouds from registered edges (see the module).
+
+    Args:
+        n: number of clouds, >= 2.
+        edges: :class:`~gcnet.multiway.result.Edge` objects (``pose`` = ``T_i_j``, cloud j's points
+            into cloud i's frame; ``information`` (6, 6) in the optimiser's frame, or None). They
+            are updated in place (status, reason, residuals) and returned in the result.
+        min_score: edges scoring below it are not constraints.
+        optimizer: "gtsam" or "open3d" (:mod:`gcnet.multiway.pose_graph`).
+        rotation_tolerance: degrees; translation_tolerance: the clouds' unit (None: 4 voxels of
+            the edges' median ``voxel_size``). An edge whose residual after optimisation
+            exceeds either is switched off.
+        timings: seconds already spent (pairwise, ...); "optimisation" and "total" are added.
+
+    Returns:
+        :class:`~gcnet.multiway.result.MultiwayResult`.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ValueError(f"n must be an integer >= 2 (clouds), got {n!r}")
+    edges = list(edges)
+    check_pairs(n, [(e.i, e.j) for e in edges])
+    if translation_tolerance is None:
+        voxels = [e.voxel_size for e in edges if e.voxel_size]
+        if not voxels:
+            raise ValueError("translation_tolerance is needed: no edge says its voxel_size")
+        translation_tolerance = TRANSLATION_TOLERANCE_VOXELS * float(np.median(voxels))
+    started = time.perf_counter()
+    for e in edges:
+        why = _trust(e, min_score)
+        e.status, e.reason = ("used", None) if why is None else ("rejected", why)
+    while True:
+        used = [e for e in edges if e.status == "used"]
+        initial = chain_poses(n, used)
+        placed = np.isfinite(initial).all(axis=(1, 2))
+        inside = [e for e in used if placed[e.i] and placed[e.j]]
+        poses = optimize(n, initial, [(e.i, e.j, e.pose, e.information, e.loop) for e in inside], optimizer,
+                         nodes=np.flatnonzero(placed).tolist())
+        worst, worst_excess = None, 1.0
+        for e in inside:
+            e.residual_rotation, e.residual_translation = edge_residual(e, poses)
+            excess = max(e.residual_rotation / rotation_tolerance, e.residual_translation / translation_tolerance)
+            if excess > worst_excess:
+                worst, worst_excess = e, excess
+        if worst is None:
+            break
+        worst.status = "rejected"
+        worst.reason = (f"disagrees with the other edges after optimisation: residual {worst.residual_rotation:.2f} deg, "
+                        f"{worst.residual_translation:.3g} (tolerance {rotation_tolerance:g} deg, {translation_tolerance:.3g})")
+    for e in edges:
+        if e.status == "rejected" and placed[e.i] and placed[e.j] and np.isfinite(e.pose).all():
+            e.residual_rotation, e.residual_translation = edge_residual(e, poses)
+    unplaced = {}
+    for k in np.flatnonzero(~placed).tolist():
+        own = [e for e in edges if k in (e.i, e.j)]
+        why = "; ".join(f"({e.i}, {e.j}): {e.reason}" for e in own) or "no edge"
+        unplaced[k] = f"no trusted edges connect it to cloud 0 (its edges: {why})"
+    timings = dict(timings or {})
+    timings["optimisation"] = time.perf_counter() - started
+    timings["total"] = sum(v for key, v in timings.items() if key != "total")
+    return MultiwayResult(poses=poses, placed=placed, edges=edges, unplaced=unplaced, timings=timings,
+                          optimizer=optimizer, min_score=float(min_score),
+                          tolerance=(float(rotation_tolerance), float(translation_tolerance)))
