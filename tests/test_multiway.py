@@ -26,7 +26,7 @@ pytest.importorskip("gtsam")
 
 @pytest.fixture(scope="module")
 def sequence():
-    return indoor_sequence(2, scans=9)
+    return indoor_sequence(4, scans=9)
 
 
 @pytest.fixture(scope="module")

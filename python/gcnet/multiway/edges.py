@@ -21,7 +21,7 @@ from .information import MIN_INLIERS, inlier_points, information_matrix
 from .pose_graph import information_frame
 from .result import Edge
 
-__all__ = ["ALL_PAIRS_UP_TO", "sequence_pairs", "loop_candidates", "make_edge", "INLIER_VOXELS"]
+__all__ = ["ALL_PAIRS_UP_TO", "sequence_pairs", "loop_candidates", "make_edge", "common_voxel_size", "INLIER_VOXELS"]
 
 ALL_PAIRS_UP_TO = 8
 LOOP_MIN_GAP = 3
@@ -29,6 +29,26 @@ LOOP_MIN_OVERLAP = 0.3
 CELLS_PER_CLOUD = 8
 UNREACHED_CANDIDATES = 4
 INLIER_VOXELS = 1.5  # an edge's inlier distance in voxels (fpfh-gc's own)
+
+
+# A voxel below the clouds' own point spacing leaves FPFH neighbourhoods too sparse: on the
+# synthetic street (clouds gridded at 0.4 m) per-pair automatic voxels of 0.25-0.4 m slid pairs
+# 10-20 m along the street with scores up to 0.7, a common 0.5 m voxel registered them all.
+SPACING_FACTOR = 1.25
+VOXEL_METHODS = ("fpfh", "fpfh-gc", "open3d-fpfh")
+
+
+def common_voxel_size(clouds) -> float:
+    """One working voxel for every pair of a multiway registration: the median of the automatic
+    voxels of the neighbours (i, i+1), and at least ``SPACING_FACTOR`` x the clouds' median point
+    spacing. One voxel for all edges also keeps their information matrices and tolerances on
+    one scale."""
+    from ..api import point_spacing
+    from ..methods.fpfh import auto_voxel_size
+
+    automatic = np.median([auto_voxel_size(a, b) for a, b in zip(clouds[:-1], clouds[1:])])
+    spacing = np.median([point_spacing(c) for c in clouds])
+    return float(max(automatic, SPACING_FACTOR * spacing))
 
 
 def sequence_pairs(n: int) -> list[tuple[int, int]]:
@@ -71,17 +91,21 @@ def make_edge(i: int, j: int, pose, score: float, converged: bool, reason, voxel
               seconds: float = 0.0) -> Edge:
     """An :class:`Edge` from a pairwise result (``pose`` = ``T_i_j``), its information matrix
     computed from the inliers of clouds[j] -> clouds[i] at ``INLIER_VOXELS`` voxels, in the
-    frame ``optimizer`` perturbs (None, with the reason, when there are too few inliers)."""
+    frame ``optimizer`` perturbs (None, with the reason, when there are too few inliers): GTSAM's
+    scaled as :mod:`.information` says, Open3D's the plain sum its tutorial uses."""
     pose = np.asarray(pose, dtype=np.float64)
     edge = Edge(int(i), int(j), pose, float(score), bool(converged), loop=abs(i - j) != 1,
-                voxel_size=float(voxel_size) if voxel_size else None, reason=reason, seconds=float(seconds))
+                voxel_size=float(voxel_size) if voxel_size else None, registration_reason=reason,
+                seconds=float(seconds))
     if not (converged and np.isfinite(pose).all() and voxel_size):
         return edge
     sigma = INLIER_VOXELS * float(voxel_size)
     in_j, in_i = inlier_points(clouds[j], clouds[i], pose, sigma, voxel_size=float(voxel_size))
     if len(in_j) < MIN_INLIERS:
-        edge.reason = f"{len(in_j)} inliers at {sigma:.3g}: too few for an information matrix"
+        edge.registration_reason = f"{len(in_j)} inliers at {sigma:.3g}: too few for an information matrix"
         return edge
-    points = in_j if information_frame(optimizer) == "j" else in_i
-    edge.information = information_matrix(points, sigma, weight=max(score, 1e-3))
+    if information_frame(optimizer) == "j":
+        edge.information = information_matrix(in_j, sigma, weight=max(score, 1e-3))
+    else:  # Open3D's own scale (its line process is tuned to it): the plain sum of G^T G
+        edge.information = information_matrix(in_i, 1.0, weight=len(in_i))
     return edge

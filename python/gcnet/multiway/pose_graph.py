@@ -11,7 +11,8 @@ values) and constraints ``(i, j, T_i_j, information (6, 6), loop)`` and returns 
   on the points in frame j;
 * ``"open3d"`` (the ``open3d`` extra): Open3D's ``PoseGraph`` and ``global_optimization`` with
   Levenberg-Marquardt and its line process on the loop closures (the multiway tutorial's
-  pipeline); its edges' information is in frame i (Open3D perturbs on the left).
+  pipeline); its edges' information is in frame i (Open3D perturbs on the left) and on the
+  tutorial's scale (the plain sum over the inliers).
 
 Each returns poses only; which constraints to trust is decided by the caller
 (:mod:`gcnet.multiway.solve`), from the residuals.
@@ -41,7 +42,7 @@ def _check(optimizer) -> str:
 
 
 def optimize(n: int, initial: np.ndarray, constraints, optimizer: str = "gtsam",
-             nodes=None) -> np.ndarray:
+             nodes=None, distance: float = 1.0) -> np.ndarray:
     """Optimise a pose graph.
 
     Args:
@@ -50,6 +51,8 @@ def optimize(n: int, initial: np.ndarray, constraints, optimizer: str = "gtsam",
         constraints: iterable of ``(i, j, T_i_j (4, 4), information (6, 6), loop: bool)``.
         optimizer: "gtsam" or "open3d".
         nodes: the node indices to optimise (default all); 0 must be among them.
+        distance: Open3D's ``max_correspondence_distance`` (the edges' inlier distance, which
+            its line process weighs residuals against, as in its tutorial); GTSAM ignores it.
 
     Returns:
         (n, 4, 4) float64 optimised ``T_0_i``, ``poses[0]`` the identity; rows of other nodes NaN.
@@ -57,9 +60,10 @@ def optimize(n: int, initial: np.ndarray, constraints, optimizer: str = "gtsam",
     _check(optimizer)
     nodes = sorted(range(n) if nodes is None else set(nodes))
     constraints = list(constraints)
-    run = _gtsam if optimizer == "gtsam" else _open3d
     poses = np.full((n, 4, 4), np.nan)
-    poses[nodes] = run(nodes, np.asarray(initial, dtype=np.float64), constraints)
+    initial = np.asarray(initial, dtype=np.float64)
+    poses[nodes] = _gtsam(nodes, initial, constraints) if optimizer == "gtsam" else \
+        _open3d(nodes, initial, constraints, distance)
     poses[0] = np.eye(4)
     return poses
 
@@ -82,7 +86,7 @@ def _gtsam(nodes, initial, constraints) -> np.ndarray:
     return np.stack([result.atPose3(k).matrix() for k in nodes])
 
 
-def _open3d(nodes, initial, constraints) -> np.ndarray:
+def _open3d(nodes, initial, constraints, distance: float) -> np.ndarray:
     from ..extras import require
 
     o3d = require("open3d", "register_multiway(optimizer='open3d')")
@@ -95,7 +99,7 @@ def _open3d(nodes, initial, constraints) -> np.ndarray:
         graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(
             index[j], index[i], _orthonormal(T), _symmetric(information), uncertain=bool(loop)))
     option = o3d.pipelines.registration.GlobalOptimizationOption(
-        max_correspondence_distance=1.0, edge_prune_threshold=0.25, preference_loop_closure=1.0, reference_node=0)
+        max_correspondence_distance=float(distance), edge_prune_threshold=0.25, preference_loop_closure=1.0, reference_node=0)
     with _quiet(o3d):
         o3d.pipelines.registration.global_optimization(
             graph, o3d.pipelines.registration.GlobalOptimizationLevenbergMarquardt(),

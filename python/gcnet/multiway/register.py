@@ -16,7 +16,7 @@ import numpy as np
 
 from .._inputs import as_cloud
 from ..verification import DEFAULT_MIN_SCORE, check_min_score
-from .edges import ALL_PAIRS_UP_TO, loop_candidates, make_edge, sequence_pairs
+from .edges import ALL_PAIRS_UP_TO, VOXEL_METHODS, common_voxel_size, loop_candidates, make_edge, sequence_pairs
 from .pose_graph import OPTIMIZERS
 from .result import Edge, MultiwayResult
 from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway
@@ -90,7 +90,8 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
         **options: :func:`gcnet.register`'s options for every pair (``seed``, ``voxel_size``, ...).
             ``refine`` defaults to True here: a pose graph is only as good as its edges, and the
             point-to-plane polish halves the edges' errors on the synthetic sequences at no
-            measurable cost.
+            measurable cost. ``voxel_size="auto"`` (the FPFH methods) is one voxel for every pair
+            (:func:`gcnet.multiway.edges.common_voxel_size`), never below the clouds' spacing.
 
     Returns:
         :class:`~gcnet.multiway.result.MultiwayResult`: ``poses`` (n, 4, 4) float64 ``T_0_i``
@@ -102,6 +103,8 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
     min_score = check_min_score(min_score)
     inputs, arrays = load_clouds(clouds)
     options.setdefault("refine", True)
+    if method in VOXEL_METHODS and options.get("voxel_size", "auto") == "auto":
+        options["voxel_size"] = common_voxel_size(arrays)
     n = len(arrays)
     auto = isinstance(edges, str)
     if auto and edges != "auto":

@@ -22,8 +22,9 @@ class Edge:
         loop: not a neighbour in the sequence (``|i - j| != 1``): a loop closure (Open3D's
             line process treats these as uncertain).
         voxel_size: the pairwise registration's working voxel (the clouds' unit), or None.
-        status: "used" (a constraint of the final graph) or "rejected"; reason: why rejected
-            (or the pairwise failure's reason).
+        status: "used" (a constraint of the final graph) or "rejected"; reason: why rejected;
+        registration_reason: the pairwise registration's own reason (why it did not converge),
+            or None.
         residual_rotation (degrees), residual_translation (the clouds' unit): between the
             edge's pose and the optimised poses; NaN if a cloud of the edge was not placed.
         seconds: the pairwise registration's wall time.
@@ -39,6 +40,7 @@ class Edge:
     voxel_size: float | None = None
     status: str = "used"
     reason: str | None = None
+    registration_reason: str | None = None
     residual_rotation: float = float("nan")
     residual_translation: float = float("nan")
     seconds: float = 0.0
@@ -47,7 +49,7 @@ class Edge:
     def to_dict(self) -> dict:
         return {"i": self.i, "j": self.j, "pose": self.pose.tolist(), "score": float(self.score),
                 "converged": bool(self.converged), "loop": bool(self.loop), "status": self.status,
-                "reason": self.reason, "residual_rotation": _num(self.residual_rotation),
+                "reason": self.reason, "registration_reason": self.registration_reason, "residual_rotation": _num(self.residual_rotation),
                 "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds)}
 
 

@@ -8,12 +8,18 @@ included) and
    and it has an information matrix;
 2. places the clouds that trusted edges connect to cloud 0 (the others are reported not
    placed, their pose NaN: never guessed);
-3. starts from poses chained along a spanning tree that prefers neighbours in the sequence
-   (then higher scores), and optimises the graph (:mod:`.pose_graph`: GTSAM with a Cauchy
+3. starts from poses chained along a spanning tree (:func:`chain_poses`) and optimises the graph (:mod:`.pose_graph`: GTSAM with a Cauchy
    kernel, or Open3D's line process);
 4. computes each trusted edge's residual (the rotation and translation between its pose and
    the optimised ``inv(P_i) @ P_j``); while the worst exceeds the tolerance, that edge is
-   switched off (it disagrees with the rest) and the graph re-optimised from step 2.
+   switched off (it disagrees with the rest) and the graph re-optimised from step 2;
+5. a loop closure (3 or more apart in the sequence) that is the only path between clouds and
+   cloud 0 cannot be checked so; it stays a constraint only if its score is at least
+   ``BRIDGE_MIN_SCORE`` (0.8), else it is switched off and its clouds are not placed.
+
+Steps 2-5 run from two starts (the chain along the sequence, the chain by score); the result
+is the one that places more clouds, then keeps more score in agreeing edges: a consensus of
+the two, so that neither a wrong edge in one chain nor a broken sequence decides alone.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import time
 import numpy as np
 
 from ..transforms import invert, relative_rotation_error, relative_translation_error
+from .edges import INLIER_VOXELS, LOOP_MIN_GAP
 from .pose_graph import optimize
 from .result import Edge, MultiwayResult
 
@@ -31,6 +38,10 @@ __all__ = ["solve_multiway", "chain_poses", "edge_residual", "DEFAULT_ROTATION_T
 
 DEFAULT_ROTATION_TOLERANCE = 5.0  # degrees
 TRANSLATION_TOLERANCE_VOXELS = 4.0  # an edge's translation residual beyond this many voxels disagrees
+# A loop closure that is a cloud's only path to cloud 0 has no residual to check it, and loop
+# closures are where look-alike places give wrong poses: such an edge needs this score. (On a
+# synthetic room a 0.50 loop closure, turned by 90 degrees, was the last scan's only edge.)
+BRIDGE_MIN_SCORE = 0.8
 
 
 def check_pairs(n: int, pairs) -> list[tuple[int, int]]:
@@ -64,10 +75,21 @@ def edge_residual(edge: Edge, poses: np.ndarray) -> tuple[float, float]:
             float(relative_translation_error(edge.pose[:3, 3], predicted[:3, 3])))
 
 
-def chain_poses(n: int, edges) -> np.ndarray:
-    """Poses ``T_0_i`` chained from cloud 0 along a spanning tree of ``edges`` that takes
-    neighbours in the sequence first (smallest ``|i - j|``), then the highest score (Prim's
-    algorithm); (n, 4, 4) float64, NaN for clouds the edges do not reach."""
+CHAIN_ORDERS = ("sequence", "score")
+
+
+def chain_poses(n: int, edges, order: str = "sequence") -> np.ndarray:
+    """Poses ``T_0_i`` chained from cloud 0 along a spanning tree of ``edges`` (Prim's
+    algorithm); (n, 4, 4) float64, NaN for clouds the edges do not reach. ``order`` "sequence"
+    takes the nearest neighbours in the sequence first (smallest ``|i - j|``), then the highest
+    score; "score" the highest score in steps of 0.1 first, then the nearest neighbours, then
+    the score. The start decides which minimum the optimiser finds, and each order has a case
+    the other loses (a wrong high-scoring loop closure; a broken chain bridged by a wrong close
+    loop closure when right far ones score higher), so :func:`solve_multiway` tries both."""
+    def key(e: Edge) -> tuple:
+        gap = abs(e.i - e.j)
+        return (gap, -e.score) if order == "sequence" else (-round(e.score, 1), gap, -e.score)
+
     by_node: dict[int, list[Edge]] = {}
     for e in edges:
         by_node.setdefault(e.i, []).append(e)
@@ -81,12 +103,12 @@ def chain_poses(n: int, edges) -> np.ndarray:
         for e in by_node.get(node, []):
             other = e.j if e.i == node else e.i
             if other not in reached:
-                heapq.heappush(heap, (abs(e.i - e.j), -e.score, counter, node, e))
+                heapq.heappush(heap, (*key(e), counter, node, e))
                 counter += 1
 
     push(0)
     while heap:
-        _, _, _, node, e = heapq.heappop(heap)
+        *_, node, e = heapq.heappop(heap)
         other = e.j if e.i == node else e.i
         if other in reached:
             continue
@@ -97,17 +119,68 @@ def chain_poses(n: int, edges) -> np.ndarray:
     return poses
 
 
+def _connected(edges, start: int = 0) -> set:
+    reached, frontier = {start}, [start]
+    while frontier:
+        node = frontier.pop()
+        for e in edges:
+            for a, b in ((e.i, e.j), (e.j, e.i)):
+                if a == node and b not in reached:
+                    reached.add(b)
+                    frontier.append(b)
+    return reached
+
+
+def _weak_bridges(edges) -> Edge | None:
+    """The lowest-scoring loop closure (``|i - j| >= LOOP_MIN_GAP``) scoring below
+    ``BRIDGE_MIN_SCORE`` without which some cloud loses its path to cloud 0, or None."""
+    reached = _connected(edges)
+    weak = [e for e in edges if abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE
+            and _connected([f for f in edges if f is not e]) != reached]
+    return min(weak, key=lambda e: e.score, default=None)
+
+
 def _trust(edge: Edge, min_score: float) -> str | None:
     """Why an edge is no constraint, or None."""
     if not edge.converged:
-        return f"registration did not converge ({edge.reason or 'no reason given'})"
+        return f"registration did not converge ({edge.registration_reason or 'no reason given'})"
     if not np.isfinite(edge.pose).all():
         return "no pose"
     if edge.score < min_score:
         return f"score {edge.score:.3f} below min_score {min_score:g}"
     if edge.information is None:
-        return edge.reason or "no information matrix"
+        return edge.registration_reason or "no information matrix"
     return None
+
+
+def _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance):
+    """Steps 2-5 of the module from the edges' current status, starting from ``order``'s chain;
+    the edges' status / reason / residuals are updated; returns (poses, placed)."""
+    while True:
+        used = [e for e in edges if e.status == "used"]
+        initial = chain_poses(n, used, order)
+        placed = np.isfinite(initial).all(axis=(1, 2))
+        inside = [e for e in used if placed[e.i] and placed[e.j]]
+        poses = optimize(n, initial, [(e.i, e.j, e.pose, e.information, e.loop) for e in inside], optimizer,
+                         nodes=np.flatnonzero(placed).tolist(), distance=distance)
+        worst, worst_excess = None, 1.0
+        for e in inside:
+            e.residual_rotation, e.residual_translation = edge_residual(e, poses)
+            excess = max(e.residual_rotation / rotation_tolerance, e.residual_translation / translation_tolerance)
+            if excess > worst_excess:
+                worst, worst_excess = e, excess
+        if worst is not None:
+            worst.status = "rejected"
+            worst.reason = (f"disagrees with the other edges after optimisation: residual "
+                            f"{worst.residual_rotation:.2f} deg, {worst.residual_translation:.3g} (tolerance "
+                            f"{rotation_tolerance:g} deg, {translation_tolerance:.3g})")
+            continue
+        weak = _weak_bridges(inside)
+        if weak is None:
+            return poses, placed
+        weak.status = "rejected"
+        weak.reason = (f"an unconfirmed loop closure: the only path between cloud 0 and the clouds beyond it, so "
+                       f"no residual can check it, and its score {weak.score:.3f} is below {BRIDGE_MIN_SCORE:g}")
 
 
 def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "gtsam",
@@ -140,27 +213,24 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
             raise ValueError("translation_tolerance is needed: no edge says its voxel_size")
         translation_tolerance = TRANSLATION_TOLERANCE_VOXELS * float(np.median(voxels))
     started = time.perf_counter()
+    trusted = {}
     for e in edges:
         why = _trust(e, min_score)
-        e.status, e.reason = ("used", None) if why is None else ("rejected", why)
-    while True:
-        used = [e for e in edges if e.status == "used"]
-        initial = chain_poses(n, used)
-        placed = np.isfinite(initial).all(axis=(1, 2))
-        inside = [e for e in used if placed[e.i] and placed[e.j]]
-        poses = optimize(n, initial, [(e.i, e.j, e.pose, e.information, e.loop) for e in inside], optimizer,
-                         nodes=np.flatnonzero(placed).tolist())
-        worst, worst_excess = None, 1.0
-        for e in inside:
-            e.residual_rotation, e.residual_translation = edge_residual(e, poses)
-            excess = max(e.residual_rotation / rotation_tolerance, e.residual_translation / translation_tolerance)
-            if excess > worst_excess:
-                worst, worst_excess = e, excess
-        if worst is None:
-            break
-        worst.status = "rejected"
-        worst.reason = (f"disagrees with the other edges after optimisation: residual {worst.residual_rotation:.2f} deg, "
-                        f"{worst.residual_translation:.3g} (tolerance {rotation_tolerance:g} deg, {translation_tolerance:.3g})")
+        trusted[id(e)] = ("used", None) if why is None else ("rejected", why)
+    distance = translation_tolerance / TRANSLATION_TOLERANCE_VOXELS * INLIER_VOXELS
+    attempts = []
+    for order in CHAIN_ORDERS:
+        for e in edges:
+            e.status, e.reason = trusted[id(e)]
+            e.residual_rotation = e.residual_translation = float("nan")
+        poses, placed = _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance)
+        # the consensus: most clouds placed, then the most score agreeing with the poses
+        support = (int(placed.sum()), sum(e.score for e in edges if e.status == "used"))
+        attempts.append((support, order, poses, placed, [(e.status, e.reason, e.residual_rotation,
+                                                          e.residual_translation) for e in edges]))
+    _, order, poses, placed, states = max(attempts, key=lambda a: a[0])
+    for e, state in zip(edges, states):
+        e.status, e.reason, e.residual_rotation, e.residual_translation = state
     for e in edges:
         if e.status == "rejected" and placed[e.i] and placed[e.j] and np.isfinite(e.pose).all():
             e.residual_rotation, e.residual_translation = edge_residual(e, poses)
