@@ -222,6 +222,7 @@ MINIMAL_ARGV = {
     "train": ["--data", "pairs"],
     "convert-weights": ["in.pth", "out.pt"],
     "batch": ["pairs.txt", "--out", "out"],
+    "multiway": ["a.ply", "b.ply", "--out", "trajectory.log"],
 }
 
 

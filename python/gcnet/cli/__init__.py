@@ -36,7 +36,7 @@ class _VersionAction(argparse.Action):
 # Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
 # `run` (a function of the parsed args returning an exit code) as the parser's default; the
 # options several commands share come from .options.
-COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.batch", "gcnet.cli.train",
+COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.batch", "gcnet.cli.multiway", "gcnet.cli.train",
                    "gcnet.cli.convert_weights"]
 
 
@@ -45,6 +45,7 @@ COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "g
 INTERRUPTED = {
     "eval": "The records of the pairs already done are kept: run the same command again to resume.",
     "batch": "The records of the pairs already done are kept: run the same command again to resume.",
+    "multiway": "The records of the edges already registered are kept: run the same command again to resume.",
     "train": "The last finished epoch is kept in {out}/last.pt: run again with --resume auto to go on.",
 }
 

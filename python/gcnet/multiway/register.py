@@ -21,7 +21,7 @@ from .pose_graph import OPTIMIZERS
 from .result import Edge, MultiwayResult
 from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway
 
-__all__ = ["register_multiway", "register_edges", "load_clouds"]
+__all__ = ["register_multiway", "register_edges", "load_clouds", "run_multiway", "multiway_options"]
 
 
 def load_clouds(clouds) -> tuple[list, list]:
@@ -102,29 +102,61 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
         raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {optimizer!r}")
     min_score = check_min_score(min_score)
     inputs, arrays = load_clouds(clouds)
+    if isinstance(edges, str) and edges != "auto":
+        raise ValueError(f"edges must be 'auto' or a list of (i, j) pairs, got {edges!r}")
+    pairs = "auto" if isinstance(edges, str) else check_pairs(len(arrays), edges)
+    return run_multiway(inputs, arrays, pairs, method=method, scheduler=scheduler, min_score=min_score,
+                        optimizer=optimizer, progress=progress, rotation_tolerance=rotation_tolerance,
+                        translation_tolerance=translation_tolerance, max_loop_edges=max_loop_edges,
+                        options=multiway_options(method, arrays, options))
+
+
+def multiway_options(method: str, arrays, options: dict) -> dict:
+    """The pairwise options of a multiway run: ``refine`` on unless given, and for the FPFH
+    methods one common voxel for every pair unless one is given (see :func:`register_multiway`)."""
+    options = dict(options)
     options.setdefault("refine", True)
     if method in VOXEL_METHODS and options.get("voxel_size", "auto") == "auto":
         options["voxel_size"] = common_voxel_size(arrays)
-    n = len(arrays)
-    auto = isinstance(edges, str)
-    if auto and edges != "auto":
-        raise ValueError(f"edges must be 'auto' or a list of (i, j) pairs, got {edges!r}")
-    first = sequence_pairs(n) if auto else check_pairs(n, edges)
+    return options
+
+
+def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: float, optimizer: str, progress: bool,
+                 rotation_tolerance: float, translation_tolerance, max_loop_edges, options: dict,
+                 known: dict | None = None, on_edge: Callable[[Edge], None] | None = None) -> MultiwayResult:
+    """The work of :func:`register_multiway` on checked inputs: ``pairs`` "auto" or checked (i, j)
+    pairs; ``known`` {(i, j): Edge} already registered (a resumed run: not registered again);
+    ``on_edge`` called with each newly registered edge; ``options`` the pairwise options as they
+    are (:func:`multiway_options`)."""
+    n, known = len(arrays), dict(known or {})
+    first = sequence_pairs(n) if pairs == "auto" else list(pairs)
     started = time.perf_counter()
-    bar = _progress(progress)
+    bar, total = _progress(progress), [0]
+
+    def stage(wanted) -> list[Edge]:
+        todo = [p for p in wanted if p not in known]
+        total[0] += len(wanted)  # the bar counts edges, the ones a resumed run already has included
+        bar.update(task, total=total[0], advance=len(wanted) - len(todo))
+
+        def done(edge: Edge) -> None:
+            known[(edge.i, edge.j)] = edge
+            if on_edge:
+                on_edge(edge)
+            bar.advance(task)
+
+        register_edges(inputs, arrays, todo, method=method, scheduler=scheduler, optimizer=optimizer,
+                       min_score=min_score, on_edge=done, **options)
+        return [known[p] for p in wanted]
+
     with bar:
-        task = bar.add_task("multiway", total=len(first), status="")
-        done = register_edges(inputs, arrays, first, method=method, scheduler=scheduler, optimizer=optimizer,
-                              min_score=min_score, on_edge=lambda e: bar.advance(task), **options)
-        if auto and n > ALL_PAIRS_UP_TO:
-            trusted = [e for e in done if e.converged and e.score >= min_score and e.information is not None]
-            loops = loop_candidates(arrays, chain_poses(n, trusted), [(e.i, e.j) for e in done], max_loop_edges)
-            bar.update(task, total=len(first) + len(loops))
-            done += register_edges(inputs, arrays, loops, method=method, scheduler=scheduler, optimizer=optimizer,
-                                   min_score=min_score, on_edge=lambda e: bar.advance(task), **options)
+        task = bar.add_task("multiway", total=0, status="")
+        edges = stage(first)
+        if pairs == "auto" and n > ALL_PAIRS_UP_TO:
+            trusted = [e for e in edges if e.converged and e.score >= min_score and e.information is not None]
+            edges += stage(loop_candidates(arrays, chain_poses(n, trusted), first, max_loop_edges))
     seconds = time.perf_counter() - started
-    information = sum(e.information_seconds for e in done)
+    information = sum(e.information_seconds for e in edges)
     timings = {"pairwise": seconds - information, "information": information}
-    done.sort(key=lambda e: (e.i, e.j))
-    return solve_multiway(n, done, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
+    edges.sort(key=lambda e: (e.i, e.j))
+    return solve_multiway(n, edges, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
                           translation_tolerance=translation_tolerance, timings=timings)
