@@ -101,6 +101,15 @@ def test_a_scan_that_overlaps_nothing_is_not_placed(sequence):
         assert rre < 3 and rte < 0.1
 
 
+def test_a_dask_run_gives_the_in_process_poses(sequence):
+    pytest.importorskip("distributed")
+    clouds = sequence.clouds[:3]
+    here = gcnet.register_multiway(clouds, progress=False)
+    there = gcnet.register_multiway(clouds, scheduler="local:1", progress=False)
+    assert np.array_equal(here.poses, there.poses)
+    assert [(e.i, e.j, e.score) for e in here.edges] == [(e.i, e.j, e.score) for e in there.edges]
+
+
 def test_solve_multiway_trusts_by_score_and_reports_the_reason(sequence):
     rng = np.random.default_rng(2)
     edges = _exact_edges(sequence, [(0, 1), (1, 2), (2, 3)], "gtsam", rng)
