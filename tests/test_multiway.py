@@ -101,6 +101,14 @@ def test_a_scan_that_overlaps_nothing_is_not_placed(sequence):
         assert rre < 3 and rte < 0.1
 
 
+def test_user_given_edges_are_the_only_ones_registered(sequence):
+    result = gcnet.register_multiway(sequence.clouds[:3], edges=[(1, 0), (2, 1)], progress=False)
+    assert [(e.i, e.j) for e in result.edges] == [(1, 0), (2, 1)]
+    for k in range(3):  # an edge (i, j) given as (1, 0) still means T_1_0: the poses come out right
+        rre, rte = transformation_errors(result.poses[k], sequence.poses[k])
+        assert rre < 2.0 and rte < 0.05
+
+
 def test_a_dask_run_gives_the_in_process_poses(sequence):
     pytest.importorskip("distributed")
     clouds = sequence.clouds[:3]
