@@ -5,7 +5,12 @@ order), so index-aligned Kabsch recovers the ground truth exactly.
 
 * ``make_kabsch``: the ground truth; putative correspondences are point k -> point k for the
   first half and point k -> point k + 1 for the rest, so the inlier ratio is known.
-* ``make_identity``: a bare identity matrix (no correspondences reported).
+* ``make_identity``: the identity, trusted (converged, score 1: a method that verifies its
+  own poses, wrongly), with no correspondences reported.
+* ``make_bare``: a bare identity matrix (no score: gcnet's builder verifies it, and finds
+  nothing to verify it with).
+* ``make_recording``: the identity, after appending the options it was built with to
+  ``BUILT_WITH`` (what each door passes a user's method).
 * ``make_flaky``: raises for a 150-point source, reports no convergence for a 160-point
   source, else as ``make_kabsch``.
 
@@ -50,9 +55,25 @@ def make_kabsch(**options):
 def make_identity(**options):
     def run(source, target):
         CALLS.append(len(source))
+        return RegistrationResult(np.eye(4), converged=True, score=1.0)
+
+    return run
+
+
+def make_bare(**options):
+    def run(source, target):
+        CALLS.append(len(source))
         return np.eye(4)
 
     return run
+
+
+BUILT_WITH: list[dict] = []
+
+
+def make_recording(**options):
+    BUILT_WITH.append(dict(options))
+    return lambda source, target: np.eye(4)
 
 
 def make_flaky(**options):

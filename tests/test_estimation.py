@@ -242,7 +242,7 @@ def test_ransac_same_seed_same_result_at_any_thread_count():
         assert a.inlier_rmse == other.inlier_rmse
 
 
-@pytest.mark.parametrize("seed", [0, 1, 7, 12345, 2**63 + 5])
+@pytest.mark.parametrize("seed", [0, 1, 7, 12345, 2**63 - 1])
 def test_ransac_other_seeds_succeed(seed):
     rng = np.random.default_rng(8)
     src, tgt, corr, inlier, T = synthetic_correspondences(rng, 0.1)
@@ -251,6 +251,15 @@ def test_ransac_other_seeds_succeed(seed):
     rre, rte, moved = pose_errors(res.transformation, T, src)
     assert rre < 1.0 and rte < 0.01 and moved < 0.01
     assert (res.inlier_mask & inlier).sum() >= 0.99 * inlier.sum()
+
+
+@pytest.mark.parametrize("seed, error", [(-1, ValueError), (2**63, ValueError), (1.0, TypeError), (True, TypeError)])
+def test_ransac_refuses_a_seed_outside_the_one_policy(seed, error):
+    """One seed policy everywhere: integers in [0, 2**63), as gcnet.register takes them."""
+    rng = np.random.default_rng(8)
+    src, tgt, corr, _, _ = synthetic_correspondences(rng, 0.1)
+    with pytest.raises(error, match="seed"):
+        ransac(src, tgt, corr, 0.03, seed=seed)
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from gcnet.evaluation.records import make_record, read_records
 from gcnet.evaluation.runner import run_evaluation
 from gcnet.result import RegistrationResult
 
-for _name in ("kabsch", "identity", "flaky", "interrupting"):
+for _name in ("kabsch", "identity", "bare", "flaky", "interrupting"):
     methods.register_method(f"fake-{_name}", getattr(fake_methods, f"make_{_name}"))
 
 # name -> (points, rotation degrees, translation, kind); 150 / 160 points trip make_flaky.
@@ -33,6 +33,9 @@ EXPECTED = {
     "fake-kabsch": {name: ("ok", True) for name in PAIRS},
     "fake-identity": {"a-big": ("ok", False), "b-small": ("ok", True), "c-outdoor": ("ok", True),
                       "d-raise": ("ok", False), "e-giveup": ("ok", False)},
+    # A bare matrix reports no score and no correspondences: eval verifies it as gcnet.register
+    # does, and a pose nothing can verify is not converged, however close it happens to be.
+    "fake-bare": {name: ("failed", False) for name in PAIRS},
     "fake-flaky": {"a-big": ("ok", True), "b-small": ("ok", True), "c-outdoor": ("ok", True),
                    "d-raise": ("failed", False), "e-giveup": ("failed", False)},
 }
@@ -60,7 +63,13 @@ def _run(dataset, method, out, **kwargs):
 
 
 def _comparable(records):
-    return {r["name"]: {k: v for k, v in r.items() if k not in ("seconds", "timings")} for r in records}
+    """Records without their clock readings (seconds, timings, info's total_seconds)."""
+    def without_clock(record):
+        kept = {k: v for k, v in record.items() if k not in ("seconds", "timings")}
+        kept["info"] = {k: v for k, v in record["info"].items() if k != "total_seconds"}
+        return kept
+
+    return {r["name"]: without_clock(r) for r in records}
 
 
 @pytest.mark.parametrize("method", sorted(EXPECTED))
@@ -72,7 +81,7 @@ def test_records_match_what_the_fake_methods_imply(pairs_dir, tmp_path, method):
         r = records[name]
         assert (r["status"], r["success"]) == (status, success), name
         assert r["rule"] == ("kitti" if PAIRS[name][3] == "outdoor-lidar" else "indoor")
-        if method == "fake-identity":
+        if method in ("fake-identity", "fake-bare"):
             assert r["inlier_ratio"] is None and r["rre"] == pytest.approx(PAIRS[name][1], abs=1e-6)
         elif status == "ok":
             n = PAIRS[name][0]
@@ -346,11 +355,12 @@ def test_data_specs_open_each_dataset_and_mvp_gets_its_losses(pairs_dir, tmp_pat
 def test_every_record_names_its_method_and_settings(pairs_dir, tmp_path):
     out = tmp_path / "out"
     _run(PairFolder(pairs_dir), "fake-kabsch", out, options={"voxel_size": 0.25}, limit=2, plots=False,
-         data_label="pairs", inlier_threshold=0.2)
+         data_label="pairs", inlier_ratio_distance=0.2)
     header = json.loads((out / "run.json").read_text())
     for record in read_records(out / "pairs.jsonl"):
         assert record["method"] == "fake-kabsch"
-        assert record["settings"] == {"options": {"voxel_size": 0.25}, "data": "pairs", "inlier_threshold": 0.2}
+        assert record["settings"] == {"options": {"voxel_size": 0.25}, "data": "pairs", "inlier_ratio_distance": 0.2,
+                                      "min_score": 0.5}
         assert {"method": record["method"], **record["settings"]} == header
 
 

@@ -266,6 +266,7 @@ def test_the_demo_picture_is_ignored_in_a_clone():
 
 def test_help_of_register_names_every_built_in_method():
     from gcnet import api
+    from gcnet.methods._foreign import point_spacing
 
     builtin = [name for name in methods.available_methods() if methods.describe_method(name).builtin]
     assert len(builtin) >= 4
@@ -303,11 +304,12 @@ def test_a_voxel_far_below_the_point_spacing_is_named_when_registration_fails(rn
     from scipy.spatial import cKDTree
 
     from gcnet import api
+    from gcnet.methods._foreign import point_spacing
 
     source = rng.random((3000, 3))  # metre data: about 0.05 m between neighbours
     target = source + [0.1, 0.0, 0.0]
     spacing = float(np.median(cKDTree(source).query(source[::1], k=2)[0][:, 1]))
-    assert api.point_spacing(source) == pytest.approx(spacing, rel=0.05)
+    assert point_spacing(source) == pytest.approx(spacing, rel=0.05)
     result = api.register(source, target, voxel_size=0.0001)
     assert not result.converged
     assert "voxel_size=0.0001 is far below the source's point spacing" in result.info["reason"]

@@ -160,7 +160,7 @@ def test_the_command_line_takes_viewpoint_and_auto_voxel(tmp_path):
 
     parser = build_parser()
     args = parser.parse_args(["register", "a.ply", "b.ply", "--viewpoint", "1,2,3", "--voxel-size", "auto"])
-    assert register_options(args) == {"voxel_size": "auto", "seed": 0, "viewpoint": (1.0, 2.0, 3.0)}
+    assert register_options(args) == {"voxel_size": "auto", "viewpoint": (1.0, 2.0, 3.0)}  # only what was given
     for bad in (["--viewpoint", "sensor"], ["--viewpoint", "1,2"], ["--voxel-size", "-1"], ["--voxel-size", "x"]):
         with pytest.raises(SystemExit):
             parser.parse_args(["register", "a.ply", "b.ply", *bad])

@@ -54,8 +54,7 @@ def test_open3d_fpfh_registers_a_pair(kitchen):
 
 def test_open3d_fpfh_through_gcnet_register_with_its_options(kitchen):
     source, target, T_gt = kitchen
-    result = gcnet.register(source, target, method="open3d-fpfh", voxel_size="auto", refine=True, num_threads=1,
-                            num_samples=100)
+    result = gcnet.register(source, target, method="open3d-fpfh", voxel_size="auto", refine=True, num_threads=1)
     rre, rte = transformation_errors(result.transformation, T_gt)
     assert result.converged and rre < 15.0 and rte < 0.3
     assert "icp" in result.timings and result.info["voxel_size"] > 0

@@ -249,6 +249,25 @@ def power_of_two_scale(peak: float) -> int:
     return -math.frexp(peak)[1]
 
 
+# Seeds are whole numbers in [0, 2**63): numpy's generators refuse negatives, the native core
+# takes a uint64, and one range for every door means a seed valid at one is valid at all.
+MAX_SEED = 2**63 - 1
+
+
+def seed(value, name: str = "seed") -> int:
+    """A seed: an integer in [0, 2**63) (a float would be truncated silently, so it is refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{name} must be in [0, 2**63 - 1], got {value}")
+    return int(value)
+
+
+def derived_seed(base: int, offset: int) -> int:
+    """The seed ``offset`` draws on from ``base``, kept inside [0, 2**63) (wrapping around)."""
+    return (int(base) + int(offset)) % (MAX_SEED + 1)
+
+
 def thread_count(num_threads) -> int:
     """0 tells the native core to use the process-wide default."""
     if num_threads is None:

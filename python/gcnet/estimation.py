@@ -8,8 +8,6 @@ and the transform is mapped back; coordinates farther than 1e12 from their cloud
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 
 from . import _native
@@ -25,6 +23,7 @@ from ._validation import (
     thread_count,
     unit_interval,
 )
+from ._validation import seed as checked_seed
 from .result import RegistrationResult
 from .transforms import as_transform
 
@@ -126,7 +125,7 @@ def ransac(
         max_iterations: the most hypotheses drawn, >= 1.
         confidence: in (0, 1), see above.
         edge_ratio: in (0, 1], the edge-length check (see above).
-        seed: an integer (taken modulo 2**64).
+        seed: an integer in [0, 2**63), as everywhere in gcnet.
         polish: run the GNC polish after the refit (see above).
 
     Returns:
@@ -148,15 +147,14 @@ def ransac(
     iterations = positive_int(max_iterations, "max_iterations")
     confidence = unit_interval(confidence, "confidence")
     edge_ratio = unit_interval(edge_ratio, "edge_ratio", include_one=True)
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+    seed = checked_seed(seed)
     s, t = _pairs(sp[corr[:, 0]], tp[corr[:, 1]], ("source", "target"))
     if len(s) < 3:
         return RegistrationResult(np.eye(4), correspondences=corr, inlier_mask=np.zeros(len(corr), bool),
                                   converged=False, info={"reason": "fewer than 3 correspondences"})
     cs, ct = s.mean(axis=0), t.mean(axis=0)
     out = _native.ransac(recentred_float32(s, cs, "source"), recentred_float32(t, ct, "target"), threshold,
-                         iterations, confidence, edge_ratio, int(seed) & 0xFFFFFFFFFFFFFFFF,
+                         iterations, confidence, edge_ratio, seed,
                          thread_count(num_threads), polish=bool(polish))
     mask = out["inliers"].astype(bool)
     result = RegistrationResult(

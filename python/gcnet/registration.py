@@ -25,7 +25,7 @@ import numpy as np
 
 from . import estimation, geometry, matching, transforms
 from ._timing import StageTimer
-from ._validation import as_points, non_negative_int, positive_float
+from ._validation import as_points, derived_seed, non_negative_int, positive_float
 from .result import RegistrationResult
 from .verification import DEFAULT_MIN_SCORE, settle_pose, verify_pose
 
@@ -106,7 +106,8 @@ def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_
             break
         pairs = np.stack([rest, rest], axis=1)
         runner_up = estimation.ransac(src_corr, tgt_corr, pairs, threshold, max_iterations=max_iterations,
-                                      confidence=confidence, seed=seed + round_ + 1, num_threads=num_threads)
+                                      confidence=confidence, seed=derived_seed(seed, round_ + 1),
+                                      num_threads=num_threads)
         if not runner_up.converged or runner_up.num_inliers < 3:
             break
         latest = runner_up.transformation

@@ -17,6 +17,7 @@ from . import options
 from .batch import add_scheduler
 
 PAIR_TABLE_LIMIT = 20
+INLIER_RATIO_DISTANCE = 0.10  # 3DMatch's: a putative correspondence within 10 cm under the ground truth
 PIPED_WIDTH = 400  # columns when stdout is not a terminal: wide enough that nothing wraps
 
 
@@ -31,10 +32,15 @@ def run(args) -> int:
         from ..batch import parse_scheduler
 
         parse_scheduler(args.scheduler)  # a bad --scheduler fails before the data is opened
+    distance = args.inlier_ratio_distance
+    if args.old_inlier_threshold is not None:
+        options.deprecated_flag("gcnet eval", "--inlier-threshold", "--inlier-ratio-distance")
+        distance = args.old_inlier_threshold if distance is None else distance
     dataset = open_dataset(args.data, args.split, args.gt_root)
     summary = run_evaluation(dataset, args.method, args.out, options=options.register_options(args),
                              workers=args.workers, limit=args.limit, threads=args.threads,
-                             inlier_threshold=args.inlier_threshold, data_label=args.data,
+                             inlier_ratio_distance=INLIER_RATIO_DISTANCE if distance is None else distance,
+                             min_score=args.min_score, data_label=args.data,
                              progress=options.progress(args), scheduler=args.scheduler)
     # Piped to a file, rich would wrap the tables at 80 columns and fold the pair names.
     console = Console() if sys.stdout.isatty() else Console(width=PIPED_WIDTH)
@@ -55,10 +61,15 @@ def add_parser(subparsers) -> None:
                    help="3DMatch ground truth folder, <benchmark>/<scene>/gt.log (default: ROOT/benchmarks)")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate only the first N pairs "
                                                                         "(default: all)")
-    p.add_argument("--inlier-threshold", type=float, default=0.10, metavar="D",
-                   help="inlier-ratio distance in the clouds' unit")
-    options.add_method_options(p, factories=True, seed_default=None,
-                               seed_help="random seed of the method (default: the method's, 0)")
+    p.add_argument("--inlier-ratio-distance", type=float, default=None, metavar="D",
+                   help="the inlier ratio's distance in the clouds' unit: a putative correspondence within D of "
+                        "its partner under the ground truth counts (scores the method; not RANSAC's threshold; "
+                        f"default: {INLIER_RATIO_DISTANCE:g})")
+    # The old spelling, kept for scripts (a deprecation note on stderr).
+    p.add_argument("--inlier-threshold", dest="old_inlier_threshold", type=float, default=None, metavar="D",
+                   help="deprecated spelling of --inlier-ratio-distance (default: that option's)")
+    options.add_min_score(p)
+    options.add_method_options(p, factories=True)
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="worker processes on this machine (no Dask needed; --scheduler local:N is the same on Dask)")
     add_scheduler(p)

@@ -96,6 +96,24 @@ def add_quiet(parser, shows: str | None = "a progress bar on stderr") -> None:
     parser.add_argument("--quiet", action="store_true", help=text)
 
 
+def add_min_score(parser, help: str = "verification score in [0, 1] at and above which a pose counts as "
+                                      "converged, as in gcnet register") -> None:
+    """--min-score, with the verification's default (read without loading the native core)."""
+    from ..verification import DEFAULT_MIN_SCORE
+
+    parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, metavar="S", help=help)
+
+
+def deprecated_flag(command: str, old: str, new: str) -> None:
+    """Say on stderr (and as a DeprecationWarning) that ``old`` is now spelt ``new``."""
+    import sys
+    import warnings
+
+    message = f"{old} is now {new} (the old spelling still works, for now)"
+    warnings.warn(message, DeprecationWarning, stacklevel=2)
+    print(f"{command}: note: {message}", file=sys.stderr)
+
+
 def progress(args) -> bool:
     """Whether to show progress output."""
     return not args.quiet
@@ -142,10 +160,10 @@ def viewpoint(text: str):
     return tuple(point)
 
 
-def add_method_options(parser, *, factories: bool = False, seed_default: int | None = 0,
-                       seed_help: str | None = None) -> None:
+def add_method_options(parser, *, factories: bool = False) -> None:
     """--method, --voxel-size, --refine, --seed and the learned method's options (read back by
-    :func:`register_options`)."""
+    :func:`register_options`); each defaults to None, "not given", so that the method's own
+    default holds (the same through every command)."""
     add_method(parser, factories=factories)
     parser.add_argument("--voxel-size", type=voxel_size, default=None, metavar="V",
                         help="working voxel in the clouds' unit, or auto: chosen from the clouds (default: the "
@@ -155,10 +173,8 @@ def add_method_options(parser, *, factories: bool = False, seed_default: int | N
                         help="FPFH methods: where the normals face: auto (each cloud's frame origin, its sensor, "
                              "unless far off the cloud, then its centroid; a .pcd's VIEWPOINT when it has one), "
                              "origin, centroid, or a point X,Y,Z for both clouds (default: auto)")
-    if seed_help:
-        add_seed(parser, seed_default, seed_help)
-    else:
-        add_seed(parser, seed_default)
+    add_seed(parser, None, "random seed of the method: the same seed gives the same result at any thread count "
+                           "(default: the method's, 0 for gcnet's own)")
     group = parser.add_argument_group("learned method (--method gcnet)")
     group.add_argument("--weights", default=None, metavar="CKPT",
                        help="checkpoint: one written by `gcnet train` / `gcnet convert-weights`, or an authors' "

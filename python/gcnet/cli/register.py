@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 from .._inputs import drop_nonfinite
-from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
+from ..verification import UNIT_RATIO
 from . import options
 from .outputs import STDOUT, check_outputs
 
@@ -163,8 +163,8 @@ def add_parser(subparsers) -> None:
                         "and the report to stderr (default: print only)")
     p.add_argument("--save-aligned", default=None, metavar="FILE",
                    help="also write the transformed source cloud here (default: not written)")
-    p.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, metavar="S",
-                   help="verification score in [0, 1] at and above which the pose is trusted (exit status 0)")
+    options.add_min_score(p, help="verification score in [0, 1] at and above which the pose is trusted (exit "
+                                  "status 0)")
     p.add_argument("--write-anyway", action="store_true",
                    help="write --out / --save-aligned even when the pose is not trusted (exit status is still 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png",

@@ -9,7 +9,8 @@ Into ``out/`` go:
   run killed as it began leaves it empty) is named and rewritten from the records, which
   carry the same settings;
 * ``pairs.jsonl``: one record per pair (:mod:`.records`), appended and flushed as each pair
-  ends, each naming its run (``method`` and ``settings``: options, data, inlier threshold),
+  ends, each naming its run (``method`` and ``settings``: options, data, inlier-ratio distance,
+  min_score),
   so records of another run appended to the file are refused, not summarised under this
   run's name. Re-running skips the pairs already recorded (a torn last line is dropped and redone);
 * ``run.lock``: held (``fcntl.flock``) while a run works in the folder, so a second run on
@@ -48,45 +49,47 @@ PAIRS_FILE, RUN_FILE, SUMMARY_FILE, LOCK_FILE = "pairs.jsonl", "run.json", "summ
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 _worker_method = None
-_worker_threshold = 0.10
+_worker_scoring = (0.10, None)  # (inlier-ratio distance, min_score) of the worker's run
 
 
 # ---------------------------------------------------------------------------- the method
 
 
 def build_method(name: str, options: dict, threads: int | None):
-    """The method ``name`` built with ``options`` (and ``num_threads=threads`` when set); a
-    "module:attribute" name is registered on the fly."""
-    if name not in methods.available_methods() and ":" in name:
-        methods.register_method(name, name)
-    if threads:
-        options = dict(options, num_threads=threads)
-    return methods.get_method(name, **options)
+    """The method ``name`` built as :func:`gcnet.register` builds it
+    (:func:`gcnet.methods.builder.build_method`: only the options given, refused alike for
+    every method), with ``num_threads=threads`` when set."""
+    from ..methods.builder import build_method as build
+
+    return build(name, dict(options, num_threads=threads) if threads else options)
 
 
-def _init_worker(name: str, spec: str, options: dict, threads: int | None, threshold: float) -> None:
-    global _worker_method, _worker_threshold
+def _init_worker(name: str, spec: str, options: dict, threads: int | None, scoring: tuple) -> None:
+    global _worker_method, _worker_scoring
     if threads:  # the process-wide default too, for kernels a method calls without num_threads
         from ..threads import set_num_threads
 
         set_num_threads(threads)
     methods.register_method(name, spec)
     _worker_method = build_method(name, options, threads)
-    _worker_threshold = threshold
+    _worker_scoring = scoring
 
 
-def _run_pair(method, task, threshold: float) -> dict:
+def _run_pair(method, task, scoring: tuple) -> dict:
+    """One pair's record: ``method`` (a BuiltMethod) run and verified as :func:`gcnet.register`
+    runs it; ``scoring`` is (inlier-ratio distance, min_score)."""
     index, source, target, T_gt, metadata = task
+    inlier_ratio_distance, min_score = scoring
     started = time.perf_counter()
     try:
-        outcome = methods.as_result(method(source, target))
+        outcome = method.register(source, target, min_score=min_score)
     except Exception as exc:  # any failure of the method is a result, never the end of the run
         outcome = exc
-    return make_record(index, outcome, T_gt, metadata, source, time.perf_counter() - started, threshold)
+    return make_record(index, outcome, T_gt, metadata, source, time.perf_counter() - started, inlier_ratio_distance)
 
 
 def _worker_task(task) -> dict:
-    return _run_pair(_worker_method, task, _worker_threshold)
+    return _run_pair(_worker_method, task, _worker_scoring)
 
 
 _dask_methods: dict = {}
@@ -94,7 +97,7 @@ _dask_methods: dict = {}
 
 def _dask_task(setup: tuple, task) -> dict:
     """One pair on a Dask worker; the method is built once per worker process and ``setup``
-    (name, spec, options, threads, inlier threshold)."""
+    (name, spec, options, threads, scoring)."""
     key = repr(setup)
     if key not in _dask_methods:
         name, spec, options, threads, _ = setup
@@ -163,8 +166,21 @@ def canonical_data_label(label: str) -> str:
     return os.path.realpath(label) if label else label
 
 
+def _current_header(header: dict) -> dict:
+    """A header in today's spelling: a run recorded before the rename had ``inlier_threshold``
+    for the inlier-ratio distance and no ``min_score`` (the default then held)."""
+    header = dict(header)
+    if "inlier_threshold" in header and "inlier_ratio_distance" not in header:
+        header["inlier_ratio_distance"] = header.pop("inlier_threshold")
+    if "min_score" not in header:
+        from ..verification import DEFAULT_MIN_SCORE
+
+        header["min_score"] = DEFAULT_MIN_SCORE
+    return header
+
+
 def _same_run(previous: dict, header: dict) -> bool:
-    a, b = dict(previous), dict(header)
+    a, b = _current_header(previous), _current_header(header)
     a["data"], b["data"] = canonical_data_label(a.get("data", "")), canonical_data_label(b.get("data", ""))
     return a == b
 
@@ -277,16 +293,18 @@ def _pool(workers: int, initargs: tuple, threads: int | None):
 
 
 def run_evaluation(dataset, method: str, out, *, options: dict | None = None, workers: int = 1,
-                   limit: int | None = None, threads: int | None = None, inlier_threshold: float = 0.10,
-                   data_label: str = "", progress: bool = True, plots: bool = True,
-                   scheduler: str | None = None) -> dict:
+                   limit: int | None = None, threads: int | None = None, inlier_ratio_distance: float = 0.10,
+                   min_score: float | None = None, data_label: str = "", progress: bool = True,
+                   plots: bool = True, scheduler: str | None = None, **deprecated) -> dict:
     """Evaluate ``method`` on the first ``limit`` pairs of ``dataset`` (all when None).
 
     Args:
         dataset: indexable pairs (see the module docstring).
         method: a name known to :mod:`gcnet.methods` or a "module:factory" path.
         out: the results folder (created).
-        options: keyword options for the method's factory (voxel_size, weights, ...).
+        options: keyword options for the method's factory (voxel_size, weights, ...): only
+            those set, so the method keeps its own defaults, exactly as :func:`gcnet.register`
+            passes them (one builder, :func:`gcnet.methods.builder.build_method`).
         workers: processes of a multiprocessing pool on this machine (no Dask needed); 1 runs
             in this process.
         threads: threads per method (None: the method's default with one worker, else
@@ -295,7 +313,13 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
             ``workers=N``) or a scheduler address "tcp://HOST:PORT" (see :mod:`gcnet.batch`);
             the pairs are read here and sent to the workers, and the records written here, as
             they complete. Not with ``workers > 1``.
-        inlier_threshold: distance for the inlier ratio (0.10 m).
+        inlier_ratio_distance: the distance under the ground truth within which a putative
+            correspondence counts for the inlier ratio (0.10 m; it scores the method, it is not
+            RANSAC's inlier threshold). Spelt ``inlier_threshold`` before (still taken, with a
+            DeprecationWarning).
+        min_score: the verification score at and above which a pose counts as converged, as
+            :func:`gcnet.register`'s (None: :data:`gcnet.verification.DEFAULT_MIN_SCORE`); a
+            method that verifies no pose itself is verified as register() verifies it.
         data_label: how the data was named (recorded in run.json and the summary).
         progress: show a progress bar on stderr. plots: write the PNGs.
 
@@ -303,6 +327,10 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
         The summary dict (also written to ``out/summary.json``), with ``records``: the
         selected pairs' records in dataset order.
     """
+    inlier_ratio_distance = _renamed(deprecated, inlier_ratio_distance)
+    from ..verification import DEFAULT_MIN_SCORE, check_min_score
+
+    min_score = check_min_score(DEFAULT_MIN_SCORE if min_score is None else min_score)
     options = dict(options or {})
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
@@ -318,8 +346,22 @@ def run_evaluation(dataset, method: str, out, *, options: dict | None = None, wo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with _locked(out):
-        return _run_in(out, dataset, method, options, workers, limit, threads, inlier_threshold, data_label,
-                       progress, plots, scheduler)
+        return _run_in(out, dataset, method, options, workers, limit, threads, (inlier_ratio_distance, min_score),
+                       data_label, progress, plots, scheduler)
+
+
+def _renamed(deprecated: dict, inlier_ratio_distance: float) -> float:
+    """run_evaluation's old keyword ``inlier_threshold`` (a DeprecationWarning); others refused."""
+    old = deprecated.pop("inlier_threshold", None)
+    if deprecated:
+        raise TypeError(f"run_evaluation() got an unexpected keyword argument {next(iter(deprecated))!r}")
+    if old is None:
+        return inlier_ratio_distance
+    import warnings
+
+    warnings.warn("run_evaluation(inlier_threshold=) is now inlier_ratio_distance= (it scores correspondences "
+                  "against the ground truth; it is not RANSAC's inlier threshold)", DeprecationWarning, stacklevel=3)
+    return old
 
 
 def _on_dask(dataset, names, todo, setup: tuple, scheduler: str, threads):
@@ -347,10 +389,12 @@ def _on_dask(dataset, names, todo, setup: tuple, scheduler: str, threads):
     yield from unreadable
 
 
-def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit, threads, inlier_threshold: float,
+def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit, threads, scoring: tuple,
             data_label: str, progress: bool, plots: bool, scheduler: str | None = None) -> dict:
-    """run_evaluation's work, in ``out`` and under its lock."""
-    settings = {"options": json_safe(options), "data": data_label, "inlier_threshold": inlier_threshold}
+    """run_evaluation's work, in ``out`` and under its lock; ``scoring`` is (inlier-ratio
+    distance, min_score)."""
+    settings = {"options": json_safe(options), "data": data_label, "inlier_ratio_distance": scoring[0],
+                "min_score": scoring[1]}
     header = {"method": method, **settings}
     pairs_path = out / PAIRS_FILE
     _check_run_file(out / RUN_FILE, header, read_records(pairs_path))
@@ -362,7 +406,7 @@ def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit,
     local = build_method(method, options, threads)  # fails here, before any pair, on bad options
     pool = None
     if workers > 1 and len(todo) > 1:
-        initargs = (method, methods.method_spec(method), options, threads, inlier_threshold)
+        initargs = (method, methods.method_spec(method), options, threads, scoring)
         pool = _pool(min(workers, len(todo)), initargs, threads)
     counts = collections.Counter()
     try:
@@ -377,7 +421,7 @@ def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit,
                 bar.update(task_id, advance=1, status=progress_status(counts))
 
             if scheduler is not None and todo:
-                setup = (method, methods.method_spec(method), options, threads, inlier_threshold)
+                setup = (method, methods.method_spec(method), options, threads, scoring)
                 for record in _on_dask(dataset, names, todo, setup, scheduler, threads):
                     finish(record)
                 todo = []
@@ -386,7 +430,7 @@ def _run_in(out: Path, dataset, method: str, options: dict, workers: int, limit,
                 if record is not None:
                     pending.append(_Ready(record))
                 elif pool is None:
-                    pending.append(_Ready(_run_pair(local, task, inlier_threshold)))
+                    pending.append(_Ready(_run_pair(local, task, scoring)))
                 else:
                     pending.append(pool.apply_async(_worker_task, (task,)))
                 # Ready heads go at once; with a pool, wait for the head only once the window is full.

@@ -15,46 +15,48 @@ Every method ends in the one back end, :func:`gcnet.registration.register_descri
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from ..result import RegistrationResult
 
-__all__ = ["MethodInfo", "as_result", "available_methods", "describe_method", "get_method", "method_spec",
-           "register_method",
-           "unregister_method"]
+__all__ = ["MethodInfo", "as_result", "available_methods", "describe_method", "get_factory", "get_method",
+           "method_spec", "register_method", "unregister_method"]
 
 Method = Callable[[np.ndarray, np.ndarray], "RegistrationResult | np.ndarray"]
 Factory = Callable[..., Method]
 
-_BUILTIN_SPECS = {
-    "fpfh": "gcnet.methods.fpfh:make_fpfh",
-    "fpfh-gc": "gcnet.methods.fpfh:make_fpfh_gc",
-    "gcnet": "gcnet.methods.gcnet:make_gcnet",
-    "open3d-fpfh": "gcnet.methods.open3d_fpfh:make_open3d_fpfh",
-}
-_SUMMARIES = {
-    "fpfh": "single-scale FPFH (5 voxels) + mutual matching + RANSAC, training-free",
-    "fpfh-gc": "FPFH at 8, 5 and 3 voxels + GCNet's consistent voting + RANSAC, training-free (the default)",
-    "gcnet": "a trained GCNet (weights=PATH): learned h/m/l descriptors + consistent voting + RANSAC",
-    "open3d-fpfh": "Open3D's global-registration recipe (FPFH + feature-matching RANSAC), the peer baseline",
-}
-# name -> a factory or its "module:attribute" path; resolved on every lookup, never cached, so
-# that registering a name again takes effect at once.
-_registry: dict[str, Factory | str] = dict(_BUILTIN_SPECS)
-_summaries: dict[str, str] = dict(_SUMMARIES)
-
-
 @dataclass(frozen=True)
 class MethodInfo:
-    """What :func:`describe_method` tells about one method."""
+    """One row of the method table (what :func:`describe_method` tells about a method)."""
 
     name: str
     summary: str
     spec: str | None  # "module:attribute" a fresh process can import, or None (a lambda, a closure)
     builtin: bool  # one of gcnet's own, as shipped (not re-registered)
+    # the factory or its "module:attribute" path; a path is resolved on every lookup, never
+    # cached, so that registering a name again takes effect at once
+    factory: Factory | str | None = field(default=None, repr=False, compare=False)
+
+
+def _builtin(name: str, spec: str, summary: str) -> MethodInfo:
+    return MethodInfo(name, summary, spec, True, spec)
+
+
+_BUILTINS = {info.name: info for info in (
+    _builtin("fpfh", "gcnet.methods.fpfh:make_fpfh",
+             "single-scale FPFH (5 voxels) + mutual matching + RANSAC, training-free"),
+    _builtin("fpfh-gc", "gcnet.methods.fpfh:make_fpfh_gc",
+             "FPFH at 8, 5 and 3 voxels + GCNet's consistent voting + RANSAC, training-free (the default)"),
+    _builtin("gcnet", "gcnet.methods.gcnet:make_gcnet",
+             "a trained GCNet (weights=PATH): learned h/m/l descriptors + consistent voting + RANSAC"),
+    _builtin("open3d-fpfh", "gcnet.methods.open3d_fpfh:make_open3d_fpfh",
+             "Open3D's global-registration recipe (FPFH + feature-matching RANSAC), the peer baseline"),
+)}
+# The one table: name -> MethodInfo.
+_methods: dict[str, MethodInfo] = dict(_BUILTINS)
 
 
 def _resolve(spec: str):
@@ -82,38 +84,35 @@ def register_method(name: str, factory: Factory | str, summary: str = "") -> Non
         raise ValueError("a method name must be a non-empty string")
     if not (callable(factory) or isinstance(factory, str)):
         raise TypeError(f"factory must be callable or a 'module:attribute' string, got {type(factory).__name__}")
-    _registry[name] = factory
-    _summaries[name] = summary or (factory if isinstance(factory, str) else getattr(factory, "__doc__", "") or "")
+    summary = summary or (factory if isinstance(factory, str) else getattr(factory, "__doc__", "") or "")
+    lines = summary.strip().splitlines()
+    spec = factory if isinstance(factory, str) else _importable_spec(factory)
+    _methods[name] = MethodInfo(name, lines[0] if lines else "", spec, False, factory)
 
 
 def unregister_method(name: str) -> None:
     """Remove method ``name``; a built-in one returns to gcnet's own factory."""
     _check_known(name)
-    if name in _BUILTIN_SPECS:
-        _registry[name], _summaries[name] = _BUILTIN_SPECS[name], _SUMMARIES[name]
+    if name in _BUILTINS:
+        _methods[name] = _BUILTINS[name]
     else:
-        del _registry[name]
-        _summaries.pop(name, None)
+        del _methods[name]
 
 
 def available_methods() -> list[str]:
     """The registered method names, sorted."""
-    return sorted(_registry)
+    return sorted(_methods)
 
 
 def _check_known(name: str) -> None:
-    if name not in _registry:
+    if name not in _methods:
         raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods()) or 'none'}")
 
 
 def describe_method(name: str) -> MethodInfo:
     """Name, one-line summary, importable path and origin of method ``name``."""
     _check_known(name)
-    entry = _registry[name]
-    spec = entry if isinstance(entry, str) else _importable_spec(entry)
-    builtin = entry == _BUILTIN_SPECS.get(name)
-    summary = (_summaries.get(name) or "").strip().splitlines()
-    return MethodInfo(name, summary[0] if summary else "", spec, builtin)
+    return _methods[name]
 
 
 def method_spec(name: str) -> str:
@@ -124,7 +123,7 @@ def method_spec(name: str) -> str:
         ValueError: the name is unknown, or its factory is not importable by path (a lambda,
             a closure): register it by its path instead.
     """
-    if name not in _registry and ":" in name:
+    if name not in _methods and ":" in name:
         return name
     info = describe_method(name)
     if info.spec is None:
@@ -133,12 +132,19 @@ def method_spec(name: str) -> str:
     return info.spec
 
 
-def get_method(name: str, **options) -> Method:
-    """Build the method called ``name`` with ``options`` (e.g. voxel_size, weights)."""
+def get_factory(name: str) -> Factory:
+    """The factory of method ``name`` (a path resolved now)."""
     _check_known(name)
-    entry = _registry[name]
-    factory = _resolve(entry) if isinstance(entry, str) else entry
-    return factory(**options)
+    factory = _methods[name].factory
+    return _resolve(factory) if isinstance(factory, str) else factory
+
+
+def get_method(name: str, **options) -> Method:
+    """Build the method called ``name`` with ``options`` (e.g. voxel_size, weights): only the
+    options given, checked and refused alike for every method (:func:`.builder.build_method`)."""
+    from .builder import build_method
+
+    return build_method(name, options).method
 
 
 def as_result(output) -> RegistrationResult:

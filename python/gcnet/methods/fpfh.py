@@ -5,7 +5,7 @@ matching or consistent voting, RANSAC, optional point-to-plane ICP, evaluation."
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -206,6 +206,8 @@ def _factory(voting: bool, radii: tuple[float, ...], max_neighbors):
 
         return run
 
+    # What build_method checks options against (its one refusal for every method).
+    make.settings = ("voxel_size", *(f.name for f in fields(FPFHConfig)))
     return make
 
 

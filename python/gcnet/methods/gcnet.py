@@ -26,6 +26,7 @@ import numpy as np
 from .._timing import StageTimer
 from ..extras import require
 from ..registration import register_descriptors
+from .builder import keyword_names
 from ..result import RegistrationResult
 
 __all__ = ["ESTIMATORS", "GCNetRegistration", "LearnedFeatures", "make_gcnet"]
@@ -171,3 +172,7 @@ def make_gcnet(weights=None, **options) -> GCNetRegistration:
         raise ValueError("method 'gcnet' needs weights=PATH: a checkpoint written by `gcnet train`, "
                          "`gcnet convert-weights`, or one of the authors' released .pth files")
     return GCNetRegistration(weights, **options)
+
+
+# What build_method checks options against (its one refusal for every method).
+make_gcnet.settings = keyword_names(GCNetRegistration.__init__)

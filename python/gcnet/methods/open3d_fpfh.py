@@ -115,16 +115,16 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     return result
 
 
-def make_open3d_fpfh(voxel_size="auto", num_samples=None, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
-                     confidence: float = 0.999, refine: bool = False, seed: int = 0, num_threads=None, **ignored):
-    """Factory of "open3d-fpfh" (see :mod:`gcnet.methods`); takes gcnet.register's options.
+def make_open3d_fpfh(voxel_size="auto", max_iterations: int = TUTORIAL_MAX_ITERATIONS, confidence: float = 0.999,
+                     refine: bool = False, seed: int = 0, num_threads=None):
+    """Factory of "open3d-fpfh" (see :mod:`gcnet.methods`).
 
     ``voxel_size``: a number or "auto" (:func:`gcnet.methods.fpfh.auto_voxel_size`, about 6,000
-    points in the larger cloud). ``num_samples`` is ignored (the recipe describes every voxel).
-    ``max_iterations`` / ``confidence`` go to ``RANSACConvergenceCriteria`` (gcnet.register
-    passes its own default of 1,000,000 draws; RANSAC still stops at the confidence).
+    points in the larger cloud). ``max_iterations`` / ``confidence`` go to
+    ``RANSACConvergenceCriteria`` (the tutorial's 100,000 draws unless given, through every door).
     ``num_threads`` caps Open3D's threads with ``open3d.utility.set_max_threads`` (process-wide,
-    when this Open3D has it). Other keyword options (``weights``, ...) are ignored.
+    when this Open3D has it). The recipe describes every voxel, so there is no ``num_samples``:
+    it, like any other option, is refused (TypeError) by :func:`gcnet.methods.builder.build_method`.
     """
     o3d = require("open3d", "method 'open3d-fpfh'")
 
