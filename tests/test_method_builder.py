@@ -203,3 +203,17 @@ def test_register_cli_takes_voxel_size_auto(small_pair, tmp_path, capsys):
     code = cli.main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--voxel-size", "auto", "--json"])
     report = json.loads(capsys.readouterr().out)
     assert code in (0, 1) and report["info"]["voxel_size"] > 0
+
+
+def test_the_fpfh_threshold_in_voxels_says_so_and_its_old_name_still_works(small_pair):
+    source, target, _ = small_pair
+    new = gcnet.register(source, target, method="fpfh", inlier_threshold_voxels=2.0, voxel_size=0.05)
+    with pytest.warns(DeprecationWarning, match="inlier_threshold_voxels"):
+        old = gcnet.register(source, target, method="fpfh", inlier_threshold=2.0, voxel_size=0.05)
+    np.testing.assert_array_equal(new.transformation, old.transformation)
+    default = gcnet.register(source, target, method="fpfh", voxel_size=0.05)
+    # the inlier mask is the residual test at the final pose, at 2 (and by default 1.5) voxels of 0.05
+    for result, distance in ((new, 0.10), (default, 0.075)):
+        moved = result.info["src_corr_points"] @ result.transformation[:3, :3].T + result.transformation[:3, 3]
+        residual = np.linalg.norm(moved - result.info["tgt_corr_points"], axis=1)
+        np.testing.assert_array_equal(result.inlier_mask, residual < distance)

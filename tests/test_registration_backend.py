@@ -150,6 +150,32 @@ def test_classical_fitness_is_the_evaluation_of_the_voxelised_source(kitchen):
     assert result.inlier_rmse == pytest.approx(np.sqrt(np.mean(d[close] ** 2)), rel=1e-5)
 
 
+def test_stage_settings_objects_and_the_flat_keywords_are_one_path():
+    """register_descriptors takes MatchingSettings / RansacSettings / PoseSettings; the flat
+    keywords it took before fold into them, so both spellings give the same pose bit for bit,
+    and a field of no stage is refused."""
+    from dataclasses import replace
+
+    from gcnet.estimation import RANSAC_DEFAULTS
+    from gcnet.registration import MatchingSettings, PoseSettings
+
+    source, target, src_desc, tgt_desc, T = _own_descriptor_pair(7)
+    levels_s, levels_t = [src_desc, src_desc[:, :8]], [tgt_desc, tgt_desc[:, :8]]
+    flat = register_descriptors(source, target, levels_s, levels_t, inlier_threshold=0.02, seed=4,
+                                voting_distance=0.05, max_iterations=5000, alternative_hypotheses=0, settle=False)
+    typed = register_descriptors(source, target, levels_s, levels_t, inlier_threshold=0.02, seed=4,
+                                 matching=MatchingSettings(voting_distance=0.05),
+                                 ransac=replace(RANSAC_DEFAULTS, max_iterations=5000),
+                                 pose=PoseSettings(alternative_hypotheses=0, settle=False))
+    np.testing.assert_array_equal(flat.transformation, typed.transformation)
+    np.testing.assert_allclose(typed.transformation, T, atol=1e-5)
+    assert flat.num_iterations == typed.num_iterations <= 5000 and "settle" not in typed.timings
+    with pytest.raises(TypeError, match="'colour'"):
+        register_descriptors(source, target, src_desc, tgt_desc, inlier_threshold=0.02, colour="red")
+    with pytest.raises(AttributeError):  # frozen: a shared default cannot be changed by one caller
+        RANSAC_DEFAULTS.max_iterations = 1
+
+
 # ------------------------------------------------------------------------- the registry
 
 

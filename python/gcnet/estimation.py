@@ -8,6 +8,8 @@ and the transform is mapped back; coordinates farther than 1e12 from their cloud
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import _native
@@ -26,6 +28,21 @@ from ._validation import (
 from ._validation import seed as checked_seed
 from .result import RegistrationResult
 from .transforms import as_transform
+
+
+@dataclass(frozen=True)
+class RansacSettings:
+    """The native RANSAC's settings (:func:`ransac`); its defaults are written here once (and
+    once in C++, ``RansacParams`` in csrc/gcnet/registration/ransac.hpp), and every method that
+    runs it takes them from here."""
+
+    max_iterations: int = 1_000_000  # minimal sets drawn at most
+    confidence: float = 0.999  # stop once an all-inlier draw is this likely to have happened
+    edge_ratio: float = 0.9  # edge-length consistency of a minimal set
+    polish: bool = True  # GNC polish of the least-squares refit
+
+
+RANSAC_DEFAULTS = RansacSettings()
 
 
 def _translation(offset) -> np.ndarray:
@@ -84,12 +101,12 @@ def ransac(
     correspondences,
     inlier_threshold: float,
     *,
-    max_iterations: int = 1_000_000,
-    confidence: float = 0.999,
-    edge_ratio: float = 0.9,
+    max_iterations: int = RANSAC_DEFAULTS.max_iterations,
+    confidence: float = RANSAC_DEFAULTS.confidence,
+    edge_ratio: float = RANSAC_DEFAULTS.edge_ratio,
     seed: int = 0,
     num_threads=None,
-    polish: bool = True,
+    polish: bool = RANSAC_DEFAULTS.polish,
 ) -> RegistrationResult:
     """RANSAC over putative correspondences, 3-point minimal sets.
 

@@ -19,17 +19,57 @@ frames and unit of the points passed in.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields, replace
 from typing import Callable
 
 import numpy as np
 
-from . import estimation, geometry, matching, transforms
+from . import estimation, geometry, transforms
+from . import matching as descriptor_matching  # the name `matching` is register_descriptors' settings
 from ._timing import StageTimer
 from ._validation import as_points, derived_seed, non_negative_int, positive_float
+from .estimation import RANSAC_DEFAULTS, RansacSettings
 from .result import RegistrationResult
 from .verification import DEFAULT_MIN_SCORE, settle_pose, verify_pose
 
-__all__ = ["evaluate_registration", "register_descriptors", "Estimator"]
+__all__ = ["evaluate_registration", "register_descriptors", "Estimator", "MatchingSettings", "PoseSettings",
+           "RansacSettings"]
+
+
+@dataclass(frozen=True)
+class MatchingSettings:
+    """How :func:`register_descriptors` pairs the descriptors (its first stage)."""
+
+    # GCNet's consistent voting over two or more levels with this geometric consistency distance
+    # (the points' unit); None matches one level by nearest neighbours instead
+    voting_distance: float | None = None
+    match_level: int = -1  # the level matched without voting (the last, the finest)
+    mutual: bool = True  # keep only mutual nearest neighbours when matching one level
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """What :func:`register_descriptors` does with RANSAC's best pose."""
+
+    alternative_hypotheses: int = 2  # distinct runner-up poses verified against the best (0: none)
+    refine: bool = False  # point-to-plane ICP (needs target_normals)
+    settle: bool = True  # without refine, the pose the verification's settling ICP moves it to
+
+
+_STAGES = (MatchingSettings, RansacSettings, PoseSettings)
+
+
+def _stage_settings(matching, ransac, pose, keywords: dict) -> tuple:
+    """The three stages' settings, with the flat keywords of the old signature (voting_distance,
+    match_level, mutual, max_iterations, confidence, edge_ratio, polish, alternative_hypotheses,
+    refine, settle) folded in: callers that pass them keep working."""
+    stages = [matching or MatchingSettings(), ransac or RANSAC_DEFAULTS, pose or PoseSettings()]
+    for key, value in keywords.items():
+        owner = next((i for i, stage in enumerate(_STAGES) if key in {f.name for f in fields(stage)}), None)
+        if owner is None:
+            raise TypeError(f"register_descriptors() got an unexpected keyword argument {key!r}")
+        stages[owner] = replace(stages[owner], **{key: value})
+    return tuple(stages)
 
 # estimator(source_key_points, target_key_points, source_levels, target_levels, voted_pairs,
 #           fixed_by, inlier_threshold) -> RegistrationResult whose correspondences index the key
@@ -92,7 +132,7 @@ def _residuals(T, src_corr, tgt_corr) -> np.ndarray:
     return np.linalg.norm(transforms.apply(T, src_corr) - tgt_corr, axis=1)
 
 
-def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_iterations, confidence, seed,
+def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, ransac: RansacSettings, seed,
                          num_threads) -> list[np.ndarray]:
     """Up to ``count`` runner-up poses, each RANSAC's best on the correspondences that no
     earlier pose explains (sequential RANSAC): distinct poses a symmetric scene offers."""
@@ -105,9 +145,10 @@ def _distinct_hypotheses(src, tgt, correspondences, best, threshold, count, max_
         if len(rest) < 3:
             break
         pairs = np.stack([rest, rest], axis=1)
-        runner_up = estimation.ransac(src_corr, tgt_corr, pairs, threshold, max_iterations=max_iterations,
-                                      confidence=confidence, seed=derived_seed(seed, round_ + 1),
-                                      num_threads=num_threads)
+        runner_up = estimation.ransac(src_corr, tgt_corr, pairs, threshold, max_iterations=ransac.max_iterations,
+                                      confidence=ransac.confidence, edge_ratio=ransac.edge_ratio,
+                                      seed=derived_seed(seed, round_ + 1), num_threads=num_threads,
+                                      polish=ransac.polish)
         if not runner_up.converged or runner_up.num_inliers < 3:
             break
         latest = runner_up.transformation
@@ -136,7 +177,7 @@ def _levels(levels, rows: int, name: str) -> list[np.ndarray]:
         if np.ndim(level) != 2 or len(level) != rows:
             raise ValueError(f"{name}[{i}] must be ({rows}, C), one row per key point; got shape {np.shape(level)}")
     # Checked here under the caller's names (matching would call them queries / refs).
-    return [matching.checked_features(level, f"{name}[{i}]") for i, level in enumerate(levels)]
+    return [descriptor_matching.checked_features(level, f"{name}[{i}]") for i, level in enumerate(levels)]
 
 
 def register_descriptors(
@@ -148,20 +189,16 @@ def register_descriptors(
     inlier_threshold: float,
     source_keys=None,
     target_keys=None,
-    voting_distance: float | None = None,
-    match_level: int = -1,
-    mutual: bool = True,
-    max_iterations: int = 1_000_000,
-    confidence: float = 0.999,
+    matching: MatchingSettings | None = None,
+    ransac: RansacSettings | None = None,
+    pose: PoseSettings | None = None,
     seed: int = 0,
-    refine: bool = False,
-    settle: bool = True,
     target_normals=None,
     estimator: Estimator | None = None,
     min_score: float = DEFAULT_MIN_SCORE,
-    alternative_hypotheses: int = 2,
     num_threads=None,
     timer: StageTimer | None = None,
+    **stage_keywords,
 ) -> RegistrationResult:
     """Register two clouds from per-point descriptors.
 
@@ -174,15 +211,16 @@ def register_descriptors(
             evaluation's inlier distance, in the points' unit.
         source_keys, target_keys: (Ns,) / (Nt,) indices of the described points in
             ``source`` / ``target`` (None: every point is described).
-        voting_distance: with two or more levels, match by GCNet's consistent voting (SPEC 4)
-            with this geometric consistency distance; None matches one level instead.
-        match_level: the level matched without voting (default the last, the finest).
-        mutual: keep only mutual nearest neighbours when matching one level.
-        max_iterations, confidence, seed: the native RANSAC's draw limit, stopping confidence
-            and seed (the same seed gives the same pose at any thread count).
-        refine: polish the pose with point-to-plane ICP against ``target_normals`` ((M, 3),
-            required then); the inlier mask is then recomputed at the refined pose.
-        settle: without ``refine``, return the pose the verification's short settling ICP
+        matching: :class:`MatchingSettings`. ``voting_distance``: with two or more levels, match
+            by GCNet's consistent voting (the paper's section 3.4) with this geometric
+            consistency distance; None matches one level (``match_level``, ``mutual``) instead.
+        ransac: :class:`gcnet.estimation.RansacSettings`, the native RANSAC's draw limit,
+            stopping confidence, edge check and polish (its defaults: ``RANSAC_DEFAULTS``).
+        seed: RANSAC's seed, in [0, 2**63) (the same seed gives the same pose at any thread count).
+        pose: :class:`PoseSettings`. ``refine``: polish the pose with point-to-plane ICP against
+            ``target_normals`` ((M, 3), required then); the inlier mask is then recomputed at
+            the refined pose.
+            ``settle``: without ``refine``, return the pose the verification's short settling ICP
             (:func:`gcnet.verification.settle_pose`) moves RANSAC's pose to: RANSAC fits sparse,
             noisy correspondences and can leave a right pose a few degrees off on low-overlap
             pairs; settled, it lies on the surfaces. Native RANSAC only (another estimator's pose
@@ -190,10 +228,13 @@ def register_descriptors(
         estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
         min_score: the verification score at and above which the pose counts as converged
             (:mod:`gcnet.verification`).
-        alternative_hypotheses: besides RANSAC's best, how many distinct runner-up poses to
+            ``alternative_hypotheses``: besides RANSAC's best, how many distinct runner-up poses to
             find (sequential RANSAC on the correspondences no earlier pose explains, at most
             ALTERNATIVE_ITERATIONS draws each) and verify; the verified best is kept. 0 keeps
             RANSAC's best as it is. Native RANSAC only.
+        **stage_keywords: the stage settings' fields one by one (``voting_distance=``,
+            ``refine=``, ``max_iterations=``, ...), as this function took them before the
+            settings objects; each replaces that field of its stage's settings.
         timer: a StageTimer whose stages this call extends ("voting" or "matching",
             "ransac", "hypotheses", "icp" or "settle", "evaluate", "verify"); the result's ``timings`` are its
             stages.
@@ -209,6 +250,9 @@ def register_descriptors(
         before settling, when settling moved it) and the matched points (``src_corr_points`` /
         ``tgt_corr_points``).
     """
+    matching, ransac, pose = _stage_settings(matching, ransac, pose, stage_keywords)
+    voting_distance, match_level, mutual = matching.voting_distance, matching.match_level, matching.mutual
+    refine, settle, alternative_hypotheses = pose.refine, pose.settle, pose.alternative_hypotheses
     timer = timer or StageTimer()
     src = as_points(source, "source")
     tgt = as_points(target, "target")
@@ -230,13 +274,13 @@ def register_descriptors(
 
     fixed_by = None
     if voting_distance is not None and len(src_levels) >= 2:
-        pairs, fixed_by = matching.consistent_voting(src_levels, tgt_levels, src[src_keys], tgt[tgt_keys],
+        pairs, fixed_by = descriptor_matching.consistent_voting(src_levels, tgt_levels, src[src_keys], tgt[tgt_keys],
                                                      positive_float(voting_distance, "voting_distance"),
                                                      num_threads=num_threads)
         info["voting_levels"] = np.bincount(fixed_by, minlength=len(src_levels)).tolist()
         timer.lap("voting")
     else:
-        pairs = matching.match_features(src_levels[match_level], tgt_levels[match_level], mutual=mutual,
+        pairs = descriptor_matching.match_features(src_levels[match_level], tgt_levels[match_level], mutual=mutual,
                                         num_threads=num_threads)
         timer.lap("matching")
 
@@ -245,12 +289,13 @@ def register_descriptors(
     rival = None  # the verified score of the best contender not chosen
     if estimator is None:
         correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
-        result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=max_iterations,
-                                   confidence=confidence, seed=seed, num_threads=num_threads)
+        result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=ransac.max_iterations,
+                                   confidence=ransac.confidence, edge_ratio=ransac.edge_ratio, seed=seed,
+                                   num_threads=num_threads, polish=ransac.polish)
         if result.converged and alternative_hypotheses:
+            runner_ups = replace(ransac, max_iterations=min(ransac.max_iterations, ALTERNATIVE_ITERATIONS))
             alternatives = _distinct_hypotheses(src, tgt, correspondences, result, threshold, alternative_hypotheses,
-                                                min(max_iterations, ALTERNATIVE_ITERATIONS), confidence, seed,
-                                                num_threads)
+                                                runner_ups, seed, num_threads)
     else:
         result = estimator(src[src_keys], tgt[tgt_keys], src_levels, tgt_levels,
                            pairs if fixed_by is not None else None, fixed_by, threshold)

@@ -5,24 +5,27 @@ matching or consistent voting, RANSAC, optional point-to-plane ICP, evaluation."
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from .. import geometry
 from .._timing import StageTimer
+from ..estimation import RANSAC_DEFAULTS
 from ..features import fpfh
-from ..threads import get_num_threads
-from ..registration import register_descriptors
+from ..registration import MatchingSettings, PoseSettings, register_descriptors
 from ..result import RegistrationResult
+from ..threads import get_num_threads
 
 # Fewer voxels than this and FPFH has too little surface to describe.
 MIN_POINTS = 10
 
 
-@dataclass
+@dataclass(frozen=True)
 class FPFHConfig:
-    """How the classical pipeline runs; radii and thresholds are in voxels."""
+    """How the classical pipeline runs: its settings, stage by stage, as the options of methods
+    "fpfh" and "fpfh-gc" (radii, distances and thresholds in voxels; RANSAC's defaults are
+    :data:`gcnet.estimation.RANSAC_DEFAULTS`)."""
 
     radii: tuple[float, ...] = (8.0, 5.0, 3.0)  # one FPFH level per radius, coarsest first
     max_neighbors: int | None = None  # per radius; None keeps all (levels stay distinct)
@@ -33,10 +36,10 @@ class FPFHConfig:
     viewpoint: object = "auto"  # where the normals face: see orientation_viewpoint
     source_viewpoint: object = None  # per cloud, in place of viewpoint (e.g. a PCD's VIEWPOINT)
     target_viewpoint: object = None
-    inlier_threshold: float = 1.5
-    num_samples: int = 5000
-    max_iterations: int = 1_000_000
-    confidence: float = 0.999
+    inlier_threshold_voxels: float = 1.5  # RANSAC's, ICP's and the verification's inlier distance
+    num_samples: int = 5000  # key points per cloud that get descriptors
+    max_iterations: int = RANSAC_DEFAULTS.max_iterations
+    confidence: float = RANSAC_DEFAULTS.confidence
     refine: bool = False
     settle: bool = True  # without refine, the pose the verification's settling ICP moves it to
     alternative_hypotheses: int = 2  # runner-up poses verified against RANSAC's best (0: none)
@@ -182,23 +185,30 @@ def register_fpfh(source, target, voxel_size: float, config: FPFHConfig) -> Regi
     lap("fpfh")
 
     result = register_descriptors(
-        src, tgt, src_levels, tgt_levels, inlier_threshold=config.inlier_threshold * voxel_size,
+        src, tgt, src_levels, tgt_levels, inlier_threshold=config.inlier_threshold_voxels * voxel_size,
         source_keys=src_keys, target_keys=tgt_keys,
-        voting_distance=config.voting_distance * voxel_size if config.voting else None, mutual=True,
-        max_iterations=config.max_iterations, confidence=config.confidence, seed=config.seed,
-        refine=config.refine, settle=config.settle, target_normals=tgt_normals, alternative_hypotheses=config.alternative_hypotheses,
-        num_threads=threads, timer=timer)
+        matching=MatchingSettings(voting_distance=config.voting_distance * voxel_size if config.voting else None),
+        ransac=replace(RANSAC_DEFAULTS, max_iterations=config.max_iterations, confidence=config.confidence),
+        pose=PoseSettings(alternative_hypotheses=config.alternative_hypotheses, refine=config.refine,
+                          settle=config.settle),
+        seed=config.seed, target_normals=tgt_normals, num_threads=threads, timer=timer)
     result.info.update(info)
     return result
 
 
 def _factory(voting: bool, radii: tuple[float, ...], max_neighbors):
     def make(voxel_size="auto", **options):
-        config = FPFHConfig(voting=voting, radii=radii, max_neighbors=max_neighbors)
-        for key, value in options.items():
-            if not hasattr(config, key):
-                raise TypeError(f"unknown option {key!r} for the FPFH methods")
-            setattr(config, key, value)
+        if "inlier_threshold" in options:  # its old name, which did not say it counts voxels
+            import warnings
+
+            warnings.warn("the FPFH methods' inlier_threshold is now inlier_threshold_voxels (it is in voxels)",
+                          DeprecationWarning, stacklevel=2)
+            options["inlier_threshold_voxels"] = options.pop("inlier_threshold")
+        names = {f.name for f in fields(FPFHConfig)}
+        unknown = [key for key in options if key not in names]
+        if unknown:  # build_method refuses these first; this is for a direct call
+            raise TypeError(f"unknown option {unknown[0]!r} for the FPFH methods; their settings: {', '.join(names)}")
+        config = replace(FPFHConfig(voting=voting, radii=radii, max_neighbors=max_neighbors), **options)
 
         def run(source, target) -> RegistrationResult:
             voxel = auto_voxel_size(source, target) if voxel_size == "auto" else voxel_size
@@ -207,7 +217,7 @@ def _factory(voting: bool, radii: tuple[float, ...], max_neighbors):
         return run
 
     # What build_method checks options against (its one refusal for every method).
-    make.settings = ("voxel_size", *(f.name for f in fields(FPFHConfig)))
+    make.settings = ("voxel_size", *(f.name for f in fields(FPFHConfig)), "inlier_threshold")
     return make
 
 

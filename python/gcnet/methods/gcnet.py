@@ -19,15 +19,16 @@ data in other units or densities.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .._timing import StageTimer
+from ..estimation import RANSAC_DEFAULTS
 from ..extras import require
-from ..registration import register_descriptors
-from .builder import keyword_names
+from ..registration import MatchingSettings, PoseSettings, register_descriptors
 from ..result import RegistrationResult
+from .builder import keyword_names
 
 __all__ = ["ESTIMATORS", "GCNetRegistration", "LearnedFeatures", "make_gcnet"]
 
@@ -74,7 +75,8 @@ class GCNetRegistration:
     returned as it gives it."""
 
     def __init__(self, weights, *, device: str = "cpu", voxel_size="auto", num_samples: int | None = None,
-                 max_iterations: int = 1_000_000, confidence: float = 0.999, refine: bool = False, seed: int = 0,
+                 max_iterations: int = RANSAC_DEFAULTS.max_iterations,
+                 confidence: float = RANSAC_DEFAULTS.confidence, refine: bool = False, seed: int = 0,
                  num_threads=None, use_voting: bool | None = None, config=None, estimator: str = "auto",
                  settle: bool = True):
         torch = require("learned", "method 'gcnet'")
@@ -156,10 +158,11 @@ class GCNetRegistration:
             [f[tgt_keys] for f in tgt.levels],
             inlier_threshold=self.config.inference.ransac_threshold_for(self.num_samples) / self.scale,
             source_keys=src_keys, target_keys=tgt_keys,
-            voting_distance=self.config.voting_distance_m / self.scale if self.use_voting else None,
-            match_level=0, mutual=False, max_iterations=self.max_iterations, confidence=self.confidence,
-            seed=self.seed, refine=self.refine, settle=self.settle, target_normals=target_normals,
-            estimator=self._estimator(),
+            matching=MatchingSettings(voting_distance=self.config.voting_distance_m / self.scale
+                                      if self.use_voting else None, match_level=0, mutual=False),
+            ransac=replace(RANSAC_DEFAULTS, max_iterations=self.max_iterations, confidence=self.confidence),
+            pose=PoseSettings(refine=self.refine, settle=self.settle),
+            seed=self.seed, target_normals=target_normals, estimator=self._estimator(),
             num_threads=self.num_threads, timer=timer)
         result.info.update(method="gcnet", estimator=self.estimator, voxel_size=self.config.inputs.first_voxel / self.scale,
                            source_points=len(src.points), target_points=len(tgt.points))

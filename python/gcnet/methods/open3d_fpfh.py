@@ -33,12 +33,14 @@ from ..result import RegistrationResult
 from ..transforms import apply
 from ..verification import verify_pose
 
-TUTORIAL_MAX_ITERATIONS = 100_000
+# The tutorial's RANSACConvergenceCriteria: Open3D's recipe, not gcnet's RANSAC (estimation.RANSAC_DEFAULTS).
+TUTORIAL_MAX_ITERATIONS, TUTORIAL_CONFIDENCE = 100_000, 0.999
 
 
 @open3d_glue.messages_to_stderr()
 def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: int = TUTORIAL_MAX_ITERATIONS,
-                         confidence: float = 0.999, refine: bool = False, seed: int = 0) -> RegistrationResult:
+                         confidence: float = TUTORIAL_CONFIDENCE, refine: bool = False,
+                         seed: int = 0) -> RegistrationResult:
     """Register (N, 3) ``source`` onto (M, 3) ``target`` (float arrays, same unit as
     ``voxel_size``) with the tutorial recipe; returns T_target_source in the caller's frames.
 
@@ -115,7 +117,8 @@ def register_open3d_fpfh(source, target, voxel_size: float, *, max_iterations: i
     return result
 
 
-def make_open3d_fpfh(voxel_size="auto", max_iterations: int = TUTORIAL_MAX_ITERATIONS, confidence: float = 0.999,
+def make_open3d_fpfh(voxel_size="auto", max_iterations: int = TUTORIAL_MAX_ITERATIONS,
+                     confidence: float = TUTORIAL_CONFIDENCE,
                      refine: bool = False, seed: int = 0, num_threads=None):
     """Factory of "open3d-fpfh" (see :mod:`gcnet.methods`).
 
