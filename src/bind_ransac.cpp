@@ -60,7 +60,7 @@ py::object fit_rigid(const Points32& src, const Points32& tgt, const py::object&
 }
 
 py::dict icp(const Points32& source, const Points32& target, const Points32& target_normals,
-             const Eigen::Matrix4d& initial, double max_distance, int64_t max_iterations, int num_threads) {
+             const Eigen::Matrix4d& initial, double inlier_threshold, int64_t max_iterations, int num_threads) {
   if (target_normals.ndim() != 2 || target_normals.shape(0) != target.shape(0) || target_normals.shape(1) != 3)
     throw std::invalid_argument("target_normals must have the shape of target, (M, 3)");
   const int threads = gcnet::resolve_num_threads(num_threads);
@@ -71,7 +71,7 @@ py::dict icp(const Points32& source, const Points32& target, const Points32& tar
     const std::vector<Eigen::Vector3d> shared{Eigen::Vector3d::Zero()};
     const auto s = gcnet::make_stacked_cloud(source.data(), {0, source.shape(0)}, "source", threads, &shared);
     const auto t = gcnet::make_stacked_cloud(target.data(), {0, target.shape(0)}, "target", threads, &shared);
-    r = gcnet::icp_point_to_plane(s, t, target_normals.data(), initial, max_distance,
+    r = gcnet::icp_point_to_plane(s, t, target_normals.data(), initial, inlier_threshold,
                                   static_cast<size_t>(std::max<int64_t>(max_iterations, 0)), threads);
   }
   py::dict out;
@@ -90,5 +90,5 @@ void bind_ransac(py::module_& m) {
         py::arg("polish") = true);
   m.def("fit_rigid", &fit_rigid, py::arg("src"), py::arg("tgt"), py::arg("weights"));
   m.def("icp_point_to_plane", &icp, py::arg("source"), py::arg("target"), py::arg("target_normals"),
-        py::arg("initial"), py::arg("max_distance"), py::arg("max_iterations"), py::arg("num_threads"));
+        py::arg("initial"), py::arg("inlier_threshold"), py::arg("max_iterations"), py::arg("num_threads"));
 }

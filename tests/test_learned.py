@@ -81,7 +81,7 @@ def test_fitness_and_rmse_mean_what_they_mean_for_every_method(weights, pair, mo
         method = make_gcnet(weights=weights, voxel_size=TINY.inputs.first_voxel * units, num_samples=100_000)
         result = method(src * units, tgt * units)
         assert result.converged
-        threshold = TINY.inference.ransac_threshold_for(100_000) * units
+        threshold = TINY.inference.inlier_threshold_for(100_000) * units
         d, _ = cKDTree(tgt * units).query((src * units) @ result.transformation[:3, :3].T + result.transformation[:3, 3])
         assert result.fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
         out[units] = result

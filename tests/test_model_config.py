@@ -27,7 +27,7 @@ V2_PRESETS = {
         "saliency_switch_recall": 0.3, "eval_inlier_threshold": 0.1, "fmr_ratio": 0.05, "optimizer": "sgd",
         "lr": 0.005, "momentum": 0.98, "weight_decay": 1e-06, "lr_gamma": 0.95, "epochs": 40, "max_points": 30000,
         "augment_noise": 0.0025, "augment_rotation": 180.0, "num_samples": 5000, "voting_distance": 2.0,
-        "ransac_threshold": 0.025,
+        "inlier_threshold": 0.025,
     },
     "kitti": {
         "name": "kitti", "num_levels": 4, "first_voxel": 0.3, "conv_radius": 4.25, "kp_extent": 2.0,
@@ -40,7 +40,7 @@ V2_PRESETS = {
         "saliency_switch_recall": 0.3, "eval_inlier_threshold": 0.6, "fmr_ratio": 0.05, "optimizer": "sgd",
         "lr": 0.05, "momentum": 0.98, "weight_decay": 1e-06, "lr_gamma": 0.99, "epochs": 150, "max_points": 30000,
         "augment_noise": 0.01, "augment_rotation": 180.0, "num_samples": 5000, "voting_distance": 2.0,
-        "ransac_threshold": 0.3,
+        "inlier_threshold": 0.3,
     },
     "mvp": {
         "name": "mvp", "num_levels": 3, "first_voxel": 0.04, "conv_radius": 2.75, "kp_extent": 2.0,
@@ -56,7 +56,7 @@ V2_PRESETS = {
         "saliency_switch_recall": 0.3, "eval_inlier_threshold": 0.04, "fmr_ratio": 0.05, "optimizer": "sgd",
         "lr": 0.01, "momentum": 0.98, "weight_decay": 1e-06, "lr_gamma": 0.95, "epochs": 200, "max_points": 2048,
         "augment_noise": 0.0, "augment_rotation": 0.0, "num_samples": 5000, "voting_distance": 2.0,
-        "ransac_threshold": 0.02,
+        "inlier_threshold": 0.02,
     },
     "small": {
         "name": "small", "num_levels": 4, "first_voxel": 0.025, "conv_radius": 2.5, "kp_extent": 2.0,
@@ -69,7 +69,7 @@ V2_PRESETS = {
         "saliency_switch_recall": 0.3, "eval_inlier_threshold": 0.1, "fmr_ratio": 0.05, "optimizer": "adam",
         "lr": 0.005, "momentum": 0.98, "weight_decay": 1e-06, "lr_gamma": 0.95, "epochs": 40, "max_points": 30000,
         "augment_noise": 0.0025, "augment_rotation": 180.0, "num_samples": 5000, "voting_distance": 2.0,
-        "ransac_threshold": 0.025,
+        "inlier_threshold": 0.025,
     },
     "tiny": {
         "name": "tiny", "num_levels": 4, "first_voxel": 0.025, "conv_radius": 2.5, "kp_extent": 2.0,
@@ -82,7 +82,7 @@ V2_PRESETS = {
         "saliency_switch_recall": 0.3, "eval_inlier_threshold": 0.1, "fmr_ratio": 0.05, "optimizer": "adam",
         "lr": 0.005, "momentum": 0.98, "weight_decay": 1e-06, "lr_gamma": 0.95, "epochs": 40, "max_points": 30000,
         "augment_noise": 0.0025, "augment_rotation": 180.0, "num_samples": 5000, "voting_distance": 2.0,
-        "ransac_threshold": 0.025,
+        "inlier_threshold": 0.025,
     },
 }
 
@@ -117,11 +117,11 @@ def test_sections_hold_the_fields_their_readers_use():
     assert config.inputs.first_voxel == 0.3 and config.inputs.normal_orient == (0.0, 0.0, 100.0)
     assert config.network.first_feats == 256 and config.network.gge_bottleneck is True
     assert config.loss.pos_radius == 0.21 and config.training.lr == 0.05 and config.training.epochs == 150
-    assert config.inference.ransac_threshold == 0.3
+    assert config.inference.inlier_threshold == 0.3
     assert config.voting_distance_m == pytest.approx(2.0 * 0.3)
-    assert config.inference.ransac_threshold_for(5000) == 0.3
-    assert config.inference.ransac_threshold_for(1000) == pytest.approx(0.45)
-    assert config.inference.ransac_threshold_for(250) == pytest.approx(0.6)
+    assert config.inference.inlier_threshold_for(5000) == 0.3
+    assert config.inference.inlier_threshold_for(1000) == pytest.approx(0.45)
+    assert config.inference.inlier_threshold_for(250) == pytest.approx(0.6)
     assert get_config("mvp").inputs.num_levels == 3 and len(get_config("mvp").blocks) == 15
 
 
@@ -211,3 +211,13 @@ def test_replace_copies_every_section():
     copy.inputs.neighbor_limits.append(1)
     assert config.inputs.neighbor_limits == [38, 36, 35, 38]
     assert get_config(config) is not config and get_config(config) == config
+
+
+@pytest.mark.parametrize("spelling", [{"ransac_threshold": 0.07}, {"inference.ransac_threshold": 0.07},
+                                      {"inference": {"ransac_threshold": 0.07}}])
+def test_the_old_name_of_the_inlier_threshold_still_loads(spelling):
+    """Checkpoints and YAML files written before the rename keep their threshold."""
+    with pytest.warns(DeprecationWarning, match="'ransac_threshold' is now 'inlier_threshold'"):
+        config = GCNetConfig.from_dict(spelling)
+    assert config.inference.inlier_threshold == 0.07
+    assert config.inference.inlier_threshold_for(1000) == pytest.approx(0.105)

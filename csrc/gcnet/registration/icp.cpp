@@ -24,15 +24,15 @@ struct Step {
 }  // namespace
 
 IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& target, const float* target_normals,
-                             const Eigen::Matrix4d& initial, double max_distance, size_t max_iterations,
+                             const Eigen::Matrix4d& initial, double inlier_threshold, size_t max_iterations,
                              int num_threads) {
-  require(std::isfinite(max_distance) && max_distance > 0, "max_distance must be a positive finite number");
+  require(std::isfinite(inlier_threshold) && inlier_threshold > 0, "inlier_threshold must be a positive finite number");
   IcpResult result;
   result.transformation = initial;
   const size_t n = source.size();
   if (n == 0 || target.size() == 0) return result;
   const SearchIndex index = build_knn_index(target, 1, num_threads);
-  const float max_sq = static_cast<float>(max_distance * max_distance);
+  const float max_sq = static_cast<float>(inlier_threshold * inlier_threshold);
   const float* tp = target.point(0);
 
   Eigen::Matrix4d T = initial;
@@ -88,7 +88,7 @@ IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& tar
     update.topRightCorner<3, 1>() = x.tail<3>();
     T = update * T;
     result.iterations = it + 1;
-    if (angle < 1e-6 && x.tail<3>().norm() < 1e-6 * std::max(1.0, max_distance)) break;
+    if (angle < 1e-6 && x.tail<3>().norm() < 1e-6 * std::max(1.0, inlier_threshold)) break;
   }
   Step final_step;
   evaluate(T, false, final_step);

@@ -156,7 +156,7 @@ class GCNetRegistration:
         result = register_descriptors(
             src.points / self.scale, tgt.points / self.scale, [f[src_keys] for f in src.levels],
             [f[tgt_keys] for f in tgt.levels],
-            inlier_threshold=self.config.inference.ransac_threshold_for(self.num_samples) / self.scale,
+            inlier_threshold=self.config.inference.inlier_threshold_for(self.num_samples) / self.scale,
             source_keys=src_keys, target_keys=tgt_keys,
             matching=MatchingSettings(voting_distance=self.config.voting_distance_m / self.scale
                                       if self.use_voting else None, match_level=0, mutual=False),

@@ -170,14 +170,16 @@ class InferenceConfig:
 
     num_samples: int = 5000  # points sampled per cloud (overlap x saliency)
     voting_distance: float = 2.0  # in first voxels (GCNetConfig.voting_distance_m in data units)
-    ransac_threshold: float = 0.025  # RANSAC inlier distance at 5,000 samples (see ransac_threshold_for)
+    # RANSAC's (and the verification's) inlier distance at 5,000 samples, in data units (see
+    # inlier_threshold_for); spelt ransac_threshold before (still read, with a DeprecationWarning)
+    inlier_threshold: float = 0.025
     use_voting: bool = True  # False: match with the h level only (the paper's ablation)
 
-    def ransac_threshold_for(self, num_samples: int) -> float:
-        """RANSAC inlier threshold for a number of sampled points: the release's 3DMatch rule
+    def inlier_threshold_for(self, num_samples: int) -> float:
+        """The inlier threshold for a number of sampled points: the release's 3DMatch rule
         (0.025 at 5,000, 0.0375 at 500-2,500, 0.05 below), scaled by this config's threshold."""
         factor = 1.0 if num_samples >= 5000 else 1.5 if num_samples >= 500 else 2.0
-        return self.ransac_threshold * factor
+        return self.inlier_threshold * factor
 
 
 # Section name -> its dataclass, in the order to_dict writes them.
@@ -201,6 +203,19 @@ def _sections_of_keys() -> dict[str, list[str]]:
 
 _SECTIONS_OF_KEY = _sections_of_keys()
 
+# Old field name -> today's: checkpoints and YAML files written before a rename still load.
+RENAMED_KEYS = {"ransac_threshold": "inlier_threshold"}
+
+
+def _current_name(name: str) -> str:
+    """``name``, or the name it was renamed to (with a DeprecationWarning)."""
+    if name not in RENAMED_KEYS:
+        return name
+    import warnings
+
+    warnings.warn(f"GCNet config key {name!r} is now {RENAMED_KEYS[name]!r}", DeprecationWarning, stacklevel=4)
+    return RENAMED_KEYS[name]
+
 
 def _qualified(values: Mapping[str, Any]) -> dict[str, Any]:
     """``values`` in any accepted spelling as ``{"section.key": value}`` (and ``"name"``).
@@ -222,6 +237,8 @@ def _qualified(values: Mapping[str, Any]) -> dict[str, Any]:
     for key, value in values.items():
         key = str(key)
         section, dot, sub = key.partition(".")
+        key = f"{section}.{_current_name(sub)}" if dot else _current_name(key)
+        sub = key.partition(".")[2]
         if key == "name":
             put(key, value, key)
         elif key in SECTIONS:
@@ -233,6 +250,7 @@ def _qualified(values: Mapping[str, Any]) -> dict[str, Any]:
                                 f"got {type(value).__name__}")
             known = {f.name for f in fields(cls)}
             for name, v in value.items():
+                name = _current_name(str(name))
                 if name in known:
                     put(f"{key}.{name}", v, f"{key}: {name}")
                 else:
@@ -424,7 +442,7 @@ def _kitti() -> GCNetConfig:
         loss=LossConfig(pos_radius=0.21, safe_radius=0.75, overlap_radius=0.45, matchability_radius=0.3,
                         num_loss_correspondences=512),
         training=TrainingConfig(lr=0.05, lr_gamma=0.99, epochs=150, eval_inlier_threshold=0.6),
-        inference=InferenceConfig(ransac_threshold=0.3),
+        inference=InferenceConfig(inlier_threshold=0.3),
     )
 
 
@@ -441,7 +459,7 @@ def _mvp() -> GCNetConfig:
         loss=LossConfig(log_scale=64.0, pos_radius=0.018, safe_radius=0.06, overlap_radius=0.04,
                         matchability_radius=0.04, num_loss_correspondences=768),
         training=TrainingConfig(lr=0.01, epochs=200, eval_inlier_threshold=0.04),
-        inference=InferenceConfig(ransac_threshold=0.02),
+        inference=InferenceConfig(inlier_threshold=0.02),
     )
 
 
