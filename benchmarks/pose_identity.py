@@ -18,8 +18,9 @@ import numpy as np
 
 import gcnet
 from gcnet.data import PairFolder, write_pair
+from timing import DEFAULT_THREADS, SHARED_DATA
 
-SHARED_PAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pairs"
+SHARED_PAIRS = SHARED_DATA / "pairs"
 METHODS = {"fpfh-gc": {}, "fpfh": {}, "fpfh+icp": {"refine": True}}
 KINDS = ("indoor", "lidar", "object")
 
@@ -59,7 +60,8 @@ def main(argv=None) -> int:
     parser.add_argument("action", choices=("record", "check"))
     parser.add_argument("file", type=Path)
     parser.add_argument("--synthetic", type=int, default=20, help="synthetic pairs (default 20)")
-    parser.add_argument("--threads", type=int, default=2, help="OpenMP threads (default 2)")
+    parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                        help=f"OpenMP threads (default {DEFAULT_THREADS}: $GCNET_BENCH_THREADS, else every core)")
     args = parser.parse_args(argv)
     synthetic_folder = _synthetic_folder(args.file)
     if args.action == "record":

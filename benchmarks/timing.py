@@ -9,7 +9,8 @@
 * the machine: ``environment`` (gcnet version and git commit, library versions, CPU, threads, date);
 * tables: ``Row`` (one implementation on one input: ours or a peer), ``comparison_table`` (medians
   and the peer/ours or ours/peer ratio), ``Verdict`` and ``verdict_table`` (PASS/FAIL per target);
-* inputs: ``shared_pairs`` (the real pairs of ``<repo>/../shared/data/pairs``, through PairFolder)
+* inputs: ``shared_pairs`` (the real pairs of ``SHARED_DATA/pairs``: $GCNET_SHARED_DATA, else
+  ``<repo>/../shared/data``, through PairFolder)
   and ``real_pair_rule`` (how the benchmarks judge each);
 * KISS-Matcher, a peer no thread setting reaches: ``pin_to_cores`` (caps its TBB pool through the
   process's CPU affinity), ``kiss_register`` (one registration, clouds scaled up where the voxel is
@@ -42,9 +43,12 @@ from typing import Any, Callable, Sequence
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-SHARED_DATA = REPO.parent / "shared" / "data"
+# The real data: $GCNET_SHARED_DATA, else the shared/data folder beside the repository.
+SHARED_DATA = Path(os.environ.get("GCNET_SHARED_DATA") or REPO.parent / "shared" / "data")
 RESULTS = HERE / "RESULTS.md"
-DEFAULT_THREADS = 2  # the machine the results are recorded on has 2 cores
+# --threads' default: $GCNET_BENCH_THREADS, else every core of this machine (RESULTS.md names the
+# machine and thread count of each recorded run).
+DEFAULT_THREADS = int(os.environ.get("GCNET_BENCH_THREADS") or os.cpu_count() or 1)
 DISTURBED_SHARE = 0.05  # above this share of the CPUs taken by others, a run is flagged as disturbed
 BUSY_SHARE = 0.10  # above this share, a measurement is redone (when retries are asked for)
 
@@ -683,7 +687,7 @@ def real_pair_rule(name: str) -> tuple[str, float, float] | None:
 
 
 def shared_pairs(prefixes: Sequence[str] = ()) -> list:
-    """The real pairs under ``<repo>/../shared/data/pairs`` (gcnet.data.Pair tuples, in name order),
+    """The real pairs under ``SHARED_DATA / "pairs"`` (gcnet.data.Pair tuples, in name order),
     those whose name starts with one of ``prefixes`` when given; [] when the folder is absent."""
     root = SHARED_DATA / "pairs"
     if not root.is_dir():

@@ -36,7 +36,7 @@ def apply(T, points) -> np.ndarray:
 
 
 def rre_deg(R_est, R_gt) -> float:
-    """Relative rotation error in degrees (SPEC section 5)."""
+    """Relative rotation error in degrees (the benchmarks' RRE)."""
     c = (np.trace(np.asarray(R_gt).T @ np.asarray(R_est)) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
@@ -96,11 +96,11 @@ def mutual_matches(src_features, tgt_features) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# consistent voting (SPEC section 4)
+# consistent voting (GCNet's)
 
 
 def consistent_voting(src_levels, tgt_levels, tgt_points, distance):
-    """The SPEC rule for any L >= 2 levels, in float64.
+    """GCNet's voting rule for any L >= 2 levels, in float64.
 
     For every source sample and level l, y_l is its nearest target in level l's feature space.
     Scanning a = 0, 1, ..., L - 2: the first a for which some later level b > a has
@@ -127,7 +127,7 @@ def consistent_voting(src_levels, tgt_levels, tgt_points, distance):
 
 
 def three_level_rule(y_h, y_m, y_l, tgt_points, distance):
-    """SPEC section 4, step 2-3 literally: keep_h / keep_m, target from h unless only keep_m."""
+    """The voting rule's steps 2-3 literally: keep_h / keep_m, target from h unless only keep_m."""
     p = np.asarray(tgt_points, dtype=np.float64)
 
     def close(a, b):

@@ -295,8 +295,8 @@ def test_method_options_become_register_keywords():
                               "--estimator", "native", "--voxel-size", "0.3", "--refine", "--seed", "5"])
     assert options.register_options(args) == {"weights": "w.pth", "config": "kitti", "device": "cpu",
                                               "estimator": "native", "voxel_size": 0.3, "refine": True, "seed": 5}
-    # Left out, every method keeps its own defaults (eval's seed included).
-    assert options.register_options(parser.parse_args(["register", "a", "b"])) == {"seed": 0}
+    # Left out, every method keeps its own defaults, through register and eval alike.
+    assert options.register_options(parser.parse_args(["register", "a", "b"])) == {}
     assert options.register_options(parser.parse_args(["eval", "--data", "d", "--out", "o"])) == {}
 
 

@@ -1,4 +1,4 @@
-"""Tests for gcnet.model.loss (SPEC section 3) against independent numpy / python-loop oracles.
+"""Tests for gcnet.model.loss (the paper's loss) against independent numpy / python-loop oracles.
 
 Every expected value comes from the oracles in this file (float64, explicit loops, no gcnet
 code) or from a hand computation. Batches are built here as plain dicts with the keys of

@@ -1,5 +1,5 @@
 """gcnet.matching: nearest_features / match_features against numpy brute force, and
-consistent_voting against an independent implementation of the SPEC section 4 rule."""
+consistent_voting against an independent implementation of GCNet's voting rule."""
 
 from __future__ import annotations
 
@@ -265,7 +265,7 @@ def test_consistent_voting_against_spec_rule(levels, dims, seed, dtype):
     np.testing.assert_array_equal(corr, want_corr)
     np.testing.assert_array_equal(lev, want_level)
 
-    if levels == 3:  # SPEC step 2-3 written out literally agrees too
+    if levels == 3:  # the rule's steps 2-3 written out literally agrees too
         lit_corr, lit_level = ro.three_level_rule(*matches, tgt_points, distance)
         np.testing.assert_array_equal(corr, lit_corr)
         np.testing.assert_array_equal(lev, lit_level)

@@ -6,6 +6,7 @@ Each check runs in a fresh interpreter: this test process has long imported ever
 
 from __future__ import annotations
 
+import pkgutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,27 +16,15 @@ import pytest
 
 PACKAGE = Path(gcnet.__file__).parent
 
-# The README's entry points, one per submodule: (submodule, an attribute it must expose).
-SUBMODULES = {
-    "io": "read_points",
-    "estimation": "ransac",
-    "features": "fpfh",
-    "matching": "consistent_voting",
-    "geometry": "grid_subsample",
-    "data": "PairFolder",
-    "methods": "get_method",
-    "evaluation": "relative_rotation_error",
-    "model": "GCNetConfig",
-    "cli": "main",
-    "errors": "FileFormatError",
-    "extras": None,  # these three are being written; each is checked once its file exists
-    "registration": None,
-    "transforms": None,
-}
-
-
-def existing(name: str) -> bool:
-    return (PACKAGE / f"{name}.py").exists() or (PACKAGE / name / "__init__.py").exists()
+# The public submodules, from the package's own folder (pkgutil reads it without importing).
+# api, result and threads are reached through what they define (gcnet.register, ...).
+SUBMODULES = sorted(m.name for m in pkgutil.iter_modules([str(PACKAGE)])
+                    if not m.name.startswith("_") and m.name not in ("api", "result", "threads"))
+# The README's entry points: an attribute some submodules must expose once loaded.
+ENTRY_POINTS = {"io": "read_points", "estimation": "ransac", "features": "fpfh", "matching": "consistent_voting",
+                "geometry": "grid_subsample", "data": "PairFolder", "methods": "get_method",
+                "evaluation": "relative_rotation_error", "model": "GCNetConfig", "cli": "main",
+                "errors": "FileFormatError"}
 
 
 HEAVY = ("torch", "open3d", "gcnet._native")
@@ -51,9 +40,9 @@ def assert_nothing_heavy_after(code: str) -> None:
     run_fresh(f"import sys\n{code}\nloaded = [m for m in {HEAVY!r} if m in sys.modules]\nassert not loaded, loaded\n")
 
 
-@pytest.mark.parametrize("name", [n for n in SUBMODULES if existing(n)])
+@pytest.mark.parametrize("name", SUBMODULES)
 def test_submodule_is_an_attribute_after_a_plain_import(name):
-    attribute = SUBMODULES[name]
+    attribute = ENTRY_POINTS.get(name)
     probe = f"gcnet.{name}.{attribute}" if attribute else f"gcnet.{name}.__name__"
     code = (f"import sys, types, gcnet\n"
             f"assert 'gcnet.{name}' not in sys.modules, 'loaded before first use'\n"
@@ -64,11 +53,9 @@ def test_submodule_is_an_attribute_after_a_plain_import(name):
 
 
 def test_every_public_submodule_is_listed():
-    # An oracle independent of the table: the package's own folder.
-    public = {p.stem for p in PACKAGE.glob("*.py") if not p.stem.startswith("_")}
-    public |= {p.parent.name for p in PACKAGE.glob("*/__init__.py") if not p.parent.name.startswith("_")}
-    # api, result and threads are reached through what they define (gcnet.register, ...).
-    missing = public - set(dir(gcnet)) - {"api", "result", "threads"}
+    # An oracle independent of the lazy table: the package's own folder.
+    assert set(ENTRY_POINTS) <= set(SUBMODULES) and "io" in SUBMODULES
+    missing = set(SUBMODULES) - set(dir(gcnet))
     assert not missing, f"submodules missing from gcnet's lazy table: {sorted(missing)}"
 
 

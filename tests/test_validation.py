@@ -413,8 +413,7 @@ _WRAPPING = np.array([2**62] * 3 + [2**62 + 300], dtype=np.int64)
     lambda P, N, L: geometry.radius_neighbors(P, P, 0.3, 8, query_lengths=L, support_lengths=L),
     lambda P, N, L: geometry.estimate_normals(P, 8, lengths=L),
     lambda P, N, L: geometry.ppf(P, N, 0.3, 8, lengths=L),
-    lambda P, N, L: geometry.smooth_normals(P, P, N, superpoint_lengths=L, point_lengths=L),
-], ids=["knn", "radius_neighbors", "estimate_normals", "ppf", "smooth_normals"])
+], ids=["knn", "radius_neighbors", "estimate_normals", "ppf"])
 def test_lengths_whose_sum_wraps_around_are_refused(call):
     rng = np.random.default_rng(0)
     P = rng.uniform(-1, 1, size=(300, 3)).astype(np.float32)

@@ -15,6 +15,9 @@ from . import _atomic
 from .errors import FileFormatError
 from .transforms import RIGID_ATOL, _matrix, as_transform, rigidity_problem
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 
 class LogEntry(NamedTuple):
     """One pair of a 3DMatch ``gt.log``: ``T`` is (4, 4) float64 ``T_i_j``, ``p_i = T @ p_j``."""

@@ -27,6 +27,9 @@ import zipfile
 
 import numpy as np
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 # torch.save's legacy (pre-1.6) format starts with this number, then the protocol version and
 # a dict of type sizes, then the object itself (torch/serialization.py: MAGIC_NUMBER).
 _TORCH_LEGACY_MAGIC = 0x1950A86A20F9469CFC6C

@@ -52,7 +52,6 @@ __all__ = [
     "estimate_normals",
     "kpconv_pyramid",
     "ppf",
-    "smooth_normals",
 ]
 
 
@@ -311,7 +310,7 @@ def estimate_normals(
 
 @dataclass
 class KPConvPyramid:
-    """The KPConv input pyramid of a stacked batch (SPEC section 2).
+    """The KPConv input pyramid of a stacked batch (KPConv's, as the GCNet release builds it).
 
     For level ``l`` (0 = finest): ``points[l]`` (N_l, 3) and ``lengths[l]`` (B,);
     ``neighbors[l]`` (N_l, K) level-l neighbours within ``radii[l]``. For ``l < L - 1``:
@@ -422,7 +421,7 @@ class PPFResult(NamedTuple):
 
 
 def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_threads=None) -> PPFResult:
-    """Point pair features of every point with its nearest neighbours (SPEC section 2).
+    """Point pair features of every point with its nearest neighbours (GCNet's geometry-guided encoding).
 
     The GCNet network does not use this: it computes its own, the release's, from a ball query
     in index order (:mod:`gcnet.model.gge`).
@@ -441,7 +440,7 @@ def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_thread
     Args:
         points: (N, 3) float32/float64 stacked clouds.
         normals: (N, 3) float32/float64 unit normals, one per point (used as given, not
-            re-normalised), e.g. from :func:`estimate_normals` or :func:`smooth_normals`.
+            re-normalised), e.g. from :func:`estimate_normals`.
         radius: neighbourhood radius, > 0 (0.8 m for 3DMatch).
         k: columns per row, >= 1; rows with fewer neighbours are padded (``MemoryError`` when
             the (N, k, 4) features would take more than 4 GiB).
@@ -458,74 +457,3 @@ def ppf(points, normals, radius: float, k: int = 64, lengths=None, *, num_thread
     lens = as_lengths(lengths, len(pts))
     neighbors, features = _native.ppf(pts, nrm, lens, r, k, thread_count(num_threads))
     return PPFResult(neighbors, features)
-
-
-# Below this length the mean of a superpoint's normals has no reliable direction (its normals
-# cancel out); such a superpoint falls back to its nearest point's normal.
-_MIN_MEAN_NORMAL = 1e-6
-
-
-def smooth_normals(
-    superpoints, points, normals, superpoint_lengths=None, point_lengths=None, *, num_threads=None
-) -> np.ndarray:
-    """Per-superpoint normals by averaging the point normals around them.
-
-    Not the GCNet batch's normals: ``prepare_pair`` carries the normals up the pyramid's voxels
-    as the release does (nested means, not renormalised).
-
-    Every point is assigned to its nearest superpoint of the same cloud (ties by index); a
-    superpoint's normal is the normalised mean of the normals assigned to it. A superpoint that
-    received no point, or whose mean is shorter than 1e-6 (opposite normals cancelling), takes
-    the normal of its nearest point (ties by index) instead, as given.
-
-    Args:
-        superpoints: (M, 3) float32/float64 stacked superpoints (e.g. the coarsest pyramid level).
-        points: (N, 3) float32/float64 stacked points, in the superpoints' frame.
-        normals: (N, 3) float32/float64 normals of ``points``, oriented consistently (e.g.
-            :func:`estimate_normals` with ``orient_towards``), since opposite ones cancel.
-        superpoint_lengths, point_lengths: (B,) counts of stacked batches, given together; a
-            cloud with superpoints must have points and the other way round.
-
-    Returns:
-        (M, 3) float32 normals.
-    """
-    sp = as_points(superpoints, "superpoints")
-    pts = as_points(points, "points")
-    nrm = as_normals(normals, len(pts))
-    sl = as_lengths(superpoint_lengths, len(sp), "superpoint_lengths")
-    pl = as_lengths(point_lengths, len(pts), "point_lengths")
-    for name, array in (("superpoints", sp), ("points", pts)):
-        require_finite(array, name)
-    if (sl is None) != (pl is None):
-        raise ValueError("superpoint_lengths and point_lengths must be given together")
-    sl_all = np.array([len(sp)], dtype=np.int64) if sl is None else sl
-    pl_all = np.array([len(pts)], dtype=np.int64) if pl is None else pl
-    if len(sl_all) != len(pl_all):
-        raise ValueError(
-            "superpoint_lengths and point_lengths must describe the same number of clouds "
-            f"({len(sl_all)} vs {len(pl_all)})"
-        )
-    lonely = np.flatnonzero((sl_all == 0) != (pl_all == 0))
-    if lonely.size:
-        b = int(lonely[0])
-        raise ValueError(
-            f"cloud {b} has {sl_all[b]} superpoints and {pl_all[b]} points: a cloud with superpoints needs "
-            "points to take normals from, and every point needs a superpoint"
-        )
-    thread_count(num_threads)  # validated here, even when there is nothing to compute
-    m = len(sp)
-    if m == 0:
-        return np.zeros((0, 3), dtype=np.float32)
-    owner = knn(pts, sp, 1, pl, sl, num_threads=num_threads)[0][:, 0]
-    sums = np.stack([np.bincount(owner, weights=nrm[:, c], minlength=m) for c in range(3)], axis=1)
-    counts = np.bincount(owner, minlength=m)
-    length = np.linalg.norm(sums, axis=1)
-    weak = length <= _MIN_MEAN_NORMAL * np.maximum(counts, 1)
-    out = sums / np.where(weak, 1.0, length)[:, None]
-    if weak.any():
-        rows = np.flatnonzero(weak)
-        cloud = np.repeat(np.arange(len(sl_all)), sl_all)[rows]
-        query_lengths = np.bincount(cloud, minlength=len(sl_all)).astype(np.int64)
-        nearest = knn(sp[rows], pts, 1, query_lengths if sl is not None else None, pl, num_threads=num_threads)
-        out[rows] = nrm[nearest[0][:, 0]]
-    return out.astype(np.float32)

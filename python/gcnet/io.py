@@ -44,6 +44,9 @@ from ._validation import as_points as _as_points
 from ._validation import as_real_array
 from .errors import FileFormatError, GCNetError, UnsafeFileError
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 __all__ = [
     "GCNetError",
     "FileFormatError",

@@ -1,4 +1,4 @@
-"""Descriptor matching and consistent voting across descriptor levels (SPEC section 4)."""
+"""Descriptor matching and consistent voting across descriptor levels (GCNet's consistent voting, the paper's "GC")."""
 
 from __future__ import annotations
 

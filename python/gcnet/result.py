@@ -95,10 +95,6 @@ class RegistrationResult:
     def translation(self) -> np.ndarray:
         return self.transformation[:3, 3]
 
-    @property
-    def total_time(self) -> float:
-        return float(sum(self.timings.values()))
-
     def __repr__(self) -> str:
         t = self.translation
         angle = np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1, 1)))

@@ -139,7 +139,7 @@ def close_distributed() -> None:
 def match_metrics(output: dict, batch: dict, config: GCNetConfig, *, num_points: int = 1000, seed: int = 0) -> dict:
     """Per level, the inlier ratio of feature nearest-neighbour matches from up to
     ``num_points`` random source points to all target points (|T x - y| <
-    eval_inlier_threshold), as SPEC 5's IR / FMR use it."""
+    eval_inlier_threshold), as the benchmarks' IR / FMR use it."""
     n_src = int(batch["lengths"][0][0])
     points = batch["points"][0].cpu().double()
     T = batch["T_target_source"].cpu().double()

@@ -1,5 +1,5 @@
 #pragma once
-// Point pair features for GCNet's geometry-guided encoding (SPEC section 2): for each point i
+// Point pair features for GCNet's geometry-guided encoding: for each point i
 // and each neighbour j within a radius, with d = x_j - x_i,
 //   (angle(d, n_i), angle(d, n_j), angle(n_i, n_j), |d|),
 // angle(a, b) = atan2(|a x b|, a . b) in [0, pi] (0 when either vector is zero).

@@ -28,7 +28,7 @@ struct VotingResult {
   std::vector<int32_t> level;           // the level that fixed each one (0 = first, coarsest)
 };
 
-// SPEC section 4: every source sample is matched to its nearest target sample in each level;
+// GCNet's consistent voting: every source sample is matched to its nearest target sample in each level;
 // scanning the levels from the first, the first level whose match agrees (target points
 // within `distance`) with the match of any later level fixes the correspondence; a sample
 // with no agreement is dropped. For three levels this is the release's rule

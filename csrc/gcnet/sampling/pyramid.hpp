@@ -7,7 +7,7 @@
 
 namespace gcnet {
 
-// One resolution of the KPConv input pyramid (SPEC section 2).
+// One resolution of the KPConv input pyramid (as the GCNet release builds it).
 struct PyramidLevel {
   std::vector<double> points;     // 3 * N_l, caller's frame
   std::vector<int64_t> lengths;   // points per cloud

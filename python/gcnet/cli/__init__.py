@@ -83,17 +83,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-# The modules that parse files: whatever escapes them is a statement about a file, not a bug of
-# the command, so it is reported like a FileFormatError.
-_READER_MODULES = {"gcnet.io", "gcnet._ply_pcd", "gcnet._safe_pickle", "gcnet._pose_files", "gcnet.data.threedmatch",
-                   "gcnet.data.kitti", "gcnet.data.mvp", "gcnet.data._pair_list", "gcnet.data._pair_dataset",
-                   "gcnet.data.pair_folder", "gcnet.data.dataset_spec"}
-
-
 def _raised_by_a_reader(exc: BaseException) -> bool:
+    """Whether ``exc`` passed through one of gcnet's modules that parse files (each says so
+    with ``PARSES_FILES = True``): whatever escapes those is a statement about a file, not a bug
+    of the command, so it is reported like a FileFormatError."""
     tb = exc.__traceback__
     while tb is not None:
-        if tb.tb_frame.f_globals.get("__name__", "") in _READER_MODULES:
+        module = tb.tb_frame.f_globals
+        if module.get("PARSES_FILES") is True and module.get("__name__", "").startswith("gcnet."):
             return True
         tb = tb.tb_next
     return False

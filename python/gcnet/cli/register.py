@@ -18,7 +18,9 @@ import sys
 import numpy as np
 
 from .._inputs import drop_nonfinite
+# A cloud's size as the verification measures it (the diagonal of its bounding box): one definition.
 from ..verification import UNIT_RATIO
+from ..verification import _extent as extent
 from . import options
 from .outputs import STDOUT, check_outputs
 
@@ -30,11 +32,6 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 def _format_matrix(T: np.ndarray) -> str:
     return "\n".join(" ".join(f"{v: .8f}" for v in row) for row in T)
-
-
-def extent(points: np.ndarray) -> float:
-    """A cloud's size: the diagonal of its bounding box (as the verification measures it)."""
-    return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
 
 
 def unit_warning(source: np.ndarray, target: np.ndarray) -> str | None:

@@ -12,6 +12,9 @@ from typing import Iterator
 
 from .pair_folder import Pair
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 
 class PairDataset:
     """Base class: subclasses set ``self._names`` (list of unique str) and define ``_load(i)``."""

@@ -28,6 +28,9 @@ from .. import _safe_pickle
 from ..errors import FileFormatError, UnsafeFileError
 from ..transforms import RIGID_ATOL, rigidity_problem
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 logger = logging.getLogger(__name__)
 
 REQUIRED_KEYS = ("src", "tgt", "rot", "trans")

@@ -5,6 +5,9 @@ The dataset modules load only when their kind is asked for (MVP's reader needs h
 
 from __future__ import annotations
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 # spec prefix -> what it opens; a spec without a known prefix is a PairFolder path.
 SPEC_PREFIXES = ("3dmatch", "3dlomatch", "kitti", "mvp", "pairs")
 

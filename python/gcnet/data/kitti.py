@@ -1,4 +1,4 @@
-"""KITTI odometry scan pairs (SPEC section 6).
+"""KITTI odometry scan pairs (the odometry benchmark's layout).
 
 Layout under ``root`` (the official odometry download, velodyne + poses + calibration)::
 
@@ -37,6 +37,9 @@ from ..transforms import rigidity_problem
 from ..errors import FileFormatError
 from ._pair_dataset import PairDataset
 from .pair_folder import Pair
+
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
 
 SPLITS = {"train": (0, 1, 2, 3, 4, 5), "val": (6, 7), "test": (8, 9, 10)}
 PAIRINGS = ("published", "at-least")

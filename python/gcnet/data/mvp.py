@@ -1,4 +1,4 @@
-"""MVP-RG partial-to-partial object pairs from the challenge's HDF5 files (SPEC section 6).
+"""MVP-RG partial-to-partial object pairs from the challenge's HDF5 files (the challenge's published layout).
 
 Keys, each with one row per pair (P pairs, 2,048 points per cloud, 16 categories):
 
@@ -27,6 +27,9 @@ from ..transforms import rigidity_problem
 from ..errors import FileFormatError
 from ._pair_dataset import PairDataset
 from .pair_folder import Pair
+
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
 
 KEYS = {
     "train": ("src", "tgt", None),

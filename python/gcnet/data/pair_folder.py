@@ -24,6 +24,9 @@ from .._validation import as_points
 from ..io import READABLE_EXTENSIONS, read_points, read_pose, write_points, write_pose
 from ..transforms import as_transform
 
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
+
 POSE_FILE, META_FILE = "T_target_source.txt", "meta.json"
 PAIR_FILES = ("source.npy", "target.npy", POSE_FILE, META_FILE)  # what write_pair writes
 

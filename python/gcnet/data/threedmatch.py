@@ -1,4 +1,4 @@
-"""3DMatch / 3DLoMatch in the layout distributed for KPConv-style methods (SPEC section 6).
+"""3DMatch / 3DLoMatch in the layout distributed for KPConv-style methods (the layout their releases share).
 
 Layout under ``root``::
 
@@ -34,6 +34,9 @@ from .. import io
 from ._pair_dataset import PairDataset
 from ._pair_list import read_pair_list
 from .pair_folder import Pair
+
+# This module parses files: whatever escapes it is a statement about a file (the CLI reports it so).
+PARSES_FILES = True
 
 logger = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""Benchmark evaluation: the metrics of SPEC section 5 (:mod:`gcnet.evaluation.metrics`).
+"""Benchmark evaluation: the metrics of the 3DMatch / 3DLoMatch, KITTI and MVP-RG protocols (:mod:`gcnet.evaluation.metrics`).
 
 The metrics are plain numpy and re-exported here; nothing heavier is imported.
 """

@@ -1,4 +1,4 @@
-"""Registration metrics of the 3DMatch / 3DLoMatch, KITTI and MVP-RG benchmarks (SPEC section 5).
+"""Registration metrics of the 3DMatch / 3DLoMatch, KITTI and MVP-RG benchmarks (their published protocols).
 
 Conventions:
 

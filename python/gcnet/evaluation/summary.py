@@ -6,7 +6,7 @@ Definitions (each a plain function of the records, so anyone can recompute them)
   ``scene_success_rate``: the mean over scenes of the per-scene rate, when every evaluated pair
   has a ``meta.scene`` (3DMatch's scene recall), else null;
 * ``success_rate_rre_rte``: for 3DMatch pairs judged by RMSE, the share of evaluated pairs that
-  are ok with RRE < 15 deg and RTE < 0.3 (the alternative criterion of SPEC section 5);
+  are ok with RRE < 15 deg and RTE < 0.3 (the alternative 3DMatch success criterion);
 * ``rre_median`` / ``rre_mean`` / ``rte_median`` / ``rte_mean``: over the successful pairs (the
   benchmarks' convention; null without successes);
 * ``inlier_ratio_mean`` / ``_median`` over the pairs that report one (``inlier_ratio_pairs``);

@@ -2,8 +2,8 @@
 
 ``weights`` is a native checkpoint or one of the authors' released ``.pth`` files (their
 configuration recognised from the shapes, or named with ``config=``); see
-:mod:`gcnet.model.checkpoint`. The recipe is the authors' evaluation recipe (SPEC sections 1
-and 4): one pair's KPConv pyramid and superpoint normals natively (``prepare_pair``), the
+:mod:`gcnet.model.checkpoint`. The recipe is the authors' evaluation recipe (their
+release's test script): one pair's KPConv pyramid and superpoint normals natively (``prepare_pair``), the
 network under ``torch.inference_mode``, then per cloud ``num_samples`` points drawn with
 probability proportional to overlap x saliency, consistent voting over the h / m / l
 descriptors, and RANSAC: the authors' estimator for their weights, gcnet's native one for

@@ -1,4 +1,4 @@
-"""GCNet configurations: the hyper-parameters of SPEC sections 2-3, in one section per reader.
+"""GCNet configurations: the hyper-parameters of the GCNet model and its training loss (docs/model_interfaces.md), in one section per reader.
 
 ``GCNetConfig`` holds everything that shapes the network, its inputs, its loss, its training
 and its inference, so one object (saved in every checkpoint) reproduces a run. Its fields are
@@ -53,7 +53,7 @@ __all__ = [
 
 @dataclass
 class InputsConfig:
-    """The batch of one pair (SPEC 2): voxelisation, the KPConv pyramid, augmentation, normals.
+    """The batch of one pair (the model's inputs, docs/model_interfaces.md): voxelisation, the KPConv pyramid, augmentation, normals.
 
     Read by :func:`~gcnet.model.inputs.prepare_pair` and
     :func:`~gcnet.model.inputs.calibrate_neighbor_limits`; the encoder reads ``num_levels``,
@@ -133,7 +133,7 @@ class NetworkConfig:
 
 @dataclass
 class LossConfig:
-    """The training loss (SPEC 3): read by :class:`~gcnet.model.loss.GCNetLoss`; ``pos_radius``
+    """The training loss (the paper's circle, overlap and saliency losses): read by :class:`~gcnet.model.loss.GCNetLoss`; ``pos_radius``
     also decides the batch's ground-truth correspondences (:func:`~gcnet.model.inputs.prepare_pair`)."""
 
     pos_margin: float = 0.1  # circle loss margins, on descriptor distances (unitless)
@@ -148,7 +148,7 @@ class LossConfig:
 
 @dataclass
 class TrainingConfig:
-    """Optimiser, schedule, the saliency switch and the validation metrics (SPEC 3, 5): read by
+    """Optimiser, schedule, the saliency switch and the validation metrics (the benchmarks' IR / FMR): read by
     :mod:`gcnet.train` alone."""
 
     optimizer: str = "sgd"  # "sgd" (the paper's) or "adam" (converges in far fewer steps: CPU runs)
@@ -158,7 +158,7 @@ class TrainingConfig:
     lr_gamma: float = 0.95  # ExponentialLR, per epoch
     epochs: int = 40
     saliency_switch_recall: float = 0.3  # saliency loss on once the h branch's validation FMR exceeds this
-    # Validation: a feature match is an inlier within this distance (SPEC 5: 0.10 m on 3DMatch),
+    # Validation: a feature match is an inlier within this distance (the 3DMatch protocol: 0.10 m),
     # a pair is "matched" (feature-match recall) when more than fmr_ratio of its matches are.
     eval_inlier_threshold: float = 0.1
     fmr_ratio: float = 0.05

@@ -21,7 +21,7 @@ Every geometric step is a native kernel of :mod:`gcnet.geometry`; this module on
    in its order (``row_order="kpconv", search="kpconv"``); the network's ball query takes
    neighbours in index order, so only the same rows in the same order give the release's
    descriptors. ``"fast"`` sorts the rows and breaks ties by index;
-3. augmentation (``augment=True``, SPEC 3): one cloud, chosen at random, is rotated about its
+3. augmentation (``augment=True``, the release's training augmentation): one cloud, chosen at random, is rotated about its
    frame's origin (by up to ``augment_rotation`` degrees; 180 = uniform over SO(3)) at every
    pyramid level, and ``T_target_source`` is updated to match; then uniform noise of
    +-``augment_noise`` is added to the level-0 points of both clouds. Rotating the built pyramid
@@ -197,7 +197,7 @@ def prepare_pair(
             :func:`~gcnet.model.config.get_config` accepts).
         T_target_source: optional 4x4 ground truth mapping source points into the target frame;
             given, the batch carries ``"T_target_source"`` and ``"correspondences"``.
-        augment: apply SPEC 3's training augmentation (random rotation of one cloud, uniform
+        augment: apply the release's training augmentation (random rotation of one cloud, uniform
             noise, random max_points subset); the returned ``"T_target_source"`` accounts for it.
         rng: numpy Generator or int seed for every random draw (None: seed 0); with
             ``augment=False`` nothing random happens and the max_points subset has a fixed seed.

@@ -1,4 +1,4 @@
-"""The GCNet training loss (SPEC section 3): circle loss on the h, m and l descriptors, a
+"""The GCNet training loss (the paper's): circle loss on the h, m and l descriptors, a
 class-balanced overlap BCE and a class-balanced saliency BCE.
 
 ``GCNetLoss(config)(output, batch, use_saliency)`` takes the model output and the batch of
@@ -336,7 +336,7 @@ class _Inputs:
 
 
 class GCNetLoss(nn.Module):
-    """L = circle_h + circle_m + circle_l + overlap + [use_saliency] saliency (SPEC section 3).
+    """L = circle_h + circle_m + circle_l + overlap + [use_saliency] saliency (the paper's loss).
 
     Args:
         config: the GCNetConfig; its ``loss`` section gives pos_radius, safe_radius, pos_margin,

@@ -32,7 +32,7 @@ class GCNetPairs(torch.utils.data.Dataset):
         dataset: any sequence of ``(source, target, T_target_source, metadata)`` items
             (PairFolder, ThreeDMatch, KITTIOdometry, MVPRG, a list of synthetic pairs).
         config: a GCNetConfig (or a preset name).
-        augment: SPEC 3's training augmentation.
+        augment: the release's training augmentation.
         seed: non-negative integer.
         return_metadata: items become ``(batch, metadata)`` tuples (the pair's metadata dict,
             e.g. its ``"name"``); the batch itself stays exactly the documented one.
