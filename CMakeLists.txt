@@ -72,7 +72,7 @@ add_library(gcnet_core STATIC
   csrc/gcnet/search/cell_grid.cpp
   csrc/gcnet/search/neighbors.cpp
   csrc/gcnet/search/kpconv_neighbors.cpp
-  csrc/gcnet/sampling/radix_sort.cpp
+  csrc/gcnet/core/radix_sort.cpp
   csrc/gcnet/sampling/grid.cpp
   csrc/gcnet/sampling/pyramid.cpp
   csrc/gcnet/features/normals.cpp

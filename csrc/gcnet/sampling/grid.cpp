@@ -10,7 +10,7 @@
 #include "gcnet/core/errors.hpp"
 #include "gcnet/core/stacked_cloud.hpp"
 #include "gcnet/core/uninitialized.hpp"
-#include "gcnet/sampling/radix_sort.hpp"
+#include "gcnet/core/radix_sort.hpp"
 
 namespace gcnet {
 namespace {

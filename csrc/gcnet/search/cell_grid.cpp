@@ -3,7 +3,7 @@
 #include <algorithm>
 #include <limits>
 
-#include "gcnet/sampling/radix_sort.hpp"
+#include "gcnet/core/radix_sort.hpp"
 
 namespace gcnet {
 namespace {

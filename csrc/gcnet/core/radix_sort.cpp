@@ -1,4 +1,4 @@
-#include "gcnet/sampling/radix_sort.hpp"
+#include "gcnet/core/radix_sort.hpp"
 
 #include <algorithm>
 
