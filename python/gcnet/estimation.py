@@ -8,7 +8,7 @@ and the transform is mapped back; coordinates farther than 1e12 from their cloud
 
 from __future__ import annotations
 
-import numbers
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,8 +25,24 @@ from ._validation import (
     thread_count,
     unit_interval,
 )
+from ._validation import seed as checked_seed
 from .result import RegistrationResult
 from .transforms import as_transform
+
+
+@dataclass(frozen=True)
+class RansacSettings:
+    """The native RANSAC's settings (:func:`ransac`); its defaults are written here once (and
+    once in C++, ``RansacParams`` in csrc/gcnet/registration/ransac.hpp), and every method that
+    runs it takes them from here."""
+
+    max_iterations: int = 1_000_000  # minimal sets drawn at most
+    confidence: float = 0.999  # stop once an all-inlier draw is this likely to have happened
+    edge_ratio: float = 0.9  # edge-length consistency of a minimal set
+    polish: bool = True  # GNC polish of the least-squares refit
+
+
+RANSAC_DEFAULTS = RansacSettings()
 
 
 def _translation(offset) -> np.ndarray:
@@ -85,12 +101,12 @@ def ransac(
     correspondences,
     inlier_threshold: float,
     *,
-    max_iterations: int = 1_000_000,
-    confidence: float = 0.999,
-    edge_ratio: float = 0.9,
+    max_iterations: int = RANSAC_DEFAULTS.max_iterations,
+    confidence: float = RANSAC_DEFAULTS.confidence,
+    edge_ratio: float = RANSAC_DEFAULTS.edge_ratio,
     seed: int = 0,
     num_threads=None,
-    polish: bool = True,
+    polish: bool = RANSAC_DEFAULTS.polish,
 ) -> RegistrationResult:
     """RANSAC over putative correspondences, 3-point minimal sets.
 
@@ -126,7 +142,7 @@ def ransac(
         max_iterations: the most hypotheses drawn, >= 1.
         confidence: in (0, 1), see above.
         edge_ratio: in (0, 1], the edge-length check (see above).
-        seed: an integer (taken modulo 2**64).
+        seed: an integer in [0, 2**63), as everywhere in gcnet.
         polish: run the GNC polish after the refit (see above).
 
     Returns:
@@ -148,15 +164,14 @@ def ransac(
     iterations = positive_int(max_iterations, "max_iterations")
     confidence = unit_interval(confidence, "confidence")
     edge_ratio = unit_interval(edge_ratio, "edge_ratio", include_one=True)
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+    seed = checked_seed(seed)
     s, t = _pairs(sp[corr[:, 0]], tp[corr[:, 1]], ("source", "target"))
     if len(s) < 3:
         return RegistrationResult(np.eye(4), correspondences=corr, inlier_mask=np.zeros(len(corr), bool),
                                   converged=False, info={"reason": "fewer than 3 correspondences"})
     cs, ct = s.mean(axis=0), t.mean(axis=0)
     out = _native.ransac(recentred_float32(s, cs, "source"), recentred_float32(t, ct, "target"), threshold,
-                         iterations, confidence, edge_ratio, int(seed) & 0xFFFFFFFFFFFFFFFF,
+                         iterations, confidence, edge_ratio, seed,
                          thread_count(num_threads), polish=bool(polish))
     mask = out["inliers"].astype(bool)
     result = RegistrationResult(

@@ -18,7 +18,9 @@ import sys
 import numpy as np
 
 from .._inputs import drop_nonfinite
-from ..verification import DEFAULT_MIN_SCORE, UNIT_RATIO
+# A cloud's size as the verification measures it (the diagonal of its bounding box): one definition.
+from ..verification import UNIT_RATIO
+from ..verification import _extent as extent
 from . import options
 from .outputs import STDOUT, check_outputs
 
@@ -30,11 +32,6 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 def _format_matrix(T: np.ndarray) -> str:
     return "\n".join(" ".join(f"{v: .8f}" for v in row) for row in T)
-
-
-def extent(points: np.ndarray) -> float:
-    """A cloud's size: the diagonal of its bounding box (as the verification measures it)."""
-    return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
 
 
 def unit_warning(source: np.ndarray, target: np.ndarray) -> str | None:
@@ -163,8 +160,8 @@ def add_parser(subparsers) -> None:
                         "and the report to stderr (default: print only)")
     p.add_argument("--save-aligned", default=None, metavar="FILE",
                    help="also write the transformed source cloud here (default: not written)")
-    p.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, metavar="S",
-                   help="verification score in [0, 1] at and above which the pose is trusted (exit status 0)")
+    options.add_min_score(p, help="verification score in [0, 1] at and above which the pose is trusted (exit "
+                                  "status 0)")
     p.add_argument("--write-anyway", action="store_true",
                    help="write --out / --save-aligned even when the pose is not trusted (exit status is still 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png",
