@@ -145,8 +145,9 @@ def test_a_rival_that_verifies_as_well_makes_the_pose_a_coin_toss():
     src, tgt, T_gt, threshold = _scene()
     corr = _correspondences(src, tgt, T_gt, threshold, outliers=2000, rng=np.random.default_rng(5))
     args = (src, tgt, T_gt, src[corr[:, 0]], tgt[corr[:, 1]], threshold)
-    alone = verification.verify_pose(*args, num_tests=1000)
-    rivalled = verification.verify_pose(*args, num_tests=1000, rival_score=alone.score)
+    # symmetry=False: the formula for a verified rival alone, without the scene's symmetric turns.
+    alone = verification.verify_pose(*args, num_tests=1000, symmetry=False)
+    rivalled = verification.verify_pose(*args, num_tests=1000, rival_score=alone.score, symmetry=False)
     assert alone.converged and alone.evidence["rival_score"] == 0.0
     assert rivalled.score == pytest.approx(alone.score / (1 + alone.score))  # s(1-s)/(1-s^2)
     assert not rivalled.converged and "another distinct pose" in rivalled.reason

@@ -272,8 +272,11 @@ def register_descriptors(
         info["hypotheses"] = [{"num_inliers": n, "transformation": T.tolist()} for n, T in zip(support, hypotheses)]
         best = 0
         if len(contenders) > 1:
+            # Contenders are compared on their own evidence; the chosen pose meets its symmetric
+            # rivals once, in the final verification below (symmetry=False keeps this cheap).
             scores = {i: verify_pose(src, tgt, hypotheses[i], src_corr, tgt_corr, threshold,
-                                     num_tests=result.num_iterations, seed=seed, num_threads=num_threads).score
+                                     num_tests=result.num_iterations, symmetry=False, seed=seed,
+                                     num_threads=num_threads).score
                       for i in contenders}
             for i, score in scores.items():
                 info["hypotheses"][i]["score"] = score

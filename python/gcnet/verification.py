@@ -36,6 +36,26 @@ matches. Whether the pose can be trusted is a separate question, judged here at 
   with as many inliers that verifies badly is no reason to doubt this pose).
 * **Units.** Two clouds whose extents differ by more than 20x are almost surely in different
   units; no rigid pose can align them.
+* **Free space** (:mod:`gcnet.negative_evidence`). A range sensor saw the space between itself
+  and each point empty; at a right pose neither cloud's points land in the other's seen-empty
+  space. ``free_space`` is the fraction of the moved points some ray of the other scan passed
+  through (the larger of the two directions; the sensors are the frames' origins unless
+  ``viewpoints`` says otherwise). It is what a room turned by 90 degrees cannot fake: its walls
+  fit, its furniture lands where the other scan saw nothing.
+* **Chance support.** ``chance_coincidence`` is the coincidence at poses that cannot be right
+  (this one turned 40 degrees about random axes); where it reaches NO_STRUCTURE_RATIO of the pose's own,
+  the support is
+  what any pose gets (a dense volume, a threshold above the point spacing) and verifies nothing.
+* **Handedness and scale.** The correspondences are fitted once with the source mirrored and
+  once rescaled by the scale their pairwise distances agree on; a fit that explains far more
+  of them than the rigid pose says the clouds are mirrored, or that the source is about ``s``
+  times the target's scale, and no rigid pose is trusted.
+* **Symmetric rivals** (:mod:`gcnet.verification_rivals`). The pose turned by 90 / 180 / 270
+  degrees about the scene's dominant axes (its Manhattan frame), each settled and measured on
+  the same surface evidence (coincidence, fitness, free space). The best one's score (this
+  pose's correspondence factor times its surface factor: a symmetric scene's correspondences
+  cannot tell the two apart) conditions the score as a verified rival does; where it fits as
+  well, the reason says the scene is symmetric.
 
 The score combines them as the product of two logistic factors (:data:`SCORE_MODEL`), one
 for the correspondences (significance, spread) and one for the surfaces (coincidence,
@@ -44,11 +64,16 @@ for both classical methods, so that among results with score ``s`` about a fract
 correct (``benchmarks/
 bench_verification.py`` fits it on its design seeds and measures the calibration on fresh
 seeds; the figures are in benchmarks/RESULTS.md). ``converged`` is ``score >= min_score``
-(default :data:`DEFAULT_MIN_SCORE`).
+(default :data:`DEFAULT_MIN_SCORE`). The score is 0, whatever the weights, where nothing can
+verify the pose (units, threshold, flat inliers), where the clouds look mirrored or scaled, and
+where the support is chance support.
 
 Cost: a radius search and a kNN search of at most 1,000 sampled points, a 3x3 eigen-decomposition, four
 small ICP steps in numpy and sums over the nearest-neighbour distances the evaluation already
-computed; the runner-up search adds two RANSAC runs of at most 3,000 draws. The share of the
+computed; the free-space and chance tests a few kNN searches of at most 400 points; the
+handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals 27
+screening searches of 300 points and two more settlings; the runner-up search two RANSAC runs
+of at most 3,000 draws. The share of the
 registration time is measured by benchmarks/bench_verification.py (RESULTS.md).
 """
 
@@ -96,11 +121,17 @@ SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the 
 # without correspondences spread off it. (Fitness and coincidence are correlated: at a given
 # coincidence more overlap adds nothing, hence the small negative weight on fitness.)
 SCORE_MODEL = {
-    "correspondences": {"bias": -3.747, "significance": 3.468, "log_spread": 0.421, "runner_up_ratio": -2.165},
-    "geometry": {"bias": -12.114, "settled_coincidence": 24.251, "settled_fitness": -3.819},
+    "correspondences": {"bias": 1.719, "significance": 5.307, "log_spread": 6.867, "runner_up_ratio": -4.847},
+    "geometry": {"bias": -7.258, "settled_coincidence": 21.983, "settled_fitness": 1.923, "free_space": -59.177,
+                 "chance_coincidence": -25.451},
 }
 FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
-                   "geometry": ("settled_coincidence", "settled_fitness")}
+                   "geometry": ("settled_coincidence", "settled_fitness", "free_space", "chance_coincidence")}
+# Poses turned 40 degrees coinciding this share of a pose's coincidence: support any pose would
+# have (uniform volumes 0.88-0.90 in design seed 4242; right poses 0.38 at most).
+NO_STRUCTURE_RATIO = 0.7
+FREE_SPACE_REASON = 0.05
+SYMMETRY_REASON = 0.8  # a symmetric rival scoring this share of the pose's own score is named  # free-space violations this frequent are named in the reason
 
 
 @dataclass
@@ -249,6 +280,9 @@ def _features(evidence: dict) -> dict:
         # A rival that was verified is judged by its score (rival_score), not by its inlier count.
         "runner_up_ratio": 0.0 if evidence.get("rival_verified") else evidence.get("runner_up_ratio", 0.0),
         "log_inliers": math.log(max(evidence["num_inliers"], 1)),
+        # Moved points in space the other sensor saw empty (0 where no sensor is known).
+        "free_space": evidence.get("free_space") or 0.0,
+        "chance_coincidence": evidence.get("chance_coincidence", 0.0),
         "inlier_ratio": evidence["num_inliers"] / max(evidence["num_correspondences"], 1),
     }
 
@@ -259,8 +293,27 @@ def _sigmoid(z: float) -> float:
 
 def score_from_evidence(evidence: dict, model: dict | None = None) -> float:
     """The calibrated score of an evidence dict (as in ``Verification.evidence``)."""
-    score = math.prod(_factor_scores(evidence, model).values())
-    return float(_exclusive(score, evidence.get("rival_score", 0.0)))
+    factors = _factor_scores(evidence, model)
+    return float(_exclusive(math.prod(factors.values()), _strongest_rival(evidence, factors, model)))
+
+
+def _symmetry_rival_score(evidence: dict, factors: dict, model: dict | None = None) -> float:
+    """The score of the best symmetric rival: this pose's correspondences (the two share them,
+    and a symmetric scene's descriptors cannot tell them apart) times the rival's surfaces."""
+    rivals = evidence.get("symmetry_rivals") or ([evidence["symmetry_rival"]["features"]]
+                                                 if evidence.get("symmetry_rival") else [])
+    if not rivals:
+        return 0.0
+    return factors["correspondences"] * max(_sigmoid(_geometry_logit(features, model)) for features in rivals)
+
+
+def _strongest_rival(evidence: dict, factors: dict, model: dict | None = None) -> float:
+    return max(evidence.get("rival_score", 0.0), _symmetry_rival_score(evidence, factors, model))
+
+
+def _geometry_logit(features: dict, model: dict | None = None) -> float:
+    weights = (SCORE_MODEL if model is None else model)["geometry"]
+    return weights["bias"] + sum(weights[name] * features[name] for name in FACTOR_FEATURES["geometry"])
 
 
 def _exclusive(score: float, rival: float) -> float:
@@ -289,6 +342,18 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
         return (f"the inlier threshold is {evidence['threshold_extent_ratio']:.3g}x the smaller cloud's extent "
                 "(its bounding-box diagonal): every pose fits within it, so no pose can be verified")
     k, n = evidence["num_inliers"], evidence["num_correspondences"]
+    if evidence.get("mirrored"):
+        return (f"the clouds look mirrored: with one cloud reflected, {evidence['mirrored_inliers']} of {n} "
+                f"correspondences fit one pose where the best rigid pose explains {k} (a left- vs right-handed "
+                "frame? no rigid pose aligns a cloud with its mirror image)")
+    if evidence.get("scaled"):
+        return (f"the source is about {evidence['scale']:.2g}x the target's scale: rescaled, "
+                f"{evidence['scaled_inliers']} of {n} correspondences fit one pose where the best rigid pose explains "
+                f"{k} (check the units; no rigid pose aligns clouds of different scales)")
+    if n and k >= 3 and evidence["inlier_spread"] >= MIN_INLIER_SPREAD and _no_structure(evidence):
+        return (f"the clouds have no structure to verify a pose with: poses turned 40 degrees coincide about as well "
+                f"({100 * evidence['chance_coincidence']:.0f} % against {100 * evidence['settled_coincidence']:.0f} %),"
+                " as in a dense volume or with an inlier threshold above the point spacing")
     if n == 0:
         return "there are no correspondences to verify the pose with"
     if k < 3:
@@ -297,6 +362,13 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
         return (f"the {k} inliers lie on one plane or line: the pose is ambiguous "
                 f"(score {score:.2f} < min_score={min_score:g})")
     factors = _factor_scores(evidence)
+    symmetric, own = _symmetry_rival_score(evidence, factors), math.prod(factors.values())
+    if symmetric > evidence.get("rival_score", 0.0) and symmetric >= max(SYMMETRY_REASON * own, 0.25):
+        rival = evidence["symmetry_rival"]
+        how = "better" if symmetric > own / SYMMETRY_REASON else "as well"
+        return (f"the scene is symmetric: the pose {rival['description']} fits {how} (its score {symmetric:.2f}, "
+                f"this pose's {own:.2f} alone), and at most one of the two is right "
+                f"(score {score:.2f} < min_score={min_score:g})")
     rival = evidence.get("rival_score", 0.0)
     if rival > 0 and math.prod(factors.values()) >= min_score:
         return (f"another distinct pose fits about as well (its score {rival:.2f}): the scene is ambiguous, as a "
@@ -309,6 +381,9 @@ def _reason(evidence: dict, score: float, min_score: float) -> str:
                 f"gives about {evidence['expected_by_chance']:.1f} (score {score:.2f} < min_score={min_score:g})")
     fitness = evidence.get("settled_fitness", evidence["fitness"])
     coincidence = evidence.get("settled_coincidence", evidence["coincidence"])
+    if (evidence.get("free_space") or 0.0) >= FREE_SPACE_REASON:
+        return (f"{100 * evidence['free_space']:.0f} % of the points the other scan looks through land in space its "
+                f"sensor saw empty: the scans disagree about what is there (score {score:.2f} < min_score={min_score:g})")
     if coincidence < 0.5:
         return (f"the surfaces cross instead of coinciding at this pose: only {100 * coincidence:.0f} % of the "
                 f"source points near the target lie on it (score {score:.2f} < min_score={min_score:g})")
@@ -329,6 +404,8 @@ def verify_pose(
     runner_up_inliers: int | None = None,
     rival_score: float | None = None,
     correspondence_pose=None,
+    viewpoints=None,
+    symmetry: bool = True,
     min_score: float = DEFAULT_MIN_SCORE,
     seed: int = 0,
     num_threads=None,
@@ -354,12 +431,19 @@ def verify_pose(
             ``transformation``: the hypothesis before a local refinement (ICP moves the pose
             within its basin, and its fit to the surfaces leaves fewer of the sparse
             correspondences within the threshold, not fewer reasons to trust it).
+        viewpoints: ``(source_sensor, target_sensor)``, each a (3,) point in its cloud's frame
+            or None, for the free-space test; None (default): each frame's origin, where it lies
+            near its cloud (:func:`gcnet.negative_evidence.sensor_viewpoint`).
+        symmetry: judge the pose against the turns its scene's symmetry offers
+            (:mod:`gcnet.verification_rivals`); False skips them.
         min_score: the score at and above which the pose counts as converged.
-        seed: for the sample of correspondences the chance rate is measured on.
+        seed: for the samples the evidence is measured on.
 
     Returns:
         Verification with ``score``, ``converged``, ``reason`` and ``evidence``.
     """
+    from . import negative_evidence, verification_rivals
+
     src, tgt, sc, tc = (np.asarray(as_finite_points(value, name), np.float64) for value, name in (
         (source, "source"), (target, "target"), (source_corr_points, "source_corr_points"),
         (target_corr_points, "target_corr_points")))
@@ -378,18 +462,110 @@ def verify_pose(
                              f"got shape {nearest_distances.shape}")
         if np.isnan(nearest_distances).any() or (nearest_distances < 0).any():
             raise ValueError("nearest_distances must be non-negative distances (no NaN)")
+    if correspondence_pose is not None:
+        correspondence_pose = transforms.as_transform(correspondence_pose, "correspondence_pose")
+    viewpoints = _check_viewpoints(viewpoints)
+    if not isinstance(symmetry, (bool, np.bool_)):
+        raise TypeError(f"symmetry must be True or False, got {symmetry!r}")
+    evidence = _measure(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, nearest_distances,
+                        viewpoints, seed)
+    k = evidence["num_inliers"]
+    evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
+                                   else 0.0)
+    evidence["rival_verified"] = rival_score is not None
+    evidence["rival_score"] = 0.0 if rival_score is None else unit_interval(rival_score, "rival_score",
+                                                                            include_zero=True, include_one=True)
+    judged = _judgeable(evidence)
+    # Also where the inliers lie on one plane: that is how a rigid pose fits a mirror image best,
+    # and "mirrored" is the more useful reason.
+    if len(sc) >= 3 and evidence["threshold_extent_ratio"] < 1.0:
+        evidence.update(negative_evidence.handedness_and_scale(sc, tc, k, threshold, seed))
+    if judged and symmetry and not evidence.get("mirrored") and not evidence.get("scaled"):
+        rng = np.random.default_rng(seed)
+        moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
+        centre = moved[evidence["_inliers"]].mean(axis=0)
+        rivals = []
+        for pose, description in verification_rivals.symmetry_rivals(src, tgt, T, centre, threshold, rng,
+                                                                      lambda d: _surface_agreement(d, threshold)[1]):
+            rival = _measure(src, tgt, pose, sc, tc, threshold, num_tests, None, None, viewpoints, seed,
+                             correspondences=False)
+            rival["chance_coincidence"] = evidence.get("chance_coincidence", 0.0)  # the same clouds
+            features = _features(rival)
+            rivals.append({"features": {name: features[name] for name in FACTOR_FEATURES["geometry"]},
+                           "description": description, "transformation": pose.tolist()})
+        if rivals:  # the one that fits best; all of them for the fit (bench_verification.py)
+            evidence["symmetry_rival"] = max(rivals, key=lambda r: _geometry_logit(r["features"]))
+            evidence["symmetry_rivals"] = [r["features"] for r in rivals]
+    evidence.pop("_inliers", None)
+    score = 0.0 if hard_rejection(evidence) else score_from_evidence(evidence)
+    return _verdict(score, evidence, min_score)
+
+
+def _check_viewpoints(viewpoints):
+    if viewpoints is None:
+        return (None, None)
+    try:
+        pair = list(viewpoints)
+    except TypeError:
+        raise TypeError(f"viewpoints must be a (source_sensor, target_sensor) pair, got {viewpoints!r}") from None
+    if len(pair) != 2:
+        raise ValueError(f"viewpoints must be a (source_sensor, target_sensor) pair, got {len(pair)} items")
+    checked = []
+    for name, point in zip(("source", "target"), pair):
+        if point is None:
+            checked.append(None)
+            continue
+        point = np.asarray(point, np.float64)
+        if point.shape != (3,) or not np.isfinite(point).all():
+            raise ValueError(f"viewpoints' {name} sensor must be a finite (3,) point or None, got {pair}")
+        checked.append(point)
+    return tuple(checked)
+
+
+def _judgeable(evidence: dict) -> bool:
+    """Whether the pose can be verified at all (units, threshold, inliers off one plane)."""
+    units_ok = 1 / UNIT_RATIO <= evidence["extent_ratio"] <= UNIT_RATIO
+    # A threshold as long as a cloud's diagonal makes every pose fit: nothing to verify with.
+    threshold_ok = evidence["threshold_extent_ratio"] < 1.0
+    # Inliers within a fraction of a threshold of one plane (or line) fix no pose, whatever the
+    # fitted weights say: one right pose in 461 of design seed 777001 and fresh seed 27182 lies
+    # below MIN_INLIER_SPREAD, 138 wrong ones do.
+    spread_ok = evidence["inlier_spread"] >= MIN_INLIER_SPREAD
+    return evidence["num_inliers"] >= 3 and units_ok and threshold_ok and spread_ok
+
+
+def hard_rejection(evidence: dict) -> bool:
+    """Whether the evidence rules the pose out whatever the fitted score: nothing to verify
+    with, a reflection or a scale change, or support any pose would have."""
+    return (not _judgeable(evidence) or bool(evidence.get("mirrored")) or bool(evidence.get("scaled"))
+            or _no_structure(evidence))
+
+
+def _no_structure(evidence: dict) -> bool:
+    """Support any pose would have: poses turned 40 degrees coincide about as well (at least
+    NO_STRUCTURE_RATIO of this pose's settled coincidence)."""
+    coincidence = evidence.get("settled_coincidence", 0.0)
+    return coincidence > 0 and evidence.get("chance_coincidence", 0.0) >= NO_STRUCTURE_RATIO * coincidence
+
+
+def _measure(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, nearest_distances, viewpoints, seed,
+             correspondences: bool = True) -> dict:
+    """The evidence dict at pose ``T`` (the correspondences' at ``correspondence_pose`` when
+    given), without the rivals."""
+    from . import negative_evidence
+
     src_extent, tgt_extent = _extent(src), _extent(tgt)
     ratio = src_extent / tgt_extent if tgt_extent > 0 else (math.inf if src_extent > 0 else 1.0)
     evidence = {"extent_ratio": ratio, "num_correspondences": len(sc),
                 "threshold_extent_ratio": threshold / min(src_extent, tgt_extent) if min(src_extent, tgt_extent) > 0
                 else math.inf}
 
-    moved = transforms.apply(T if correspondence_pose is None else np.asarray(correspondence_pose, np.float64), sc)
+    moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
     inliers = np.linalg.norm(moved - tc, axis=1) < threshold
     k = int(np.count_nonzero(inliers))
     evidence["num_inliers"] = k
-    if k >= 3:
-        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), num_threads)
+    if k >= 3 and correspondences:
+        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), None)
         centred = moved[inliers] - moved[inliers].mean(axis=0)
         principal = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / k), 0.0))
         spread, flatness = float(principal[0]) / threshold, float(principal[1] / max(principal[2], 1e-12))
@@ -400,28 +576,24 @@ def verify_pose(
     evidence["inlier_spread"] = spread
     evidence["inlier_flatness"] = flatness  # middle / largest principal std: 0 on a line
     evidence["num_tests"] = int(num_tests)
-    evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
-                                   else 0.0)
-    evidence["rival_verified"] = rival_score is not None
-    evidence["rival_score"] = 0.0 if rival_score is None else unit_interval(rival_score, "rival_score",
-                                                                            include_zero=True, include_one=True)
+    evidence["_inliers"] = inliers
 
-    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), num_threads) if k >= 3 else None
+    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), None) \
+        if (k >= 3 or not correspondences) else None
     evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"], at_start = \
         settled[:4] if settled else (0.0, 0.0, 0.0, (0.0, 0.0))
     if nearest_distances is not None:  # every source point's: exact, rather than the sample's
         at_start = _surface_agreement(nearest_distances, threshold)
     evidence["fitness"], evidence["coincidence"] = at_start
-
-    units_ok = 1 / UNIT_RATIO <= evidence["extent_ratio"] <= UNIT_RATIO
-    # A threshold as long as a cloud's diagonal makes every pose fit: nothing to verify with.
-    threshold_ok = evidence["threshold_extent_ratio"] < 1.0
-    # Inliers within a fraction of a threshold of one plane (or line) fix no pose, whatever the
-    # fitted weights say: one right pose in 461 of design seed 777001 and fresh seed 27182 lies
-    # below MIN_INLIER_SPREAD, 138 wrong ones do.
-    spread_ok = evidence["inlier_spread"] >= MIN_INLIER_SPREAD
-    score = score_from_evidence(evidence) if k >= 3 and units_ok and threshold_ok and spread_ok else 0.0
-    return _verdict(score, evidence, min_score)
+    if settled:
+        pose = settled[4]
+        rng = np.random.default_rng(seed + 1)
+        evidence["free_space"] = negative_evidence.pose_free_space(src, tgt, pose, threshold, rng, viewpoints)
+    if settled and correspondences:
+        centre = transforms.apply(pose, src[:: max(1, len(src) // 500)]).mean(axis=0)
+        evidence["chance_coincidence"] = negative_evidence.chance_coincidence(
+            src, tgt, pose, centre, threshold, rng, lambda d: _surface_agreement(d, threshold)[1])
+    return evidence
 
 
 def check_min_score(value) -> float:
