@@ -2,9 +2,10 @@
 
 Three steps, each a sub-command:
 
-* ``collect --seed S --pairs N --out FILE.jsonl``: N synthetic pairs of each kind (indoor at
-  10-100 % overlap, LiDAR, objects; pair i of kind k is ``gcnet.data.synthetic.<k>_pair(
-  pair_seed(S, i))``) and, with ``--real``, the shared real pairs; each registered by ``fpfh``
+* ``collect --seed S --pairs N --out FILE.jsonl``: N synthetic pairs of each kind (``--kinds``:
+  indoor at 30-100 % and at 10-30 % overlap ("indoor-low"), LiDAR, objects; pair i of kind k is
+  ``gcnet.data.synthetic.<k>_pair(pair_seed(S, i))``), with ``--real`` the shared real pairs and
+  with ``--negatives M`` M pairs that have no right pose (negative_pairs.py); each registered by ``fpfh``
   and ``fpfh-gc``; one JSON line per (pair, method) with the pose errors, the ground-truth
   verdict (``gcnet.evaluation.records.pose_within_rule``, each kind its benchmark's rule), the
   result's ``converged`` / ``score`` / verification evidence and the seconds spent verifying.
@@ -12,12 +13,16 @@ Three steps, each a sub-command:
   ``gcnet.verification.SCORE_MODEL``, jointly by maximum likelihood) on design files and prints
   it, to paste into the module.
   Fit only on design seeds; measure on others.
-* ``report FILE.jsonl ...``: per kind and method, the confusion table of ``converged`` against
-  the ground truth (wrong rejected, correct kept), the score's expected calibration error over
-  10 bins, the success rate, and the precision of the flag; also ``--write-results`` appends
-  the tables to RESULTS.md.
+* ``report FILE.jsonl ...``: per band (indoor 30-100 %, indoor 10-30 %, LiDAR, objects, the real
+  pairs; pooled) and method, wrong poses flagged, right ones kept, the score's expected
+  calibration error over 10 bins and the precision of the flag; the pairs with no right pose:
+  how many were rejected and what the reasons named; ``--detail`` adds the full confusion table,
+  ``--write-results`` writes the tables into RESULTS.md.
 
-Design seeds used while building the verification: 1000, 2000, 5000, 6000, 424242 and 777001
+Design seeds used while building the verification: 1000, 2000, 5000, 6000, 424242, 777001, and
+for issue 25 (free space, symmetric rivals, handedness and scale; the current model is fitted on
+them) 4242 and 4343, with seed 0 (the README's low-overlap example) looked at; fresh for its table:
+90210. Before issue 25: 1000, 2000, 5000, 6000, 424242 and 777001
 (the current model is fitted on 777001, 60 pairs per kind and the real pairs, after the FPFH methods' normals came to
 face the sensor and fpfh-gc's radii became 8 / 5 / 3 voxels). The
 figures reported in RESULTS.md for the current model come from seeds the design never saw

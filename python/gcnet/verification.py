@@ -106,15 +106,17 @@ SMALL_SEARCH_THREADS = 1
 SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the settling ICP
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
-# maximum likelihood (benchmarks/bench_verification.py fit; the design used seeds 1000, 2000, 5000,
-# 6000 and 424242; this model is refitted on seed 777001's 372 settled poses of fpfh and fpfh-gc
-# on indoor, LiDAR, object and the shared real pairs after the FPFH methods' normals came to face
-# the sensor and fpfh-gc's radii became 8 / 5 / 3 voxels), then conditioned on a verified rival:
-#   score = exclusive(sigmoid(correspondences) * sigmoid(geometry), rival_score),
+# maximum likelihood (benchmarks/bench_verification.py fit; this model on design seeds 4242 and
+# 4343: 299 poses of fpfh and fpfh-gc on indoor 30-100 % and 10-30 % overlap, LiDAR, objects, the
+# shared real pairs and pairs with no right pose, those the hard rules leave), then conditioned on
+# the stronger rival (a verified one's score, or the best symmetric turn's: this pose's
+# correspondence factor times the turn's surface factor):
+#   score = exclusive(sigmoid(correspondences) * sigmoid(geometry), rival),
 #   correspondences = bias + significance * log10(-log10_nfa) + log_spread * ln(spread)
 #                     + runner_up_ratio * (runner-up inliers / inliers, when it was not verified),
 #   geometry = bias + settled_coincidence * coincidence + settled_fitness * fitness (both after
-#              the settling ICP).
+#              the settling ICP) + free_space * (share of points in seen-empty space)
+#              + chance_coincidence * (coincidence at poses turned 40 degrees).
 # A product, not one sum, because the two must hold together: correspondences that all agree
 # with a wrong pose (a symmetric scene, a repeated structure) are as significant as the right
 # pose's, and only the surfaces tell them apart; surfaces that coincide on a plane say nothing
