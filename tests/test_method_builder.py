@@ -149,6 +149,10 @@ def test_register_and_eval_give_bit_identical_poses(name, small_pair, tmp_path, 
     if name == "open3d-fpfh":
         pytest.importorskip("open3d")
         options["voxel_size"] = 0.05  # a coarse voxel keeps Open3D's recipe quick
+        # Open3D's RANSAC threads draw from one shared generator, so with several threads its pose
+        # depends on their interleaving (a call after other threaded work in the process differs);
+        # with one thread it is a function of the seed.
+        options["num_threads"] = 1
     if name == "gcnet":
         options.update(_learned_options(tmp_path_factory))
     data = _write_clouds(tmp_path, source, target, T)

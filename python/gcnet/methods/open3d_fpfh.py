@@ -126,7 +126,9 @@ def make_open3d_fpfh(voxel_size="auto", max_iterations: int = TUTORIAL_MAX_ITERA
     points in the larger cloud). ``max_iterations`` / ``confidence`` go to
     ``RANSACConvergenceCriteria`` (the tutorial's 100,000 draws unless given, through every door).
     ``num_threads`` caps Open3D's threads with ``open3d.utility.set_max_threads`` (process-wide,
-    when this Open3D has it). The recipe describes every voxel, so there is no ``num_samples``:
+    when this Open3D has it). Open3D's RANSAC threads share one random generator: with more than
+    one thread the same seed can give another pose from call to call; ``num_threads=1`` makes the
+    pose a function of the seed. The recipe describes every voxel, so there is no ``num_samples``:
     it, like any other option, is refused (TypeError) by :func:`gcnet.methods.builder.build_method`.
     """
     o3d = require("open3d", "method 'open3d-fpfh'")
