@@ -266,7 +266,7 @@ def test_the_demo_picture_is_ignored_in_a_clone():
 
 def test_help_of_register_names_every_built_in_method():
     from gcnet import api
-    from gcnet.methods._foreign import point_spacing
+    from gcnet.geometry import point_spacing
 
     builtin = [name for name in methods.available_methods() if methods.describe_method(name).builtin]
     assert len(builtin) >= 4
@@ -304,7 +304,7 @@ def test_a_voxel_far_below_the_point_spacing_is_named_when_registration_fails(rn
     from scipy.spatial import cKDTree
 
     from gcnet import api
-    from gcnet.methods._foreign import point_spacing
+    from gcnet.geometry import point_spacing
 
     source = rng.random((3000, 3))  # metre data: about 0.05 m between neighbours
     target = source + [0.1, 0.0, 0.0]

@@ -87,13 +87,13 @@ def test_a_rerun_registers_only_the_missing_edges(scans, first_run, tmp_path, mo
         return original(index, source, target, method, options)
 
     monkeypatch.setattr(gcnet.batch, "register_pair", counting)
-    result = run_multiway_command(paths, resumed, register_options={"seed": 0}, progress=False)
+    result = run_multiway_command(paths, resumed, progress=False)  # as the CLI: only options given
     assert len(calls) == 3
     assert len(edges_file(resumed).read_bytes().splitlines()) == 6
     assert np.allclose(result.poses, np.stack([e.T for e in read_gt_log(out)]), atol=1e-9)
     # a third run has nothing left to register
     calls.clear()
-    run_multiway_command(paths, resumed, register_options={"seed": 0}, progress=False)
+    run_multiway_command(paths, resumed, progress=False)  # as the CLI: only options given
     assert calls == []
 
 
@@ -105,7 +105,7 @@ def test_another_runs_journal_is_refused(scans, first_run, tmp_path):
     with pytest.raises(ValueError, match="another run"):
         run_multiway_command(paths, other, register_options={"seed": 7}, progress=False)
     with pytest.raises(ValueError, match="scan list changed"):
-        run_multiway_command(paths[::-1], other, register_options={"seed": 0}, progress=False)
+        run_multiway_command(paths[::-1], other, progress=False)
 
 
 def test_a_second_run_on_one_output_is_refused(scans, tmp_path):

@@ -49,6 +49,7 @@ __all__ = [
     "grid_subsample",
     "radius_neighbors",
     "knn",
+    "point_spacing",
     "estimate_normals",
     "kpconv_pyramid",
     "ppf",
@@ -241,6 +242,16 @@ def knn(queries, supports, k: int, query_lengths=None, support_lengths=None, *, 
     if len(q) and k > len(s):
         raise ValueError(f"k={k} is larger than the number of supports ({len(s)})")
     return _native.knn(q, s, k, ql, sl, thread_count(num_threads))
+
+
+def point_spacing(points, sample: int = 2000) -> float:
+    """The median distance from a point to its nearest other point, in the points' units: an
+    evenly strided subset of at most ``sample`` of the (N, 3) float32/float64 ``points`` (N >= 2)
+    as queries, all points as supports."""
+    points = np.asarray(points)
+    queries = points[:: max(1, len(points) // sample)]
+    _, distances = knn(queries, points, 2)
+    return float(np.median(distances[:, 1]))
 
 
 def estimate_normals(

@@ -44,17 +44,9 @@ def verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_t
 SMALL_VOXEL_RATIO = 0.1
 
 
-def point_spacing(points, sample: int = 2000) -> float:
-    """The median distance from a point to its nearest other point (an evenly strided subset
-    of at most ``sample`` points of the (N, 3) ``points`` as queries, all points as supports)."""
-    from ..geometry import knn
-
-    queries = points[:: max(1, len(points) // sample)]
-    _, distances = knn(queries, points, 2)
-    return float(np.median(distances[:, 1]))
-
-
 def explain_small_voxel(result: RegistrationResult, src, voxel_size: float) -> None:
+    from ..geometry import point_spacing  # the native core, loaded where a search runs
+
     spacing = point_spacing(src)
     if voxel_size < SMALL_VOXEL_RATIO * spacing:
         reason = result.info.get("reason") or "no trustworthy pose found"

@@ -43,7 +43,7 @@ def common_voxel_size(clouds) -> float:
     voxels of the neighbours (i, i+1), and at least ``SPACING_FACTOR`` x the clouds' median point
     spacing. One voxel for all edges also keeps their information matrices and tolerances on
     one scale."""
-    from ..api import point_spacing
+    from ..geometry import point_spacing
     from ..methods.fpfh import auto_voxel_size
 
     automatic = np.median([auto_voxel_size(a, b) for a, b in zip(clouds[:-1], clouds[1:])])
