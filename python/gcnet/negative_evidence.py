@@ -93,22 +93,39 @@ def free_space_violation(queries: np.ndarray, reference: np.ndarray, viewpoint, 
         ends, which scatter at grazing incidence) with such a ray ending more than RAY_MARGIN
         thresholds beyond them.
     """
+    return _free_space_counts([_sample(queries, rng)], reference, viewpoint, threshold)[0]
+
+
+def _sample(queries: np.ndarray, rng) -> np.ndarray:
+    if len(queries) > FREE_SPACE_SAMPLES:
+        return queries[rng.choice(len(queries), FREE_SPACE_SAMPLES, replace=False)]
+    return queries
+
+
+def _free_space_counts(query_sets: list, reference: np.ndarray, viewpoint, threshold: float) -> list:
+    """``(violating, observed)`` of each set of queries (see :func:`free_space_violation`),
+    searched together: the reference's trees are built once."""
     from . import geometry
 
-    if len(queries) == 0 or len(reference) == 0:
-        return 0, 0
-    if len(queries) > FREE_SPACE_SAMPLES:
-        queries = queries[rng.choice(len(queries), FREE_SPACE_SAMPLES, replace=False)]
+    empty = [(0, 0)] * len(query_sets)
+    if len(reference) == 0:
+        return empty
     ref = reference - viewpoint
-    q = queries - viewpoint
     ref_depth = np.linalg.norm(ref, axis=1)
-    depth = np.linalg.norm(q, axis=1)
     keep = ref_depth > 0
     ref, ref_depth = ref[keep], ref_depth[keep]
-    use = depth > threshold  # a point at the sensor has no ray
-    q, depth, queries = q[use], depth[use], queries[use]
-    if len(ref) == 0 or len(q) == 0:
-        return 0, 0
+    if len(ref) == 0:
+        return empty
+    kept = []
+    for queries in query_sets:
+        q = queries - viewpoint
+        depth = np.linalg.norm(q, axis=1)
+        use = depth > threshold  # a point at the sensor has no ray
+        kept.append((queries[use], q[use], depth[use]))
+    sizes = [len(item[0]) for item in kept]
+    if sum(sizes) == 0:
+        return empty
+    queries, q, depth = (np.concatenate([item[i] for item in kept]) for i in range(3))
     # Rays as points on the unit sphere: the nearest directions are the rays passing nearest.
     index, chord = geometry.knn(q / depth[:, None], ref / ref_depth[:, None], min(RAY_CANDIDATES, len(ref)),
                                 num_threads=1)
@@ -116,26 +133,31 @@ def free_space_violation(queries: np.ndarray, reference: np.ndarray, viewpoint, 
     beyond = passing & (ref_depth[index] > depth[:, None] + RAY_MARGIN * threshold)
     nearest = geometry.knn(queries, reference, 1, num_threads=1)[1][:, 0]
     violating = beyond.any(axis=1) & (nearest > ON_SURFACE * threshold)
-    return int(np.count_nonzero(violating)), int(np.count_nonzero(passing.any(axis=1)))
+    observed = passing.any(axis=1)
+    bounds = np.cumsum([0] + sizes)
+    return [(int(np.count_nonzero(violating[a:b])), int(np.count_nonzero(observed[a:b])))
+            for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def pose_free_space(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, threshold: float, rng,
-                    viewpoints=(None, None)) -> float | None:
-    """The larger of the two clouds' free-space violation fractions at pose ``T``
-    (T_target_source): the source moved into the target's seen-empty space, and the target
-    moved back into the source's. ``viewpoints`` (source's, target's sensor, each (3,) in its
-    own frame, or None: :func:`sensor_viewpoint`). None where neither side observes
-    MIN_OBSERVED points or no sensor is known."""
-    fractions = []
-    for queries, reference, viewpoint in ((transforms.apply(T, src), tgt, viewpoints[1]),
-                                          (transforms.apply(transforms.invert(T), tgt), src, viewpoints[0])):
+def poses_free_space(src: np.ndarray, tgt: np.ndarray, poses: list, threshold: float, rngs: list,
+                     viewpoints=(None, None)) -> list:
+    """For each pose (T_target_source) the larger of the two clouds' free-space violation
+    fractions: the source moved into the target's seen-empty space, and the target moved back
+    into the source's. ``rngs``: one generator per pose, drawing its samples (the source's, then
+    the target's). ``viewpoints``: (source's, target's sensor, each (3,) in its own frame, or
+    None: :func:`sensor_viewpoint`). None for a pose where neither side observes MIN_OBSERVED
+    points or no sensor is known."""
+    fractions = [[] for _ in poses]
+    sides = ((src, tgt, viewpoints[1], lambda T: T), (tgt, src, viewpoints[0], transforms.invert))
+    for moving, reference, viewpoint, pose_of in sides:
         viewpoint = sensor_viewpoint(reference) if viewpoint is None else np.asarray(viewpoint, np.float64)
         if viewpoint is None:
             continue
-        violating, observed = free_space_violation(queries, reference, viewpoint, threshold, rng)
-        if observed >= MIN_OBSERVED:
-            fractions.append(violating / observed)
-    return max(fractions) if fractions else None
+        sets = [_sample(transforms.apply(pose_of(T), moving), rng) for T, rng in zip(poses, rngs)]
+        for mine, (violating, observed) in zip(fractions, _free_space_counts(sets, reference, viewpoint, threshold)):
+            if observed >= MIN_OBSERVED:
+                mine.append(violating / observed)
+    return [max(f) if f else None for f in fractions]
 
 
 def turn_about(axis: np.ndarray, degrees: float, centre: np.ndarray) -> np.ndarray:

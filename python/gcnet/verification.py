@@ -202,20 +202,35 @@ def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
     source: (fitness, coincidence, motion in thresholds, (fitness, coincidence) of the sample at
     ``T`` itself, the settled pose), or None without points. A right but coarse pose (a few degrees
     off, as RANSAC leaves low-overlap or small clouds) settles onto coinciding surfaces; a wrong
-    one stays crossed. ``T`` itself is not changed; :func:`settle_pose` returns the settled pose.
+    one stays crossed. ``T`` itself is not changed; :func:`settle_pose` returns the settled pose."""
+    return _settled_surfaces_many(src, tgt, [T], threshold, rng)[0]
 
-    One kNN search gives each sample point its nearest target candidates within reach; the ICP steps then pick the nearest candidate in numpy (the settling moves points
-    by a fraction of that distance, so the candidates stay the right ones)."""
-    from . import estimation, geometry
+
+def _settled_surfaces_many(src, tgt, poses, threshold, rng) -> list:
+    """:func:`_settled_surfaces` of each pose in ``poses``, on one sample of the source.
+
+    One kNN search (for all the poses at once: the target's tree is built once) gives each
+    sample point its nearest target candidates within reach; the ICP steps then pick the nearest
+    candidate in numpy (the settling moves points by a fraction of that distance, so the
+    candidates stay the right ones)."""
+    from . import geometry
 
     if len(src) < 3 or len(tgt) < 1:
-        return None
+        return [None] * len(poses)
     sample = src if len(src) <= SURFACE_SAMPLES else src[np.sort(rng.choice(len(src), SURFACE_SAMPLES, replace=False))]
-    start = transforms.apply(T, sample)
-    reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
+    starts = [transforms.apply(T, sample) for T in poses]
     # The nearest few by kNN, then cut at the reach: a radius search this wide would gather and
     # sort hundreds of neighbours per point on a dense surface only to keep the nearest.
-    index, dist = geometry.knn(start, tgt, min(SETTLING_CANDIDATES, len(tgt)), num_threads=SMALL_SEARCH_THREADS)
+    index, dist = geometry.knn(np.concatenate(starts), tgt, min(SETTLING_CANDIDATES, len(tgt)),
+                               num_threads=SMALL_SEARCH_THREADS)
+    return [_settle_from(tgt, T, start, i, d, threshold)
+            for T, start, i, d in zip(poses, starts, np.split(index, len(poses)), np.split(dist, len(poses)))]
+
+
+def _settle_from(tgt, T, start, index, dist, threshold):
+    from . import estimation
+
+    reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
     valid = dist <= reach
     candidates = tgt[np.where(valid, index, 0)]  # (S, C, 3); invalid slots masked below
 
@@ -469,8 +484,7 @@ def verify_pose(
     viewpoints = _check_viewpoints(viewpoints)
     if not isinstance(symmetry, (bool, np.bool_)):
         raise TypeError(f"symmetry must be True or False, got {symmetry!r}")
-    evidence = _measure(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, nearest_distances,
-                        viewpoints, seed)
+    evidence = _correspondence_evidence(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, seed)
     k = evidence["num_inliers"]
     evidence["runner_up_ratio"] = (min(runner_up_inliers / k, 1.0) if runner_up_inliers is not None and k > 0
                                    else 0.0)
@@ -482,23 +496,29 @@ def verify_pose(
     # and "mirrored" is the more useful reason.
     if len(sc) >= 3 and evidence["threshold_extent_ratio"] < 1.0:
         evidence.update(negative_evidence.handedness_and_scale(sc, tc, k, threshold, seed))
+    rivals = []
     if judged and symmetry and not evidence.get("mirrored") and not evidence.get("scaled"):
-        rng = np.random.default_rng(seed)
         moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
-        centre = moved[evidence["_inliers"]].mean(axis=0)
-        rivals = []
-        for pose, description in verification_rivals.symmetry_rivals(src, tgt, T, centre, threshold, rng,
-                                                                      lambda d: _surface_agreement(d, threshold)[1]):
-            rival = _measure(src, tgt, pose, sc, tc, threshold, num_tests, None, None, viewpoints, seed,
-                             correspondences=False)
-            rival["chance_coincidence"] = evidence.get("chance_coincidence", 0.0)  # the same clouds
-            features = _features(rival)
-            rivals.append({"features": {name: features[name] for name in FACTOR_FEATURES["geometry"]},
-                           "description": description, "transformation": pose.tolist()})
-        if rivals:  # the one that fits best; all of them for the fit (bench_verification.py)
-            evidence["symmetry_rival"] = max(rivals, key=lambda r: _geometry_logit(r["features"]))
-            evidence["symmetry_rivals"] = [r["features"] for r in rivals]
-    evidence.pop("_inliers", None)
+        rivals = verification_rivals.symmetry_rivals(src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold,
+                                                     np.random.default_rng(seed),
+                                                     lambda d: _surface_agreement(d, threshold)[1])
+    evidence.pop("_inliers")
+    # The pose and its rivals are measured together: each search's tree is built once for all.
+    surfaces = _surface_evidence(src, tgt, [T] + [pose for pose, _ in rivals], threshold, viewpoints, seed,
+                                 measure=k >= 3)
+    evidence.update(surfaces[0])
+    if nearest_distances is not None:  # every source point's: exact, rather than the sample's
+        evidence["fitness"], evidence["coincidence"] = _surface_agreement(nearest_distances, threshold)
+    if surfaces[0] and rivals:
+        candidates = []
+        for (pose, description), rival in zip(rivals, surfaces[1:]):
+            rival["chance_coincidence"] = evidence["chance_coincidence"]  # the same clouds
+            features = _features({**evidence, **rival})
+            candidates.append({"features": {name: features[name] for name in FACTOR_FEATURES["geometry"]},
+                               "description": description, "transformation": pose.tolist()})
+        # The one that fits best; all of them for the fit (bench_verification.py).
+        evidence["symmetry_rival"] = max(candidates, key=lambda r: _geometry_logit(r["features"]))
+        evidence["symmetry_rivals"] = [r["features"] for r in candidates]
     score = 0.0 if hard_rejection(evidence) else score_from_evidence(evidence)
     return _verdict(score, evidence, min_score)
 
@@ -550,23 +570,19 @@ def _no_structure(evidence: dict) -> bool:
     return coincidence > 0 and evidence.get("chance_coincidence", 0.0) >= NO_STRUCTURE_RATIO * coincidence
 
 
-def _measure(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, nearest_distances, viewpoints, seed,
-             correspondences: bool = True) -> dict:
-    """The evidence dict at pose ``T`` (the correspondences' at ``correspondence_pose`` when
-    given), without the rivals."""
-    from . import negative_evidence
-
+def _correspondence_evidence(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, seed) -> dict:
+    """The units and the correspondences' evidence at ``correspondence_pose`` (else ``T``),
+    with the inlier mask under ``_inliers``."""
     src_extent, tgt_extent = _extent(src), _extent(tgt)
     ratio = src_extent / tgt_extent if tgt_extent > 0 else (math.inf if src_extent > 0 else 1.0)
     evidence = {"extent_ratio": ratio, "num_correspondences": len(sc),
                 "threshold_extent_ratio": threshold / min(src_extent, tgt_extent) if min(src_extent, tgt_extent) > 0
                 else math.inf}
-
     moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
     inliers = np.linalg.norm(moved - tc, axis=1) < threshold
     k = int(np.count_nonzero(inliers))
     evidence["num_inliers"] = k
-    if k >= 3 and correspondences:
+    if k >= 3:
         p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), None)
         centred = moved[inliers] - moved[inliers].mean(axis=0)
         principal = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / k), 0.0))
@@ -579,23 +595,33 @@ def _measure(src, tgt, T, sc, tc, threshold, num_tests, correspondence_pose, nea
     evidence["inlier_flatness"] = flatness  # middle / largest principal std: 0 on a line
     evidence["num_tests"] = int(num_tests)
     evidence["_inliers"] = inliers
-
-    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), None) \
-        if (k >= 3 or not correspondences) else None
-    evidence["settled_fitness"], evidence["settled_coincidence"], evidence["settling_motion"], at_start = \
-        settled[:4] if settled else (0.0, 0.0, 0.0, (0.0, 0.0))
-    if nearest_distances is not None:  # every source point's: exact, rather than the sample's
-        at_start = _surface_agreement(nearest_distances, threshold)
-    evidence["fitness"], evidence["coincidence"] = at_start
-    if settled:
-        pose = settled[4]
-        rng = np.random.default_rng(seed + 1)
-        evidence["free_space"] = negative_evidence.pose_free_space(src, tgt, pose, threshold, rng, viewpoints)
-    if settled and correspondences:
-        centre = transforms.apply(pose, src[:: max(1, len(src) // 500)]).mean(axis=0)
-        evidence["chance_coincidence"] = negative_evidence.chance_coincidence(
-            src, tgt, pose, centre, threshold, rng, lambda d: _surface_agreement(d, threshold)[1])
     return evidence
+
+
+def _surface_evidence(src, tgt, poses, threshold, viewpoints, seed, measure: bool = True) -> list[dict]:
+    """The surfaces' evidence at each pose (the first with its chance coincidence too): settled
+    fitness / coincidence / motion, the sample's at the pose itself, and free space at the
+    settled pose. Without ``measure`` (fewer than 3 inliers), the zeros of no evidence."""
+    from . import negative_evidence
+
+    empty = {"settled_fitness": 0.0, "settled_coincidence": 0.0, "settling_motion": 0.0, "fitness": 0.0,
+             "coincidence": 0.0}
+    settled = _settled_surfaces_many(src, tgt, poses, threshold, np.random.default_rng(seed)) if measure \
+        else [None] * len(poses)
+    if settled[0] is None:
+        return [dict(empty)] + [{} for _ in poses[1:]]
+    results = [{"settled_fitness": f, "settled_coincidence": c, "settling_motion": m, "fitness": at[0],
+                "coincidence": at[1]} for f, c, m, at, _ in settled]
+    # Each pose's samples from its own generator of the same seed, as if measured alone.
+    rngs = [np.random.default_rng(seed + 1) for _ in poses]
+    free = negative_evidence.poses_free_space(src, tgt, [item[4] for item in settled], threshold, rngs, viewpoints)
+    for result, value in zip(results, free):
+        result["free_space"] = value
+    pose = settled[0][4]
+    centre = transforms.apply(pose, src[:: max(1, len(src) // 500)]).mean(axis=0)
+    results[0]["chance_coincidence"] = negative_evidence.chance_coincidence(
+        src, tgt, pose, centre, threshold, rngs[0], lambda d: _surface_agreement(d, threshold)[1])
+    return results
 
 
 def check_min_score(value) -> float:

@@ -96,9 +96,10 @@ def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.
         return []
     axes = dominant_axes(tgt, rng)
     sample = src if len(src) <= SCREEN_SAMPLES else src[rng.choice(len(src), SCREEN_SAMPLES, replace=False)]
+    centres = pivots(src, tgt, T, centre)
     candidates = [(turn_about(axis, degrees, pivot) @ T,
                    f"turned {degrees:.0f} degrees about the target's {('first', 'second', 'third')[a]} dominant axis")
-                  for a, axis in enumerate(axes) for degrees in TURNS_DEG for pivot in pivots(src, tgt, T, centre)]
+                  for a, axis in enumerate(axes) for degrees in TURNS_DEG for pivot in centres]
     moved = np.concatenate([transforms.apply(pose, sample) for pose, _ in candidates])
     distances = np.split(geometry.knn(moved, tgt, 1, num_threads=1)[1][:, 0], len(candidates))  # one search
     order = np.argsort([-coincidence(d) for d in distances], kind="stable")
