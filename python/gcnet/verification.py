@@ -58,12 +58,14 @@ matches. Whether the pose can be trusted is a separate question, judged here at 
   well, the reason says the scene is symmetric.
 
 The score combines them as the product of two logistic factors (:data:`SCORE_MODEL`), one
-for the correspondences (significance, spread) and one for the surfaces (coincidence,
-fitness), fitted on synthetic pairs of every kind (indoor 10-100 % overlap, LiDAR, objects)
-for both classical methods, so that among results with score ``s`` about a fraction ``s`` are
-correct (``benchmarks/
-bench_verification.py`` fits it on its design seeds and measures the calibration on fresh
-seeds; the figures are in benchmarks/RESULTS.md). ``converged`` is ``score >= min_score``
+for the correspondences (significance, spread, runner-up) and one for the surfaces
+(coincidence, fitness, free space, chance coincidence), conditioned on the stronger rival,
+fitted on synthetic pairs of every band (indoor 30-100 % and 10-30 % overlap, LiDAR, objects),
+the shared real pairs and pairs with no right pose, for both classical methods, so that among
+results with score ``s`` about a fraction ``s`` are correct (``benchmarks/bench_verification.py``
+fits it on its design seeds and measures it band by band on fresh seeds; the figures are in
+benchmarks/RESULTS.md: at 10-30 % overlap about 90 % of the wrong poses are flagged and 90 % of
+the right ones kept, more elsewhere). ``converged`` is ``score >= min_score``
 (default :data:`DEFAULT_MIN_SCORE`). The score is 0, whatever the weights, where nothing can
 verify the pose (units, threshold, flat inliers), where the clouds look mirrored or scaled, and
 where the support is chance support.
