@@ -67,6 +67,23 @@ MAX_LOG_SCALE = math.log(4.0)
 SENSOR_REACH = 1.0
 
 
+
+def nearest_within(queries: np.ndarray, supports: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) float64: each query's distance to its nearest support, +inf where none lies within
+    ``radius``. The screens here only ask "within a few thresholds?", and a k-d tree's nearest
+    search of a query far off the cloud (a turned pose's points) visits most of its leaves: the
+    radius-capped search stops at the radius. The distance is recomputed in float64 from the
+    support the (float32) search found."""
+    from . import geometry
+
+    if len(queries) == 0 or len(supports) == 0:
+        return np.full(len(queries), np.inf)
+    index = geometry.radius_neighbors(queries, supports, radius, max_neighbors=1, num_threads=None)[:, 0]
+    found = index < len(supports)
+    distances = np.full(len(queries), np.inf)
+    distances[found] = np.linalg.norm(queries[found] - supports[index[found]], axis=1)
+    return distances
+
 def sensor_viewpoint(points: np.ndarray) -> np.ndarray | None:
     """The sensor position of a cloud in its own frame ((3,) float64): the frame's origin, or
     None where the origin lies more than SENSOR_REACH bounding-box diagonals off the cloud."""
@@ -131,7 +148,7 @@ def _free_space_counts(query_sets: list, reference: np.ndarray, viewpoint, thres
                                 num_threads=1)
     passing = chord < np.minimum(RAY_LATERAL * threshold / depth, 0.05)[:, None]
     beyond = passing & (ref_depth[index] > depth[:, None] + RAY_MARGIN * threshold)
-    nearest = geometry.knn(queries, reference, 1, num_threads=1)[1][:, 0]
+    nearest = nearest_within(queries, reference, ON_SURFACE * threshold)
     violating = beyond.any(axis=1) & (nearest > ON_SURFACE * threshold)
     observed = passing.any(axis=1)
     bounds = np.cumsum([0] + sizes)
@@ -172,17 +189,17 @@ def turn_about(axis: np.ndarray, degrees: float, centre: np.ndarray) -> np.ndarr
 
 
 def chance_coincidence(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.ndarray, threshold: float,
-                       rng: np.random.Generator, coincidence) -> float:
+                       rng: np.random.Generator, coincidence, coincidence_radius: float) -> float:
     """The mean surface coincidence (``coincidence(distances)``) of a sample of the source at
     CHANCE_TURNS poses that cannot be right: ``T`` turned CHANCE_TURN_DEG about random axes
     through ``centre`` (target frame). Near a pose's own coincidence, its support is what any
-    pose gets (a dense volume, a threshold above the point spacing)."""
-    from . import geometry
-
+    pose gets (a dense volume, a threshold above the point spacing). ``coincidence_radius``:
+    the farthest distance ``coincidence`` looks at (farther ones count as +inf)."""
     sample = src if len(src) <= CHANCE_SAMPLES else src[rng.choice(len(src), CHANCE_SAMPLES, replace=False)]
     moved = np.concatenate([transforms.apply(turn_about(rng.normal(size=3), CHANCE_TURN_DEG, centre) @ T, sample)
                             for _ in range(CHANCE_TURNS)])
-    distances = geometry.knn(moved, tgt, 1, num_threads=1)[1][:, 0]  # one search for all the turns
+    # one search for all the turns; coincidence looks no farther than its radius
+    distances = nearest_within(moved, tgt, coincidence_radius)
     return float(np.mean([coincidence(d) for d in np.split(distances, CHANCE_TURNS)]))
 
 

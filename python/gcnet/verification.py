@@ -503,7 +503,8 @@ def verify_pose(
         moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
         rivals = verification_rivals.symmetry_rivals(src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold,
                                                      np.random.default_rng(seed),
-                                                     lambda d: _surface_agreement(d, threshold)[1])
+                                                     lambda d: _surface_agreement(d, threshold)[1],
+                                                     COINCIDENCE_RADIUS * threshold)
     evidence.pop("_inliers")
     # The pose and its rivals are measured together: each search's tree is built once for all.
     surfaces = _surface_evidence(src, tgt, [T] + [pose for pose, _ in rivals], threshold, viewpoints, seed,
@@ -622,7 +623,8 @@ def _surface_evidence(src, tgt, poses, threshold, viewpoints, seed, measure: boo
     pose = settled[0][4]
     centre = transforms.apply(pose, src[:: max(1, len(src) // 500)]).mean(axis=0)
     results[0]["chance_coincidence"] = negative_evidence.chance_coincidence(
-        src, tgt, pose, centre, threshold, rngs[0], lambda d: _surface_agreement(d, threshold)[1])
+        src, tgt, pose, centre, threshold, rngs[0], lambda d: _surface_agreement(d, threshold)[1],
+        COINCIDENCE_RADIUS * threshold)
     return results
 
 

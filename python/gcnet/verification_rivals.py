@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import transforms
-from .negative_evidence import turn_about
+from .negative_evidence import nearest_within, turn_about
 
 NORMAL_SAMPLES = 300  # target points whose normals give the dominant axes
 NORMAL_NEIGHBOURS = 12
@@ -76,22 +76,21 @@ def pivots(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, overlap_centre: np.n
 
 
 def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.ndarray, threshold: float,
-                    rng: np.random.Generator, coincidence) -> list[tuple[np.ndarray, str]]:
+                    rng: np.random.Generator, coincidence, coincidence_radius: float) -> list[tuple[np.ndarray, str]]:
     """The RIVALS_JUDGED turned poses of ``T`` (4x4 T_target_source) that coincide best.
 
     Args:
         src: (N, 3) source (its frame), tgt: (M, 3) target (its frame), float64.
         centre: (3,) the centre of the overlap at ``T`` (target frame), one of the turns'
             pivots (:func:`pivots`).
-        threshold: the inlier distance. coincidence: distances -> surface coincidence in [0, 1].
+        threshold: the inlier distance. coincidence: distances -> surface coincidence in [0, 1],
+            looking no farther than ``coincidence_radius`` (farther distances come as +inf).
 
     Returns:
         ``[(pose, description)]``: each pose is ``turn @ T`` (turn: TURNS_DEG about one of the
         :func:`dominant_axes` through ``centre``), described as "turned 90 degrees about the
         target's first axis", best screened coincidence first.
     """
-    from . import geometry
-
     if len(src) < 3 or len(tgt) < 3:
         return []
     axes = dominant_axes(tgt, rng)
@@ -101,6 +100,7 @@ def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.
                    f"turned {degrees:.0f} degrees about the target's {('first', 'second', 'third')[a]} dominant axis")
                   for a, axis in enumerate(axes) for degrees in TURNS_DEG for pivot in centres]
     moved = np.concatenate([transforms.apply(pose, sample) for pose, _ in candidates])
-    distances = np.split(geometry.knn(moved, tgt, 1, num_threads=1)[1][:, 0], len(candidates))  # one search
+    # one search for every turn; coincidence looks no farther than its radius
+    distances = np.split(nearest_within(moved, tgt, coincidence_radius), len(candidates))
     order = np.argsort([-coincidence(d) for d in distances], kind="stable")
     return [candidates[i] for i in order[:RIVALS_JUDGED]]
