@@ -70,7 +70,7 @@ import timing
 if __name__ == "__main__":
     THREADS = timing.threads_from_argv()  # sets OMP_NUM_THREADS before any OpenMP user loads
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 # band -> (synthetic kind, overlap range or None for the kind's default, label); "real": the shared pairs
 REAL = "real"
@@ -248,7 +248,7 @@ def run_one(session, case: Case, method: str, seed: int, voxel: float, threads: 
 
     try:
         sample = session.load.run(attempt)
-    except Exception as exc:  # noqa: BLE001 - any failure of a method is that pair's failure
+    except Exception as exc:  # any failure of a method is that pair's failure
         record["error"] = f"{type(exc).__name__}: {exc}"
         return record
     T, converged, _sub, extras = sample.timing.result

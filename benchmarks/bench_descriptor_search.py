@@ -1,4 +1,5 @@
-"""How fast is the exact descriptor nearest-neighbour search? The voting stage of ``fpfh-gc`` on the real pairs, and the kernel alone.
+"""How fast is the exact descriptor nearest-neighbour search? The voting stage of ``fpfh-gc`` on
+the real pairs, and the kernel alone.
 
 * voting: ``gcnet.register(source, target, method="fpfh-gc")`` on each shared 3DMatch pair,
   ``result.timings["voting"]`` (three exact nearest-neighbour searches of the FPFH levels and
@@ -24,7 +25,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import timing  # noqa: E402
+import timing
 
 THREADS = timing.threads_from_argv()
 

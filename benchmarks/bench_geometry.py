@@ -63,20 +63,20 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-import timing
+import timing  # sets the thread count before numpy / OpenMP load
 
 THREADS = timing.threads_from_argv()  # sets OMP_NUM_THREADS before pykdtree (or numpy) loads
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 gcnet = timing.import_gcnet()
-from gcnet import geometry as g  # noqa: E402
-from gcnet import transforms  # noqa: E402
+from gcnet import geometry as g
+from gcnet import transforms
 
-import open3d as o3d  # noqa: E402
-import pykdtree.kdtree  # noqa: E402
-import small_gicp  # noqa: E402
-from scipy.spatial import cKDTree  # noqa: E402
+import open3d as o3d
+import pykdtree.kdtree
+import small_gicp
+from scipy.spatial import cKDTree
 
 o3c = o3d.core
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)

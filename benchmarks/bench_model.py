@@ -44,7 +44,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    gcnet = timing.import_gcnet()
+    timing.import_gcnet()  # the gcnet of this checkout, before its submodules below
     from gcnet.data import PairFolder
     from gcnet.model import build_model, get_config
     from gcnet.model.gcnet import count_parameters
@@ -59,11 +59,11 @@ def main(argv=None) -> int:
     rows, verdicts = [], []
     for name in PAIRS:
         source, target, _, _ = data[name]
-        prep = load.measure(lambda: prepare_pair(source, target, config, num_threads=args.threads),
+        prep = load.measure(lambda s=source, t=target: prepare_pair(s, t, config, num_threads=args.threads),
                             min_runs=args.runs, max_runs=args.runs, budget_s=0)
         batch = prep.timing.result
 
-        def forward():
+        def forward(batch=batch):
             with torch.inference_mode():
                 return model(batch)
 

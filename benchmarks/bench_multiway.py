@@ -36,11 +36,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import timing  # noqa: E402  (sets the thread count before numpy / OpenMP load)
+import timing
 
 THREADS = timing.threads_from_argv()
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def chain(n: int, edges) -> np.ndarray:

@@ -98,18 +98,18 @@ import timing
 
 THREADS = timing.threads_from_argv()  # sets OMP_NUM_THREADS before any OpenMP user loads
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 gcnet = timing.import_gcnet()
-from gcnet import estimation, transforms  # noqa: E402
-from gcnet.evaluation.metrics import inlier_ratio, transformation_errors  # noqa: E402
-from gcnet.methods import get_method  # noqa: E402
-from gcnet.methods.fpfh import auto_voxel_size  # noqa: E402
+from gcnet import estimation, transforms
+from gcnet.evaluation.metrics import inlier_ratio, transformation_errors
+from gcnet.methods import get_method
+from gcnet.methods.fpfh import auto_voxel_size
 
-import open3d as o3d  # noqa: E402
+import open3d as o3d
 
 try:  # a benchmark peer only (pip install kiss-matcher); its rows are left out without it
-    import kiss_matcher  # noqa: E402
+    import kiss_matcher
 except ImportError:
     kiss_matcher = None
 PIN_NOTE = timing.pin_to_cores(THREADS)  # before any TBB pool exists: KISS-Matcher's only thread cap
@@ -472,7 +472,8 @@ def verdicts(b: Bench) -> list[timing.Verdict]:
         ratio = t_ours / t_peer
         out.append(timing.Verdict(
             f"fpfh-gc <= {TARGET_RATIO}x Open3D's time at equal or better success", f"{len(keys)} 3DMatch pairs",
-            f"{timing.fmt_ms(t_ours)} / {timing.fmt_ms(t_peer)} ms = {ratio:.2f}x; success {s_ours}/{n_runs} vs {s_peer}/{n_runs}",
+            f"{timing.fmt_ms(t_ours)} / {timing.fmt_ms(t_peer)} ms = {ratio:.2f}x; "
+            f"success {s_ours}/{n_runs} vs {s_peer}/{n_runs}",
             f"<= {TARGET_RATIO}x, success >= Open3D's", ratio <= TARGET_RATIO and s_ours >= s_peer))
     ours, peer = timing.find_row(b.ransac, (SYNTHETIC,), GC_RANSAC), timing.find_row(b.ransac, (SYNTHETIC,), O3D_RANSAC)
     if ours and peer:
@@ -491,7 +492,8 @@ def main(argv=None) -> int:
     ap = timing.argument_parser(__doc__, quick="3DMatch pairs only, 3 runs each, no 1M-draw Open3D run")
     ap.add_argument("--runs", type=int, default=None, help="timed end-to-end runs per pair and method (default 5, --quick 3)")
     ap.add_argument("--retries", type=int, default=2, metavar="N",
-                    help=f"re-time a method up to N times when other processes took > {timing.BUSY_SHARE * 100:.0f}%% of the CPUs "
+                    help="re-time a method up to N times when other processes took > "
+                         f"{timing.BUSY_SHARE * 100:.0f}%% of the CPUs "
                     "meanwhile, keeping the least disturbed attempt (default 2; 0: never)")
     args = ap.parse_args(argv)
     runs = args.runs if args.runs is not None else (3 if args.quick else 5)

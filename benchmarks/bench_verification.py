@@ -46,8 +46,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import timing  # noqa: E402
-from negative_pairs import negative_pairs  # noqa: E402
+import timing
+from negative_pairs import negative_pairs
 
 # Each band of the report is drawn on its own: indoor at 30-100 % and at 10-30 % overlap (the weak
 # band, 3DLoMatch-like), LiDAR, objects; the shared real pairs with --real, pairs with no right

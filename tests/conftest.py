@@ -211,3 +211,13 @@ def restore_num_threads():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster (2 worker processes, one task each, on 127.0.0.1) shared by a module of the
+    batch engine's tests: its start costs seconds."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=":0") as local:
+        yield local

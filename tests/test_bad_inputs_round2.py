@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import gcnet
 from gcnet import matching
 from gcnet.registration import register_descriptors
 from gcnet.verification import verify_pose

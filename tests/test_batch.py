@@ -31,15 +31,6 @@ def pair_files(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    """One LocalCluster (2 worker processes, one task each) shared by the module: its start costs seconds."""
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=":0") as local:
-        yield local
-
-
-@pytest.fixture(scope="module")
 def in_process(pair_files):
     return gcnet.register_many([(s, t) for s, t, _ in pair_files], progress=False)
 

@@ -21,7 +21,6 @@ from gcnet.cli import main
 from gcnet.cli.batch import RESULTS_FILE, read_pair_list
 from gcnet.data.synthetic import indoor_pair
 from gcnet.io import read_pose
-from test_batch import cluster  # noqa: F401  (the module's one LocalCluster on 127.0.0.1)
 
 SEEDS = (1, 2, 3)
 REPEATS = 3  # the list names each pair this often: 9 lines, enough work to kill something mid-run

@@ -12,7 +12,6 @@ import pytest
 from gcnet.cli import main
 from gcnet.data.synthetic import indoor_pair
 from gcnet.evaluation.runner import PAIRS_FILE, run_evaluation
-from test_batch import cluster  # noqa: F401  (the module's one LocalCluster on 127.0.0.1)
 
 
 class BrokenPair(Exception):
@@ -48,7 +47,7 @@ def estimates(out) -> dict:
 
 
 def test_eval_on_a_cluster_gives_the_in_process_poses_bit_for_bit(dataset, cluster, tmp_path):
-    here = run_evaluation(dataset, "fpfh-gc", tmp_path / "here", progress=False, plots=False)
+    run_evaluation(dataset, "fpfh-gc", tmp_path / "here", progress=False, plots=False)
     there = run_evaluation(dataset, "fpfh-gc", tmp_path / "there", progress=False, plots=False,
                            scheduler=cluster.scheduler_address)
     a, b = estimates(tmp_path / "here"), estimates(tmp_path / "there")

@@ -13,8 +13,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import bench_accuracy  # noqa: E402
-import timing  # noqa: E402
+import bench_accuracy
+import timing
 
 
 def _kabsch(src: np.ndarray, tgt: np.ndarray):

@@ -266,7 +266,6 @@ def test_the_demo_picture_is_ignored_in_a_clone():
 
 def test_help_of_register_names_every_built_in_method():
     from gcnet import api
-    from gcnet.geometry import point_spacing
 
     builtin = [name for name in methods.available_methods() if methods.describe_method(name).builtin]
     assert len(builtin) >= 4

@@ -406,7 +406,8 @@ def test_lzf_back_references_short_long_and_overlapping(tmp_path):
     raw = b"abcd" + b"abcd" + b"cdcdcdcdcdc" + b"z"
     assert len(raw) == 20
     points = np.frombuffer(raw[:12], "<f4").reshape(1, 3)  # one point of five float32 fields: x y z _ _
-    header = b"VERSION 0.7\nFIELDS x y z _ _\nSIZE 4 4 4 4 4\nTYPE F F F F F\nCOUNT 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary_compressed\n"
+    header = (b"VERSION 0.7\nFIELDS x y z _ _\nSIZE 4 4 4 4 4\nTYPE F F F F F\nCOUNT 1 1 1 1 1\n"
+              b"WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary_compressed\n")
     (tmp_path / "lzf.pcd").write_bytes(header + np.array([len(stream), len(raw)], "<u4").tobytes() + stream)
     np.testing.assert_array_equal(io.read_points(tmp_path / "lzf.pcd"), points)
     # a back-reference to before the start of the output, and a stream one byte short
@@ -619,7 +620,8 @@ BROKEN = [
     ("bad-line.ply", lambda p: b"ply\nformat ascii 1.0\nelement vertex 1\nproperty floot x\nend_header\n"),
     ("truncated-binary.ply", lambda p: _truncated(_written(".ply")(p), 7)),
     ("truncated-ascii.ply", lambda p: _truncated(ply_mesh(cloud(), [], fmt="ascii").data, 60)),
-    ("garbage-ascii.ply", lambda p: ply_mesh(cloud(), [], fmt="ascii").data.replace(b"end_header\n", b"end_header\nfoo bar baz\n")),
+    ("garbage-ascii.ply",
+     lambda p: ply_mesh(cloud(), [], fmt="ascii").data.replace(b"end_header\n", b"end_header\nfoo bar baz\n")),
     ("garbage.pcd", lambda p: b"hello world\n"),
     ("empty.pcd", lambda p: b""),
     ("truncated-binary.pcd", lambda p: _truncated(_written(".pcd")(p), 5)),

@@ -40,7 +40,8 @@ def _oracle_describe(T_scaled):
         src = np.asarray(source, np.float64) * self.scale
         tgt = np.asarray(target, np.float64) * self.scale
         moved = src @ T_scaled[:3, :3].T + T_scaled[:3, 3]
-        feats = lambda p: (p / 10.0).astype(np.float32)  # noqa: E731
+        def feats(p):
+            return (p / 10.0).astype(np.float32)
         return (LearnedFeatures(src, [feats(moved)] * 3, np.ones(len(src), np.float32)),
                 LearnedFeatures(tgt, [feats(tgt)] * 3, np.ones(len(tgt), np.float32)))
 

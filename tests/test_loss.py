@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
-from gcnet.model.config import get_config  # noqa: E402
-from gcnet.model.loss import (  # noqa: E402
+from gcnet.model.config import get_config
+from gcnet.model.loss import (
     GCNetLoss,
     balanced_bce_with_logits,
     circle_loss,
@@ -27,7 +27,7 @@ from gcnet.model.loss import (  # noqa: E402
     overlap_labels,
     saliency_labels,
 )
-from registration_oracles import random_rotation  # noqa: E402
+from registration_oracles import random_rotation
 
 KEYS = ("loss", "circle_h", "circle_m", "circle_l", "overlap", "saliency", "recall_h", "recall_m", "recall_l")
 CIRCLE = dict(pos_radius=0.0375, safe_radius=0.1, pos_margin=0.1, neg_margin=1.4, log_scale=16.0)
@@ -327,7 +327,8 @@ def test_balanced_bce_hand_computation():
     logits = torch.tensor([2.0, -1.0, 0.5, 0.0], dtype=torch.float64)
     labels = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
     # ratio of positives 1/4: the positive weighs 3/4, each negative 1/4; mean over 4 points
-    sp = lambda x: math.log1p(math.exp(x))  # noqa: E731
+    def sp(x):
+        return math.log1p(math.exp(x))
     expected = (0.75 * sp(-2.0) + 0.25 * (sp(-1.0) + sp(0.5) + sp(0.0))) / 4
     assert balanced_bce_with_logits(logits, labels).item() == pytest.approx(expected, rel=1e-12)
 

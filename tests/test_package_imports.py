@@ -79,4 +79,4 @@ def test_building_the_parser_loads_nothing_heavy():
 
 def test_unknown_attribute_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no_such_thing"):
-        gcnet.no_such_thing
+        _ = gcnet.no_such_thing

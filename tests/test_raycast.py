@@ -468,6 +468,7 @@ def test_primitives_match_open3d_factories(name):
     vertices, triangles = PRIMITIVES[name]()
     v_o3d = np.asarray(theirs.vertices)
     # The same vertex positions (in any order): the same surface up to the box faces' diagonals.
-    key = lambda v: v[np.lexsort(np.round(v, 9).T)]  # noqa: E731
+    def key(v):
+        return v[np.lexsort(np.round(v, 9).T)]
     np.testing.assert_allclose(key(vertices), key(v_o3d), atol=1e-12)
     assert len(triangles) == len(theirs.triangles)

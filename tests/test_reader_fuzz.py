@@ -135,7 +135,8 @@ def cloud_cases(tmp_path) -> list[Case]:
         other = b"double" if dtype == np.float32 else b"float"
         cases.append(Case(f"ours-{np.dtype(dtype).name}.ply", data, items(points),
                           [[(start + k * rb, start + (k + 1) * rb)] for k in range(30)],
-                          lies=_count_lies(data, b"element vertex ") + ((b"property " + kind + b" y", b"property " + other + b" y"),)))
+                          lies=_count_lies(data, b"element vertex ")
+                          + ((b"property " + kind + b" y", b"property " + other + b" y"),)))
         data = _written(tmp_path, "w.pcd", points)
         start = data.index(b"DATA binary\n") + 12
         size = str(points.dtype.itemsize).encode()
@@ -194,7 +195,8 @@ def cloud_cases(tmp_path) -> list[Case]:
     for label, save in [("stored", np.savez), ("deflated", np.savez_compressed)]:
         buffer = stdlib_io.BytesIO()
         save(buffer, points=points)  # one member: with several, a flipped name picks another (as documented)
-        cases.append(Case(f"{label}.npz", buffer.getvalue(), items(points), [[] for _ in range(30)]))  # CRC: any change is an error
+        # CRC: any change is an error
+        cases.append(Case(f"{label}.npz", buffer.getvalue(), items(points), [[] for _ in range(30)]))
     scan = np.random.default_rng(7).normal(size=(30, 4)).astype("<f4")
     cases.append(Case("000000.bin", scan.tobytes(), items(np.ascontiguousarray(scan[:, :3])),
                       [[(16 * k, 16 * k + 16)] for k in range(30)], prefix_ok=True))
@@ -378,7 +380,7 @@ def fuzz(case: Case, path, index: int) -> list[str]:
         path.write_bytes(data)
         try:
             outcome = case.read(path)
-        except Exception as exc:  # noqa: BLE001 - the point: what escapes, and is it a gcnet error
+        except Exception as exc:  # the point: what escapes, and is it a gcnet error
             outcome = exc
         problem = verdict(case, kind, touched, outcome)
         if problem:

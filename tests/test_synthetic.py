@@ -277,7 +277,8 @@ def test_camera_frames_keep_the_scene_and_change_only_the_source_frame():
     assert b[3]["camera_frames"] and not a[3]["camera_frames"]
     np.testing.assert_array_equal(a[1], b[1])  # the same target scan
     # Both ground truths bring their source onto the same target-frame points.
-    to_target = lambda src, T: src @ T[:3, :3].T + T[:3, 3]  # noqa: E731
+    def to_target(src, T):
+        return src @ T[:3, :3].T + T[:3, 3]
     np.testing.assert_allclose(to_target(a[0].astype(np.float64), a[2]), to_target(b[0].astype(np.float64), b[2]),
                                atol=1e-4)
     # In camera frames the relative pose is the camera motion: far from a random rotation.

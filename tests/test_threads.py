@@ -116,7 +116,7 @@ def test_radius_neighbors_threads(scene):
     sub = geometry.grid_subsample(points, 0.05, lengths)
     for limit in (None, 20):
         one, two = both(
-            lambda t: geometry.radius_neighbors(
+            lambda t, limit=limit: geometry.radius_neighbors(
                 sub.points, sub.points, 0.12, limit, sub.lengths, sub.lengths, return_distances=True, num_threads=t
             )
         )

@@ -228,7 +228,8 @@ def test_a_unit_mismatch_is_named():
     corr = _correspondences(src, tgt, T_gt, threshold, outliers=0, rng=np.random.default_rng(4))
     verdict = verification.verify_pose(src * 1000.0, tgt, T_gt, src[corr[:, 0]], tgt[corr[:, 1]], threshold)
     assert not verdict.converged and verdict.score == 0.0
-    extent = lambda p: np.linalg.norm(p.max(axis=0) - p.min(axis=0))  # noqa: E731
+    def extent(p):
+        return np.linalg.norm(p.max(axis=0) - p.min(axis=0))
     assert f"source looks {1000 * extent(src) / extent(tgt):.0f}x larger" in verdict.reason
     assert "units" in verdict.reason
 

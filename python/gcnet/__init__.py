@@ -33,7 +33,8 @@ _LAZY = {
 # The public submodules, so that `import gcnet; gcnet.io.read_points(...)` works as the README
 # writes it. Each loads on first access (torch only with the network or the training loop).
 _SUBMODULES = ("batch", "cli", "data", "errors", "estimation", "evaluation", "extras", "features", "geometry", "io",
-               "matching", "methods", "model", "multiway", "registration", "train", "transforms", "verification", "viz")
+               "matching", "methods", "model", "multiway", "negative_evidence", "registration", "train", "transforms",
+               "verification", "verification_rivals", "viz")
 _LAZY.update({name: (f"gcnet.{name}", None) for name in _SUBMODULES})
 
 # Submodules stay out of __all__: `from gcnet import *` would otherwise import torch and Open3D.

@@ -323,7 +323,8 @@ def _ply_binary_lists(path, data: bytes, offset: int, element: _Element, order: 
         if at > end:
             raise _fail(path, f"truncated at byte {end}: '{element.name}' row {row} of {element.count} "
                               f"(from byte {row_start}) runs past the end of the file")
-    as_array = lambda table: {k: np.array(v, np.int64) for k, v in table.items()}  # noqa: E731
+    def as_array(table):
+        return {k: np.array(v, np.int64) for k, v in table.items()}
     return at, as_array(starts), as_array(lengths)
 
 

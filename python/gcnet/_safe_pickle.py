@@ -94,7 +94,8 @@ def _reconstruct(subtype, shape, typecode):
     if subtype is not _NDARRAY:
         raise ForbiddenGlobal(f"refusing _reconstruct of {subtype!r:.40}: only plain ndarrays are unpickled")
     if not isinstance(shape, tuple) or not all(type(d) is int and d >= 0 for d in shape) or math.prod(shape) != 0:
-        raise ForbiddenGlobal(f"refusing _reconstruct with shape {shape!r:.40}: arrays are built from their data, never from a bare shape")
+        raise ForbiddenGlobal(f"refusing _reconstruct with shape {shape!r:.40}: arrays are built from their data, "
+                              "never from a bare shape")
     return _numpy_internal("multiarray")._reconstruct(np.ndarray, (0,), b"b")
 
 
@@ -121,7 +122,8 @@ def _check_array_state(state) -> None:
     need = math.prod(shape) * dtype.itemsize
     if not isinstance(raw, (bytes, bytearray)) or len(raw) != need:
         have = len(raw) if isinstance(raw, (bytes, bytearray)) else type(raw).__name__
-        raise pickle.UnpicklingError(f"an ndarray of shape {shape} and dtype {dtype} needs {need} bytes of data, the file holds {have}")
+        raise pickle.UnpicklingError(f"an ndarray of shape {shape} and dtype {dtype} needs {need} bytes of data, "
+                                     f"the file holds {have}")
     if not isinstance(fortran, bool):
         raise pickle.UnpicklingError("malformed ndarray state (is_fortran)")
 

@@ -115,10 +115,10 @@ def ransac(
     with the target's: a minimal set passes when, for every edge, the shorter of its two
     lengths is at least ``edge_ratio`` times the longer (or they differ by at most twice the
     threshold). A rigid motion keeps lengths, so true correspondences pass; ``edge_ratio`` = 1
-    asks for equal lengths (within the slack), values near 0 check almost nothing. Stops once an all-inlier draw has happened with probability
-    ``confidence`` given the best inlier ratio so far, or after ``max_iterations`` draws; the
-    best model is refit by least squares on its inliers. The same seed gives the same result
-    at any thread count.
+    asks for equal lengths (within the slack), values near 0 check almost nothing. Stops once an
+    all-inlier draw has happened with probability ``confidence`` given the best inlier ratio so
+    far, or after ``max_iterations`` draws; the best model is refit by least squares on its
+    inliers. The same seed gives the same result at any thread count.
 
     The GNC polish (``polish=True``, the default) then refines that refit: a hard threshold
     weighs a pair just inside it as much as an exact one, so noisy inliers pull the

@@ -38,7 +38,6 @@ from ._validation import (
     positive_float,
     positive_int,
     radius as as_radius,
-    require_finite,
     thread_count,
 )
 

@@ -202,7 +202,8 @@ def _npz_arrays(path, select=lambda names: names) -> dict:
                     raise _fail(where, f"unsupported zip compression {info.compress_type} (numpy writes stored or deflated)")
                 limit = info.compress_size * (1 if info.compress_type == zipfile.ZIP_STORED else _DEFLATE_MAX_RATIO)
                 if info.file_size > limit:
-                    raise _fail(where, f"declares {info.file_size} bytes, more than {info.compress_size} compressed bytes can hold")
+                    raise _fail(where, f"declares {info.file_size} bytes, more than {info.compress_size} "
+                                       "compressed bytes can hold")
                 with archive.open(info) as member:
                     arrays[name] = _read_npy_stream(where, member, info.file_size)
                     if member.read(1):  # also makes zipfile check the CRC

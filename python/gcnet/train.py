@@ -342,7 +342,8 @@ def train(config, train_set, val_set=None, options: TrainOptions | None = None) 
         spread = replica_spread(model) if world > 1 else 0.0
         if spread > 0:
             log.warning("DDP replicas differ by up to %g after epoch %d", spread, epoch + 1)
-        record = {"epoch": epoch + 1, "world_size": world, "replica_spread": spread, "lr": optimizer.param_groups[0]["lr"], "steps": steps, "skipped": skipped,
+        record = {"epoch": epoch + 1, "world_size": world, "replica_spread": spread, "lr": optimizer.param_groups[0]["lr"],
+                  "steps": steps, "skipped": skipped,
                   "seconds": time.perf_counter() - started, "steps_per_second": steps / max(time.perf_counter() - started, 1e-9),
                   "use_saliency": use_saliency, **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
         decision = [use_saliency]

@@ -134,8 +134,8 @@ FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_
 # Poses turned 40 degrees coinciding this share of a pose's coincidence: support any pose would
 # have (uniform volumes 0.88-0.90 in design seed 4242; right poses 0.38 at most).
 NO_STRUCTURE_RATIO = 0.7
-FREE_SPACE_REASON = 0.05
-SYMMETRY_REASON = 0.8  # a symmetric rival scoring this share of the pose's own score is named  # free-space violations this frequent are named in the reason
+FREE_SPACE_REASON = 0.05  # free-space violations this frequent are named in the reason
+SYMMETRY_REASON = 0.8  # a symmetric rival scoring this share of the pose's own score is named
 
 
 @dataclass

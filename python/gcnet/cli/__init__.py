@@ -36,7 +36,8 @@ class _VersionAction(argparse.Action):
 # Each sub-command lives in its own module, which defines add_parser(subparsers) and sets
 # `run` (a function of the parsed args returning an exit code) as the parser's default; the
 # options several commands share come from .options.
-COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.batch", "gcnet.cli.multiway", "gcnet.cli.train",
+COMMAND_MODULES = ["gcnet.cli.demo", "gcnet.cli.register", "gcnet.cli.synth", "gcnet.cli.eval", "gcnet.cli.batch",
+                   "gcnet.cli.multiway", "gcnet.cli.train",
                    "gcnet.cli.convert_weights"]
 
 

@@ -118,7 +118,8 @@ def _unit_torus(radial_resolution: int, tubular_resolution: int):
     uu, vv = np.meshgrid(u, v, indexing="ij")
     i, j = np.meshgrid(np.arange(radial_resolution), np.arange(tubular_resolution), indexing="ij")
     i_next, j_next = (i + 1) % radial_resolution, (j + 1) % tubular_resolution
-    index = lambda a, b: (a * tubular_resolution + b).ravel()  # noqa: E731
+    def index(a, b):
+        return (a * tubular_resolution + b).ravel()
     # Around the axis then around the tube: (d/du) x (d/dv) points out of the tube.
     quads = np.stack([index(i, j), index(i_next, j), index(i_next, j_next), index(i, j_next)], axis=1)
     (triangles,) = _frozen(_quads(quads))

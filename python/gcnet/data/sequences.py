@@ -182,7 +182,7 @@ def street_sequence(seed: int, scans: int = 12, *, step: float = 4.0) -> Sequenc
     x = rng.uniform(-street.length / 2 + 20, street.length / 2 - 20 - length)
     y, y_goal, yaw = rng.uniform(-1, 1) * lane, rng.uniform(-1, 1) * lane, np.radians(rng.normal(0, 2))
     clouds, T_world = [], []
-    for i in range(scans):
+    for _ in range(scans):
         tilt = np.radians(rng.normal(0, 0.5, size=2))  # suspension pitch and roll
         T = from_rotation_translation(euler_zyx(yaw, tilt[0], tilt[1]), (x, y, _LIDAR_HEIGHT))
         clouds.append(grid_subsample(SEQUENCE_LIDAR.capture(street.scene, T, rng), VOXEL_SIZE["street"]).points)

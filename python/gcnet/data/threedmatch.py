@@ -162,7 +162,8 @@ class ThreeDMatch(PairDataset):
         names, seen = [], {}
         for src, tgt in zip(self._src, self._tgt):
             ks, kt = _fragment_number(src), _fragment_number(tgt)
-            name = f"{src.parent.name}/{ks}-{kt}" if ks is not None and kt is not None else f"{src.parent.name}/{src.stem}-{tgt.stem}"
+            numbered = ks is not None and kt is not None
+            name = f"{src.parent.name}/{ks}-{kt}" if numbered else f"{src.parent.name}/{src.stem}-{tgt.stem}"
             seen[name] = seen.get(name, 0) + 1
             names.append(name if seen[name] == 1 else f"{name}#{seen[name]}")
         return names

@@ -171,7 +171,8 @@ def make_record(index: int, outcome, T_gt, metadata: dict, source, seconds: floa
 
 def failed_record(index: int, name: str, error: BaseException, T_gt=None, metadata: dict | None = None) -> dict:
     """The record of a pair that could not even be read (no method call, ``seconds`` 0)."""
-    record = make_record(index, error, np.eye(4) if T_gt is None else T_gt, dict(metadata or {}, name=name), np.zeros((0, 3)), 0.0)
+    record = make_record(index, error, np.eye(4) if T_gt is None else T_gt, dict(metadata or {}, name=name),
+                         np.zeros((0, 3)), 0.0)
     record["error"] = f"reading the pair failed: {record['error']}"
     record["seconds"] = None
     if T_gt is None:

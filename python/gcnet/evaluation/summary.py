@@ -53,7 +53,8 @@ def flag_quality(records: list[dict]) -> dict:
     correct = np.array([bool(r["correct"]) for r in judged], bool)
     converged = np.array([bool(r.get("converged")) for r in judged], bool)
     scored = [(r["score"], r["correct"]) for r in judged if r.get("score") is not None]
-    rate = lambda hits, pool: float(np.mean(hits[pool])) if pool.any() else None  # noqa: E731
+    def rate(hits, pool):
+        return float(np.mean(hits[pool])) if pool.any() else None
     return {
         "judged": len(judged),
         "correct": int(correct.sum()),
@@ -169,7 +170,8 @@ def summary_table(summary: dict, title: str = "evaluation"):
     ]
     if summary["mvp"] is not None:
         mvp = summary["mvp"]
-        rows.append(("MVP-RG L_R / L_t / L_RMSE", f"{_fmt(mvp['L_R'])} / {_fmt(mvp['L_t'], digits=4)} / {_fmt(mvp['L_RMSE'], digits=4)}"))
+        rows.append(("MVP-RG L_R / L_t / L_RMSE",
+                     f"{_fmt(mvp['L_R'])} / {_fmt(mvp['L_t'], digits=4)} / {_fmt(mvp['L_RMSE'], digits=4)}"))
     for name, value in rows:
         table.add_row(name, value)
     return table

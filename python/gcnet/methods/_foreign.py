@@ -3,7 +3,6 @@ verify itself (a user's method), and the hint for a voxel far below the points' 
 
 from __future__ import annotations
 
-import numpy as np
 
 from ..result import RegistrationResult
 from ..transforms import rigidity_problem

@@ -117,7 +117,8 @@ class GCNetRegistration:
         points = batch["points"][0].numpy().astype(np.float64)
         levels = [out[f"feats_{name}"].float().cpu().numpy() for name in ("h", "m", "l")]
         scores = (torch.sigmoid(out["overlap_logits"]) * torch.sigmoid(out["saliency_logits"])).float().cpu().numpy()
-        split = lambda rows: LearnedFeatures(points[rows], [f[rows] for f in levels], scores[rows])  # noqa: E731
+        def split(rows):
+            return LearnedFeatures(points[rows], [f[rows] for f in levels], scores[rows])
         return split(slice(0, n_src)), split(slice(n_src, None))
 
     def _sample(self, features: LearnedFeatures, rng: np.random.Generator) -> np.ndarray:

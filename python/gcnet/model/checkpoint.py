@@ -106,7 +106,7 @@ def _read(path: Path, map_location):
             # the load below says whether it read the file.
             warnings.filterwarnings("ignore", message=".*pickle protocol", category=UserWarning)
             return torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types for bad or unsafe files
+    except Exception as exc:  # torch raises many types for bad or unsafe files
         # torch's own message suggests weights_only=False, which would run the file's code:
         # never repeat it. One line, in gcnet's words.
         text = str(exc)

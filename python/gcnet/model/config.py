@@ -1,4 +1,5 @@
-"""GCNet configurations: the hyper-parameters of the GCNet model and its training loss (docs/model_interfaces.md), in one section per reader.
+"""GCNet configurations: the hyper-parameters of the GCNet model and its training loss
+(docs/model_interfaces.md), in one section per reader.
 
 ``GCNetConfig`` holds everything that shapes the network, its inputs, its loss, its training
 and its inference, so one object (saved in every checkpoint) reproduces a run. Its fields are
@@ -53,7 +54,8 @@ __all__ = [
 
 @dataclass
 class InputsConfig:
-    """The batch of one pair (the model's inputs, docs/model_interfaces.md): voxelisation, the KPConv pyramid, augmentation, normals.
+    """The batch of one pair (the model's inputs, docs/model_interfaces.md): voxelisation, the KPConv
+    pyramid, augmentation, normals.
 
     Read by :func:`~gcnet.model.inputs.prepare_pair` and
     :func:`~gcnet.model.inputs.calibrate_neighbor_limits`; the encoder reads ``num_levels``,
@@ -133,8 +135,9 @@ class NetworkConfig:
 
 @dataclass
 class LossConfig:
-    """The training loss (the paper's circle, overlap and saliency losses): read by :class:`~gcnet.model.loss.GCNetLoss`; ``pos_radius``
-    also decides the batch's ground-truth correspondences (:func:`~gcnet.model.inputs.prepare_pair`)."""
+    """The training loss (the paper's circle, overlap and saliency losses): read by
+    :class:`~gcnet.model.loss.GCNetLoss`; ``pos_radius`` also decides the batch's ground-truth
+    correspondences (:func:`~gcnet.model.inputs.prepare_pair`)."""
 
     pos_margin: float = 0.1  # circle loss margins, on descriptor distances (unitless)
     neg_margin: float = 1.4
@@ -358,7 +361,7 @@ class GCNetConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first field (as ``section.key``) out of its range."""
-        inputs, network, loss, training = self.inputs, self.network, self.loss, self.training
+        inputs, network, loss = self.inputs, self.network, self.loss
         if inputs.num_levels < 2:
             raise ValueError(f"inputs.num_levels must be >= 2, got {inputs.num_levels}")
         for key in _POSITIVE:

@@ -49,7 +49,8 @@ class Edge:
     def to_dict(self) -> dict:
         return {"i": self.i, "j": self.j, "pose": self.pose.tolist(), "score": float(self.score),
                 "converged": bool(self.converged), "loop": bool(self.loop), "status": self.status,
-                "reason": self.reason, "registration_reason": self.registration_reason, "residual_rotation": _num(self.residual_rotation),
+                "reason": self.reason, "registration_reason": self.registration_reason,
+                "residual_rotation": _num(self.residual_rotation),
                 "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds)}
 
 

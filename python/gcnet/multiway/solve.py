@@ -8,8 +8,8 @@ included) and
    and it has an information matrix;
 2. places the clouds that trusted edges connect to cloud 0 (the others are reported not
    placed, their pose NaN: never guessed);
-3. starts from poses chained along a spanning tree (:func:`chain_poses`) and optimises the graph (:mod:`.pose_graph`: GTSAM with a Cauchy
-   kernel, or Open3D's line process);
+3. starts from poses chained along a spanning tree (:func:`chain_poses`) and optimises the graph
+   (:mod:`.pose_graph`: GTSAM with a Cauchy kernel, or Open3D's line process);
 4. computes each trusted edge's residual (the rotation and translation between its pose and
    the optimised ``inv(P_i) @ P_j``); while the worst exceeds the tolerance, that edge is
    switched off (it disagrees with the rest) and the graph re-optimised from step 2;
