@@ -199,7 +199,8 @@ def test_plot_draws_the_inlier_correspondences_in_input_units():
     target = transforms.apply(T, source)
     src_corr, tgt_corr = source[:40], target[:40] + rng.normal(0, 0.5, (40, 3)) * (np.arange(40) % 2)[:, None]
     mask = np.arange(40) % 2 == 0  # the even rows are exact: the inliers
-    fig = viz.before_after_figure(source, target, T, source_corr=src_corr, target_corr=tgt_corr, inlier_mask=mask)
+    fig = viz.before_after_figure(source, target, T, src_corr_points=src_corr, tgt_corr_points=tgt_corr,
+                                   inlier_mask=mask)
     try:
         axes = fig.axes
         assert [ax.get_xlabel() for ax in axes] == ["x (input units)"] * 4
@@ -223,8 +224,16 @@ def test_plot_draws_the_inlier_correspondences_in_input_units():
     finally:
         plt.close(fig)
     with pytest.raises(ValueError, match="inlier_mask has 3 entries for 40 correspondences"):
-        viz.before_after_figure(source, target, T, source_corr=src_corr, target_corr=tgt_corr,
+        viz.before_after_figure(source, target, T, src_corr_points=src_corr, tgt_corr_points=tgt_corr,
                                 inlier_mask=mask[:3])
+    # the old keywords still draw the same lines, with a DeprecationWarning
+    with pytest.warns(DeprecationWarning, match="src_corr_points"):
+        fig = viz.before_after_figure(source, target, T, source_corr=src_corr, target_corr=tgt_corr, inlier_mask=mask)
+    try:
+        (lines,) = [c for c in fig.axes[0].collections if isinstance(c, LineCollection)]
+        np.testing.assert_allclose(np.array(lines.get_segments())[:, 1], tgt_corr[mask][:, [0, 1]])
+    finally:
+        plt.close(fig)
 
 
 @pytest.fixture
@@ -257,8 +266,8 @@ def test_register_plot_is_written_for_an_untrusted_pose_too(tmp_path, capsys, re
     (drawn,) = plots
     assert drawn["unit"] == "input units" and "NOT converged" in drawn["title"]
     np.testing.assert_array_equal(drawn["T_target_source"], result.transformation)
-    assert drawn["source_corr"] is result.info["src_corr_points"]
-    assert drawn["target_corr"] is result.info["tgt_corr_points"]
+    assert drawn["src_corr_points"] is result.info["src_corr_points"]
+    assert drawn["tgt_corr_points"] is result.info["tgt_corr_points"]
     assert drawn["inlier_mask"] is result.inlier_mask
 
 
@@ -346,7 +355,7 @@ def test_demo_writes_its_picture_where_asked_in_metres(tmp_path, capsys, plots):
     (drawn,) = plots
     assert drawn["unit"] == "m"
     assert drawn["inlier_mask"] is not None and drawn["inlier_mask"].sum() >= 3
-    assert len(drawn["source_corr"]) == len(drawn["inlier_mask"]) == len(drawn["target_corr"])
+    assert len(drawn["src_corr_points"]) == len(drawn["inlier_mask"]) == len(drawn["tgt_corr_points"])
 
 
 def test_demo_to_a_folder_that_does_not_exist_is_refused_before_the_work(tmp_path, capsys, register_calls):

@@ -24,15 +24,31 @@ def _subsample(points: np.ndarray, limit: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), limit, replace=False)]
 
 
-def _inlier_pairs(source_corr, target_corr, inlier_mask, limit: int):
+def _corr_points(src_corr_points, tgt_corr_points, old: dict, caller: str):
+    """The correspondence points, by their one name (a result's ``info["src_corr_points"]`` /
+    ``["tgt_corr_points"]``) or by the old keywords ``source_corr`` / ``target_corr`` (a
+    DeprecationWarning); any other keyword is refused."""
+    renamed = {"source_corr": "src_corr_points", "target_corr": "tgt_corr_points"}
+    unknown = [key for key in old if key not in renamed]
+    if unknown:
+        raise TypeError(f"{caller}() got an unexpected keyword argument {unknown[0]!r}")
+    if old:
+        import warnings
+
+        warnings.warn(f"{caller}: source_corr / target_corr are now src_corr_points / tgt_corr_points (the names "
+                      "of a result's info keys)", DeprecationWarning, stacklevel=3)
+    return (old.get("source_corr", src_corr_points), old.get("target_corr", tgt_corr_points))
+
+
+def _inlier_pairs(src_corr_points, tgt_corr_points, inlier_mask, limit: int):
     """The inlier correspondences (source points, target points), at most ``limit`` of them
     (a seeded subset), or None when there are none to draw."""
-    if source_corr is None or target_corr is None:
+    if src_corr_points is None or tgt_corr_points is None:
         return None
-    src = np.asarray(source_corr, np.float64).reshape(-1, 3)
-    tgt = np.asarray(target_corr, np.float64).reshape(-1, 3)
+    src = np.asarray(src_corr_points, np.float64).reshape(-1, 3)
+    tgt = np.asarray(tgt_corr_points, np.float64).reshape(-1, 3)
     if len(src) != len(tgt):
-        raise ValueError(f"source_corr and target_corr differ in length ({len(src)} vs {len(tgt)})")
+        raise ValueError(f"src_corr_points and tgt_corr_points differ in length ({len(src)} vs {len(tgt)})")
     if inlier_mask is not None:
         mask = np.asarray(inlier_mask, bool).reshape(-1)
         if len(mask) != len(src):
@@ -69,9 +85,11 @@ def view_limits(clouds, axes: tuple[int, int], tail: float = ROBUST_TAIL) -> tup
 
 
 def before_after_figure(source, target, T_target_source, *, title: str = "", unit: str = "input units",
-                        source_corr=None, target_corr=None, inlier_mask=None, max_points: int = 20000,
-                        max_lines: int = 300):
+                        src_corr_points=None, tgt_corr_points=None, inlier_mask=None, max_points: int = 20000,
+                        max_lines: int = 300, **old_names):
     """The matplotlib Figure of :func:`plot_before_after` (the caller closes it)."""
+    src_corr_points, tgt_corr_points = _corr_points(src_corr_points, tgt_corr_points, old_names,
+                                                    "before_after_figure")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,7 +100,7 @@ def before_after_figure(source, target, T_target_source, *, title: str = "", uni
     tgt = _subsample(np.asarray(target, np.float64), max_points, 2)
     T = np.asarray(T_target_source, np.float64)
     moved = apply(T, src)
-    pairs = _inlier_pairs(source_corr, target_corr, inlier_mask, max_lines)
+    pairs = _inlier_pairs(src_corr_points, tgt_corr_points, inlier_mask, max_lines)
     fig, axes = plt.subplots(2, 2, figsize=(11, 9))
     views = ((0, 1, "top view (x, y)"), (0, 2, "side view (x, z)"))
     # One range per view, before and after alike, robust to stray points.
@@ -113,23 +131,26 @@ def before_after_figure(source, target, T_target_source, *, title: str = "", uni
 
 
 def plot_before_after(source, target, T_target_source, path, *, title: str = "", unit: str = "input units",
-                      source_corr=None, target_corr=None, inlier_mask=None, max_points: int = 20000,
-                      max_lines: int = 300) -> None:
+                      src_corr_points=None, tgt_corr_points=None, inlier_mask=None, max_points: int = 20000,
+                      max_lines: int = 300, **old_names) -> None:
     """Write a PNG: the pair as given (left) and with the source moved by T (right).
 
     Each panel shows the clouds from above (x-y) and from the side (x-z), source in orange and
     target in blue, so a misalignment shows in at least one view; the axes are labelled in
     ``unit`` (the clouds' unit, "m" for metres; "input units" when it is not known). Given the
-    correspondences' points (``source_corr`` in the source frame, ``target_corr``: a result's
-    ``info["src_corr_points"]`` / ``info["tgt_corr_points"]``) and ``inlier_mask``, up to
-    ``max_lines`` inlier correspondences are drawn in green: long lines before, short ones after
-    a right pose.
+    correspondences' points (``src_corr_points`` (K, 3) in the source frame, ``tgt_corr_points``
+    (K, 3) in the target's: a result's ``info["src_corr_points"]`` / ``info["tgt_corr_points"]``;
+    the old keywords ``source_corr`` / ``target_corr`` still work, with a DeprecationWarning) and
+    ``inlier_mask``, up to ``max_lines`` inlier correspondences are drawn in green: long lines
+    before, short ones after a right pose.
     """
     import matplotlib.pyplot as plt
 
-    fig = before_after_figure(source, target, T_target_source, title=title, unit=unit, source_corr=source_corr,
-                              target_corr=target_corr, inlier_mask=inlier_mask, max_points=max_points,
-                              max_lines=max_lines)
+    src_corr_points, tgt_corr_points = _corr_points(src_corr_points, tgt_corr_points, old_names,
+                                                    "plot_before_after")
+    fig = before_after_figure(source, target, T_target_source, title=title, unit=unit,
+                              src_corr_points=src_corr_points, tgt_corr_points=tgt_corr_points,
+                              inlier_mask=inlier_mask, max_points=max_points, max_lines=max_lines)
     try:
         with atomic_path(path) as tmp:  # a failed write keeps the previous picture
             fig.savefig(tmp, dpi=110)
@@ -147,11 +168,14 @@ def display_problem() -> str | None:
     return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
 
 
-def show_registration(source, target, T_target_source, *, source_corr=None, target_corr=None, inlier_mask=None,
-                      title: str = "gcnet", max_lines: int = 300) -> None:
+def show_registration(source, target, T_target_source, *, src_corr_points=None, tgt_corr_points=None,
+                      inlier_mask=None, title: str = "gcnet", max_lines: int = 300, **old_names) -> None:
     """Open an Open3D window with the target (blue), the source moved by T (orange) and the
-    inlier correspondences (green lines); returns when the window is closed. Needs the
-    ``open3d`` extra and a display (:func:`display_problem`)."""
+    inlier correspondences (green lines; ``src_corr_points`` / ``tgt_corr_points`` as in
+    :func:`plot_before_after`); returns when the window is closed. Needs the ``open3d`` extra
+    and a display (:func:`display_problem`)."""
+    src_corr_points, tgt_corr_points = _corr_points(src_corr_points, tgt_corr_points, old_names,
+                                                    "show_registration")
     from .errors import GCNetError
     from .extras import require
     from ._open3d import cloud
@@ -166,7 +190,7 @@ def show_registration(source, target, T_target_source, *, source_corr=None, targ
     fixed = cloud(o3d, np.asarray(target, np.float64))
     fixed.paint_uniform_color(_RGB[TARGET_COLOUR])
     geometries = [fixed, moved]
-    pairs = _inlier_pairs(source_corr, target_corr, inlier_mask, max_lines)
+    pairs = _inlier_pairs(src_corr_points, tgt_corr_points, inlier_mask, max_lines)
     if pairs is not None:
         ends = np.vstack([apply(T, pairs[0]), pairs[1]])
         n = len(pairs[0])

@@ -40,8 +40,8 @@ def run_demo(method: str, seed: int, overlap: tuple[float, float], out: str, thr
           f"{result.num_inliers} inliers, {result.num_iterations} RANSAC draws")
     print(f"rotation error {rre:.2f} deg, translation error {100 * rte:.1f} cm")
     plot_before_after(source, target, T, out, title=f"gcnet {method}: RRE {rre:.2f} deg, RTE {100 * rte:.1f} cm",
-                      unit="m", source_corr=result.info.get("src_corr_points"),
-                      target_corr=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask)
+                      unit="m", src_corr_points=result.info.get("src_corr_points"),
+                      tgt_corr_points=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask)
     print(f"before/after picture: {out}")
     ok = result.converged and rre < 15 and rte < 0.3
     print("result: OK (registered within 15 deg / 30 cm)" if ok else "result: FAILED to register this pair")

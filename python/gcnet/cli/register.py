@@ -69,7 +69,7 @@ def _plot(args, source, target, result) -> None:
     score = "" if result.score is None else f", score {result.score:.2f}"
     plot_before_after(source, target, result.transformation, args.plot, unit="input units",
                       title=f"gcnet register ({args.method}): {state}{score}, {result.num_inliers} inliers",
-                      source_corr=result.info.get("src_corr_points"), target_corr=result.info.get("tgt_corr_points"),
+                      src_corr_points=result.info.get("src_corr_points"), tgt_corr_points=result.info.get("tgt_corr_points"),
                       inlier_mask=result.inlier_mask)
 
 
@@ -142,8 +142,8 @@ def run(args) -> int:
     if args.show:
         from ..viz import show_registration
 
-        show_registration(source, target, T, source_corr=result.info.get("src_corr_points"),
-                          target_corr=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask,
+        show_registration(source, target, T, src_corr_points=result.info.get("src_corr_points"),
+                          tgt_corr_points=result.info.get("tgt_corr_points"), inlier_mask=result.inlier_mask,
                           title=f"gcnet register: {args.source} onto {args.target}")
     return 0 if result.converged else 1
 
