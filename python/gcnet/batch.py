@@ -74,12 +74,11 @@ def _failed(exc: BaseException) -> RegistrationResult:
 
 
 def _method_name(method: str) -> str:
-    """A "module:attribute" method is registered on the fly (in each worker, too)."""
-    from . import methods
+    """A "module:attribute" method is registered on the fly (in each worker, too), as every door
+    registers it (:func:`gcnet.methods.builder.resolve_name`)."""
+    from .methods.builder import resolve_name
 
-    if method not in methods.available_methods() and ":" in method:
-        methods.register_method(method, method)
-    return method
+    return resolve_name(method)
 
 
 def register_pair(index: int, source, target, method: str, options: dict) -> tuple[int, RegistrationResult, float]:

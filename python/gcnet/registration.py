@@ -212,7 +212,7 @@ def register_descriptors(
         source_keys, target_keys: (Ns,) / (Nt,) indices of the described points in
             ``source`` / ``target`` (None: every point is described).
         matching: :class:`MatchingSettings`. ``voting_distance``: with two or more levels, match
-            by GCNet's consistent voting (the paper's section 3.4) with this geometric
+            by GCNet's consistent voting (:func:`gcnet.matching.consistent_voting`) with this geometric
             consistency distance; None matches one level (``match_level``, ``mutual``) instead.
         ransac: :class:`gcnet.estimation.RansacSettings`, the native RANSAC's draw limit,
             stopping confidence, edge check and polish (its defaults: ``RANSAC_DEFAULTS``).
@@ -225,13 +225,13 @@ def register_descriptors(
             noisy correspondences and can leave a right pose a few degrees off on low-overlap
             pairs; settled, it lies on the surfaces. Native RANSAC only (another estimator's pose
             is returned as it gave it). False: RANSAC's pose as it is.
-        estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
-        min_score: the verification score at and above which the pose counts as converged
-            (:mod:`gcnet.verification`).
             ``alternative_hypotheses``: besides RANSAC's best, how many distinct runner-up poses to
             find (sequential RANSAC on the correspondences no earlier pose explains, at most
             ALTERNATIVE_ITERATIONS draws each) and verify; the verified best is kept. 0 keeps
             RANSAC's best as it is. Native RANSAC only.
+        estimator: a pose estimator other than the native RANSAC (see :data:`Estimator`).
+        min_score: the verification score at and above which the pose counts as converged
+            (:mod:`gcnet.verification`).
         **stage_keywords: the stage settings' fields one by one (``voting_distance=``,
             ``refine=``, ``max_iterations=``, ...), as this function took them before the
             settings objects; each replaces that field of its stage's settings.
@@ -251,8 +251,6 @@ def register_descriptors(
         ``tgt_corr_points``).
     """
     matching, ransac, pose = _stage_settings(matching, ransac, pose, stage_keywords)
-    voting_distance, match_level, mutual = matching.voting_distance, matching.match_level, matching.mutual
-    refine, settle, alternative_hypotheses = pose.refine, pose.settle, pose.alternative_hypotheses
     timer = timer or StageTimer()
     src = as_points(source, "source")
     tgt = as_points(target, "target")
@@ -263,30 +261,19 @@ def register_descriptors(
     if len(src_levels) != len(tgt_levels):
         raise ValueError(f"source_levels has {len(src_levels)} levels but target_levels {len(tgt_levels)}")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
-    alternative_hypotheses = non_negative_int(alternative_hypotheses, "alternative_hypotheses")
+    alternative_hypotheses = non_negative_int(pose.alternative_hypotheses, "alternative_hypotheses")
+    match_level = matching.match_level
     if isinstance(match_level, bool) or not isinstance(match_level, (int, np.integer)) \
             or not -len(src_levels) <= match_level < len(src_levels):
         raise ValueError(f"match_level must index the {len(src_levels)} descriptor levels "
                          f"({-len(src_levels)} to {len(src_levels) - 1}), got {match_level!r}")
-    if refine and target_normals is None:
+    if pose.refine and target_normals is None:
         raise ValueError("refine=True needs target_normals (one unit normal per target point)")
     info: dict = {}
 
-    fixed_by = None
-    if voting_distance is not None and len(src_levels) >= 2:
-        pairs, fixed_by = descriptor_matching.consistent_voting(src_levels, tgt_levels, src[src_keys], tgt[tgt_keys],
-                                                     positive_float(voting_distance, "voting_distance"),
-                                                     num_threads=num_threads)
-        info["voting_levels"] = np.bincount(fixed_by, minlength=len(src_levels)).tolist()
-        timer.lap("voting")
-    else:
-        pairs = descriptor_matching.match_features(src_levels[match_level], tgt_levels[match_level], mutual=mutual,
-                                        num_threads=num_threads)
-        timer.lap("matching")
+    pairs, fixed_by = _match(src[src_keys], tgt[tgt_keys], src_levels, tgt_levels, matching, info, timer, num_threads)
 
     alternatives: list[np.ndarray] = []
-    runner_up = None  # inliers of the strongest distinct pose not chosen
-    rival = None  # the verified score of the best contender not chosen
     if estimator is None:
         correspondences = np.stack([src_keys[pairs[:, 0]], tgt_keys[pairs[:, 1]]], axis=1).astype(np.int64)
         result = estimation.ransac(src, tgt, correspondences, threshold, max_iterations=ransac.max_iterations,
@@ -307,45 +294,15 @@ def register_descriptors(
     timer.lap("ransac")
 
     src_corr, tgt_corr = src[correspondences[:, 0]], tgt[correspondences[:, 1]]
+    runner_up = rival = None  # inliers of the strongest distinct pose not chosen; the best rival's score
     if alternatives:
-        # The verified best of RANSAC's distinct hypotheses wins (most inliers is not always the
-        # right pose: a symmetric scene has two good ones). Only runner-ups with a real share of
-        # the winner's support are verified: the usual runner-up is noise, and skipping it keeps
-        # the search cheap.
-        hypotheses = [result.transformation] + alternatives
-        support = [int(np.count_nonzero(_residuals(T, src_corr, tgt_corr) < threshold)) for T in hypotheses]
-        contenders = [i for i, n in enumerate(support) if i == 0 or n >= CONTENDER_SUPPORT * support[0]]
-        info["hypotheses"] = [{"num_inliers": n, "transformation": T.tolist()} for n, T in zip(support, hypotheses)]
-        best = 0
-        if len(contenders) > 1:
-            scores = {i: verify_pose(src, tgt, hypotheses[i], src_corr, tgt_corr, threshold,
-                                     num_tests=result.num_iterations, seed=seed, num_threads=num_threads).score
-                      for i in contenders}
-            for i, score in scores.items():
-                info["hypotheses"][i]["score"] = score
-            best = max(contenders, key=lambda i: (scores[i], -i))
-            info["chosen_hypothesis"] = best
-            rival = max(score for i, score in scores.items() if i != best)
-            if best:
-                result.transformation = hypotheses[best]
-                result.inlier_mask = _residuals(result.transformation, src_corr, tgt_corr) < threshold
-        runner_up = max(n for i, n in enumerate(support) if i != best)
+        runner_up, rival = _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, threshold, seed,
+                                              info, num_threads)
         timer.lap("hypotheses")
 
-    transformation = hypothesis = result.transformation
-    if result.converged and refine:
-        refined = estimation.icp_point_to_plane(src, tgt, target_normals, transformation, inlier_threshold=threshold,
-                                                num_threads=num_threads)
-        transformation = refined.transformation
-        info["icp_iterations"] = refined.num_iterations
-        result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
-        timer.lap("icp")
-    elif result.converged and settle and estimator is None:
-        transformation = settle_pose(src, tgt, transformation, threshold, seed=seed)
-        if not np.array_equal(transformation, hypothesis):
-            info["settled_from"] = hypothesis.tolist()
-        result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
-        timer.lap("settle")
+    hypothesis = result.transformation
+    transformation = _final_pose(src, tgt, result, src_corr, tgt_corr, threshold, pose, estimator is None,
+                                 target_normals, seed, info, timer, num_threads)
 
     evaluation, distances = _evaluate(src, tgt, transformation, threshold, num_threads)
     result.transformation = transformation
@@ -363,3 +320,69 @@ def register_descriptors(
         result.score = 0.0
     result.timings = timer.timings
     return result
+
+
+def _match(src_key_points, tgt_key_points, src_levels, tgt_levels, matching: MatchingSettings, info: dict,
+           timer: StageTimer, num_threads) -> tuple[np.ndarray, np.ndarray | None]:
+    """The putative (source key, target key) pairs, and the level that fixed each (voting only)."""
+    if matching.voting_distance is not None and len(src_levels) >= 2:
+        pairs, fixed_by = descriptor_matching.consistent_voting(
+            src_levels, tgt_levels, src_key_points, tgt_key_points,
+            positive_float(matching.voting_distance, "voting_distance"), num_threads=num_threads)
+        info["voting_levels"] = np.bincount(fixed_by, minlength=len(src_levels)).tolist()
+        timer.lap("voting")
+        return pairs, fixed_by
+    pairs = descriptor_matching.match_features(src_levels[matching.match_level], tgt_levels[matching.match_level],
+                                               mutual=matching.mutual, num_threads=num_threads)
+    timer.lap("matching")
+    return pairs, None
+
+
+def _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, threshold, seed, info: dict,
+                       num_threads) -> tuple[int, float | None]:
+    """The verified best of RANSAC's distinct hypotheses wins (most inliers is not always the
+    right pose: a symmetric scene has two good ones); ``result`` takes its pose and inlier
+    mask. Only runner-ups with a real share of the winner's support are verified: the usual
+    runner-up is noise, and skipping it keeps the search cheap. Returns (the inliers of the
+    strongest pose not chosen, the best rival's verified score or None)."""
+    hypotheses = [result.transformation] + alternatives
+    support = [int(np.count_nonzero(_residuals(T, src_corr, tgt_corr) < threshold)) for T in hypotheses]
+    contenders = [i for i, n in enumerate(support) if i == 0 or n >= CONTENDER_SUPPORT * support[0]]
+    info["hypotheses"] = [{"num_inliers": n, "transformation": T.tolist()} for n, T in zip(support, hypotheses)]
+    best, rival = 0, None
+    if len(contenders) > 1:
+        scores = {i: verify_pose(src, tgt, hypotheses[i], src_corr, tgt_corr, threshold,
+                                 num_tests=result.num_iterations, seed=seed, num_threads=num_threads).score
+                  for i in contenders}
+        for i, score in scores.items():
+            info["hypotheses"][i]["score"] = score
+        best = max(contenders, key=lambda i: (scores[i], -i))
+        info["chosen_hypothesis"] = best
+        rival = max(score for i, score in scores.items() if i != best)
+        if best:
+            result.transformation = hypotheses[best]
+            result.inlier_mask = _residuals(result.transformation, src_corr, tgt_corr) < threshold
+    return max(n for i, n in enumerate(support) if i != best), rival
+
+
+def _final_pose(src, tgt, result, src_corr, tgt_corr, threshold, pose: PoseSettings, native: bool, target_normals,
+                seed, info: dict, timer: StageTimer, num_threads) -> np.ndarray:
+    """The chosen hypothesis refined by point-to-plane ICP (``pose.refine``), or settled by the
+    verification's short ICP (``pose.settle``, native RANSAC only), or as it is; ``result``'s
+    inlier mask follows the pose."""
+    hypothesis = result.transformation
+    if result.converged and pose.refine:
+        refined = estimation.icp_point_to_plane(src, tgt, target_normals, hypothesis, inlier_threshold=threshold,
+                                                num_threads=num_threads)
+        info["icp_iterations"] = refined.num_iterations
+        result.inlier_mask = _residuals(refined.transformation, src_corr, tgt_corr) < threshold
+        timer.lap("icp")
+        return refined.transformation
+    if result.converged and pose.settle and native:
+        transformation = settle_pose(src, tgt, hypothesis, threshold, seed=seed)
+        if not np.array_equal(transformation, hypothesis):
+            info["settled_from"] = hypothesis.tolist()
+        result.inlier_mask = _residuals(transformation, src_corr, tgt_corr) < threshold
+        timer.lap("settle")
+        return transformation
+    return hypothesis
