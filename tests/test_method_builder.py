@@ -149,6 +149,9 @@ def test_register_and_eval_give_bit_identical_poses(name, small_pair, tmp_path, 
     if name == "open3d-fpfh":
         pytest.importorskip("open3d")
         options["voxel_size"] = 0.05  # a coarse voxel keeps Open3D's recipe quick
+        # Open3D's RANSAC draws from one generator shared by its threads, so with several its
+        # pose depends on their scheduling (seen under load); with one it is the seed's alone.
+        options["num_threads"] = 1
     if name == "gcnet":
         options.update(_learned_options(tmp_path_factory))
     data = _write_clouds(tmp_path, source, target, T)
