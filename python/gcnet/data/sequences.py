@@ -3,8 +3,8 @@
 Two kinds, built from the scenes and sensors of :mod:`gcnet.data.synthetic`:
 
 * ``indoor_sequence``: a depth camera walks a circle (radius 0.3-0.5 m) about the middle of a
-  procedural room (all of it free floor space), looking outwards and turning ``yaw_step_deg`` (30 deg by default)
-  a scan, so that 12 scans go almost all the way round and the last one sees what the first
+  procedural room (the whole circle in free floor space), looking outwards and turning
+  ``yaw_step_deg`` (30 deg by default) a scan, so that 12 scans go almost all the way round and the last one sees what the first
   saw (a loop closure). Each scan fuses 3 frames of a short +-20 deg sweep (160 x 120 rays,
   60 deg FOV, the indoor pairs' noise model), in its first camera's frame (OpenCV axes),
   grid-subsampled at 4 cm.
