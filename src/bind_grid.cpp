@@ -39,16 +39,14 @@ py::tuple grid_subsample(const py::array& points, const py::object& lengths, dou
     gcnet::GridResultOf<T> result;
     {
       py::gil_scoped_release release;
-      result = gcnet::grid_subsample<T>(data, offsets, voxel_size, num_features ? feats.data() : nullptr,
-                                        num_features, threads,
-                                        kpconv_cells ? gcnet::GridCells::kKPConv : gcnet::GridCells::kOrigin,
+      result = gcnet::grid_subsample<T>(data, offsets, voxel_size, num_features ? feats.data() : nullptr, num_features,
+                                        threads, kpconv_cells ? gcnet::GridCells::kKPConv : gcnet::GridCells::kOrigin,
                                         nullptr, row_order);
     }
     const auto m = static_cast<py::ssize_t>(result.points.size() / 3);
     const auto b = static_cast<py::ssize_t>(result.lengths.size());
     py::object out_features = py::none();
-    if (with_features)
-      out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
+    if (with_features) out_features = to_numpy(std::move(result.features), {m, static_cast<py::ssize_t>(num_features)});
     return py::make_tuple(to_numpy(std::move(result.points), {m, 3}), to_numpy(std::move(result.lengths), {b}),
                           out_features);
   });

@@ -22,8 +22,7 @@ void check_rows(const Floats& a, size_t cols, const char* name) {
 }
 
 py::array_t<float> kernel_influence(const Floats& queries, const Floats& supports, const Indices& neighbors,
-                                    const Floats& kernel_points, double sigma, int num_threads,
-                                    double eps) {
+                                    const Floats& kernel_points, double sigma, int num_threads, double eps) {
   check_rows(queries, 3, "queries");
   check_rows(supports, 3, "supports");
   check_rows(kernel_points, 3, "kernel_points");
@@ -36,8 +35,7 @@ py::array_t<float> kernel_influence(const Floats& queries, const Floats& support
   {
     py::gil_scoped_release release;
     gcnet::kernel_influence(queries.data(), m, supports.data(), supports.shape(0), neighbors.data(), k,
-                            kernel_points.data(), p, static_cast<float>(sigma), static_cast<float>(eps), dst,
-                            threads);
+                            kernel_points.data(), p, static_cast<float>(sigma), static_cast<float>(eps), dst, threads);
   }
   return out;
 }

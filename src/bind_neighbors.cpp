@@ -44,8 +44,8 @@ py::tuple lists_to_numpy(gcnet::NeighborLists&& lists, size_t num_queries, bool 
 }
 
 py::tuple radius_neighbors(const py::array& queries, const py::array& supports, double radius, int64_t max_neighbors,
-                           const py::object& query_lengths, const py::object& support_lengths,
-                           bool return_distances, int num_threads) {
+                           const py::object& query_lengths, const py::object& support_lengths, bool return_distances,
+                           int num_threads) {
   const int threads = gcnet::resolve_num_threads(num_threads);
   SearchInputs in = prepare(queries, supports, query_lengths, support_lengths, threads);
   gcnet::NeighborLists lists;
@@ -109,9 +109,9 @@ void bind_neighbors(py::module_& m) {
   m.def("radius_neighbors", &radius_neighbors, py::arg("queries"), py::arg("supports"), py::arg("radius"),
         py::arg("max_neighbors"), py::arg("query_lengths"), py::arg("support_lengths"), py::arg("return_distances"),
         py::arg("num_threads"));
-  m.def("kpconv_radius_neighbors", &kpconv_radius_neighbors, py::arg("queries"), py::arg("supports"),
-        py::arg("radius"), py::arg("max_neighbors"), py::arg("query_lengths"), py::arg("support_lengths"),
-        py::arg("return_distances"), py::arg("num_threads"), py::arg("nanoflann_traversal") = false);
+  m.def("kpconv_radius_neighbors", &kpconv_radius_neighbors, py::arg("queries"), py::arg("supports"), py::arg("radius"),
+        py::arg("max_neighbors"), py::arg("query_lengths"), py::arg("support_lengths"), py::arg("return_distances"),
+        py::arg("num_threads"), py::arg("nanoflann_traversal") = false);
   m.def("knn", &knn, py::arg("queries"), py::arg("supports"), py::arg("k"), py::arg("query_lengths"),
         py::arg("support_lengths"), py::arg("num_threads"));
 }

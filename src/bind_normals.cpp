@@ -36,8 +36,7 @@ py::array_t<float> estimate_normals(const py::array& points, const py::object& l
     auto offsets = gcnet::offsets_from_lengths(lens, n, "lengths");
     py::gil_scoped_release release;
     const gcnet::StackedCloud cloud = gcnet::make_stacked_cloud(data, std::move(offsets), "points", threads);
-    return gcnet::estimate_normals(cloud, static_cast<size_t>(k), radius, viewpoint ? &*viewpoint : nullptr,
-                                   threads);
+    return gcnet::estimate_normals(cloud, static_cast<size_t>(k), radius, viewpoint ? &*viewpoint : nullptr, threads);
   });
   const auto n = static_cast<py::ssize_t>(normals.size() / 3);
   return to_numpy(std::move(normals), {n, 3});
@@ -93,8 +92,8 @@ py::tuple open3d_hybrid_neighbors(const py::array& points, const py::object& len
 }  // namespace
 
 void bind_normals(py::module_& m) {
-  m.def("estimate_normals", &estimate_normals, py::arg("points"), py::arg("lengths"), py::arg("k"),
-        py::arg("radius"), py::arg("orient_towards"), py::arg("num_threads"));
+  m.def("estimate_normals", &estimate_normals, py::arg("points"), py::arg("lengths"), py::arg("k"), py::arg("radius"),
+        py::arg("orient_towards"), py::arg("num_threads"));
   // Open3D's normals (float64, see gcnet/open3d_normals.hpp) and its hybrid neighbourhoods
   // themselves: (int32 (N, k) stacked indices padded with N, int32 (N,) counts).
   m.def("estimate_normals_open3d", &estimate_normals_open3d, py::arg("points"), py::arg("lengths"), py::arg("k"),

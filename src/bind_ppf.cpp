@@ -7,8 +7,8 @@ using namespace gcnet_py;
 
 namespace {
 
-py::tuple ppf(const py::array& points, const py::array_t<float, py::array::c_style>& normals,
-              const py::object& lengths, double radius, int64_t k, int num_threads) {
+py::tuple ppf(const py::array& points, const py::array_t<float, py::array::c_style>& normals, const py::object& lengths,
+              double radius, int64_t k, int num_threads) {
   if (k < 1) throw std::invalid_argument("k must be >= 1, got " + std::to_string(k));
   if (normals.ndim() != 2 || normals.shape(1) != 3 || normals.shape(0) != points.shape(0))
     throw std::invalid_argument("normals must have the shape of points, (N, 3)");

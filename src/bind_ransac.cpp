@@ -89,6 +89,6 @@ void bind_ransac(py::module_& m) {
         py::arg("confidence"), py::arg("edge_ratio"), py::arg("seed"), py::arg("num_threads"),
         py::arg("polish") = true);
   m.def("fit_rigid", &fit_rigid, py::arg("src"), py::arg("tgt"), py::arg("weights"));
-  m.def("icp_point_to_plane", &icp, py::arg("source"), py::arg("target"), py::arg("target_normals"),
-        py::arg("initial"), py::arg("inlier_threshold"), py::arg("max_iterations"), py::arg("num_threads"));
+  m.def("icp_point_to_plane", &icp, py::arg("source"), py::arg("target"), py::arg("target_normals"), py::arg("initial"),
+        py::arg("inlier_threshold"), py::arg("max_iterations"), py::arg("num_threads"));
 }

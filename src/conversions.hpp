@@ -20,8 +20,7 @@ namespace py = pybind11;
 // Calls f(const T* data, size_t n) with T = float or double, without copying the array.
 template <class F>
 auto with_points(const py::array& array, const std::string& name, F&& f) {
-  if (array.ndim() != 2 || array.shape(1) != 3)
-    throw std::invalid_argument(name + " must have shape (N, 3)");
+  if (array.ndim() != 2 || array.shape(1) != 3) throw std::invalid_argument(name + " must have shape (N, 3)");
   if (!(array.flags() & py::array::c_style)) throw std::invalid_argument(name + " must be C-contiguous");
   const size_t n = static_cast<size_t>(array.shape(0));
   if (py::isinstance<py::array_t<float>>(array)) return f(static_cast<const float*>(array.data()), n);

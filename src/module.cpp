@@ -22,9 +22,7 @@ PYBIND11_MODULE(_native, m) {
   py::register_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
-    } catch (const gcnet::ResultTooLarge& e) {
-      PyErr_SetString(PyExc_MemoryError, e.what());
-    }
+    } catch (const gcnet::ResultTooLarge& e) { PyErr_SetString(PyExc_MemoryError, e.what()); }
   });
   bind_threads(m);
   bind_grid(m);

@@ -81,7 +81,10 @@ def test_fitness_and_rmse_mean_what_they_mean_for_every_method(weights, pair, mo
     for units in (1.0, 100.0):
         method = make_gcnet(weights=weights, voxel_size=TINY.inputs.first_voxel * units, num_samples=100_000)
         result = method(src * units, tgt * units)
-        assert result.converged
+        # The pose itself is right (the oracle descriptors make it so); whether it is trusted is
+        # not this test's question: a bare room corner is symmetric, and the verification says so.
+        np.testing.assert_allclose(result.transformation[:3, :3], T[:3, :3], atol=1e-2)
+        np.testing.assert_allclose(result.transformation[:3, 3], T[:3, 3] * units, atol=1e-2 * units)
         threshold = TINY.inference.inlier_threshold_for(100_000) * units
         d, _ = cKDTree(tgt * units).query((src * units) @ result.transformation[:3, :3].T + result.transformation[:3, 3])
         assert result.fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)

@@ -56,8 +56,8 @@ inline int finish() {
 // Variadic, so a condition may hold template arguments' commas (m.topLeftCorner<3, 3>()).
 #define CHECK(...) ::gcnet_test::report(static_cast<bool>(__VA_ARGS__), #__VA_ARGS__, __FILE__, __LINE__)
 #define CHECK_EQ(a, b) ::gcnet_test::report((a) == (b), #a " == " #b, __FILE__, __LINE__, ::gcnet_test::show(a, b))
-#define CHECK_NEAR(a, b, tol)                                                                       \
-  ::gcnet_test::report(std::fabs(static_cast<double>(a) - static_cast<double>(b)) <= (tol),        \
+#define CHECK_NEAR(a, b, tol)                                                               \
+  ::gcnet_test::report(std::fabs(static_cast<double>(a) - static_cast<double>(b)) <= (tol), \
                        #a " ~ " #b " within " #tol, __FILE__, __LINE__, ::gcnet_test::show(a, b))
 // Runs the case function `fn` under its own name.
 #define RUN(fn) ::gcnet_test::run(#fn, fn)

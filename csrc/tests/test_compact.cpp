@@ -29,12 +29,18 @@ std::vector<float> distances(gcnet_test::Random& rng, size_t m, float bound) {
   std::vector<float> d2(m);
   for (float& d : d2) {
     const double u = rng.uniform();
-    if (u < 0.3) d = bound;
-    else if (u < 0.45) d = std::nextafter(bound, 2 * bound + 1);
-    else if (u < 0.5) d = std::numeric_limits<float>::quiet_NaN();
-    else if (u < 0.55) d = std::numeric_limits<float>::infinity();
-    else if (u < 0.6) d = 0.0f;
-    else d = static_cast<float>(rng.uniform(0, 2 * bound));
+    if (u < 0.3)
+      d = bound;
+    else if (u < 0.45)
+      d = std::nextafter(bound, 2 * bound + 1);
+    else if (u < 0.5)
+      d = std::numeric_limits<float>::quiet_NaN();
+    else if (u < 0.55)
+      d = std::numeric_limits<float>::infinity();
+    else if (u < 0.6)
+      d = 0.0f;
+    else
+      d = static_cast<float>(rng.uniform(0, 2 * bound));
   }
   return d2;
 }

@@ -28,7 +28,8 @@ std::map<Voxel, Sums> brute_force(const std::vector<float>& xyz, const std::vect
   std::map<Voxel, Sums> voxels;
   for (size_t i = begin; i < end; ++i) {
     Voxel key;
-    for (int d = 0; d < 3; ++d) key[2 - d] = static_cast<int64_t>(std::floor(static_cast<double>(xyz[3 * i + d]) / voxel));
+    for (int d = 0; d < 3; ++d)
+      key[2 - d] = static_cast<int64_t>(std::floor(static_cast<double>(xyz[3 * i + d]) / voxel));
     Sums& s = voxels[key];
     for (int d = 0; d < 3; ++d) s.xyz[d] += xyz[3 * i + d];
     s.feature += features[i];
@@ -56,15 +57,16 @@ void matches_brute_force_voxels() {
     CHECK_EQ(first.lengths.size(), size_t{2});
     size_t row = 0;
     for (size_t b = 0; b < 2; ++b) {
-      const auto voxels = brute_force(xyz, features, static_cast<size_t>(offsets[b]),
-                                      static_cast<size_t>(offsets[b + 1]), voxel);
+      const auto voxels =
+          brute_force(xyz, features, static_cast<size_t>(offsets[b]), static_cast<size_t>(offsets[b + 1]), voxel);
       CHECK_EQ(first.lengths[b], static_cast<int64_t>(voxels.size()));
       if (first.lengths[b] != static_cast<int64_t>(voxels.size())) return;
       double worst = 0, worst_feature = 0;
       for (const auto& [key, s] : voxels) {
         for (int d = 0; d < 3; ++d)
           worst = std::max(worst, std::fabs(first.points[3 * row + d] - s.xyz[d] / static_cast<double>(s.count)));
-        worst_feature = std::max(worst_feature, std::fabs(first.features[row] - s.feature / static_cast<double>(s.count)));
+        worst_feature =
+            std::max(worst_feature, std::fabs(first.features[row] - s.feature / static_cast<double>(s.count)));
         ++row;
       }
       // float64 sums in another order: equal to rounding (coordinates up to ~250).
@@ -85,7 +87,10 @@ void voxel_rows_name_each_points_voxel() {
   const auto m = static_cast<int64_t>(r.points.size() / 3);
   bool inside = true;
   for (size_t i = 0; i < n; ++i) {
-    if (rows[i] < 0 || rows[i] >= m) { inside = false; break; }
+    if (rows[i] < 0 || rows[i] >= m) {
+      inside = false;
+      break;
+    }
     // The barycentre of a voxel lies in that voxel, so it names the same cell as the point.
     for (int d = 0; d < 3; ++d)
       inside = inside && std::floor(xyz[3 * i + d] / voxel) == std::floor(r.points[3 * rows[i] + d] / voxel);

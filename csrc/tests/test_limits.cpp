@@ -28,9 +28,7 @@ template <class E, class F>
 bool throws(F&& f, const std::string& text) {
   try {
     f();
-  } catch (const E& e) {
-    return std::string(e.what()).find(text) != std::string::npos;
-  }
+  } catch (const E& e) { return std::string(e.what()).find(text) != std::string::npos; }
   return false;
 }
 

@@ -107,16 +107,15 @@ void scan_groups(const float* const* q, size_t rows, const float* packed, size_t
 }
 
 void old_nearest_features(const float* queries, size_t n, const float* refs, size_t m, size_t dim, int64_t* nearest,
-                      float* sq_distance, int num_threads) {
-    if (n == 0) return;
+                          float* sq_distance, int num_threads) {
+  if (n == 0) return;
   // Refs transposed in groups of kLanes; the last group is padded with NaN.
   const size_t groups = (m + kLanes - 1) / kLanes;
   std::vector<float> packed(groups * dim * kLanes, std::numeric_limits<float>::quiet_NaN());
 #pragma omp parallel for num_threads(num_threads) schedule(static)
   for (int64_t g = 0; g < static_cast<int64_t>(groups); ++g)
     for (size_t l = 0; l < kLanes && g * kLanes + l < m; ++l)
-      for (size_t d = 0; d < dim; ++d)
-        packed[(g * dim + d) * kLanes + l] = refs[(g * kLanes + l) * dim + d];
+      for (size_t d = 0; d < dim; ++d) packed[(g * dim + d) * kLanes + l] = refs[(g * kLanes + l) * dim + d];
 
   const int64_t blocks = static_cast<int64_t>((n + kQueryBlock - 1) / kQueryBlock);
   const size_t groups_per_chunk = kChunk / kLanes;
@@ -140,7 +139,8 @@ void old_nearest_features(const float* queries, size_t n, const float* refs, siz
             scan_groups<kTile, kTileGroups>(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g),
                                             best.data() + t0);
           for (; g < g1; ++g)
-            scan_groups<kTile, 1>(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g), best.data() + t0);
+            scan_groups<kTile, 1>(q, rows, packed.data() + g * dim * kLanes, dim, static_cast<int32_t>(g),
+                                  best.data() + t0);
         }
       }
       for (size_t i = 0; i < qn; ++i) {
@@ -206,12 +206,12 @@ void check_case(const Matrix& q, size_t n, const Matrix& r, size_t m, size_t dim
 
 void random_sizes_and_dimensions() {
   gcnet_test::Random rng(1);
-  const size_t shapes[][3] = {{1, 1, 1},   {7, 5, 1},     {100, 37, 3},  {97, 1000, 33}, {500, 333, 100},
+  const size_t shapes[][3] = {{1, 1, 1},    {7, 5, 1},    {100, 37, 3},   {97, 1000, 33}, {500, 333, 100},
                               {13, 17, 13}, {200, 16, 2}, {191, 191, 33}, {1, 4000, 33},  {3000, 1, 7}};
   for (const auto& s : shapes) {
     const Matrix q = uniform(rng, s[0], s[2], -1, 1), r = uniform(rng, s[1], s[2], -1, 1);
-    check_case(q, s[0], r, s[1], s[2], "uniform " + std::to_string(s[0]) + "x" + std::to_string(s[1]) + "x" +
-                                           std::to_string(s[2]));
+    check_case(q, s[0], r, s[1], s[2],
+               "uniform " + std::to_string(s[0]) + "x" + std::to_string(s[1]) + "x" + std::to_string(s[2]));
   }
 }
 
@@ -279,7 +279,8 @@ void large_and_tiny_magnitudes() {
   // Rows of very different norms in one set, zero rows, and queries at the origin.
   Matrix r = uniform(rng, 500, 33, -1, 1), q = uniform(rng, 120, 33, -1, 1);
   for (size_t i = 0; i < 500; ++i)
-    for (size_t d = 0; d < 33; ++d) r[i * 33 + d] *= static_cast<float>(std::pow(2.0, static_cast<double>(i % 41) - 20));
+    for (size_t d = 0; d < 33; ++d)
+      r[i * 33 + d] *= static_cast<float>(std::pow(2.0, static_cast<double>(i % 41) - 20));
   std::fill(r.begin() + 33 * 10, r.begin() + 33 * 11, 0.0f);
   std::fill(q.begin(), q.begin() + 33 * 5, 0.0f);
   check_case(q, 120, r, 500, 33, "mixed norms");

@@ -85,7 +85,7 @@ Pairs make_pairs(gcnet_test::Random& rng, size_t count) {
     s.n1[0] = 0.6f, s.n1[1] = 0.0f, s.n1[2] = 0.8f;
     s.x[0] = s.p1[0], s.y[0] = s.p1[1], s.z[0] = s.p1[2];  // coincident
     s.x[1] = s.p1[0] + 0.125f, s.y[1] = s.p1[1], s.z[1] = s.p1[2];
-    s.nx[1] = 0.6f, s.ny[1] = 0.0f, s.nz[1] = -0.8f;  // the tie
+    s.nx[1] = 0.6f, s.ny[1] = 0.0f, s.nz[1] = -0.8f;               // the tie
     s.x[2] = s.p1[0], s.y[2] = s.p1[1], s.z[2] = s.p1[2] + 0.25f;  // along z, n2 too: no frame
     s.nx[2] = 0.0f, s.ny[2] = 0.0f, s.nz[2] = 1.0f;
     s.x[3] = s.p1[0] + 0.25f, s.y[3] = s.p1[1], s.z[3] = s.p1[2];
@@ -101,9 +101,8 @@ void simd_equals_scalar_and_open3d() {
     for (int trial = 0; trial < 8; ++trial) {
       const Pairs s = make_pairs(rng, count);
       std::vector<int32_t> t(count), a(count), f(count), tie(count), t0(count), a0(count), f0(count), tie0(count);
-      gcnet::pair_features::pair_feature_bins(s.p1, s.n1, s.x.data(), s.y.data(), s.z.data(), s.nx.data(),
-                                              s.ny.data(), s.nz.data(), count, t.data(), a.data(), f.data(),
-                                              tie.data());
+      gcnet::pair_features::pair_feature_bins(s.p1, s.n1, s.x.data(), s.y.data(), s.z.data(), s.nx.data(), s.ny.data(),
+                                              s.nz.data(), count, t.data(), a.data(), f.data(), tie.data());
       gcnet::pair_features::pair_feature_bins_scalar(s.p1, s.n1, s.x.data(), s.y.data(), s.z.data(), s.nx.data(),
                                                      s.ny.data(), s.nz.data(), 0, count, t0.data(), a0.data(),
                                                      f0.data(), tie0.data());

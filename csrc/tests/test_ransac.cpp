@@ -30,8 +30,10 @@ Pairs make_pairs(uint64_t seed, size_t n, double outlier_fraction) {
   for (size_t i = 0; i < n; ++i) {
     p.inlier[i] = rng.uniform() >= outlier_fraction;
     Eigen::Vector3d q = p.R * gcnet_test::point(p.src, i) + p.t;
-    if (p.inlier[i]) q += Eigen::Vector3d(rng.normal(0.01), rng.normal(0.01), rng.normal(0.01));
-    else q = Eigen::Vector3d(rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-2, 2));
+    if (p.inlier[i])
+      q += Eigen::Vector3d(rng.normal(0.01), rng.normal(0.01), rng.normal(0.01));
+    else
+      q = Eigen::Vector3d(rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-2, 2));
     for (int d = 0; d < 3; ++d) p.tgt[3 * i + d] = static_cast<float>(q[d]);
   }
   return p;

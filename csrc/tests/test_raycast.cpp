@@ -44,8 +44,8 @@ Box box() {
       const int u = (axis + 1) % 3, v = (axis + 2) % 3;
       auto corner = [&](int a, int c) { return int64_t((side << axis) | (a << u) | (c << v)); };
       const int64_t quad[4] = {corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)};
-      for (const auto& tri : {std::array<int64_t, 3>{quad[0], quad[1], quad[2]},
-                              std::array<int64_t, 3>{quad[0], quad[2], quad[3]}}) {
+      for (const auto& tri :
+           {std::array<int64_t, 3>{quad[0], quad[1], quad[2]}, std::array<int64_t, 3>{quad[0], quad[2], quad[3]}}) {
         Vec outward{0, 0, 0};
         outward[axis] = side ? 1.0 : -1.0;
         const Vec n = cross(sub(vertex(tri[1]), vertex(tri[0])), sub(vertex(tri[2]), vertex(tri[0])));
@@ -154,7 +154,7 @@ void a_ray_at_a_known_point_of_a_triangle() {
   const gcnet::RayHits hits = scene.cast(ray.data(), 3, 1);
   CHECK_EQ(hits.t_hit[0], 1.5);  // 3 / 2: exact in binary
   CHECK_EQ(hits.triangle[0], int64_t(0));
-  CHECK_EQ(hits.t_hit[1], 1.5);  // the back face is hit too (no culling)
+  CHECK_EQ(hits.t_hit[1], 1.5);     // the back face is hit too (no culling)
   for (size_t i = 0; i < 2; ++i) {  // (v1 - v0) x (v2 - v0) = +z, whichever side the ray came from
     CHECK_EQ(hits.normal[3 * i], 0.0);
     CHECK_EQ(hits.normal[3 * i + 1], 0.0);

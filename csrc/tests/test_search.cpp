@@ -79,8 +79,7 @@ void radius_search_matches_brute_force() {
     const Batch batch = make_batch(sparse ? 22 : 21, sparse);
     for (const double radius : {0.03, 0.08})
       for (const int64_t cap : {int64_t{0}, int64_t{16}}) {
-        const gcnet::SearchIndex index =
-            gcnet::build_radius_index(batch.supports, radius, static_cast<size_t>(cap), 2);
+        const gcnet::SearchIndex index = gcnet::build_radius_index(batch.supports, radius, static_cast<size_t>(cap), 2);
         CHECK_EQ(index.grids[0] == nullptr, sparse);  // the path this case is meant to take
         const auto lists = gcnet::radius_neighbors(batch.queries, batch.supports, index, radius, cap, true, 2);
         if (cap > 0) CHECK_EQ(lists.k, static_cast<size_t>(cap));
@@ -124,9 +123,7 @@ void bad_arguments_are_refused() {
   bool threw = false;
   try {
     gcnet::knn(batch.queries, batch.supports, index, 100000, 2);  // more than the supports
-  } catch (const std::invalid_argument&) {
-    threw = true;
-  }
+  } catch (const std::invalid_argument&) { threw = true; }
   CHECK(threw);
 }
 

@@ -116,8 +116,7 @@ void radix_sort_packed(PackedWords& words, int key_bits, int num_threads) {
   lsd_radix_sort<uint64_t>(words, key_bits, num_threads, [](uint64_t w) { return packed_key(w); });
 }
 
-void radix_sort_pairs(std::vector<uint64_t>& keys, std::vector<uint32_t>& values, int key_bits,
-                      int num_threads) {
+void radix_sort_pairs(std::vector<uint64_t>& keys, std::vector<uint32_t>& values, int key_bits, int num_threads) {
   const size_t n = keys.size();
   if (key_bits <= 64 - kPackedIndexBits) {
     PackedWords words(n);

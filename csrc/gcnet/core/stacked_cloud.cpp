@@ -22,17 +22,16 @@ std::vector<int64_t> offsets_from_lengths(const std::optional<std::vector<int64_
   offsets.reserve(lengths->size() + 1);
   for (size_t b = 0; b < lengths->size(); ++b) {
     const int64_t length = (*lengths)[b];
-    require(length >= 0, name + " must be non-negative, got " + std::to_string(length) + " at position " +
-                             std::to_string(b));
+    require(length >= 0,
+            name + " must be non-negative, got " + std::to_string(length) + " at position " + std::to_string(b));
     // Checked before adding, so the running sum never exceeds n and cannot wrap around int64.
     require(length <= static_cast<int64_t>(n) - offsets.back(),
             name + " must sum to the number of points (" + std::to_string(n) + "), but its first " +
                 std::to_string(b + 1) + " entries already exceed it");
     offsets.push_back(offsets.back() + length);
   }
-  require(offsets.back() == static_cast<int64_t>(n),
-          name + " must sum to the number of points (" + std::to_string(n) + "), but sums to " +
-              std::to_string(offsets.back()));
+  require(offsets.back() == static_cast<int64_t>(n), name + " must sum to the number of points (" + std::to_string(n) +
+                                                         "), but sums to " + std::to_string(offsets.back()));
   return offsets;
 }
 
@@ -116,14 +115,15 @@ void require_float32_extent(const Bounds& bounds, const double centre[3], const 
     reach = std::max({reach, std::fabs(bounds.lo[d] - centre[d]), std::fabs(bounds.hi[d] - centre[d])});
   if (reach <= kMaxCoordinate) return;
   char text[96];
-  std::snprintf(text, sizeof text, " reach %.3g from the centre of their cloud, beyond the %.0e", reach, kMaxCoordinate);
+  std::snprintf(text, sizeof text, " reach %.3g from the centre of their cloud, beyond the %.0e", reach,
+                kMaxCoordinate);
   throw std::invalid_argument(name + ": coordinates" + text +
                               " that the kernels' float32 working precision holds; rescale them (another unit)");
 }
 
 template <class T>
-StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
-                                int num_threads, const std::vector<Eigen::Vector3d>* centres) {
+StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name, int num_threads,
+                                const std::vector<Eigen::Vector3d>* centres) {
   StackedCloud cloud;
   cloud.offsets = std::move(offsets);
   const size_t num_clouds = cloud.offsets.size() - 1;

@@ -15,9 +15,9 @@
 namespace gcnet {
 
 struct StackedCloud {
-  std::vector<float> xyz;                 // 3 * size(), relative to the cloud's centre
-  std::vector<int64_t> offsets;           // num_clouds() + 1 prefix sums of the lengths
-  std::vector<Eigen::Vector3d> centres;   // one per cloud, in the caller's frame
+  std::vector<float> xyz;                // 3 * size(), relative to the cloud's centre
+  std::vector<int64_t> offsets;          // num_clouds() + 1 prefix sums of the lengths
+  std::vector<Eigen::Vector3d> centres;  // one per cloud, in the caller's frame
 
   size_t size() const { return offsets.empty() ? 0 : static_cast<size_t>(offsets.back()); }
   size_t num_clouds() const { return centres.size(); }
@@ -49,8 +49,8 @@ void require_float32_extent(const Bounds& bounds, const double centre[3], const 
 // per cloud), those are used instead: queries must share the centres of the supports they are
 // searched against.
 template <class T>
-StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name,
-                                int num_threads, const std::vector<Eigen::Vector3d>* centres = nullptr);
+StackedCloud make_stacked_cloud(const T* points, std::vector<int64_t> offsets, const std::string& name, int num_threads,
+                                const std::vector<Eigen::Vector3d>* centres = nullptr);
 
 // Maps the relative coordinates back into the caller's frame.
 std::vector<double> absolute_coordinates(const StackedCloud& cloud, int num_threads);

@@ -13,8 +13,8 @@ std::atomic<int> g_default_threads{0};
 
 void set_default_num_threads(int n) {
   if (n < 0 || n > kMaxThreads)
-    throw std::invalid_argument("num_threads must be in [0, " + std::to_string(kMaxThreads) + "] (0 = all cores), got " +
-                                std::to_string(n));
+    throw std::invalid_argument("num_threads must be in [0, " + std::to_string(kMaxThreads) +
+                                "] (0 = all cores), got " + std::to_string(n));
   g_default_threads.store(n);
 }
 

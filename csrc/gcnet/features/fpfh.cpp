@@ -138,8 +138,8 @@ void spfh_from_shells(const float* counts, size_t copies, size_t L, float* hist)
 // The SPFH of (p, n) at each descending radius, from its neighbours in (pts, normals) other
 // than the point `self`: hist (L x 33 floats, level after level) gets each level's bin counts
 // scaled to 100 over its pairs. scratch: any vector, reused between calls.
-void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nbrs, uint32_t self,
-                 const float* pts, const float* normals, const std::vector<float>& radii_sq_desc, float* hist,
+void spfh_levels(const float* p, const float* n, const std::vector<Neighbor>& nbrs, uint32_t self, const float* pts,
+                 const float* normals, const std::vector<float>& radii_sq_desc, float* hist,
                  std::vector<float>& scratch) {
   const size_t L = radii_sq_desc.size();
   const size_t stride = kCopies * kDims;
@@ -205,10 +205,17 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
       // reaches are one prefix of its block, summed in one pass.
       const float* h = spfh + candidate_index(batch[j]) * row;
       switch (reached) {  // fixed lengths unroll into whole SIMD registers
-        case 0: break;
-        case 1: add_scaled<kDims>(acc, weight[j], h); break;
-        case 2: add_scaled<2 * kDims>(acc, weight[j], h); break;
-        case 3: add_scaled<3 * kDims>(acc, weight[j], h); break;
+        case 0:
+          break;
+        case 1:
+          add_scaled<kDims>(acc, weight[j], h);
+          break;
+        case 2:
+          add_scaled<2 * kDims>(acc, weight[j], h);
+          break;
+        case 3:
+          add_scaled<3 * kDims>(acc, weight[j], h);
+          break;
         default:
           for (size_t b = 0; b < reached * kDims; ++b) acc[b] += weight[j] * h[b];
       }
@@ -221,15 +228,16 @@ void fpfh_levels(const float* own, const std::vector<Neighbor>& nbrs, uint32_t s
       for (int b = 0; b < kBins; ++b) sum += level_acc[part * kBins + b];
       const float scale = sum != 0 ? static_cast<float>(100.0 / sum) : 0.0f;
       for (int b = 0; b < kBins; ++b)
-        dst[l][part * kBins + b] = static_cast<float>(level_acc[part * kBins + b] * scale) + own[l * kDims + part * kBins + b];
+        dst[l][part * kBins + b] =
+            static_cast<float>(level_acc[part * kBins + b] * scale) + own[l * kDims + part * kBins + b];
     }
   }
 }
 
 // The radii, largest first: results are written back in the caller's order through `order`.
 struct DescendingRadii {
-  std::vector<size_t> order;     // order[l]: the caller's index of the l-th largest radius
-  std::vector<float> squared;    // its square, in float32 as the searches compare
+  std::vector<size_t> order;   // order[l]: the caller's index of the l-th largest radius
+  std::vector<float> squared;  // its square, in float32 as the searches compare
 };
 
 DescendingRadii sort_radii(const std::vector<double>& radii) {
@@ -275,8 +283,10 @@ OrderedCloud index_in_spatial_order(const StackedCloud& cloud, const float* norm
   }
   out.index.grids.resize(1);
   out.index.trees.resize(1);
-  if (grid) out.index.grids[0] = std::move(grid);
-  else out.index.trees[0] = std::make_unique<CloudTree>(out.cloud, 0);
+  if (grid)
+    out.index.grids[0] = std::move(grid);
+  else
+    out.index.trees[0] = std::make_unique<CloudTree>(out.cloud, 0);
   return out;
 }
 
@@ -296,13 +306,14 @@ std::vector<std::atomic<uint8_t>> mark_needed(const std::vector<int64_t>& keys, 
   {
     std::vector<Neighbor> nbrs;
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t o = 0; o < static_cast<int64_t>(most ? 0 : num_keys); ++o) errors.run([&] {
-      const int64_t key = keys[key_order[o]];
-      search(pts + 3 * key, nbrs);
-      needed[key].store(1, std::memory_order_relaxed);
-      for (const Neighbor nb : nbrs) needed[candidate_index(nb)].store(1, std::memory_order_relaxed);
-      cache.offer(static_cast<size_t>(key), nbrs);
-    });
+    for (int64_t o = 0; o < static_cast<int64_t>(most ? 0 : num_keys); ++o)
+      errors.run([&] {
+        const int64_t key = keys[key_order[o]];
+        search(pts + 3 * key, nbrs);
+        needed[key].store(1, std::memory_order_relaxed);
+        for (const Neighbor nb : nbrs) needed[candidate_index(nb)].store(1, std::memory_order_relaxed);
+        cache.offer(static_cast<size_t>(key), nbrs);
+      });
   }
   errors.rethrow();
   return needed;
@@ -373,55 +384,56 @@ std::vector<float> spfh_symmetric(const std::vector<uint8_t>& is_key, const Neig
     alignas(64) int32_t theta_back, alpha_back, phi_back, tie_back;
     alignas(64) uint32_t partner[kBatch];
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t ii = 0; ii < static_cast<int64_t>(n); ++ii) errors.run([&] {
-      const auto i = static_cast<uint32_t>(ii);
-      const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
-      local.assign(L * stride, 0.0f);
-      for (size_t start = 0; start < found.size(); start += kBatch) {
-        const size_t count = std::min(kBatch, found.size() - start);
-        levels_reached(found.data() + start, count, i, radii_sq, levels);
-        size_t m = 0;  // gather the partners above i within the largest radius
-        for (size_t j = 0; j < count; ++j) {
-          const uint32_t index = candidate_index(found[start + j]);
-          if (levels[j] == 0 || index < i) continue;
-          const float* q = pts + 3 * index;
-          const float* qn = normals + 3 * index;
-          x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
-          partner[m] = index;
-          reached[m++] = levels[j];
-        }
-        pair_feature_bins(pts + 3 * i, normals + 3 * i, x, y, z, nx, ny, nz, m, theta, alpha, phi, tie);
-        for (size_t j = 0; j < m; ++j) {
-          const size_t shell = static_cast<size_t>(reached[j] - 1);
-          float* own = local.data() + shell * stride + (j % kCopies) * kDims;
-          ++own[theta[j]];
-          ++own[alpha[j]];
-          ++own[phi[j]];
-          float* other = table + partner[j] * row + shell * kDims;
-          if (tie[j]) {  // rare: the partner's own frame gives another feature, described from it
-            const float* p = pts + 3 * i;
-            const float* pn = normals + 3 * i;
-            pair_feature_bins(pts + 3 * partner[j], normals + 3 * partner[j], p, p + 1, p + 2, pn, pn + 1, pn + 2, 1,
-                              &theta_back, &alpha_back, &phi_back, &tie_back);
-            ++other[theta_back];
-            ++other[alpha_back];
-            ++other[phi_back];
-          } else {
-            ++other[theta[j]];
-            ++other[alpha[j]];
-            ++other[phi[j]];
+    for (int64_t ii = 0; ii < static_cast<int64_t>(n); ++ii)
+      errors.run([&] {
+        const auto i = static_cast<uint32_t>(ii);
+        const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
+        local.assign(L * stride, 0.0f);
+        for (size_t start = 0; start < found.size(); start += kBatch) {
+          const size_t count = std::min(kBatch, found.size() - start);
+          levels_reached(found.data() + start, count, i, radii_sq, levels);
+          size_t m = 0;  // gather the partners above i within the largest radius
+          for (size_t j = 0; j < count; ++j) {
+            const uint32_t index = candidate_index(found[start + j]);
+            if (levels[j] == 0 || index < i) continue;
+            const float* q = pts + 3 * index;
+            const float* qn = normals + 3 * index;
+            x[m] = q[0], y[m] = q[1], z[m] = q[2], nx[m] = qn[0], ny[m] = qn[1], nz[m] = qn[2];
+            partner[m] = index;
+            reached[m++] = levels[j];
+          }
+          pair_feature_bins(pts + 3 * i, normals + 3 * i, x, y, z, nx, ny, nz, m, theta, alpha, phi, tie);
+          for (size_t j = 0; j < m; ++j) {
+            const size_t shell = static_cast<size_t>(reached[j] - 1);
+            float* own = local.data() + shell * stride + (j % kCopies) * kDims;
+            ++own[theta[j]];
+            ++own[alpha[j]];
+            ++own[phi[j]];
+            float* other = table + partner[j] * row + shell * kDims;
+            if (tie[j]) {  // rare: the partner's own frame gives another feature, described from it
+              const float* p = pts + 3 * i;
+              const float* pn = normals + 3 * i;
+              pair_feature_bins(pts + 3 * partner[j], normals + 3 * partner[j], p, p + 1, p + 2, pn, pn + 1, pn + 2, 1,
+                                &theta_back, &alpha_back, &phi_back, &tie_back);
+              ++other[theta_back];
+              ++other[alpha_back];
+              ++other[phi_back];
+            } else {
+              ++other[theta[j]];
+              ++other[alpha[j]];
+              ++other[phi[j]];
+            }
           }
         }
-      }
-      float* mine = table + i * row;
-      for (size_t l = 0; l < L; ++l)
-        for (size_t b = 0; b < kDims; ++b) {
-          float total = 0;
-          for (size_t c = 0; c < kCopies; ++c) total += local[l * stride + c * kDims + b];
-          mine[l * kDims + b] += total;
-        }
-      if (is_key[i] && &found == &nbrs) cache.offer(i, nbrs);
-    });
+        float* mine = table + i * row;
+        for (size_t l = 0; l < L; ++l)
+          for (size_t b = 0; b < kDims; ++b) {
+            float total = 0;
+            for (size_t c = 0; c < kCopies; ++c) total += local[l * stride + c * kDims + b];
+            mine[l * kDims + b] += total;
+          }
+        if (is_key[i] && &found == &nbrs) cache.offer(i, nbrs);
+      });
   }
   errors.rethrow();
   // Sum the tables into the first, then each point's shells into its SPFH.
@@ -439,10 +451,9 @@ std::vector<float> spfh_symmetric(const std::vector<uint8_t>& is_key, const Neig
 
 // The weighting: each keypoint's FPFH at every radius from its own and its neighbours' SPFH,
 // into row k of out[radii.order[l]] (the caller's radius order and keypoint order).
-void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& key_order,
-                 const DescendingRadii& radii, const std::vector<float>& spfh, const NeighborhoodSearch& search,
-                 const float* pts, const NeighborhoodCache& cache, std::vector<std::vector<float>>& out,
-                 int num_threads) {
+void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& key_order, const DescendingRadii& radii,
+                 const std::vector<float>& spfh, const NeighborhoodSearch& search, const float* pts,
+                 const NeighborhoodCache& cache, std::vector<std::vector<float>>& out, int num_threads) {
   const size_t L = radii.squared.size();
   ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads)
@@ -452,14 +463,15 @@ void weight_spfh(const std::vector<int64_t>& keys, const std::vector<uint32_t>& 
     std::vector<float*> dst;
     errors.run([&] { dst.resize(L); });
 #pragma omp for schedule(dynamic, 32)
-    for (int64_t o = 0; o < static_cast<int64_t>(keys.size()); ++o) errors.run([&] {
-      const size_t k = key_order[o];
-      const auto i = static_cast<uint32_t>(keys[k]);
-      const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
-      for (size_t l = 0; l < L; ++l) dst[l] = out[radii.order[l]].data() + k * kDims;
-      fpfh_levels(spfh.data() + static_cast<size_t>(i) * L * kDims, found, i, radii.squared, spfh.data(), dst.data(),
-                  scratch);
-    });
+    for (int64_t o = 0; o < static_cast<int64_t>(keys.size()); ++o)
+      errors.run([&] {
+        const size_t k = key_order[o];
+        const auto i = static_cast<uint32_t>(keys[k]);
+        const std::vector<Neighbor>& found = cache.get(i, search, pts, nbrs);
+        for (size_t l = 0; l < L; ++l) dst[l] = out[radii.order[l]].data() + k * kDims;
+        fpfh_levels(spfh.data() + static_cast<size_t>(i) * L * kDims, found, i, radii.squared, spfh.data(), dst.data(),
+                    scratch);
+      });
   }
   errors.rethrow();
 }
@@ -501,12 +513,11 @@ std::vector<std::vector<float>> fpfh(const StackedCloud& cloud, const float* nor
   // Each keypoint's neighbourhood is needed twice (its SPFH, then the weighting), so the first
   // search keeps it for the second, within a memory budget.
   NeighborhoodCache cache(n);
-  const std::vector<std::atomic<uint8_t>> needed =
-      mark_needed(keys, key_order, n, search, pts, cache, num_threads);
+  const std::vector<std::atomic<uint8_t>> needed = mark_needed(keys, key_order, n, search, pts, cache, num_threads);
   const bool all_needed = 2 * num_keys >= n;  // as mark_needed decides
   const size_t threads = static_cast<size_t>(std::max(1, num_threads));
-  const bool symmetric = max_neighbors == 0 && all_needed &&
-                         threads * n * radii.size() * kDims * sizeof(float) <= kSymmetricBudget;
+  const bool symmetric =
+      max_neighbors == 0 && all_needed && threads * n * radii.size() * kDims * sizeof(float) <= kSymmetricBudget;
   const std::vector<float> spfh =
       symmetric ? spfh_symmetric(is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache, num_threads)
                 : spfh_of_needed(needed, is_key, search, pts, ordered.normals.data(), sorted_radii.squared, cache,

@@ -22,9 +22,8 @@ using DoubleRows = XyzRows<double>;
 
 // Open3D's tree: L2 metric (nanoflann::metric_L2) over doubles, leaf size 15. A fixed
 // dimension only unrolls loops: the same comparisons and roundings as Open3D's dynamic one.
-using Open3DTree =
-    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Adaptor<double, DoubleRows, double, uint32_t>, DoubleRows, 3,
-                                        uint32_t>;
+using Open3DTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Adaptor<double, DoubleRows, double, uint32_t>,
+                                                       DoubleRows, 3, uint32_t>;
 constexpr size_t kOpen3DLeafSize = 15;
 
 // One cloud's tree, its points in leaf order (adopt_leaf_order: the same answers, read faster).
@@ -48,8 +47,8 @@ struct Open3DCloudTree {
 // Open3D's hybrid neighbourhood of the point. Trees are built per cloud (in parallel over
 // clouds), queries run in parallel; each query's answer depends on nothing but its tree.
 template <class F>
-void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn,
-                                  double radius, int num_threads, F&& f) {
+void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn, double radius,
+                                  int num_threads, F&& f) {
   require(max_nn >= 1, "k must be >= 1");
   require(std::isfinite(radius) && radius >= 0, "radius must be a positive finite number or None");
   require(!offsets.empty() && offsets.front() == 0, "lengths must describe the stacked points");
@@ -85,18 +84,19 @@ void for_each_open3d_neighborhood(const double* xyz, const std::vector<int64_t>&
       sq.resize(max_nn);
     });
 #pragma omp for schedule(dynamic, 256)
-    for (int64_t i = 0; i < n; ++i) errors.run([&] {
-      const size_t b = static_cast<size_t>(std::upper_bound(offsets.begin(), offsets.end(), i) - offsets.begin()) - 1;
-      const Open3DCloudTree& t = trees[b];
-      nanoflann::KNNResultSet<double, uint32_t, size_t> result(max_nn);
-      result.init(idx.data(), sq.data());
-      t.tree->findNeighbors(result, xyz + 3 * i, SearchParams());
-      size_t count = result.size();
-      if (radius > 0)
-        count = static_cast<size_t>(std::lower_bound(sq.begin(), sq.begin() + count, radius_sq) - sq.begin());
-      for (size_t j = 0; j < count; ++j) idx[j] = t.original[idx[j]];
-      f(i, b, idx.data(), sq.data(), count);
-    });
+    for (int64_t i = 0; i < n; ++i)
+      errors.run([&] {
+        const size_t b = static_cast<size_t>(std::upper_bound(offsets.begin(), offsets.end(), i) - offsets.begin()) - 1;
+        const Open3DCloudTree& t = trees[b];
+        nanoflann::KNNResultSet<double, uint32_t, size_t> result(max_nn);
+        result.init(idx.data(), sq.data());
+        t.tree->findNeighbors(result, xyz + 3 * i, SearchParams());
+        size_t count = result.size();
+        if (radius > 0)
+          count = static_cast<size_t>(std::lower_bound(sq.begin(), sq.begin() + count, radius_sq) - sq.begin());
+        for (size_t j = 0; j < count; ++j) idx[j] = t.original[idx[j]];
+        f(i, b, idx.data(), sq.data(), count);
+      });
   }
   errors.rethrow();
 }
@@ -131,8 +131,8 @@ Eigen::Matrix3d open3d_covariance(const double* cloud, const uint32_t* idx, size
 
 }  // namespace
 
-Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::vector<int64_t>& offsets,
-                                                size_t max_nn, double radius, int num_threads) {
+Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn,
+                                                double radius, int num_threads) {
   require(!offsets.empty(), "lengths must describe the stacked points");
   const int64_t n = offsets.back();
   require(n <= std::numeric_limits<int32_t>::max(), "points: more than 2^31 - 1 points is not supported");
@@ -146,16 +146,14 @@ Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::ve
   for_each_open3d_neighborhood(xyz, offsets, max_nn, radius, num_threads,
                                [&](int64_t i, size_t b, const uint32_t* idx, const double*, size_t count) {
                                  int32_t* row = out.indices.data() + static_cast<size_t>(i) * max_nn;
-                                 for (size_t j = 0; j < count; ++j)
-                                   row[j] = static_cast<int32_t>(offsets[b] + idx[j]);
+                                 for (size_t j = 0; j < count; ++j) row[j] = static_cast<int32_t>(offsets[b] + idx[j]);
                                  out.counts[static_cast<size_t>(i)] = static_cast<int32_t>(count);
                                });
   return out;
 }
 
-std::vector<double> estimate_normals_open3d(const double* xyz, const std::vector<int64_t>& offsets,
-                                            size_t max_nn, double radius, const Eigen::Vector3d* viewpoint,
-                                            int num_threads) {
+std::vector<double> estimate_normals_open3d(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn,
+                                            double radius, const Eigen::Vector3d* viewpoint, int num_threads) {
   if (viewpoint) require(viewpoint->allFinite(), "orient_towards must be a finite 3-vector");
   std::vector<double> normals(3 * static_cast<size_t>(offsets.empty() ? 0 : offsets.back()));
   for_each_open3d_neighborhood(

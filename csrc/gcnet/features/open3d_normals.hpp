@@ -36,13 +36,12 @@ struct Open3DNeighborhoods {
 };
 
 // `xyz` is N x 3 row-major doubles, N = offsets.back().
-Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::vector<int64_t>& offsets,
-                                                size_t max_nn, double radius, int num_threads);
+Open3DNeighborhoods open3d_hybrid_neighborhoods(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn,
+                                                double radius, int num_threads);
 
 // Unit normals (3 * N doubles) exactly as Open3D computes them (see above); with a viewpoint
 // (caller's frame) each is flipped to face it, otherwise the sign is the solver's.
-std::vector<double> estimate_normals_open3d(const double* xyz, const std::vector<int64_t>& offsets,
-                                            size_t max_nn, double radius, const Eigen::Vector3d* viewpoint,
-                                            int num_threads);
+std::vector<double> estimate_normals_open3d(const double* xyz, const std::vector<int64_t>& offsets, size_t max_nn,
+                                            double radius, const Eigen::Vector3d* viewpoint, int num_threads);
 
 }  // namespace gcnet

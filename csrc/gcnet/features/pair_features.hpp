@@ -25,13 +25,13 @@ inline float fast_atan2(float y, float x) {
   const float ax = std::fabs(x), ay = std::fabs(y);
   const float hi = std::max(ax, ay), lo = std::min(ax, ay);
   const float a = hi > 0 ? lo / hi : 0.0f, s = a * a;
-  float r = ((((-0.0117212f * s + 0.05265332f) * s - 0.11643287f) * s + 0.19354346f) * s - 0.33262347f) * s + 0.99997726f;
+  float r =
+      ((((-0.0117212f * s + 0.05265332f) * s - 0.11643287f) * s + 0.19354346f) * s - 0.33262347f) * s + 0.99997726f;
   r *= a;
   r = ay > ax ? 1.57079637f - r : r;
   r = x < 0 ? 3.14159274f - r : r;
   return y < 0 ? -r : r;
 }
-
 
 #if defined(__AVX2__)
 // pair_feature_bins for 8 neighbours at once, written out in AVX2 because GCC leaves the
@@ -71,16 +71,16 @@ inline __m256 fast_atan2(__m256 y, __m256 x) {
 }
 // min(kBins - 1, max(0, trunc(v))) + offset
 inline __m256i bin(__m256 v, int32_t offset) {
-  const __m256i b = _mm256_min_epi32(_mm256_set1_epi32(kBins - 1),
-                                     _mm256_max_epi32(_mm256_setzero_si256(), _mm256_cvttps_epi32(v)));
+  const __m256i b =
+      _mm256_min_epi32(_mm256_set1_epi32(kBins - 1), _mm256_max_epi32(_mm256_setzero_si256(), _mm256_cvttps_epi32(v)));
   return _mm256_add_epi32(b, _mm256_set1_epi32(offset));
 }
 }  // namespace simd
 
 // The first count / 8 * 8 neighbours of pair_feature_bins; returns how many it did.
 inline size_t pair_feature_bins_avx2(const float* p1, const float* n1, const float* x, const float* y, const float* z,
-                              const float* nx, const float* ny, const float* nz, size_t count, int32_t* theta_bin,
-                              int32_t* alpha_bin, int32_t* phi_bin, int32_t* tie) {
+                                     const float* nx, const float* ny, const float* nz, size_t count,
+                                     int32_t* theta_bin, int32_t* alpha_bin, int32_t* phi_bin, int32_t* tie) {
   using namespace simd;
   const __m256 px = _mm256_set1_ps(p1[0]), py = _mm256_set1_ps(p1[1]), pz = _mm256_set1_ps(p1[2]);
   const __m256 mx = _mm256_set1_ps(n1[0]), my = _mm256_set1_ps(n1[1]), mz = _mm256_set1_ps(n1[2]);
@@ -113,7 +113,8 @@ inline size_t pair_feature_bins_avx2(const float* p1, const float* n1, const flo
     const __m256 alpha = _mm256_and_ps(valid, dot(vx, vy, vz, ox, oy, oz));
     const __m256 theta = _mm256_and_ps(valid, fast_atan2(dot(wx, wy, wz, ox, oy, oz), dot(ux, uy, uz, ox, oy, oz)));
     const __m256 phi_v = _mm256_and_ps(valid, phi);
-    const __m256 s0 = _mm256_div_ps(_mm256_mul_ps(bins, _mm256_add_ps(theta, _mm256_set1_ps(kPi))), _mm256_set1_ps(2 * kPi));
+    const __m256 s0 =
+        _mm256_div_ps(_mm256_mul_ps(bins, _mm256_add_ps(theta, _mm256_set1_ps(kPi))), _mm256_set1_ps(2 * kPi));
     const __m256 half = _mm256_set1_ps(0.5f);
     const __m256 s1 = _mm256_mul_ps(_mm256_mul_ps(bins, _mm256_add_ps(alpha, one)), half);
     const __m256 s2 = _mm256_mul_ps(_mm256_mul_ps(bins, _mm256_add_ps(phi_v, one)), half);
@@ -128,8 +129,8 @@ inline size_t pair_feature_bins_avx2(const float* p1, const float* n1, const flo
 // pair_feature_bins for neighbours first..count-1, one at a time (the portable form).
 inline void pair_feature_bins_scalar(const float* p1, const float* n1, const float* __restrict x,
                                      const float* __restrict y, const float* __restrict z, const float* __restrict nx,
-                                     const float* __restrict ny, const float* __restrict nz, size_t first,
-                                     size_t count, int32_t* __restrict theta_bin, int32_t* __restrict alpha_bin,
+                                     const float* __restrict ny, const float* __restrict nz, size_t first, size_t count,
+                                     int32_t* __restrict theta_bin, int32_t* __restrict alpha_bin,
                                      int32_t* __restrict phi_bin, int32_t* __restrict tie) {
   for (size_t j = first; j < count; ++j) {
     float dx = x[j] - p1[0], dy = y[j] - p1[1], dz = z[j] - p1[2];
@@ -157,7 +158,8 @@ inline void pair_feature_bins_scalar(const float* p1, const float* n1, const flo
     const float phi_v = valid ? phi : 0.0f;
     // The scaled values are >= 0 up to rounding, where truncation is floor (and cheaper);
     // anything that rounds below zero lands in bin 0 either way.
-    const float s0 = kBins * (theta + kPi) / (2 * kPi), s1 = kBins * (alpha + 1) * 0.5f, s2 = kBins * (phi_v + 1) * 0.5f;
+    const float s0 = kBins * (theta + kPi) / (2 * kPi), s1 = kBins * (alpha + 1) * 0.5f,
+                s2 = kBins * (phi_v + 1) * 0.5f;
     theta_bin[j] = std::min(kBins - 1, std::max(0, static_cast<int32_t>(s0)));
     alpha_bin[j] = kBins + std::min(kBins - 1, std::max(0, static_cast<int32_t>(s1)));
     phi_bin[j] = 2 * kBins + std::min(kBins - 1, std::max(0, static_cast<int32_t>(s2)));

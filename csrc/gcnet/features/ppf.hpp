@@ -21,8 +21,8 @@ struct PointPairFeatures {
 };
 
 // PPF of every point of `cloud` with its nearest `k` neighbours (of its own cloud) within
-// `radius`, k columns. Results beyond kMaxResultBytes are refused before allocation. normals: 3N floats, used as given (unit normals expected). Each row is computed on
-// its own, so the result does not depend on the thread count.
+// `radius`, k columns. Results beyond kMaxResultBytes are refused before allocation. normals: 3N floats, used as given
+// (unit normals expected). Each row is computed on its own, so the result does not depend on the thread count.
 PointPairFeatures point_pair_features(const StackedCloud& cloud, const float* normals, double radius, size_t k,
                                       int num_threads);
 

@@ -71,8 +71,8 @@ void kernel_aggregate(const float* features, size_t n, size_t c, const int64_t* 
   }
 }
 
-void neighbor_max(const float* features, size_t n, size_t c, const int64_t* neighbors, size_t m, size_t k,
-                  float* out, int num_threads) {
+void neighbor_max(const float* features, size_t n, size_t c, const int64_t* neighbors, size_t m, size_t k, float* out,
+                  int num_threads) {
   check_indices(neighbors, m, k, n, num_threads);
 #pragma omp parallel for num_threads(num_threads) schedule(static)
   for (size_t i = 0; i < m; ++i) {

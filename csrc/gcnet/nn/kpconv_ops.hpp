@@ -25,7 +25,7 @@ void kernel_aggregate(const float* features, size_t n, size_t c, const int64_t* 
 
 // Max over each row's neighbours: out[i, :] = max_j f[nb(i, j), :], padding skipped, 0 for a
 // row without neighbours. features (N, C), out (M, C).
-void neighbor_max(const float* features, size_t n, size_t c, const int64_t* neighbors, size_t m, size_t k,
-                  float* out, int num_threads);
+void neighbor_max(const float* features, size_t n, size_t c, const int64_t* neighbors, size_t m, size_t k, float* out,
+                  int num_threads);
 
 }  // namespace gcnet

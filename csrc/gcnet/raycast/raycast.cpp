@@ -84,7 +84,7 @@ struct Box {
 // The hierarchy as the builder makes it: one node per box. Leaves have count > 0.
 struct BuildNode {
   Box box;
-  uint32_t first = 0;   // leaf: first triangle (hierarchy order); inner: the second child
+  uint32_t first = 0;  // leaf: first triangle (hierarchy order); inner: the second child
   uint32_t count = 0;
 };
 
@@ -148,9 +148,10 @@ class Builder {
     if (mid <= begin || mid >= end) {
       // Deep in the tree, or no plane separates the centroids: halve at the median (ties by index).
       mid = begin + n / 2;
-      std::nth_element(refs_.begin() + begin, refs_.begin() + mid, refs_.begin() + end, [&](const Ref& x, const Ref& y) {
-        return x.centre[axis] < y.centre[axis] || (x.centre[axis] == y.centre[axis] && x.id < y.id);
-      });
+      std::nth_element(refs_.begin() + begin, refs_.begin() + mid, refs_.begin() + end,
+                       [&](const Ref& x, const Ref& y) {
+                         return x.centre[axis] < y.centre[axis] || (x.centre[axis] == y.centre[axis] && x.id < y.id);
+                       });
     }
     build(begin, mid, depth + 1);
     const uint32_t second = build(mid, end, depth + 1);
@@ -331,8 +332,8 @@ RaycastScene::RaycastScene(const double* vertices, size_t num_vertices, const in
   // children while it has fewer than four.
   nodes_.reserve(built.size() / 2 + 1);
   struct Pending {
-    uint32_t node;  // the Node to fill
-    uint32_t built; // its BuildNode
+    uint32_t node;   // the Node to fill
+    uint32_t built;  // its BuildNode
   };
   std::vector<Pending> todo{{0, 0}};
   nodes_.emplace_back();

@@ -40,10 +40,10 @@ class RaycastScene {
   // side, so that one ray tests all four at once). Boxes are rounded outwards to float; an
   // unused slot has an empty box (+inf..-inf), which no ray enters.
   struct Node {
-    float lo[3][4];      // [axis][child]
+    float lo[3][4];  // [axis][child]
     float hi[3][4];
-    uint32_t child[4];   // an inner child's node index, or a leaf child's first triangle
-    uint32_t count[4];   // a leaf child's number of triangles (> 0); 0 for an inner child
+    uint32_t child[4];  // an inner child's node index, or a leaf child's first triangle
+    uint32_t count[4];  // a leaf child's number of triangles (> 0); 0 for an inner child
   };
   static_assert(sizeof(Node) == 128, "a node is two cache lines");
   struct Triangle {

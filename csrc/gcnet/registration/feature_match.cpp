@@ -45,9 +45,9 @@ constexpr size_t kGroups = 1;
 constexpr size_t kRows = 2;
 constexpr size_t kGroups = 1;
 #endif
-constexpr size_t kBlock = 16 * kRows;       // queries of one parallel work item
-constexpr size_t kChunkBytes = 96 * 1024;   // packed refs scanned by a block at a time
-constexpr size_t kCapacity = 32;            // candidates kept per query before it falls back
+constexpr size_t kBlock = 16 * kRows;      // queries of one parallel work item
+constexpr size_t kChunkBytes = 96 * 1024;  // packed refs scanned by a block at a time
+constexpr size_t kCapacity = 32;           // candidates kept per query before it falls back
 
 // kLanes floats (ints) in one value: GCC/Clang vector extensions compile the arithmetic on it
 // to the widest SIMD registers of the target (one AVX-512 register, two AVX ones, ...).
@@ -160,8 +160,7 @@ struct PackedRefs {
   std::vector<float> values, low, high;
 };
 
-PackedRefs pack_refs(const float* refs, size_t m, size_t dim, const float* mean, const Bound& bound,
-                     int num_threads) {
+PackedRefs pack_refs(const float* refs, size_t m, size_t dim, const float* mean, const Bound& bound, int num_threads) {
   PackedRefs p;
   p.groups = (m + kGroups * kLanes - 1) / (kGroups * kLanes) * kGroups;  // whole tiles
   p.values.assign(p.groups * dim * kLanes, 0.0f);
@@ -216,8 +215,7 @@ struct QueryState {
 // sums within it go through QueryState::offer). Rows x Groups sums stay in registers, so each
 // loaded ref value and each query value serve several independent sums.
 template <size_t Rows, size_t Groups>
-void screen_tile(const float* const* q, size_t rows, const PackedRefs& refs, size_t dim, size_t g,
-                 QueryState* state) {
+void screen_tile(const float* const* q, size_t rows, const PackedRefs& refs, size_t dim, size_t g, QueryState* state) {
   Lanes sum[Rows][Groups] = {};
   const float* group = refs.values.data() + g * dim * kLanes;
   for (size_t d = 0; d < dim; ++d, group += kLanes) {
@@ -274,9 +272,9 @@ void screen_tile<6, 1>(const float* const* q, size_t rows, const PackedRefs& ref
   for (size_t d = 0; d < dim; ++d, group += kLanes) {
     const __m256 r0 = _mm256_loadu_ps(group), r1 = _mm256_loadu_ps(group + 8);
     __m256 v;
-#define GCNET_ROW(t, p)                              \
-  v = _mm256_broadcast_ss(p + d);                    \
-  sum[t][0] = _mm256_fmadd_ps(v, r0, sum[t][0]);     \
+#define GCNET_ROW(t, p)                          \
+  v = _mm256_broadcast_ss(p + d);                \
+  sum[t][0] = _mm256_fmadd_ps(v, r0, sum[t][0]); \
   sum[t][1] = _mm256_fmadd_ps(v, r1, sum[t][1]);
     GCNET_ROW(0, q0) GCNET_ROW(1, q1) GCNET_ROW(2, q2) GCNET_ROW(3, q3) GCNET_ROW(4, q4) GCNET_ROW(5, q5)
 #undef GCNET_ROW
@@ -286,8 +284,7 @@ void screen_tile<6, 1>(const float* const* q, size_t rows, const PackedRefs& ref
   uint32_t hits[R], any = 0;  // per row, bit l: ref g * kLanes + l within the threshold
 #pragma GCC unroll 6
   for (size_t t = 0; t < R; ++t) {
-    const __m256 threshold =
-        _mm256_set1_ps(t < rows ? state[t].threshold : -std::numeric_limits<float>::infinity());
+    const __m256 threshold = _mm256_set1_ps(t < rows ? state[t].threshold : -std::numeric_limits<float>::infinity());
     const auto m0 = static_cast<uint32_t>(
         _mm256_movemask_ps(_mm256_cmp_ps(_mm256_fmadd_ps(sum[t][0], minus2, l0), threshold, _CMP_LE_OQ)));
     const auto m1 = static_cast<uint32_t>(
@@ -401,8 +398,8 @@ void nearest_features(const float* queries, size_t n, const float* refs, size_t 
 
 VotingResult consistent_voting(const std::vector<FeatureLevel>& levels, size_t num_source, size_t num_target,
                                const float* target_points, double distance, int num_threads) {
-  require(levels.size() >= 2, "consistent voting needs at least 2 feature levels, got " +
-                                  std::to_string(levels.size()));
+  require(levels.size() >= 2,
+          "consistent voting needs at least 2 feature levels, got " + std::to_string(levels.size()));
   require(std::isfinite(distance) && distance > 0, "distance must be a positive finite number");
   const size_t L = levels.size();
   const float limit_sq = static_cast<float>(distance * distance);

@@ -46,25 +46,26 @@ IcpResult icp_point_to_plane(const StackedCloud& source, const StackedCloud& tar
       std::optional<NearestWithinResultSet> storage;
       errors.run([&] { storage.emplace(1, max_sq); });
 #pragma omp for schedule(static) nowait
-      for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) errors.run([&] {
-        NearestWithinResultSet& nearest = *storage;
-        const Eigen::Vector3f p = R * Eigen::Map<const Eigen::Vector3f>(source.point(static_cast<size_t>(i))) + t;
-        nearest.reset();
-        index.with_cloud(0, [&](const auto& grid_or_tree) { grid_or_tree.search(nearest, p.data()); });
-        if (nearest.size() == 0) return;
-        const uint32_t j = nearest.index(0);
-        ++local.pairs;
-        local.sum_sq += nearest.sq_distance(0);
-        if (!build_system) return;
-        const Eigen::Vector3d pd = p.cast<double>();
-        const Eigen::Vector3d q = Eigen::Map<const Eigen::Vector3f>(tp + 3 * j).cast<double>();
-        const Eigen::Vector3d nq = Eigen::Map<const Eigen::Vector3f>(target_normals + 3 * j).cast<double>();
-        Eigen::Matrix<double, 6, 1> J;
-        J << pd.cross(nq), nq;
-        const double r = (pd - q).dot(nq);
-        local.JtJ.noalias() += J * J.transpose();
-        local.Jtr.noalias() += J * r;
-      });
+      for (int64_t i = 0; i < static_cast<int64_t>(n); ++i)
+        errors.run([&] {
+          NearestWithinResultSet& nearest = *storage;
+          const Eigen::Vector3f p = R * Eigen::Map<const Eigen::Vector3f>(source.point(static_cast<size_t>(i))) + t;
+          nearest.reset();
+          index.with_cloud(0, [&](const auto& grid_or_tree) { grid_or_tree.search(nearest, p.data()); });
+          if (nearest.size() == 0) return;
+          const uint32_t j = nearest.index(0);
+          ++local.pairs;
+          local.sum_sq += nearest.sq_distance(0);
+          if (!build_system) return;
+          const Eigen::Vector3d pd = p.cast<double>();
+          const Eigen::Vector3d q = Eigen::Map<const Eigen::Vector3f>(tp + 3 * j).cast<double>();
+          const Eigen::Vector3d nq = Eigen::Map<const Eigen::Vector3f>(target_normals + 3 * j).cast<double>();
+          Eigen::Matrix<double, 6, 1> J;
+          J << pd.cross(nq), nq;
+          const double r = (pd - q).dot(nq);
+          local.JtJ.noalias() += J * J.transpose();
+          local.Jtr.noalias() += J * r;
+        });
 #pragma omp critical
       {
         step.JtJ += local.JtJ;

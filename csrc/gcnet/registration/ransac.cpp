@@ -107,8 +107,9 @@ size_t count_inliers(const View& v, const std::vector<uint32_t>& order, const Ei
     if (count + (n - end) <= give_up_at) return count;
     // A model with more than give_up_at inliers shows about give_up_at * end / n of them in
     // the first `end` pairs; below a quarter of that (and under 2) it is almost surely not one.
-    if (begin == 0 && end < n && 4.0 * static_cast<double>(count) + 2.0 <
-                                     static_cast<double>(give_up_at) * static_cast<double>(end) / static_cast<double>(n))
+    if (begin == 0 && end < n &&
+        4.0 * static_cast<double>(count) + 2.0 <
+            static_cast<double>(give_up_at) * static_cast<double>(end) / static_cast<double>(n))
       return count;
   }
   return count;
@@ -139,7 +140,7 @@ size_t required_iterations(size_t inliers, size_t n, double confidence, size_t c
 
 // The thresholds every phase compares against, in float32 as the residuals are computed.
 struct Thresholds {
-  float inlier;     // |T src - tgt| below it: an inlier
+  float inlier;  // |T src - tgt| below it: an inlier
   float inlier_sq;
   float edge_ratio;  // <= 0: no edge-length check
 };
@@ -158,15 +159,14 @@ std::vector<uint32_t> scoring_order(uint64_t seed, size_t n) {
 
 // Hypothesis h: its minimal set drawn and checked (edge lengths, a proper fit, each of its three
 // pairs within the threshold of the fit, Open3D's distance checker). False: not worth scoring.
-bool draw_hypothesis(const View& view, uint64_t seed, uint64_t h, size_t n, const Thresholds& thr,
-                     Eigen::Matrix4d& T) {
+bool draw_hypothesis(const View& view, uint64_t seed, uint64_t h, size_t n, const Thresholds& thr, Eigen::Matrix4d& T) {
   uint32_t idx[3];
   draw_minimal_set(seed, h, n, idx);
   if (thr.edge_ratio > 0 && !edges_consistent(view, idx, thr.edge_ratio, 2 * thr.inlier)) return false;
   if (!fit_rigid(IndexedPairs{view, idx}, 3, T)) return false;
   for (int k = 0; k < 3; ++k) {
-    const bool fits = (T.topLeftCorner<3, 3>().cast<float>() * view.s(idx[k]) +
-                       T.topRightCorner<3, 1>().cast<float>() - view.t(idx[k]))
+    const bool fits = (T.topLeftCorner<3, 3>().cast<float>() * view.s(idx[k]) + T.topRightCorner<3, 1>().cast<float>() -
+                       view.t(idx[k]))
                           .squaredNorm() < thr.inlier_sq;
     if (!fits) return false;
   }
@@ -226,8 +226,9 @@ Best search_hypotheses(const View& view, const std::vector<uint32_t>& order, con
     if (chunk.count > best.count) {
       best.count = chunk.count;
       best.T = chunk.T;
-      required = std::min(params.max_iterations, std::max(drawn, required_iterations(best.count, n, params.confidence,
-                                                                                     params.max_iterations)));
+      required =
+          std::min(params.max_iterations,
+                   std::max(drawn, required_iterations(best.count, n, params.confidence, params.max_iterations)));
     }
   }
   return best;

@@ -25,7 +25,7 @@ struct RansacResult {
   Eigen::Matrix4d transformation = Eigen::Matrix4d::Identity();
   std::vector<uint8_t> inliers;  // per correspondence
   size_t num_inliers = 0;
-  size_t iterations = 0;         // minimal sets drawn
+  size_t iterations = 0;  // minimal sets drawn
   double inlier_rmse = 0;
   bool converged = false;
 };

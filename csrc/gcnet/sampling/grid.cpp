@@ -36,15 +36,14 @@ struct VoxelGrid {
 
 // The grid of one cloud whose voxel coordinates span [lo[d], hi[d]] per axis (floors, as
 // doubles); `extent` (the largest coordinate magnitude) only words the error messages.
-VoxelGrid voxel_grid_between(const double lo[3], const double hi[3], double voxel_size, double extent,
-                             size_t cloud) {
+VoxelGrid voxel_grid_between(const double lo[3], const double hi[3], double voxel_size, double extent, size_t cloud) {
   VoxelGrid grid;
   long double cells = 1;
   for (int d = 0; d < 3; ++d) {
     if (!(std::fabs(lo[d]) < kMaxVoxelCoordinate && std::fabs(hi[d]) < kMaxVoxelCoordinate)) {
       std::ostringstream msg;
-      msg << "grid_subsample: voxel_size=" << voxel_size << " is too small for coordinates of magnitude "
-          << extent << " (voxel index overflows int64)";
+      msg << "grid_subsample: voxel_size=" << voxel_size << " is too small for coordinates of magnitude " << extent
+          << " (voxel index overflows int64)";
       throw std::invalid_argument(msg.str());
     }
     grid.lo[d] = static_cast<int64_t>(lo[d]);
@@ -53,8 +52,8 @@ VoxelGrid voxel_grid_between(const double lo[3], const double hi[3], double voxe
   }
   if (cells > 9.2e18L) {
     std::ostringstream msg;
-    msg << "grid_subsample: voxel_size=" << voxel_size << " is too small for cloud " << cloud << " (a "
-        << grid.size[0] << " x " << grid.size[1] << " x " << grid.size[2] << " grid does not fit a 64-bit voxel key)";
+    msg << "grid_subsample: voxel_size=" << voxel_size << " is too small for cloud " << cloud << " (a " << grid.size[0]
+        << " x " << grid.size[1] << " x " << grid.size[2] << " grid does not fit a 64-bit voxel key)";
     throw std::invalid_argument(msg.str());
   }
   grid.key_bits = 0;
@@ -103,8 +102,8 @@ constexpr uint64_t kNearFace = ~uint64_t{0};
 // voxel face that the product and the division (which defines the voxel) could disagree gets
 // kNearFace instead, and the return value says whether there is any.
 template <bool kPackIndex, class T>
-bool voxel_keys_of_block(const T* __restrict points, int64_t begin, int64_t end, double inverse,
-                         const VoxelGrid& grid, uint64_t* __restrict out) {
+bool voxel_keys_of_block(const T* __restrict points, int64_t begin, int64_t end, double inverse, const VoxelGrid& grid,
+                         uint64_t* __restrict out) {
   int any_near_face = 0;
   for (int64_t i = begin; i < end; ++i) {
     int64_t cell[3];
@@ -142,8 +141,7 @@ void voxel_keys(const T* points, int64_t n, double voxel_size, const VoxelGrid& 
     for (int64_t i = begin; i < end; ++i) {
       if (out[i] != kNearFace) continue;
       int64_t cell[3];
-      for (int d = 0; d < 3; ++d)
-        cell[d] = floor_to_int64(static_cast<double>(points[3 * i + d]) / voxel_size);
+      for (int d = 0; d < 3; ++d) cell[d] = floor_to_int64(static_cast<double>(points[3 * i + d]) / voxel_size);
       out[i] = word_of_cell<kPackIndex>(cell, grid, i);
     }
   }
@@ -240,9 +238,9 @@ int64_t average_voxels(const T* points, const double* shift, const double* featu
 // Sorts the n points of one cloud by the voxel keys write_keys(std::bool_constant<packed>,
 // out) writes and appends their voxels to `result` (see average_voxels); returns the count.
 template <class Acc, class T, class Out, class WriteKeys>
-int64_t sort_and_average(const T* points, const double* shift, const double* features, size_t num_features,
-                         int64_t n, const VoxelGrid& grid, WriteKeys write_keys, GridResultOf<Out>& result,
-                         int64_t* voxel_rows, std::vector<uint32_t>* firsts, int num_threads) {
+int64_t sort_and_average(const T* points, const double* shift, const double* features, size_t num_features, int64_t n,
+                         const VoxelGrid& grid, WriteKeys write_keys, GridResultOf<Out>& result, int64_t* voxel_rows,
+                         std::vector<uint32_t>* firsts, int num_threads) {
   if (grid.key_bits <= 64 - kPackedIndexBits) {
     PackedWords words(n);
     write_keys(std::true_type{}, words.data());
@@ -257,8 +255,8 @@ int64_t sort_and_average(const T* points, const double* shift, const double* fea
   for (int64_t i = 0; i < n; ++i) order[i] = static_cast<uint32_t>(i);
   radix_sort_pairs(keys, order, grid.key_bits, num_threads);
   return average_voxels<Acc>(
-      points, shift, features, num_features, n, [&](int64_t j) { return keys[j]; },
-      [&](int64_t j) { return order[j]; }, result, voxel_rows, firsts, num_threads);
+      points, shift, features, num_features, n, [&](int64_t j) { return keys[j]; }, [&](int64_t j) { return order[j]; },
+      result, voxel_rows, firsts, num_threads);
 }
 
 // The cloud's voxels (rows of the sorted order) by their first point: order[k] = the sorted row
@@ -325,7 +323,8 @@ int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, 
   double shift[3] = {0, 0, 0};
   const bool far = magnitude_of(bounds) > kKPConvOwnFrameVoxels * voxel_size;
   if (far)
-    for (int d = 0; d < 3; ++d) shift[d] = voxel_size * std::nearbyint(0.5 * (bounds.lo[d] + bounds.hi[d]) / voxel_size);
+    for (int d = 0; d < 3; ++d)
+      shift[d] = voxel_size * std::nearbyint(0.5 * (bounds.lo[d] + bounds.hi[d]) / voxel_size);
   UninitVector<float> local(3 * n);
 #pragma omp parallel for num_threads(num_threads) schedule(static)
   for (int64_t i = 0; i < n; ++i)
@@ -350,9 +349,9 @@ int64_t kpconv_subsample_cloud(const T* cloud, int64_t n, const Bounds& bounds, 
   };
   const size_t out_begin = result.points.size() / 3;
   std::vector<uint32_t> firsts;
-  const int64_t m = sort_and_average<float>(local.data(), far ? shift : nullptr, features, num_features, n, grid,
-                                            write_keys, result, voxel_rows,
-                                            row_order == GridOrder::kSorted ? nullptr : &firsts, num_threads);
+  const int64_t m =
+      sort_and_average<float>(local.data(), far ? shift : nullptr, features, num_features, n, grid, write_keys, result,
+                              voxel_rows, row_order == GridOrder::kSorted ? nullptr : &firsts, num_threads);
   if (row_order == GridOrder::kSorted) return m;
   std::vector<uint32_t> order = first_point_order(firsts, n);
   if (row_order == GridOrder::kKPConvHash) {
@@ -414,9 +413,9 @@ GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& of
     };
     const size_t out_begin = result.points.size() / 3;
     std::vector<uint32_t> firsts;
-    result.lengths[b] = sort_and_average<double>(cloud, nullptr, cloud_features, num_features, n, grid, write_keys,
-                                                 result, cloud_rows, order == GridOrder::kSorted ? nullptr : &firsts,
-                                                 threads);
+    result.lengths[b] =
+        sort_and_average<double>(cloud, nullptr, cloud_features, num_features, n, grid, write_keys, result, cloud_rows,
+                                 order == GridOrder::kSorted ? nullptr : &firsts, threads);
     if (order == GridOrder::kFirstPoint)
       permute_voxels(result, out_begin, first_point_order(firsts, n), num_features, cloud_rows, n);
   }
@@ -426,8 +425,7 @@ GridResultOf<Out> grid_subsample(const T* points, const std::vector<int64_t>& of
 template GridResultOf<float> grid_subsample<float, float>(const float*, const std::vector<int64_t>&, double,
                                                           const double*, size_t, int, GridCells, int64_t*, GridOrder);
 template GridResultOf<double> grid_subsample<double, float>(const float*, const std::vector<int64_t>&, double,
-                                                            const double*, size_t, int, GridCells, int64_t*,
-                                                            GridOrder);
+                                                            const double*, size_t, int, GridCells, int64_t*, GridOrder);
 template GridResultOf<double> grid_subsample<double, double>(const double*, const std::vector<int64_t>&, double,
                                                              const double*, size_t, int, GridCells, int64_t*,
                                                              GridOrder);

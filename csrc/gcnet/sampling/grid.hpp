@@ -7,9 +7,9 @@ namespace gcnet {
 
 template <class Out>
 struct GridResultOf {
-  std::vector<Out> points;        // 3 * M voxel barycentres, in the caller's frame
-  std::vector<double> features;   // F * M voxel means of the features (empty when F == 0)
-  std::vector<int64_t> lengths;   // voxels per cloud
+  std::vector<Out> points;       // 3 * M voxel barycentres, in the caller's frame
+  std::vector<double> features;  // F * M voxel means of the features (empty when F == 0)
+  std::vector<int64_t> lengths;  // voxels per cloud
 };
 using GridResult = GridResultOf<double>;
 

@@ -37,8 +37,9 @@ void kpconv_searches(std::vector<PyramidLevel>& pyramid, const PyramidParams& pa
     pyramid[l].neighbors =
         kpconv_radius_neighbors(pyramid[l].points.data(), offsets, trees[l], radius, limit, false, num_threads);
     if (l + 1 < levels) {
-      pyramid[l].subsampling = kpconv_radius_neighbors(
-          pyramid[l + 1].points.data(), prefix_sums(pyramid[l + 1].lengths), trees[l], radius, limit, false, num_threads);
+      pyramid[l].subsampling =
+          kpconv_radius_neighbors(pyramid[l + 1].points.data(), prefix_sums(pyramid[l + 1].lengths), trees[l], radius,
+                                  limit, false, num_threads);
       const int64_t columns = limit > 0 ? std::min(limit, params.upsample_neighbors) : params.upsample_neighbors;
       pyramid[l].upsampling = kpconv_radius_neighbors(pyramid[l].points.data(), offsets, trees[l + 1], 2 * radius,
                                                       columns, false, num_threads);
@@ -54,9 +55,9 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
   require(std::isfinite(params.conv_radius) && params.conv_radius > 0, "conv_radius must be a positive finite number");
   require(params.num_levels >= 1 && params.num_levels <= kMaxPyramidLevels,
           "num_levels must be in [1, " + std::to_string(kMaxPyramidLevels) + "]");
-  require(params.neighbor_limits.size() == params.num_levels,
-          "neighbor_limits must have one entry per level (" + std::to_string(params.num_levels) + "), got " +
-              std::to_string(params.neighbor_limits.size()));
+  require(params.neighbor_limits.size() == params.num_levels, "neighbor_limits must have one entry per level (" +
+                                                                  std::to_string(params.num_levels) + "), got " +
+                                                                  std::to_string(params.neighbor_limits.size()));
   require(params.upsample_neighbors >= 1, "upsample_neighbors must be >= 1");
 
   const size_t levels = params.num_levels;
@@ -92,8 +93,8 @@ std::vector<PyramidLevel> kpconv_pyramid(const T* points, const std::vector<int6
     // Conv and pooling searches on level l use r_l, and upsampling onto level l uses
     // 2 r_{l-1} = r_l: one index per level serves them all.
     const int64_t limit = params.neighbor_limits[l];
-    indices.push_back(build_radius_index(clouds[l], radius_of(params, l), limit > 0 ? static_cast<size_t>(limit) : 0,
-                                         num_threads));
+    indices.push_back(
+        build_radius_index(clouds[l], radius_of(params, l), limit > 0 ? static_cast<size_t>(limit) : 0, num_threads));
   }
 
   if (params.search == PyramidSearch::kKPConv) {

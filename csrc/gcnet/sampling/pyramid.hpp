@@ -9,13 +9,13 @@ namespace gcnet {
 
 // One resolution of the KPConv input pyramid (as the GCNet release builds it).
 struct PyramidLevel {
-  std::vector<double> points;     // 3 * N_l, caller's frame
-  std::vector<int64_t> lengths;   // points per cloud
-  NeighborLists neighbors;        // level l -> level l within conv radius r_l
-  NeighborLists subsampling;      // level l+1 -> level l within r_l (empty at the last level)
-  NeighborLists upsampling;       // level l -> level l+1 within 2 r_l, nearest first (empty at the last level)
-  std::vector<int64_t> parents;   // N_l rows of level l+1: the voxel each level-l point was averaged into
-                                  // (empty at the last level)
+  std::vector<double> points;    // 3 * N_l, caller's frame
+  std::vector<int64_t> lengths;  // points per cloud
+  NeighborLists neighbors;       // level l -> level l within conv radius r_l
+  NeighborLists subsampling;     // level l+1 -> level l within r_l (empty at the last level)
+  NeighborLists upsampling;      // level l -> level l+1 within 2 r_l, nearest first (empty at the last level)
+  std::vector<int64_t> parents;  // N_l rows of level l+1: the voxel each level-l point was averaged into
+                                 // (empty at the last level)
 };
 
 // The order of the pyramid's rows.
@@ -42,9 +42,9 @@ enum class PyramidSearch {
 constexpr size_t kMaxPyramidLevels = 32;
 
 struct PyramidParams {
-  double first_voxel = 0.025;          // grid of level 0; level l uses first_voxel * 2^l
+  double first_voxel = 0.025;  // grid of level 0; level l uses first_voxel * 2^l
   size_t num_levels = 4;
-  double conv_radius = 2.5;            // r_l = first_voxel * conv_radius * 2^l
+  double conv_radius = 2.5;              // r_l = first_voxel * conv_radius * 2^l
   std::vector<int64_t> neighbor_limits;  // one per level, <= 0 for unbounded
   int64_t upsample_neighbors = 1;
   PyramidRows rows = PyramidRows::kSorted;

@@ -27,7 +27,7 @@ Box bounding_box(const float* pts, size_t n, int num_threads) {
     lo[d] = std::numeric_limits<float>::infinity();
     hi[d] = -std::numeric_limits<float>::infinity();
   }
-#pragma omp parallel for num_threads(num_threads) reduction(min : lo[:3]) reduction(max : hi[:3]) schedule(static)
+#pragma omp parallel for num_threads(num_threads) reduction(min : lo[ : 3]) reduction(max : hi[ : 3]) schedule(static)
   for (size_t i = 0; i < n; ++i)
     for (int d = 0; d < 3; ++d) {
       lo[d] = std::min(lo[d], pts[3 * i + d]);

@@ -58,9 +58,9 @@ class CellGrid {
   // the cell holding `p` (clamped into the grid), for the queries of one cell to share: one
   // gather, then every query scans the same contiguous candidates.
   struct Block {
-    int64_t lo[3], hi[3];             // the block's cells, inclusive
-    std::vector<float> x, y, z;       // its points, one array per axis
-    std::vector<uint32_t> index;      // their local indices
+    int64_t lo[3], hi[3];         // the block's cells, inclusive
+    std::vector<float> x, y, z;   // its points, one array per axis
+    std::vector<uint32_t> index;  // their local indices
   };
   void gather_block(const float* p, int64_t ring, Block& block) const;
   // A lower bound on the distance from `query` to any point outside `block`: the distance to

@@ -29,7 +29,9 @@ struct XyzRows {
   size_t kdtree_get_point_count() const { return count; }
   T kdtree_get_pt(size_t i, size_t d) const { return xyz[3 * i + d]; }
   template <class BBox>
-  bool kdtree_get_bbox(BBox&) const { return false; }
+  bool kdtree_get_bbox(BBox&) const {
+    return false;
+  }
 };
 using CloudSlice = XyzRows<float>;
 
@@ -64,8 +66,8 @@ void adopt_leaf_order(Tree& tree, const T* xyz, size_t count, std::vector<T>& or
   for (size_t j = 0; j < count; ++j) leaf_order[j] = static_cast<uint32_t>(j);
 }
 
-using KDTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudSlice>, CloudSlice, 3,
-                                                   uint32_t>;
+using KDTree =
+    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudSlice>, CloudSlice, 3, uint32_t>;
 
 // A k-d tree over one cloud of a StackedCloud. After the build the points are copied into the
 // tree's leaf order, so a leaf scan reads memory sequentially instead of jumping through the

@@ -402,8 +402,10 @@ NeighborLists kpconv_radius_neighbors(const T* queries, const std::vector<int64_
     float q[3];
     to_search_frame(queries + 3 * i, supports.shift(b), q);
     sink.reset();
-    if (traversal == KPConvTraversal::kOwn) supports.tree(b)->visit(q, sink);
-    else supports.tree(b)->nanoflann_visit(q, sink);
+    if (traversal == KPConvTraversal::kOwn)
+      supports.tree(b)->visit(q, sink);
+    else
+      supports.tree(b)->nanoflann_visit(q, sink);
   };
   // body(b, i, scratch) for every query i of every cloud b that has supports.
   auto for_each_query = [&](auto&& body) {
@@ -506,8 +508,7 @@ template KPConvTrees::KPConvTrees(const float*, const std::vector<int64_t>&, dou
 template KPConvTrees::KPConvTrees(const double*, const std::vector<int64_t>&, double, int);
 template NeighborLists kpconv_radius_neighbors<float>(const float*, const std::vector<int64_t>&, const KPConvTrees&,
                                                       double, int64_t, bool, int, KPConvTraversal);
-template NeighborLists kpconv_radius_neighbors<double>(const double*, const std::vector<int64_t>&,
-                                                       const KPConvTrees&, double, int64_t, bool, int,
-                                                       KPConvTraversal);
+template NeighborLists kpconv_radius_neighbors<double>(const double*, const std::vector<int64_t>&, const KPConvTrees&,
+                                                       double, int64_t, bool, int, KPConvTraversal);
 
 }  // namespace gcnet

@@ -63,9 +63,9 @@ class ReleaseTree {
  private:
   size_t count_;
   CloudSlice slice_;
-  std::vector<float> ordered_;       // 3 per point, leaf order: nanoflann's dataset
-  std::vector<uint32_t> original_;   // leaf position -> the cloud's index
-  std::vector<float> x_, y_, z_;     // leaf order
+  std::vector<float> ordered_;      // 3 per point, leaf order: nanoflann's dataset
+  std::vector<uint32_t> original_;  // leaf position -> the cloud's index
+  std::vector<float> x_, y_, z_;    // leaf order
   std::unique_ptr<KDTree> tree_;
 };
 

@@ -26,8 +26,8 @@ SearchIndex build_index(const StackedCloud& supports, BuildGrid&& build_grid) {
 }
 }  // namespace
 
-std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius,
-                                            size_t max_neighbors, int num_threads) {
+std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius, size_t max_neighbors,
+                                            int num_threads) {
   // Unbounded: cells of half the radius; the 5 x 5 x 5 block around a query covers the
   // radius, and trimming its rows to the sphere scans far fewer points than a 3 x 3 x 3
   // block of radius-sized cells would. Bounded: cells sized for k (at most the radius) find
@@ -159,8 +159,8 @@ NeighborLists radius_neighbors(const StackedCloud& queries, const StackedCloud& 
   for (size_t b = 0; b < queries.num_clouds(); ++b)
     index.with_cloud(b, [&](const auto& cloud_index) {
       const RowWriter write{out, with_distances, cloud_index.offset()};
-      detail::search_cloud(queries, b, cloud_index, query_order(cloud_index, queries, b, num_threads), capacity,
-                           max_sq, num_threads, write);
+      detail::search_cloud(queries, b, cloud_index, query_order(cloud_index, queries, b, num_threads), capacity, max_sq,
+                           num_threads, write);
     });
   return out;
 }

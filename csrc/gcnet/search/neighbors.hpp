@@ -18,8 +18,8 @@ namespace gcnet {
 // indices into the stacked supports, padded with the support count; distances are Euclidean,
 // padded with +inf.
 struct NeighborLists {
-  std::vector<int32_t> indices;   // num_queries x k
-  std::vector<float> distances;   // num_queries x k, empty unless requested
+  std::vector<int32_t> indices;  // num_queries x k
+  std::vector<float> distances;  // num_queries x k, empty unless requested
   size_t k = 0;
 };
 
@@ -27,14 +27,16 @@ struct NeighborLists {
 // cloud is dense enough for one, a k-d tree elsewhere. Any index answers any query exactly;
 // how it was built only tunes the speed.
 struct SearchIndex {
-  std::vector<std::unique_ptr<CellGrid>> grids;   // null where a tree is used
-  Forest trees;                                    // null where a grid is used
+  std::vector<std::unique_ptr<CellGrid>> grids;  // null where a tree is used
+  Forest trees;                                  // null where a grid is used
 
   // Calls f(grid_or_tree) for cloud b; nothing for an empty cloud.
   template <class F>
   void with_cloud(size_t b, F&& f) const {
-    if (grids[b]) f(*grids[b]);
-    else if (trees[b]) f(*trees[b]);
+    if (grids[b])
+      f(*grids[b]);
+    else if (trees[b])
+      f(*trees[b]);
   }
 };
 // The length of the longest cloud of a batch: no neighbour list can be longer.
@@ -58,8 +60,8 @@ inline void require_radius(double radius, const std::string& name) {
 // Tuned for searches within `radius`, keeping at most max_neighbors (0 = all).
 SearchIndex build_radius_index(const StackedCloud& supports, double radius, size_t max_neighbors, int num_threads);
 // The grid build_radius_index uses for cloud b; null where it takes a tree instead.
-std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius,
-                                            size_t max_neighbors, int num_threads);
+std::unique_ptr<CellGrid> build_radius_grid(const StackedCloud& supports, size_t b, double radius, size_t max_neighbors,
+                                            int num_threads);
 // Tuned for k-nearest searches.
 SearchIndex build_knn_index(const StackedCloud& supports, size_t k, int num_threads);
 

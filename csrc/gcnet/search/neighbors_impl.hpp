@@ -99,74 +99,77 @@ void search_cells_shared(const StackedCloud& queries, size_t b, const CellGrid& 
       sq.resize(capacity);
     });
 #pragma omp for schedule(dynamic, 8)
-    for (int64_t r = 0; r < num_runs; ++r) errors.run([&] {
-      ResultSet& result = *result_storage;
-      grid.gather_block(query(runs[r]), ring, block);
-      const size_t m = block.index.size();
-      const bool shared = m <= max_shared;
-      if (shared) sq_block.resize(m);
-      float hint = -1.0f;
-      for (size_t j = runs[r]; j < runs[r + 1]; ++j) {
-        const float* q = query(j);
-        const int64_t i = begin + order[j];
-        size_t count = 0;
-        bool exact = false;
-        if (shared) {
-          const float qx = q[0], qy = q[1], qz = q[2];
-          const float* __restrict xs = block.x.data();
-          const float* __restrict ys = block.y.data();
-          const float* __restrict zs = block.z.data();
-          float* __restrict d2 = sq_block.data();
-          for (size_t t = 0; t < m; ++t) {
-            const float dx = xs[t] - qx, dy = ys[t] - qy, dz = zs[t] - qz;
-            d2[t] = dx * dx + dy * dy + dz * dz;
-          }
-          // Only candidates nearer than the block's clearance can make an exact answer, so
-          // that bounds the search from the start (and a k-nearest search without a radius).
-          const float clear = grid.clearance(block, q);
-          const float clear_sq = clear > 0 ? clear * clear : -1.0f;
-          float bound = std::min(max_sq, clear_sq);
-          auto count_within = [&](float limit) {
-            size_t c = 0;
-            for (size_t t = 0; t < m; ++t) c += d2[t] <= limit;  // vectorised
-            return c;
-          };
-          size_t within = count_within(bound);
-          // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
-          // vectorised pass, far cheaper than nth_element over the whole radius.
-          // The previous query of the cell (a close neighbour) gives the first guess.
-          float guess = hint > 0 ? hint : -1.0f;
-          for (float lo = 0; within > capacity + capacity / 8 + 2;) {
-            const float mid = guess > lo && guess < bound ? guess : 0.5f * (lo + bound);
-            guess = -1.0f;
-            if (!(mid > lo && mid < bound)) break;
-            const size_t c = count_within(mid);
-            if (c >= capacity) bound = mid, within = c;
-            else lo = mid;
-          }
-          if (keys.size() < m + kCompactSlack) keys.resize(m + kCompactSlack);
-          const size_t within_count = pack_within(d2, block.index.data(), m, bound, keys.data());
-          const size_t selected = select_nearest(keys.data(), within_count, capacity, kSorted);
-          if (within_count >= capacity) {
-            hint = next_float_up(candidate_distance(keys[capacity - 1]) * 1.1f);
-            // The bound already keeps every candidate within the clearance; only a k-th
-            // candidate exactly on it could tie with an unscanned point of lower index.
-            exact = candidate_distance(keys[capacity - 1]) < clear_sq;
-          } else {
-            exact = max_sq < clear_sq;
-          }
-          if (exact) {
-            count = selected;
-            for (size_t t = 0; t < count; ++t) {
-              idx[t] = candidate_index(keys[t]);
-              sq[t] = candidate_distance(keys[t]);
+    for (int64_t r = 0; r < num_runs; ++r)
+      errors.run([&] {
+        ResultSet& result = *result_storage;
+        grid.gather_block(query(runs[r]), ring, block);
+        const size_t m = block.index.size();
+        const bool shared = m <= max_shared;
+        if (shared) sq_block.resize(m);
+        float hint = -1.0f;
+        for (size_t j = runs[r]; j < runs[r + 1]; ++j) {
+          const float* q = query(j);
+          const int64_t i = begin + order[j];
+          size_t count = 0;
+          bool exact = false;
+          if (shared) {
+            const float qx = q[0], qy = q[1], qz = q[2];
+            const float* __restrict xs = block.x.data();
+            const float* __restrict ys = block.y.data();
+            const float* __restrict zs = block.z.data();
+            float* __restrict d2 = sq_block.data();
+            for (size_t t = 0; t < m; ++t) {
+              const float dx = xs[t] - qx, dy = ys[t] - qy, dz = zs[t] - qz;
+              d2[t] = dx * dx + dy * dy + dz * dz;
+            }
+            // Only candidates nearer than the block's clearance can make an exact answer, so
+            // that bounds the search from the start (and a k-nearest search without a radius).
+            const float clear = grid.clearance(block, q);
+            const float clear_sq = clear > 0 ? clear * clear : -1.0f;
+            float bound = std::min(max_sq, clear_sq);
+            auto count_within = [&](float limit) {
+              size_t c = 0;
+              for (size_t t = 0; t < m; ++t) c += d2[t] <= limit;  // vectorised
+              return c;
+            };
+            size_t within = count_within(bound);
+            // Narrow the bound by bisection while it keeps >= capacity candidates: counting is a
+            // vectorised pass, far cheaper than nth_element over the whole radius.
+            // The previous query of the cell (a close neighbour) gives the first guess.
+            float guess = hint > 0 ? hint : -1.0f;
+            for (float lo = 0; within > capacity + capacity / 8 + 2;) {
+              const float mid = guess > lo && guess < bound ? guess : 0.5f * (lo + bound);
+              guess = -1.0f;
+              if (!(mid > lo && mid < bound)) break;
+              const size_t c = count_within(mid);
+              if (c >= capacity)
+                bound = mid, within = c;
+              else
+                lo = mid;
+            }
+            if (keys.size() < m + kCompactSlack) keys.resize(m + kCompactSlack);
+            const size_t within_count = pack_within(d2, block.index.data(), m, bound, keys.data());
+            const size_t selected = select_nearest(keys.data(), within_count, capacity, kSorted);
+            if (within_count >= capacity) {
+              hint = next_float_up(candidate_distance(keys[capacity - 1]) * 1.1f);
+              // The bound already keeps every candidate within the clearance; only a k-th
+              // candidate exactly on it could tie with an unscanned point of lower index.
+              exact = candidate_distance(keys[capacity - 1]) < clear_sq;
+            } else {
+              exact = max_sq < clear_sq;
+            }
+            if (exact) {
+              count = selected;
+              for (size_t t = 0; t < count; ++t) {
+                idx[t] = candidate_index(keys[t]);
+                sq[t] = candidate_distance(keys[t]);
+              }
             }
           }
+          if (!exact) count = search_one(grid, result, q, idx.data(), sq.data());
+          emit(i, idx.data(), sq.data(), count);
         }
-        if (!exact) count = search_one(grid, result, q, idx.data(), sq.data());
-        emit(i, idx.data(), sq.data(), count);
-      }
-    });
+      });
   }
   errors.rethrow();
 }
@@ -198,11 +201,12 @@ void search_cloud(const StackedCloud& queries, size_t b, const Index& index, con
       result.emplace(capacity, max_sq);
     });
 #pragma omp for schedule(dynamic, 256)
-    for (int64_t j = 0; j < n; ++j) errors.run([&] {
-      const int64_t i = begin + order[j];
-      const size_t count = search_one(index, *result, queries.point(static_cast<size_t>(i)), idx.data(), sq.data());
-      emit(i, idx.data(), sq.data(), count);
-    });
+    for (int64_t j = 0; j < n; ++j)
+      errors.run([&] {
+        const int64_t i = begin + order[j];
+        const size_t count = search_one(index, *result, queries.point(static_cast<size_t>(i)), idx.data(), sq.data());
+        emit(i, idx.data(), sq.data(), count);
+      });
   }
   errors.rethrow();
 }
