@@ -53,7 +53,7 @@ def test_the_chance_rate_is_the_brute_force_fraction_of_close_pairs():
     b = rng.random((300, 3))
     close = np.linalg.norm(a[:, None] - b[None], axis=2) <= 0.1
     expected = (close.sum() + 1.0) / (a.shape[0] * b.shape[0] + 1.0)
-    got = verification._chance_rate(a, b, 0.1, rng, None)
+    got = verification._chance_rate(a, b, 0.1, rng)
     assert got == pytest.approx(expected, rel=1e-12)
 
 
@@ -71,7 +71,7 @@ def test_the_settled_surfaces_match_an_exact_icp_oracle():
         close = d < radius * threshold
         moved = apply(gcnet.estimation.fit_rigid(moved[close], tgt[i[close]]), moved)
     d, _ = tree.query(moved)
-    fitness, coincidence, motion, _, _ = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0), None)
+    fitness, coincidence, motion, _, _ = verification._settled_surfaces(src, tgt, T, threshold, np.random.default_rng(0))
     assert fitness == pytest.approx(np.mean(d < threshold), abs=2e-3)
     assert coincidence == pytest.approx(np.sum(d < threshold) / np.sum(d < 4 * threshold), abs=2e-3)
     assert motion > 0.1  # it did move off the tilted start

@@ -46,6 +46,8 @@ ON_SURFACE = 2.0
 RAY_CANDIDATES = 8
 # Fewer observed queries than this say nothing about free space.
 MIN_OBSERVED = 20
+# The widest a passing ray may be (a chord on the unit sphere of directions); see RAY_LATERAL.
+MAX_RAY_CHORD = 0.05
 
 # Poses that cannot be right: this many turns of CHANCE_TURN_DEG about random axes.
 CHANCE_TURNS = 4
@@ -65,7 +67,11 @@ MAX_LOG_SCALE = math.log(4.0)
 # The frame origin is taken for the sensor when it lies within this many bounding-box diagonals
 # of the cloud (as gcnet.methods.fpfh.SENSOR_ORIGIN_REACH): farther, it is a map's origin.
 SENSOR_REACH = 1.0
-
+# The verification's searches (at most a few thousand queries of fixed-size samples) run on one
+# thread: on the 2-core AMD EPYC a second thread saved nothing on 1,000-30,000 queries against a
+# 3DMatch fragment and, with the spin import gcnet sets (GOMP_SPINCOUNT=10000) on a busy machine,
+# cost 13 ms a search (benchmarks/RESULTS.md, issue 25).
+SEARCH_THREADS = 1
 
 
 def nearest_within(queries: np.ndarray, supports: np.ndarray, radius: float) -> np.ndarray:
@@ -78,7 +84,8 @@ def nearest_within(queries: np.ndarray, supports: np.ndarray, radius: float) -> 
 
     if len(queries) == 0 or len(supports) == 0:
         return np.full(len(queries), np.inf)
-    index = geometry.radius_neighbors(queries, supports, radius, max_neighbors=1, num_threads=None)[:, 0]
+    index = geometry.radius_neighbors(queries, supports, radius, max_neighbors=1,
+                                      num_threads=SEARCH_THREADS)[:, 0]
     found = index < len(supports)
     distances = np.full(len(queries), np.inf)
     distances[found] = np.linalg.norm(queries[found] - supports[index[found]], axis=1)
@@ -144,9 +151,13 @@ def _free_space_counts(query_sets: list, reference: np.ndarray, viewpoint, thres
         return empty
     queries, q, depth = (np.concatenate([item[i] for item in kept]) for i in range(3))
     # Rays as points on the unit sphere: the nearest directions are the rays passing nearest.
-    index, chord = geometry.knn(q / depth[:, None], ref / ref_depth[:, None], min(RAY_CANDIDATES, len(ref)),
-                                num_threads=1)
-    passing = chord < np.minimum(RAY_LATERAL * threshold / depth, 0.05)[:, None]
+    # The search stops at the widest chord a passing ray may have (a kNN search of a direction
+    # no ray takes visits most of the tree); what it leaves out could not pass.
+    index, chord = geometry.radius_neighbors(q / depth[:, None], ref / ref_depth[:, None], MAX_RAY_CHORD,
+                                             max_neighbors=min(RAY_CANDIDATES, len(ref)), return_distances=True,
+                                             num_threads=SEARCH_THREADS)
+    passing = chord < np.minimum(RAY_LATERAL * threshold / depth, MAX_RAY_CHORD)[:, None]
+    index = np.where(passing, index, 0)  # padded slots (index len(ref)) do not pass
     beyond = passing & (ref_depth[index] > depth[:, None] + RAY_MARGIN * threshold)
     nearest = nearest_within(queries, reference, ON_SURFACE * threshold)
     violating = beyond.any(axis=1) & (nearest > ON_SURFACE * threshold)
@@ -210,7 +221,7 @@ def _ransac_inliers(sc: np.ndarray, tc: np.ndarray, threshold: float, seed: int)
         return 0
     pairs = np.stack([np.arange(len(sc))] * 2, axis=1)
     fit = estimation.ransac(sc, tc, pairs, threshold, max_iterations=ALTERNATIVE_FIT_ITERATIONS, seed=seed,
-                            num_threads=1)
+                            num_threads=SEARCH_THREADS)
     return int(fit.num_inliers) if fit.converged else 0
 
 

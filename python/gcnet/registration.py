@@ -297,7 +297,7 @@ def register_descriptors(
     runner_up = rival = None  # inliers of the strongest distinct pose not chosen; the best rival's score
     if alternatives:
         runner_up, rival = _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, threshold, seed,
-                                              info, num_threads)
+                                              info)
         timer.lap("hypotheses")
 
     hypothesis = result.transformation
@@ -314,7 +314,7 @@ def register_descriptors(
         verify_pose(src, tgt, transformation, src_corr, tgt_corr, threshold, num_tests=result.num_iterations,
                     nearest_distances=distances, runner_up_inliers=runner_up, rival_score=rival,
                     correspondence_pose=hypothesis,
-                    min_score=min_score, seed=seed, num_threads=num_threads).apply(result)
+                    min_score=min_score, seed=seed).apply(result)
         timer.lap("verify")
     else:
         result.score = 0.0
@@ -338,8 +338,8 @@ def _match(src_key_points, tgt_key_points, src_levels, tgt_levels, matching: Mat
     return pairs, None
 
 
-def _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, threshold, seed, info: dict,
-                       num_threads) -> tuple[int, float | None]:
+def _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, threshold, seed,
+                       info: dict) -> tuple[int, float | None]:
     """The verified best of RANSAC's distinct hypotheses wins (most inliers is not always the
     right pose: a symmetric scene has two good ones); ``result`` takes its pose and inlier
     mask. Only runner-ups with a real share of the winner's support are verified: the usual
@@ -354,8 +354,7 @@ def _choose_hypothesis(src, tgt, result, alternatives, src_corr, tgt_corr, thres
         # Contenders are compared on their own evidence; the chosen pose meets its symmetric
         # rivals once, in the final verification (symmetry=False keeps this cheap).
         scores = {i: verify_pose(src, tgt, hypotheses[i], src_corr, tgt_corr, threshold,
-                                 num_tests=result.num_iterations, symmetry=False, seed=seed,
-                                 num_threads=num_threads).score
+                                 num_tests=result.num_iterations, symmetry=False, seed=seed).score
                   for i in contenders}
         for i, score in scores.items():
             info["hypotheses"][i]["score"] = score

@@ -88,6 +88,7 @@ import numpy as np
 
 from . import transforms
 from ._validation import as_finite_points, non_negative_int, positive_float, unit_interval
+from .negative_evidence import SEARCH_THREADS
 
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
@@ -102,9 +103,6 @@ CHANCE_SAMPLES = 500  # correspondences sampled to measure the chance rate p0
 COINCIDENCE_RADIUS = 4.0  # in inlier thresholds
 SURFACE_SAMPLES = 1000  # source points the settling ICP moves
 SETTLING_RADII = (3.0, 2.0, 1.5, 1.0)  # correspondence distance of each ICP step, in thresholds
-# The searches on the samples above are small (<= 2,000 queries): one thread is as fast, and a
-# parallel region per call costs more than it saves on a busy machine.
-SMALL_SEARCH_THREADS = 1
 SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the settling ICP
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
@@ -136,6 +134,7 @@ FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_
 NO_STRUCTURE_RATIO = 0.7
 FREE_SPACE_REASON = 0.05  # free-space violations this frequent are named in the reason
 SYMMETRY_REASON = 0.8  # a symmetric rival scoring this share of the pose's own score is named
+RIVAL_SCREEN_RATIO = 0.0  # turned poses screening below this share of the pose's coincidence are not judged
 
 
 @dataclass
@@ -178,14 +177,14 @@ def _log10_binomial_tail(k: int, n: int, p: float) -> float:
     return -n * kl / math.log(10)
 
 
-def _chance_rate(moved_src_corr: np.ndarray, tgt_corr: np.ndarray, threshold: float, rng, num_threads) -> float:
+def _chance_rate(moved_src_corr: np.ndarray, tgt_corr: np.ndarray, threshold: float, rng) -> float:
     """Probability that a random (source, target) correspondence pair is within ``threshold``
     at this pose: the inlier rate chance alone would give."""
     from . import geometry
 
     k = len(moved_src_corr)
     sample = moved_src_corr if k <= CHANCE_SAMPLES else moved_src_corr[rng.choice(k, CHANCE_SAMPLES, replace=False)]
-    idx = geometry.radius_neighbors(sample, tgt_corr, threshold, num_threads=SMALL_SEARCH_THREADS)
+    idx = geometry.radius_neighbors(sample, tgt_corr, threshold, num_threads=SEARCH_THREADS)
     hits = int(np.count_nonzero(idx < len(tgt_corr)))
     # One pseudo-count keeps p0 > 0: "never seen" is not "impossible".
     return (hits + 1.0) / (len(sample) * len(tgt_corr) + 1.0)
@@ -199,7 +198,7 @@ def _surface_agreement(distances: np.ndarray, threshold: float) -> tuple[float, 
     return (within / len(distances) if len(distances) else 0.0), (within / near if near else 0.0)
 
 
-def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
+def _settled_surfaces(src, tgt, T, threshold, rng):
     """The surfaces' agreement after a short point-to-point ICP from ``T`` on a sample of the
     source: (fitness, coincidence, motion in thresholds, (fitness, coincidence) of the sample at
     ``T`` itself, the settled pose), or None without points. A right but coarse pose (a few degrees
@@ -221,10 +220,15 @@ def _settled_surfaces_many(src, tgt, poses, threshold, rng) -> list:
         return [None] * len(poses)
     sample = src if len(src) <= SURFACE_SAMPLES else src[np.sort(rng.choice(len(src), SURFACE_SAMPLES, replace=False))]
     starts = [transforms.apply(T, sample) for T in poses]
-    # The nearest few by kNN, then cut at the reach: a radius search this wide would gather and
-    # sort hundreds of neighbours per point on a dense surface only to keep the nearest.
-    index, dist = geometry.knn(np.concatenate(starts), tgt, min(SETTLING_CANDIDATES, len(tgt)),
-                               num_threads=SMALL_SEARCH_THREADS)
+    # The nearest few within the reach, capped at SETTLING_CANDIDATES: the search keeps only
+    # those (a wide radius search would gather and sort hundreds a point on a dense surface), and
+    # stops at the reach where a kNN search of a turned rival's points, far off the target,
+    # visits most of its leaves (the same candidates as kNN cut at the reach).
+    reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
+    index, dist = geometry.radius_neighbors(np.concatenate(starts), tgt, reach,
+                                            max_neighbors=min(SETTLING_CANDIDATES, len(tgt)),
+                                            return_distances=True,
+                                            num_threads=SEARCH_THREADS)
     return [_settle_from(tgt, T, start, i, d, threshold)
             for T, start, i, d in zip(poses, starts, np.split(index, len(poses)), np.split(dist, len(poses)))]
 
@@ -234,14 +238,24 @@ def _settle_from(tgt, T, start, index, dist, threshold):
 
     reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
     valid = dist <= reach
-    candidates = tgt[np.where(valid, index, 0)]  # (S, C, 3); invalid slots masked below
+    # Only the sample points with a candidate within reach can ever be near (the others stay at
+    # +inf), and only as many columns as the fullest row fills: a turned rival's sample is
+    # mostly far off the target, and the steps below then work on the few that are not.
+    seen = np.flatnonzero(valid.any(axis=1))
+    width = int(valid.sum(axis=1).max()) if len(seen) else 0
+    valid = valid[seen, :width]
+    candidates = tgt[np.where(valid, index[seen, :width], 0)]  # (R, C, 3); invalid slots masked below
+    slot = np.full(len(start), -1)
+    slot[seen] = np.arange(len(seen))  # each sample point's row in candidates
 
     def nearest(moved):
-        d = np.linalg.norm(candidates - moved[:, None, :], axis=2)
-        d[~valid] = np.inf
-        best = np.argmin(d, axis=1) if d.shape[1] else np.zeros(len(moved), int)
-        rows = np.arange(len(moved))
-        return (d[rows, best] if d.shape[1] else np.full(len(moved), np.inf)), best
+        dist, best = np.full(len(moved), np.inf), np.zeros(len(moved), int)
+        if width:
+            d = np.linalg.norm(candidates - moved[seen, None, :], axis=2)
+            d[~valid] = np.inf
+            best[seen] = np.argmin(d, axis=1)
+            dist[seen] = d[np.arange(len(seen)), best[seen]]
+        return dist, best
 
     at_start = _surface_agreement(nearest(start)[0], threshold)
     moved, settled = start, np.array(T, np.float64)
@@ -250,7 +264,7 @@ def _settle_from(tgt, T, start, index, dist, threshold):
         close = dist < radius * threshold
         if np.count_nonzero(close) < 3:
             break
-        step = estimation.fit_rigid(moved[close], candidates[np.flatnonzero(close), best[close]])
+        step = estimation.fit_rigid(moved[close], candidates[slot[close], best[close]])
         if step is None:
             break
         moved, settled = transforms.apply(step, moved), step @ settled
@@ -273,7 +287,7 @@ def settle_pose(source, target, transformation, inlier_threshold: float, *, seed
     tgt = np.asarray(as_finite_points(target, "target"), np.float64)
     T = transforms.as_transform(transformation, "transformation")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
-    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), None)
+    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed))
     if settled is None:
         return T
     fitness, _, _, (fitness_at_start, _), pose = settled
@@ -427,7 +441,6 @@ def verify_pose(
     symmetry: bool = True,
     min_score: float = DEFAULT_MIN_SCORE,
     seed: int = 0,
-    num_threads=None,
 ) -> Verification:
     """Judge the pose ``transformation`` (4x4 T_target_source) of a registration.
 
@@ -501,10 +514,13 @@ def verify_pose(
     rivals = []
     if judged and symmetry and not evidence.get("mirrored") and not evidence.get("scaled"):
         moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
-        rivals = verification_rivals.symmetry_rivals(src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold,
-                                                     np.random.default_rng(seed),
-                                                     lambda d: _surface_agreement(d, threshold)[1],
-                                                     COINCIDENCE_RADIUS * threshold)
+        screened, own = verification_rivals.symmetry_rivals(
+            src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold, np.random.default_rng(seed),
+            lambda d: _surface_agreement(d, threshold)[1], COINCIDENCE_RADIUS * threshold)
+        evidence["symmetry_screen"] = {"own": own, "rivals": [c for _, _, c in screened]}
+        # A turn that coincides far less than the pose on the screen's sample does not settle
+        # into a rival worth its settling and free-space searches (RIVAL_SCREEN_RATIO).
+        rivals = [(pose, description) for pose, description, c in screened if c >= RIVAL_SCREEN_RATIO * own]
     evidence.pop("_inliers")
     # The pose and its rivals are measured together: each search's tree is built once for all.
     surfaces = _surface_evidence(src, tgt, [T] + [pose for pose, _ in rivals], threshold, viewpoints, seed,
@@ -586,7 +602,7 @@ def _correspondence_evidence(src, tgt, T, sc, tc, threshold, num_tests, correspo
     k = int(np.count_nonzero(inliers))
     evidence["num_inliers"] = k
     if k >= 3:
-        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), None)
+        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed))
         centred = moved[inliers] - moved[inliers].mean(axis=0)
         principal = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / k), 0.0))
         spread, flatness = float(principal[0]) / threshold, float(principal[1] / max(principal[2], 1e-12))

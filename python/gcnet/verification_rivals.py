@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import transforms
-from .negative_evidence import nearest_within, turn_about
+from .negative_evidence import SEARCH_THREADS, nearest_within, turn_about
 
 NORMAL_SAMPLES = 300  # target points whose normals give the dominant axes
 NORMAL_NEIGHBOURS = 12
@@ -40,7 +40,7 @@ def dominant_axes(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
     sample = points if len(points) <= NORMAL_SAMPLES else points[rng.choice(len(points), NORMAL_SAMPLES,
                                                                             replace=False)]
-    index, _ = geometry.knn(sample, points, min(NORMAL_NEIGHBOURS, len(points)), num_threads=1)
+    index, _ = geometry.knn(sample, points, min(NORMAL_NEIGHBOURS, len(points)), num_threads=SEARCH_THREADS)
     neighbours = points[index]  # (S, k, 3)
     centred = neighbours - neighbours.mean(axis=1, keepdims=True)
     _, vectors = np.linalg.eigh(np.einsum("ski,skj->sij", centred, centred))
@@ -76,8 +76,10 @@ def pivots(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, overlap_centre: np.n
 
 
 def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.ndarray, threshold: float,
-                    rng: np.random.Generator, coincidence, coincidence_radius: float) -> list[tuple[np.ndarray, str]]:
-    """The RIVALS_JUDGED turned poses of ``T`` (4x4 T_target_source) that coincide best.
+                    rng: np.random.Generator, coincidence,
+                    coincidence_radius: float) -> tuple[list[tuple[np.ndarray, str, float]], float]:
+    """The RIVALS_JUDGED turned poses of ``T`` (4x4 T_target_source) that coincide best, and how
+    well ``T`` itself coincides on the same sample.
 
     Args:
         src: (N, 3) source (its frame), tgt: (M, 3) target (its frame), float64.
@@ -87,20 +89,21 @@ def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.
             looking no farther than ``coincidence_radius`` (farther distances come as +inf).
 
     Returns:
-        ``[(pose, description)]``: each pose is ``turn @ T`` (turn: TURNS_DEG about one of the
-        :func:`dominant_axes` through ``centre``), described as "turned 90 degrees about the
-        target's first axis", best screened coincidence first.
+        ``([(pose, description, coincidence)], own)``: each pose is ``turn @ T`` (turn: TURNS_DEG
+        about one of the :func:`dominant_axes` through ``centre``), described as "turned 90
+        degrees about the target's first axis", with its screened coincidence (of SCREEN_SAMPLES
+        source points, unsettled), best first; ``own``: ``T``'s on the same points.
     """
     if len(src) < 3 or len(tgt) < 3:
-        return []
+        return [], 0.0
     axes = dominant_axes(tgt, rng)
     sample = src if len(src) <= SCREEN_SAMPLES else src[rng.choice(len(src), SCREEN_SAMPLES, replace=False)]
     centres = pivots(src, tgt, T, centre)
     candidates = [(turn_about(axis, degrees, pivot) @ T,
                    f"turned {degrees:.0f} degrees about the target's {('first', 'second', 'third')[a]} dominant axis")
                   for a, axis in enumerate(axes) for degrees in TURNS_DEG for pivot in centres]
-    moved = np.concatenate([transforms.apply(pose, sample) for pose, _ in candidates])
-    # one search for every turn; coincidence looks no farther than its radius
-    distances = np.split(nearest_within(moved, tgt, coincidence_radius), len(candidates))
-    order = np.argsort([-coincidence(d) for d in distances], kind="stable")
-    return [candidates[i] for i in order[:RIVALS_JUDGED]]
+    moved = np.concatenate([transforms.apply(pose, sample) for pose, _ in candidates] + [transforms.apply(T, sample)])
+    # one search for every turn and the pose; coincidence looks no farther than its radius
+    screened = [coincidence(d) for d in np.split(nearest_within(moved, tgt, coincidence_radius), len(candidates) + 1)]
+    order = np.argsort([-c for c in screened[:-1]], kind="stable")
+    return [(*candidates[i], screened[i]) for i in order[:RIVALS_JUDGED]], screened[-1]

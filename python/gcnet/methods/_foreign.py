@@ -8,7 +8,7 @@ from ..result import RegistrationResult
 from ..transforms import rigidity_problem
 
 
-def verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_threads) -> RegistrationResult:
+def verify_foreign(result: RegistrationResult, src, tgt, min_score: float) -> RegistrationResult:
     """Verify the pose of a method that did not (a user's method): with the correspondences it
     reports in ``info`` ("src_corr_points" / "tgt_corr_points", (K, 3) in the source / target
     frame) at its ``info["inlier_threshold"]`` (else 1.5 voxels). A pose without
@@ -35,7 +35,7 @@ def verify_foreign(result: RegistrationResult, src, tgt, min_score: float, num_t
 
         threshold = 1.5 * float(result.info.get("voxel_size") or auto_voxel_size(src, tgt))
     return verify_pose(src, tgt, result.transformation, sc, tc, float(threshold), num_tests=max(result.num_iterations, 1),
-                       min_score=min_score, num_threads=num_threads).apply(result)
+                       min_score=min_score).apply(result)
 
 
 # A chosen voxel this many times below the cloud's point spacing voxelises nothing away, and

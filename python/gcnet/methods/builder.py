@@ -104,7 +104,7 @@ class BuiltMethod:
         if result.score is None:
             from ._foreign import verify_foreign
 
-            verify_foreign(result, src, tgt, min_score, self.options.get("num_threads"))
+            verify_foreign(result, src, tgt, min_score)
         else:
             apply_min_score(result, min_score)
         voxel_size = self.options.get("voxel_size")
