@@ -298,3 +298,19 @@ def test_a_user_method_is_verified_or_not_trusted():
     assert verdicts["right"].converged and verdicts["right"].score > 0.9
     assert not verdicts["bare"].converged and "cannot be verified" in verdicts["bare"].info["reason"]
     assert not verdicts["scaled"].converged and "not a rigid transform" in verdicts["scaled"].info["reason"]
+
+
+def test_every_weight_of_the_score_model_names_a_feature_and_the_score_is_their_product():
+    # FACTOR_FEATURES is derived from SCORE_MODEL's keys: a misspelt key must name no feature
+    # silently, and the score must be the two logistic factors' product written out by hand.
+    evidence = {"log10_nfa": -12.0, "inlier_spread": 1.5, "fitness": 0.4, "coincidence": 0.7, "num_inliers": 40,
+                "num_correspondences": 300, "settled_fitness": 0.45, "settled_coincidence": 0.8,
+                "free_space": 0.01, "chance_coincidence": 0.1, "runner_up_ratio": 0.3}
+    features = verification._features(evidence)
+    expected = 1.0
+    for factor, weights in verification.SCORE_MODEL.items():
+        assert set(verification.FACTOR_FEATURES[factor]) == set(weights) - {"bias"}
+        assert set(verification.FACTOR_FEATURES[factor]) <= set(features)
+        z = weights["bias"] + sum(w * features[name] for name, w in weights.items() if name != "bias")
+        expected *= 1.0 / (1.0 + math.exp(-z))
+    assert verification.score_from_evidence(evidence) == pytest.approx(expected, rel=1e-12)

@@ -127,8 +127,8 @@ SCORE_MODEL = {
     "geometry": {"bias": -7.258, "settled_coincidence": 21.983, "settled_fitness": 1.923, "free_space": -59.177,
                  "chance_coincidence": -25.451},
 }
-FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
-                   "geometry": ("settled_coincidence", "settled_fitness", "free_space", "chance_coincidence")}
+# Each factor's features, in SCORE_MODEL's order (its keys besides the bias): one list to edit.
+FACTOR_FEATURES = {factor: tuple(name for name in weights if name != "bias") for factor, weights in SCORE_MODEL.items()}
 # Poses turned 40 degrees coinciding this share of a pose's coincidence: support any pose would
 # have (uniform volumes 0.88-0.90 in design seed 4242; right poses 0.38 at most).
 NO_STRUCTURE_RATIO = 0.7
