@@ -134,7 +134,6 @@ FACTOR_FEATURES = {factor: tuple(name for name in weights if name != "bias") for
 NO_STRUCTURE_RATIO = 0.7
 FREE_SPACE_REASON = 0.05  # free-space violations this frequent are named in the reason
 SYMMETRY_REASON = 0.8  # a symmetric rival scoring this share of the pose's own score is named
-RIVAL_SCREEN_RATIO = 0.0  # turned poses screening below this share of the pose's coincidence are not judged
 
 
 @dataclass
@@ -517,10 +516,11 @@ def verify_pose(
         screened, own = verification_rivals.symmetry_rivals(
             src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold, np.random.default_rng(seed),
             lambda d: _surface_agreement(d, threshold)[1], COINCIDENCE_RADIUS * threshold)
+        # Every screened rival is judged, however far below the pose it screens: a turned object
+        # screening at 0.3 of its pose's coincidence settled into a rival scoring 0.97 (design
+        # seed 4444), so a cut on the screen changes verdicts.
         evidence["symmetry_screen"] = {"own": own, "rivals": [c for _, _, c in screened]}
-        # A turn that coincides far less than the pose on the screen's sample does not settle
-        # into a rival worth its settling and free-space searches (RIVAL_SCREEN_RATIO).
-        rivals = [(pose, description) for pose, description, c in screened if c >= RIVAL_SCREEN_RATIO * own]
+        rivals = [(pose, description) for pose, description, _ in screened]
     evidence.pop("_inliers")
     # The pose and its rivals are measured together: each search's tree is built once for all.
     surfaces = _surface_evidence(src, tgt, [T] + [pose for pose, _ in rivals], threshold, viewpoints, seed,

@@ -26,6 +26,11 @@ NORMAL_NEIGHBOURS = 12
 AXIS_TOLERANCE_DEG = 10.0  # normals this close share a direction
 TURNS_DEG = (90.0, 180.0, 270.0)
 SCREEN_SAMPLES = 300  # source points each turned pose is screened on before the best are judged
+# The screen in two rounds: every turn on the first SCREEN_FIRST of those points, then the
+# SCREEN_KEPT that coincide best there on the rest (their coincidence on all SCREEN_SAMPLES is
+# what one round gave; a turn outside the first round's best few was never among the judged).
+SCREEN_FIRST = 100
+SCREEN_KEPT = 6
 RIVALS_JUDGED = 2  # the best-coinciding turned poses judged in full
 
 
@@ -102,8 +107,16 @@ def symmetry_rivals(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, centre: np.
     candidates = [(turn_about(axis, degrees, pivot) @ T,
                    f"turned {degrees:.0f} degrees about the target's {('first', 'second', 'third')[a]} dominant axis")
                   for a, axis in enumerate(axes) for degrees in TURNS_DEG for pivot in centres]
-    moved = np.concatenate([transforms.apply(pose, sample) for pose, _ in candidates] + [transforms.apply(T, sample)])
-    # one search for every turn and the pose; coincidence looks no farther than its radius
-    screened = [coincidence(d) for d in np.split(nearest_within(moved, tgt, coincidence_radius), len(candidates) + 1)]
-    order = np.argsort([-c for c in screened[:-1]], kind="stable")
-    return [(*candidates[i], screened[i]) for i in order[:RIVALS_JUDGED]], screened[-1]
+    poses = [pose for pose, _ in candidates] + [T]  # the pose itself last
+
+    def distances(chosen, points):  # one search for all the chosen poses; none farther than the radius
+        moved = np.concatenate([transforms.apply(poses[i], points) for i in chosen])
+        return dict(zip(chosen, np.split(nearest_within(moved, tgt, coincidence_radius), len(chosen))))
+
+    first = distances(range(len(poses)), sample[:SCREEN_FIRST])
+    order = np.argsort([-coincidence(first[i]) for i in range(len(candidates))], kind="stable")
+    kept = [int(i) for i in order[:SCREEN_KEPT]] + [len(candidates)]
+    rest = distances(kept, sample[SCREEN_FIRST:]) if len(sample) > SCREEN_FIRST else {i: np.empty(0) for i in kept}
+    screened = {i: coincidence(np.concatenate([first[i], rest[i]])) for i in kept}
+    best = sorted(kept[:-1], key=lambda i: (-screened[i], i))[:RIVALS_JUDGED]
+    return [(*candidates[i], screened[i]) for i in best], screened[len(candidates)]
