@@ -64,19 +64,21 @@ fitted on synthetic pairs of every band (indoor 30-100 % and 10-30 % overlap, Li
 the shared real pairs and pairs with no right pose, for both classical methods, so that among
 results with score ``s`` about a fraction ``s`` are correct (``benchmarks/bench_verification.py``
 fits it on its design seeds and measures it band by band on fresh seeds; the figures are in
-benchmarks/RESULTS.md: at 10-30 % overlap about 90 % of the wrong poses are flagged and 90 % of
-the right ones kept, more elsewhere). ``converged`` is ``score >= min_score``
-(default :data:`DEFAULT_MIN_SCORE`). The score is 0, whatever the weights, where nothing can
-verify the pose (units, threshold, flat inliers), where the clouds look mirrored or scaled, and
-where the support is chance support.
+benchmarks/RESULTS.md: at 10-30 % overlap, on three fresh seeds, 71-100 % of the wrong poses are
+flagged and 82-95 % of the right ones kept, under the 90 % targets on some seeds; more elsewhere).
+``converged`` is ``score >= min_score`` (default :data:`DEFAULT_MIN_SCORE`). The score is 0,
+whatever the weights, where nothing can verify the pose (units, threshold, flat inliers), where
+the clouds look mirrored or scaled, and where the support is chance support.
 
-Cost: a radius search and a kNN search of at most 1,000 sampled points, a 3x3 eigen-decomposition, four
-small ICP steps in numpy and sums over the nearest-neighbour distances the evaluation already
-computed; the free-space and chance tests a few kNN searches of at most 400 points; the
-handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals 27
-screening searches of 300 points and two more settlings; the runner-up search two RANSAC runs
-of at most 3,000 draws. The share of the
-registration time is measured by benchmarks/bench_verification.py (RESULTS.md).
+Cost: radius-capped searches on one thread (a turned pose's points lie far off the target, where
+an uncapped kNN search visits most of the tree): one of 1,000 sampled points per judged pose for
+the settling (then four small ICP steps in numpy on the points within reach), a 3x3
+eigen-decomposition and sums over the nearest-neighbour distances the evaluation already
+computed; the free-space and chance tests searches of at most 300-400 points a pose; the
+handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals' screen
+27 turns on 100 points and the best 6 on 300; the runner-up search two RANSAC runs of at most
+3,000 draws. About 13,000 queries for a 3DMatch pair; the milliseconds and the share of the
+registration time are in benchmarks/RESULTS.md (benchmarks/bench_verification.py).
 """
 
 from __future__ import annotations
