@@ -64,19 +64,21 @@ fitted on synthetic pairs of every band (indoor 30-100 % and 10-30 % overlap, Li
 the shared real pairs and pairs with no right pose, for both classical methods, so that among
 results with score ``s`` about a fraction ``s`` are correct (``benchmarks/bench_verification.py``
 fits it on its design seeds and measures it band by band on fresh seeds; the figures are in
-benchmarks/RESULTS.md: at 10-30 % overlap about 90 % of the wrong poses are flagged and 90 % of
-the right ones kept, more elsewhere). ``converged`` is ``score >= min_score``
-(default :data:`DEFAULT_MIN_SCORE`). The score is 0, whatever the weights, where nothing can
-verify the pose (units, threshold, flat inliers), where the clouds look mirrored or scaled, and
-where the support is chance support.
+benchmarks/RESULTS.md: at 10-30 % overlap, on three fresh seeds, 71-100 % of the wrong poses are
+flagged and 82-95 % of the right ones kept, under the 90 % targets on some seeds; more elsewhere).
+``converged`` is ``score >= min_score`` (default :data:`DEFAULT_MIN_SCORE`). The score is 0,
+whatever the weights, where nothing can verify the pose (units, threshold, flat inliers), where
+the clouds look mirrored or scaled, and where the support is chance support.
 
-Cost: a radius search and a kNN search of at most 1,000 sampled points, a 3x3 eigen-decomposition, four
-small ICP steps in numpy and sums over the nearest-neighbour distances the evaluation already
-computed; the free-space and chance tests a few kNN searches of at most 400 points; the
-handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals 27
-screening searches of 300 points and two more settlings; the runner-up search two RANSAC runs
-of at most 3,000 draws. The share of the
-registration time is measured by benchmarks/bench_verification.py (RESULTS.md).
+Cost: radius-capped searches on one thread (a turned pose's points lie far off the target, where
+an uncapped kNN search visits most of the tree): one of 1,000 sampled points per judged pose for
+the settling (then four small ICP steps in numpy on the points within reach), a 3x3
+eigen-decomposition and sums over the nearest-neighbour distances the evaluation already
+computed; the free-space and chance tests searches of at most 300-400 points a pose; the
+handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals' screen
+27 turns on 100 points and the best 6 on 300; the runner-up search two RANSAC runs of at most
+3,000 draws. About 13,000 queries for a 3DMatch pair; the milliseconds and the share of the
+registration time are in benchmarks/RESULTS.md (benchmarks/bench_verification.py).
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ import numpy as np
 
 from . import transforms
 from ._validation import as_finite_points, non_negative_int, positive_float, unit_interval
+from .negative_evidence import SEARCH_THREADS
 
 # gcnet.geometry (the native core) is imported where a search runs, so that this module, and the
 # command line that reads DEFAULT_MIN_SCORE from it, load without the extension.
@@ -102,9 +105,6 @@ CHANCE_SAMPLES = 500  # correspondences sampled to measure the chance rate p0
 COINCIDENCE_RADIUS = 4.0  # in inlier thresholds
 SURFACE_SAMPLES = 1000  # source points the settling ICP moves
 SETTLING_RADII = (3.0, 2.0, 1.5, 1.0)  # correspondence distance of each ICP step, in thresholds
-# The searches on the samples above are small (<= 2,000 queries): one thread is as fast, and a
-# parallel region per call costs more than it saves on a busy machine.
-SMALL_SEARCH_THREADS = 1
 SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the settling ICP
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
@@ -129,8 +129,8 @@ SCORE_MODEL = {
     "geometry": {"bias": -7.258, "settled_coincidence": 21.983, "settled_fitness": 1.923, "free_space": -59.177,
                  "chance_coincidence": -25.451},
 }
-FACTOR_FEATURES = {"correspondences": ("significance", "log_spread", "runner_up_ratio"),
-                   "geometry": ("settled_coincidence", "settled_fitness", "free_space", "chance_coincidence")}
+# Each factor's features, in SCORE_MODEL's order (its keys besides the bias): one list to edit.
+FACTOR_FEATURES = {factor: tuple(name for name in weights if name != "bias") for factor, weights in SCORE_MODEL.items()}
 # Poses turned 40 degrees coinciding this share of a pose's coincidence: support any pose would
 # have (uniform volumes 0.88-0.90 in design seed 4242; right poses 0.38 at most).
 NO_STRUCTURE_RATIO = 0.7
@@ -178,14 +178,14 @@ def _log10_binomial_tail(k: int, n: int, p: float) -> float:
     return -n * kl / math.log(10)
 
 
-def _chance_rate(moved_src_corr: np.ndarray, tgt_corr: np.ndarray, threshold: float, rng, num_threads) -> float:
+def _chance_rate(moved_src_corr: np.ndarray, tgt_corr: np.ndarray, threshold: float, rng) -> float:
     """Probability that a random (source, target) correspondence pair is within ``threshold``
     at this pose: the inlier rate chance alone would give."""
     from . import geometry
 
     k = len(moved_src_corr)
     sample = moved_src_corr if k <= CHANCE_SAMPLES else moved_src_corr[rng.choice(k, CHANCE_SAMPLES, replace=False)]
-    idx = geometry.radius_neighbors(sample, tgt_corr, threshold, num_threads=SMALL_SEARCH_THREADS)
+    idx = geometry.radius_neighbors(sample, tgt_corr, threshold, num_threads=SEARCH_THREADS)
     hits = int(np.count_nonzero(idx < len(tgt_corr)))
     # One pseudo-count keeps p0 > 0: "never seen" is not "impossible".
     return (hits + 1.0) / (len(sample) * len(tgt_corr) + 1.0)
@@ -199,7 +199,7 @@ def _surface_agreement(distances: np.ndarray, threshold: float) -> tuple[float, 
     return (within / len(distances) if len(distances) else 0.0), (within / near if near else 0.0)
 
 
-def _settled_surfaces(src, tgt, T, threshold, rng, num_threads):
+def _settled_surfaces(src, tgt, T, threshold, rng):
     """The surfaces' agreement after a short point-to-point ICP from ``T`` on a sample of the
     source: (fitness, coincidence, motion in thresholds, (fitness, coincidence) of the sample at
     ``T`` itself, the settled pose), or None without points. A right but coarse pose (a few degrees
@@ -221,10 +221,15 @@ def _settled_surfaces_many(src, tgt, poses, threshold, rng) -> list:
         return [None] * len(poses)
     sample = src if len(src) <= SURFACE_SAMPLES else src[np.sort(rng.choice(len(src), SURFACE_SAMPLES, replace=False))]
     starts = [transforms.apply(T, sample) for T in poses]
-    # The nearest few by kNN, then cut at the reach: a radius search this wide would gather and
-    # sort hundreds of neighbours per point on a dense surface only to keep the nearest.
-    index, dist = geometry.knn(np.concatenate(starts), tgt, min(SETTLING_CANDIDATES, len(tgt)),
-                               num_threads=SMALL_SEARCH_THREADS)
+    # The nearest few within the reach, capped at SETTLING_CANDIDATES: the search keeps only
+    # those (a wide radius search would gather and sort hundreds a point on a dense surface), and
+    # stops at the reach where a kNN search of a turned rival's points, far off the target,
+    # visits most of its leaves (the same candidates as kNN cut at the reach).
+    reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
+    index, dist = geometry.radius_neighbors(np.concatenate(starts), tgt, reach,
+                                            max_neighbors=min(SETTLING_CANDIDATES, len(tgt)),
+                                            return_distances=True,
+                                            num_threads=SEARCH_THREADS)
     return [_settle_from(tgt, T, start, i, d, threshold)
             for T, start, i, d in zip(poses, starts, np.split(index, len(poses)), np.split(dist, len(poses)))]
 
@@ -234,14 +239,24 @@ def _settle_from(tgt, T, start, index, dist, threshold):
 
     reach = (SETTLING_RADII[0] + COINCIDENCE_RADIUS) * threshold
     valid = dist <= reach
-    candidates = tgt[np.where(valid, index, 0)]  # (S, C, 3); invalid slots masked below
+    # Only the sample points with a candidate within reach can ever be near (the others stay at
+    # +inf), and only as many columns as the fullest row fills: a turned rival's sample is
+    # mostly far off the target, and the steps below then work on the few that are not.
+    seen = np.flatnonzero(valid.any(axis=1))
+    width = int(valid.sum(axis=1).max()) if len(seen) else 0
+    valid = valid[seen, :width]
+    candidates = tgt[np.where(valid, index[seen, :width], 0)]  # (R, C, 3); invalid slots masked below
+    slot = np.full(len(start), -1)
+    slot[seen] = np.arange(len(seen))  # each sample point's row in candidates
 
     def nearest(moved):
-        d = np.linalg.norm(candidates - moved[:, None, :], axis=2)
-        d[~valid] = np.inf
-        best = np.argmin(d, axis=1) if d.shape[1] else np.zeros(len(moved), int)
-        rows = np.arange(len(moved))
-        return (d[rows, best] if d.shape[1] else np.full(len(moved), np.inf)), best
+        dist, best = np.full(len(moved), np.inf), np.zeros(len(moved), int)
+        if width:
+            d = np.linalg.norm(candidates - moved[seen, None, :], axis=2)
+            d[~valid] = np.inf
+            best[seen] = np.argmin(d, axis=1)
+            dist[seen] = d[np.arange(len(seen)), best[seen]]
+        return dist, best
 
     at_start = _surface_agreement(nearest(start)[0], threshold)
     moved, settled = start, np.array(T, np.float64)
@@ -250,7 +265,7 @@ def _settle_from(tgt, T, start, index, dist, threshold):
         close = dist < radius * threshold
         if np.count_nonzero(close) < 3:
             break
-        step = estimation.fit_rigid(moved[close], candidates[np.flatnonzero(close), best[close]])
+        step = estimation.fit_rigid(moved[close], candidates[slot[close], best[close]])
         if step is None:
             break
         moved, settled = transforms.apply(step, moved), step @ settled
@@ -273,7 +288,7 @@ def settle_pose(source, target, transformation, inlier_threshold: float, *, seed
     tgt = np.asarray(as_finite_points(target, "target"), np.float64)
     T = transforms.as_transform(transformation, "transformation")
     threshold = positive_float(inlier_threshold, "inlier_threshold")
-    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed), None)
+    settled = _settled_surfaces(src, tgt, T, threshold, np.random.default_rng(seed))
     if settled is None:
         return T
     fitness, _, _, (fitness_at_start, _), pose = settled
@@ -427,7 +442,6 @@ def verify_pose(
     symmetry: bool = True,
     min_score: float = DEFAULT_MIN_SCORE,
     seed: int = 0,
-    num_threads=None,
 ) -> Verification:
     """Judge the pose ``transformation`` (4x4 T_target_source) of a registration.
 
@@ -501,10 +515,14 @@ def verify_pose(
     rivals = []
     if judged and symmetry and not evidence.get("mirrored") and not evidence.get("scaled"):
         moved = transforms.apply(T if correspondence_pose is None else correspondence_pose, sc)
-        rivals = verification_rivals.symmetry_rivals(src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold,
-                                                     np.random.default_rng(seed),
-                                                     lambda d: _surface_agreement(d, threshold)[1],
-                                                     COINCIDENCE_RADIUS * threshold)
+        screened, own = verification_rivals.symmetry_rivals(
+            src, tgt, T, moved[evidence["_inliers"]].mean(axis=0), threshold, np.random.default_rng(seed),
+            lambda d: _surface_agreement(d, threshold)[1], COINCIDENCE_RADIUS * threshold)
+        # Every screened rival is judged, however far below the pose it screens: a turned object
+        # screening at 0.3 of its pose's coincidence settled into a rival scoring 0.97 (design
+        # seed 4444), so a cut on the screen changes verdicts.
+        evidence["symmetry_screen"] = {"own": own, "rivals": [c for _, _, c in screened]}
+        rivals = [(pose, description) for pose, description, _ in screened]
     evidence.pop("_inliers")
     # The pose and its rivals are measured together: each search's tree is built once for all.
     surfaces = _surface_evidence(src, tgt, [T] + [pose for pose, _ in rivals], threshold, viewpoints, seed,
@@ -586,7 +604,7 @@ def _correspondence_evidence(src, tgt, T, sc, tc, threshold, num_tests, correspo
     k = int(np.count_nonzero(inliers))
     evidence["num_inliers"] = k
     if k >= 3:
-        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed), None)
+        p0 = _chance_rate(moved, tc, threshold, np.random.default_rng(seed))
         centred = moved[inliers] - moved[inliers].mean(axis=0)
         principal = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / k), 0.0))
         spread, flatness = float(principal[0]) / threshold, float(principal[1] / max(principal[2], 1e-12))
