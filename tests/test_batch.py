@@ -56,6 +56,7 @@ def test_arrays_and_paths_give_the_same_poses(pair_files, in_process):
     assert np.array_equal(result.transformation, in_process[0].transformation)
 
 
+@pytest.mark.slow
 def test_local_cluster_gives_the_in_process_poses_bit_for_bit(pair_files, in_process):
     pytest.importorskip("distributed")
     pairs = [(s, t) for s, t, _ in pair_files]

@@ -69,6 +69,7 @@ def test_pair_list_skips_comments_and_joins_relative_paths(tmp_path):
         read_pair_list(listing)
 
 
+@pytest.mark.slow
 def test_resume_after_a_torn_last_line_does_each_pair_once(pair_list, tmp_path):
     listing, expected = pair_list
     out = tmp_path / "out"
@@ -82,6 +83,7 @@ def test_resume_after_a_torn_last_line_does_each_pair_once(pair_list, tmp_path):
     assert (out / RESULTS_FILE).read_bytes().splitlines(keepends=True)[:4] == lines[:4]  # kept, not redone
 
 
+@pytest.mark.slow
 def test_a_sigkilled_client_resumes_without_loss_or_duplicates(pair_list, tmp_path):
     listing, expected = pair_list
     out = tmp_path / "out"
@@ -99,6 +101,7 @@ def test_a_sigkilled_client_resumes_without_loss_or_duplicates(pair_list, tmp_pa
     check_every_pair_once(out, expected)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_still_gives_every_record_once(pair_list, cluster, tmp_path):
     import distributed
 

@@ -46,6 +46,7 @@ def estimates(out) -> dict:
     return {r["name"]: r for r in records}
 
 
+@pytest.mark.slow
 def test_eval_on_a_cluster_gives_the_in_process_poses_bit_for_bit(dataset, cluster, tmp_path):
     run_evaluation(dataset, "fpfh-gc", tmp_path / "here", progress=False, plots=False)
     there = run_evaluation(dataset, "fpfh-gc", tmp_path / "there", progress=False, plots=False,

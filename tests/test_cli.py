@@ -53,6 +53,7 @@ def test_main_without_arguments_prints_help(capsys):
     assert "usage: gcnet" in out and "demo" in out
 
 
+@pytest.mark.slow
 def test_main_demo_reports_the_true_error(capsys, tmp_path):
     # The printed errors must match an independent comparison with the ground truth.
 

@@ -352,6 +352,7 @@ def lomatch_demo(correspondence_set):
     return src, tgt, labels, T_gt
 
 
+@pytest.mark.slow
 def test_ransac_3dlomatch_like_correspondences(lomatch_demo):
     src, tgt, labels, T_gt = lomatch_demo
     corr = np.stack([np.arange(len(src)), np.arange(len(src))], axis=1)

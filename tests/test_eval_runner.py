@@ -224,6 +224,7 @@ def test_ctrl_c_ends_eval_in_one_line_and_the_run_resumes(pairs_dir, tmp_path, c
     assert len(read_records(out / "pairs.jsonl")) == 5
 
 
+@pytest.mark.slow
 def test_eval_tables_piped_to_a_file_do_not_wrap(pairs_dir, tmp_path):
     """Long pair names stay on one line when stdout is not a terminal."""
     import subprocess

@@ -145,6 +145,7 @@ def test_missing_weights_and_bad_device_are_clear_errors(weights):
             make_gcnet(weights=weights, device="cuda")
 
 
+@pytest.mark.slow
 def test_cli_register_and_eval_with_weights(weights, pair, tmp_path, capsys):
     src, tgt, T = pair
     folder = write_pair(tmp_path / "pairs" / "corner", src, tgt, T)

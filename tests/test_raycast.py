@@ -123,6 +123,7 @@ def test_soups_match_the_oracle(soup):
 
 
 @given(seed=st.integers(0, 2**32 - 1), parts=st.integers(1, 6))
+@pytest.mark.slow
 def test_posed_primitives_match_the_oracle(seed, parts):
     # Closed, overlapping parts under random poses: the hierarchy has many levels here.
     rng = np.random.default_rng(seed)

@@ -183,6 +183,7 @@ def _write_reference(path, wrap):
 
 
 @pytest.mark.parametrize("wrap", ["bare", "nested", "module"])
+@pytest.mark.slow
 def test_authors_checkpoint_formats_load_and_give_the_releases_outputs(tmp_path, run, wrap):
     _, _, out, theirs = run
     path = _write_reference(tmp_path / f"{wrap}.pth", wrap)
@@ -246,6 +247,7 @@ def test_convert_weights_writes_a_native_checkpoint(tmp_path, capsys):
 # ------------------------------------------------------------------------- from raw points
 
 
+@pytest.mark.slow
 def test_whole_path_from_raw_points_matches_the_releases_descriptor_matches(run):
     """prepare_pair on the raw pair (gcnet's own native normals and pyramid, in the release's
     collate mode that the paper configurations default to) + the release's weights:

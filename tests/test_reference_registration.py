@@ -38,6 +38,7 @@ def _check(result, pair, estimator):
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_authors_weights_use_the_authors_estimator_unless_asked(authors_pth, small_pair, tmp_path):
     src, tgt = small_pair
     _check(gcnet.register(src, tgt, method="gcnet", weights=authors_pth, num_threads=2), small_pair, "authors")

@@ -151,6 +151,7 @@ def _every_form_of(points: np.ndarray, folder) -> dict:
 
 
 @pytest.mark.parametrize("method", ["fpfh-gc", "fpfh"])
+@pytest.mark.slow
 def test_every_input_form_of_the_same_points_gives_the_identical_pose(tmp_path, method):
     """Same points, same answer: the front door brings every form to one canonical array, so
     poses are bit-identical (a float32 and a float64 copy used to differ by degrees)."""

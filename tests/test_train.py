@@ -49,6 +49,7 @@ def test_match_metrics_against_a_direct_count():
     assert metrics["fmr_h"] == 1.0
 
 
+@pytest.mark.slow
 def test_train_writes_checkpoints_history_and_resumes(pairs, tmp_path):
     data = PairFolder(pairs)
     options = TrainOptions(out_dir=tmp_path, epochs=1, steps_per_epoch=2, max_val_pairs=1, progress=False, seed=1)
@@ -88,6 +89,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes_keep_identical_replicas(pairs, tmp_path):
     """torchrun, gloo backend, 2 processes, each on its own pairs: after the steps the
     parameters of both replicas must agree exactly (checked by all-gather in train)."""
@@ -130,6 +132,7 @@ def test_an_out_dir_holding_a_run_is_refused_and_left_as_it_was(pairs, tmp_path)
     assert (tmp_path / "history.json").read_text() == '[{"epoch": 7}]'
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_the_run_and_each_epoch_is_one_line(pairs, tmp_path, caplog):
     """overwrite=True: the old files go (a stale best.pt must not pass for the new run's); the
     log holds one human line per epoch, its numbers the history's, and a last line naming the
