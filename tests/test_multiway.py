@@ -175,3 +175,48 @@ def test_bad_optimizer_and_missing_gtsam(monkeypatch):
     edge = Edge(0, 1, np.eye(4), 0.9, True, information=np.eye(6), voxel_size=0.05)
     with pytest.raises(MissingExtraError, match=r"pip install 'gcnet\[multiway\]'"):
         solve_multiway(2, [edge])
+
+
+def test_a_symmetric_family_of_loop_closures_reached_first_loses_to_the_better_supported_one(sequence, monkeypatch):
+    """Two wrong loop closures that agree with each other (clouds 5-8 turned by 90 degrees as one,
+    as a room's symmetry gives them) are what both chain orders reach first across a broken
+    chain; three right ones (to clouds 7 and 8) score a little higher. The start around each switched-off loop
+    closure finds the better-supported consensus (seen on a synthetic room, round 2)."""
+    import gcnet.multiway.solve as solve
+
+    rng = np.random.default_rng(5)
+    # the neighbours (i, i+1), (i, i+2) on either side of a break: nothing joins 0-4 to 5-8
+    pairs = [(i, i + d) for d in (1, 2) for i in range(9 - d) if i + d <= 4 or i >= 5]
+    edges = _exact_edges(sequence, pairs, "gtsam", rng)
+    information = edges[0].information
+    turn = from_rotation_translation(euler_zyx(np.radians(90)), (0.3, 0.0, 0.0))
+
+    def loop(i, j, score, wrong):
+        T = invert(sequence.poses[i]) @ (turn if wrong else np.eye(4)) @ sequence.poses[j]
+        e = make_edge(i, j, T, score, True, None, 0.05, sequence.clouds, "gtsam")
+        e.information = information.copy()  # as sure as a neighbour, whatever their overlap
+        return e
+
+    wrong = [loop(2, 6, 0.97, True), loop(3, 7, 0.97, True)]
+    right = [loop(0, 8, 0.99, False), loop(1, 8, 0.99, False), loop(0, 7, 0.99, False)]
+
+    def solve_all():
+        return solve_multiway(9, [*(_copy(e) for e in edges), *map(_copy, wrong), *map(_copy, right)])
+
+    result = solve_all()
+    assert result.placed.all()
+    assert {(e.i, e.j) for e in result.rejected_edges} == {(2, 6), (3, 7)}
+    for k in range(9):
+        rre, rte = transformation_errors(result.poses[k], sequence.poses[k])
+        assert rre < 2.0 and rte < 0.08
+    # the oracle can fail: without the challengers' starts the wrong family wins
+    monkeypatch.setattr(solve, "MAX_CHALLENGERS", 0)
+    without = solve_all()
+    assert {(2, 6), (3, 7)} <= {(e.i, e.j) for e in without.used_edges}
+    assert max(transformation_errors(without.poses[k], sequence.poses[k])[0] for k in range(9)) > 45
+
+
+def _copy(e: Edge) -> Edge:
+    from dataclasses import replace
+
+    return replace(e, pose=e.pose.copy(), information=None if e.information is None else e.information.copy())

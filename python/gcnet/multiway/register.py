@@ -18,10 +18,12 @@ from .._inputs import as_cloud
 from ..verification import DEFAULT_MIN_SCORE, check_min_score
 from .edges import ALL_PAIRS_UP_TO, VOXEL_METHODS, common_voxel_size, loop_candidates, make_edge, sequence_pairs
 from .pose_graph import OPTIMIZERS
+from .refine import FineClouds, fine_voxel_size, graph_edges
+from .refine import refine_edges as refine_used_edges
 from .result import Edge, MultiwayResult
 from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway
 
-__all__ = ["register_multiway", "register_edges", "load_clouds", "run_multiway", "multiway_options"]
+__all__ = ["register_multiway", "register_edges", "load_clouds", "run_multiway", "multiway_options", "refine_and_solve"]
 
 
 def load_clouds(clouds) -> tuple[list, list]:
@@ -69,7 +71,7 @@ def _progress(enabled: bool):
 def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", scheduler=None,
                       min_score: float = DEFAULT_MIN_SCORE, optimizer: str = "gtsam", progress: bool = True,
                       rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE, translation_tolerance: float | None = None,
-                      max_loop_edges: int | None = None, **options) -> MultiwayResult:
+                      max_loop_edges: int | None = None, refine_edges: bool = True, **options) -> MultiwayResult:
     """Register many clouds into cloud 0's frame through a pose graph.
 
     Args:
@@ -87,6 +89,10 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
         rotation_tolerance, translation_tolerance: residuals (degrees; the clouds' unit, None: 4
             voxels) beyond which an edge is switched off after optimisation.
         max_loop_edges: cap on the automatic loop-closure candidates (None: 2n).
+        refine_edges: after the first solve, refine each trusted edge by point-to-plane ICP from
+            the optimised poses at the clouds' own spacing, add graph-seeded edges between the
+            other placed pairs that overlap, and solve again (:mod:`gcnet.multiway.refine`); each
+            refined edge keeps its pairwise pose in ``pairwise_pose``, a graph edge says ``graph``.
         **options: :func:`gcnet.register`'s options for every pair (``seed``, ``voxel_size``, ...).
             ``refine`` defaults to True here: a pose graph is only as good as its edges, and the
             point-to-plane polish halves the edges' errors on the synthetic sequences at no
@@ -108,7 +114,7 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
     return run_multiway(inputs, arrays, pairs, method=method, scheduler=scheduler, min_score=min_score,
                         optimizer=optimizer, progress=progress, rotation_tolerance=rotation_tolerance,
                         translation_tolerance=translation_tolerance, max_loop_edges=max_loop_edges,
-                        options=multiway_options(method, arrays, options))
+                        options=multiway_options(method, arrays, options), refine_edges=refine_edges)
 
 
 def multiway_options(method: str, arrays, options: dict) -> dict:
@@ -123,11 +129,13 @@ def multiway_options(method: str, arrays, options: dict) -> dict:
 
 def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: float, optimizer: str, progress: bool,
                  rotation_tolerance: float, translation_tolerance, max_loop_edges, options: dict,
-                 known: dict | None = None, on_edge: Callable[[Edge], None] | None = None) -> MultiwayResult:
+                 known: dict | None = None, on_edge: Callable[[Edge], None] | None = None,
+                 refine_edges: bool = True) -> MultiwayResult:
     """The work of :func:`register_multiway` on checked inputs: ``pairs`` "auto" or checked (i, j)
     pairs; ``known`` {(i, j): Edge} already registered (a resumed run: not registered again);
     ``on_edge`` called with each newly registered edge; ``options`` the pairwise options as they
-    are (:func:`multiway_options`)."""
+    are (:func:`multiway_options`); ``refine_edges``: the graph-seeded refinement of the trusted
+    edges and a second solve (:mod:`.refine`)."""
     n, known = len(arrays), dict(known or {})
     first = sequence_pairs(n) if pairs == "auto" else list(pairs)
     started = time.perf_counter()
@@ -158,5 +166,31 @@ def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: fl
     information = sum(e.information_seconds for e in edges)
     timings = {"pairwise": seconds - information, "information": information}
     edges.sort(key=lambda e: (e.i, e.j))
-    return solve_multiway(n, edges, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
-                          translation_tolerance=translation_tolerance, timings=timings)
+    result = solve_multiway(n, edges, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
+                            translation_tolerance=translation_tolerance, timings=timings)
+    if not refine_edges:
+        return result
+    return refine_and_solve(arrays, edges, result, min_score=min_score, optimizer=optimizer,
+                            rotation_tolerance=rotation_tolerance, translation_tolerance=translation_tolerance,
+                            timings=timings, num_threads=options.get("num_threads"))
+
+
+def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float, optimizer: str,
+                     rotation_tolerance: float, translation_tolerance, timings: dict, num_threads=None) -> MultiwayResult:
+    """The graph-seeded refinement (:mod:`.refine`) after the first solve ``result`` of
+    ``edges`` (registered, updated in place): the trusted edges refined, graph edges added
+    between the other overlapping placed pairs, then the graph solved again on them all.
+    ``timings`` gets "refinement"; "optimisation" counts both solves."""
+    first_optimisation, started = result.timings["optimisation"], time.perf_counter()
+    fine = FineClouds(arrays, fine_voxel_size(arrays), num_threads)
+    refinement = refine_used_edges(arrays, edges, result.poses, fine_voxel=fine, optimizer=optimizer,
+                                   tolerance=result.tolerance)
+    added = graph_edges(arrays, edges, result.poses, fine_voxel=fine, optimizer=optimizer, tolerance=result.tolerance)
+    timings = {**timings, "refinement": time.perf_counter() - started}
+    result = solve_multiway(len(arrays), list(edges) + added, min_score=min_score, optimizer=optimizer,
+                            rotation_tolerance=rotation_tolerance, translation_tolerance=translation_tolerance,
+                            timings=timings)
+    result.timings["optimisation"] += first_optimisation
+    result.timings["total"] += first_optimisation
+    result.refined, result.graph_edges = refinement["refined"], len(added)
+    return result

@@ -28,6 +28,11 @@ class Edge:
         residual_rotation (degrees), residual_translation (the clouds' unit): between the
             edge's pose and the optimised poses; NaN if a cloud of the edge was not placed.
         seconds: the pairwise registration's wall time.
+        graph: a graph-seeded edge (:func:`gcnet.multiway.refine.graph_edges`): no registration
+            of its own but point-to-plane ICP from the optimised poses; its ``score`` is that ICP's
+            fitness, not a verification score.
+        pairwise_pose: the pairwise registration's ``T_i_j`` when the graph-seeded refinement
+            (:mod:`gcnet.multiway.refine`) replaced ``pose``; else None (``pose`` is the pairwise one).
     """
 
     i: int
@@ -45,13 +50,16 @@ class Edge:
     residual_translation: float = float("nan")
     seconds: float = 0.0
     information_seconds: float = 0.0
+    pairwise_pose: np.ndarray | None = None
+    graph: bool = False
 
     def to_dict(self) -> dict:
         return {"i": self.i, "j": self.j, "pose": self.pose.tolist(), "score": float(self.score),
                 "converged": bool(self.converged), "loop": bool(self.loop), "status": self.status,
                 "reason": self.reason, "registration_reason": self.registration_reason,
                 "residual_rotation": _num(self.residual_rotation),
-                "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds)}
+                "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds),
+                "graph": self.graph, "pairwise_pose": None if self.pairwise_pose is None else self.pairwise_pose.tolist()}
 
 
 def _num(value: float):
@@ -73,6 +81,8 @@ class MultiwayResult:
             matrices), "optimisation" (graph building, optimisation and edge switching), "total".
         optimizer: "gtsam" or "open3d"; min_score: the trust threshold;
         tolerance: (degrees, distance) beyond which an edge's residual switched it off.
+        refined: how many edges the graph-seeded refinement replaced (0: none, or not run);
+        graph_edges: how many graph-seeded edges it added.
     """
 
     poses: np.ndarray
@@ -83,6 +93,8 @@ class MultiwayResult:
     optimizer: str = "gtsam"
     min_score: float = 0.5
     tolerance: tuple = (5.0, float("nan"))
+    refined: int = 0
+    graph_edges: int = 0
 
     @property
     def used_edges(self) -> list:
@@ -101,4 +113,5 @@ class MultiwayResult:
         return {"poses": [p.tolist() if np.isfinite(p).all() else None for p in self.poses],
                 "placed": self.placed.tolist(), "edges": [e.to_dict() for e in self.edges],
                 "unplaced": {str(k): v for k, v in self.unplaced.items()}, "timings": dict(self.timings),
-                "optimizer": self.optimizer, "min_score": self.min_score, "tolerance": list(self.tolerance)}
+                "optimizer": self.optimizer, "min_score": self.min_score, "tolerance": list(self.tolerance),
+                "refined": self.refined, "graph_edges": self.graph_edges}

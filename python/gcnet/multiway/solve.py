@@ -17,9 +17,11 @@ included) and
    cloud 0 cannot be checked so; it stays a constraint only if its score is at least
    ``BRIDGE_MIN_SCORE`` (0.8), else it is switched off and its clouds are not placed.
 
-Steps 2-5 run from two starts (the chain along the sequence, the chain by score); the result
-is the one that places more clouds, then keeps more score in agreeing edges: a consensus of
-the two, so that neither a wrong edge in one chain nor a broken sequence decides alone.
+Steps 2-5 run from two starts (the chain along the sequence, the chain by score), then from a
+start around each of the (at most ``MAX_CHALLENGERS``) best-scoring trusted loop closures
+(``|i - j| >= LOOP_MIN_GAP``), whose rivals are switched off first; the result is the one that places more clouds, then keeps more
+score in agreeing edges: a consensus of the starts, so that neither a wrong edge in one chain,
+a broken sequence, nor a symmetric family of loop closures reached first decides alone.
 """
 
 from __future__ import annotations
@@ -76,19 +78,24 @@ def edge_residual(edge: Edge, poses: np.ndarray) -> tuple[float, float]:
 
 
 CHAIN_ORDERS = ("sequence", "score")
+PRESCREEN = 3.0  # a challenger's start first drops the edges this many tolerances off its chain
+MAX_CHALLENGERS = 4  # the best-scoring loop closures that get a start of their own
 
 
-def chain_poses(n: int, edges, order: str = "sequence") -> np.ndarray:
+def chain_poses(n: int, edges, order: str = "sequence", first: Edge | None = None) -> np.ndarray:
     """Poses ``T_0_i`` chained from cloud 0 along a spanning tree of ``edges`` (Prim's
     algorithm); (n, 4, 4) float64, NaN for clouds the edges do not reach. ``order`` "sequence"
     takes the nearest neighbours in the sequence first (smallest ``|i - j|``), then the highest
     score; "score" the highest score in steps of 0.1 first, then the nearest neighbours, then
     the score. The start decides which minimum the optimiser finds, and each order has a case
     the other loses (a wrong high-scoring loop closure; a broken chain bridged by a wrong close
-    loop closure when right far ones score higher), so :func:`solve_multiway` tries both."""
+    loop closure when right far ones score higher), so :func:`solve_multiway` tries both.
+    ``first``: an edge of ``edges`` taken before any other as soon as it touches the tree (a
+    start built around one loop closure)."""
     def key(e: Edge) -> tuple:
         gap = abs(e.i - e.j)
-        return (gap, -e.score) if order == "sequence" else (-round(e.score, 1), gap, -e.score)
+        forced = 0 if e is first else 1
+        return (forced, gap, -e.score) if order == "sequence" else (forced, -round(e.score, 1), gap, -e.score)
 
     by_node: dict[int, list[Edge]] = {}
     for e in edges:
@@ -141,7 +148,10 @@ def _weak_bridges(edges) -> Edge | None:
 
 
 def _trust(edge: Edge, min_score: float) -> str | None:
-    """Why an edge is no constraint, or None."""
+    """Why an edge is no constraint, or None. A graph-seeded edge has no verification score: it
+    was taken for agreeing with the graph (:func:`gcnet.multiway.refine.graph_edges`)."""
+    if edge.graph:
+        return None if edge.information is not None else "no information matrix"
     if not edge.converged:
         return f"registration did not converge ({edge.registration_reason or 'no reason given'})"
     if not np.isfinite(edge.pose).all():
@@ -153,12 +163,25 @@ def _trust(edge: Edge, min_score: float) -> str | None:
     return None
 
 
-def _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance):
-    """Steps 2-5 of the module from the edges' current status, starting from ``order``'s chain;
-    the edges' status / reason / residuals are updated; returns (poses, placed)."""
+def _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance, first=None):
+    """Steps 2-5 of the module from the edges' current status, starting from ``order``'s chain
+    (``first`` in it first while it is used); the edges' status / reason / residuals are
+    updated; returns (poses, placed). With ``first``, the edges that disagree grossly
+    (``PRESCREEN`` x the tolerance) with the chain around it are switched off before the first
+    optimisation: the start is a hypothesis, and its rivals would otherwise bend it."""
+    if first is not None:
+        initial = chain_poses(n, [e for e in edges if e.status == "used"], order, first)
+        placed = np.isfinite(initial).all(axis=(1, 2))
+        for e in edges:
+            if e.status == "used" and e is not first and placed[e.i] and placed[e.j]:
+                rotation, translation = edge_residual(e, initial)
+                if max(rotation / rotation_tolerance, translation / translation_tolerance) > PRESCREEN:
+                    e.status = "rejected"
+                    e.reason = (f"disagrees with the start around loop closure ({first.i}, {first.j}): residual "
+                                f"{rotation:.2f} deg, {translation:.3g}")
     while True:
         used = [e for e in edges if e.status == "used"]
-        initial = chain_poses(n, used, order)
+        initial = chain_poses(n, used, order, first if any(e is first for e in used) else None)
         placed = np.isfinite(initial).all(axis=(1, 2))
         inside = [e for e in used if placed[e.i] and placed[e.j]]
         poses = optimize(n, initial, [(e.i, e.j, e.pose, e.information, e.loop) for e in inside], optimizer,
@@ -206,7 +229,9 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ValueError(f"n must be an integer >= 2 (clouds), got {n!r}")
     edges = list(edges)
-    check_pairs(n, [(e.i, e.j) for e in edges])
+    # a graph-seeded edge may join clouds whose registered edge was rejected: each kind once a pair
+    check_pairs(n, [(e.i, e.j) for e in edges if not e.graph])
+    check_pairs(n, [(e.i, e.j) for e in edges if e.graph])
     if translation_tolerance is None:
         voxels = [e.voxel_size for e in edges if e.voxel_size]
         if not voxels:
@@ -219,15 +244,29 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
         trusted[id(e)] = ("used", None) if why is None else ("rejected", why)
     distance = translation_tolerance / TRANSLATION_TOLERANCE_VOXELS * INLIER_VOXELS
     attempts = []
-    for order in CHAIN_ORDERS:
+
+    def attempt(order: str, first: Edge | None = None) -> None:
         for e in edges:
             e.status, e.reason = trusted[id(e)]
             e.residual_rotation = e.residual_translation = float("nan")
-        poses, placed = _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance)
+        poses, placed = _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance,
+                                    first)
         # the consensus: most clouds placed, then the most score agreeing with the poses
         support = (int(placed.sum()), sum(e.score for e in edges if e.status == "used"))
         attempts.append((support, order, poses, placed, [(e.status, e.reason, e.residual_rotation,
                                                           e.residual_translation) for e in edges]))
+
+    for order in CHAIN_ORDERS:
+        attempt(order)
+    # A scene's symmetry can give two consistent families of loop closures (a room turned by 90
+    # degrees); whichever the chains reach first wins the switching. So each of the
+    # best-scoring trusted loop closures also gets a start of its own, the neighbours chained
+    # from it first (on a synthetic room two wrong 0.97-0.99 closures beat three right 0.92-1.0
+    # ones from both chains).
+    challengers = sorted((e for e in edges if trusted[id(e)][0] == "used" and abs(e.i - e.j) >= LOOP_MIN_GAP),
+                         key=lambda e: -e.score)[:MAX_CHALLENGERS]
+    for e in challengers:
+        attempt("sequence", e)
     _, order, poses, placed, states = max(attempts, key=lambda a: a[0])
     for e, state in zip(edges, states):
         e.status, e.reason, e.residual_rotation, e.residual_translation = state
