@@ -130,3 +130,38 @@ def test_bad_outputs_are_refused_before_any_work(scans, tmp_path, capsys):
     assert not edges_file(tmp_path / "t.log").exists()
     assert main(["multiway", paths[0], "--out", str(tmp_path / "t.log")]) == 2
     assert "at least 2" in capsys.readouterr().err
+
+
+def test_no_refine_turns_every_icp_off_and_the_poses_stay_right(scans, first_run, tmp_path, monkeypatch, capsys):
+    import json
+
+    import gcnet.multiway.refine as refine
+
+    paths, sequence = scans
+    _, refined_out, _, _ = first_run
+    calls = []
+    original = refine._from_graph
+
+    def counting(*args, **kwargs):
+        calls.append(args[1:3])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(refine, "_from_graph", counting)
+    out = tmp_path / "trajectory.log"
+    assert main(["multiway", *paths, "--out", str(out), "--no-refine", "--quiet"]) == 0
+    assert calls == []  # no graph-seeded refinement
+    records = [json.loads(line) for line in edges_file(out).read_text().splitlines()]
+    assert len(records) == 6 and all(r["settings"]["refine"] is False for r in records)  # no pairwise ICP
+    refined = [json.loads(line) for line in edges_file(refined_out).read_text().splitlines()]
+    assert all(r["settings"]["refine"] is True for r in refined)
+    by_pair = {(r["i"], r["j"]): np.array(r["transformation"]) for r in refined}
+    assert any(not np.allclose(np.array(r["transformation"]), by_pair[(r["i"], r["j"])], atol=1e-6) for r in records)
+    for e in read_gt_log(out):  # the poses without any ICP are still right, only less polished
+        rre, rte = transformation_errors(e.T, sequence.poses[e.j])
+        assert rre < 3.0 and rte < 0.08
+    # and the default run did refine from the graph
+    calls.clear()
+    run_multiway_command(paths, tmp_path / "again.log", progress=False)
+    assert calls
+    assert main(["multiway", *paths, "--out", str(tmp_path / "x.log"), "--refine", "--no-refine"]) == 2
+    assert "--no-refine" in capsys.readouterr().err

@@ -15,6 +15,9 @@ The scans in acquisition order (any point format gcnet reads). Written, each ato
   (other scans, method or settings) are refused. ``<out stem>.lock`` keeps a second run out;
 * ``--merged``: the placed scans in scan 0's frame, voxelised at ``--voxel-size`` (default: the
   run's working voxel);
+* ``--no-refine``: no ICP anywhere (each pair's pose as its global registration gives it, and
+  no graph-seeded refinement); the edge records say ``refine: false`` in their settings, so a
+  journal of a refined run is not resumed by it;
 * ``--plot``: the pose graph (trusted edges green, switched-off ones red) and a top view of the
   merged scene.
 """
@@ -60,8 +63,11 @@ def _known_edges(records, scans, method: str, settings: dict, path: Path, arrays
 
 def run_multiway_command(scans, out, *, method: str = "fpfh-gc", scheduler=None, min_score: float = DEFAULT_MIN_SCORE,
                          optimizer: str = "gtsam", register_options: dict | None = None, merged=None,
-                         merged_voxel: float | None = None, plot=None, progress: bool = True):
-    """The command's work (see the module); returns the MultiwayResult."""
+                         merged_voxel: float | None = None, plot=None, progress: bool = True,
+                         refine_edges: bool = True):
+    """The command's work (see the module); returns the MultiwayResult. ``refine_edges``: the
+    graph-seeded refinement (:mod:`gcnet.multiway.refine`); it changes no edge record, so a
+    rerun with or without it resumes the same journal."""
     from .._pose_files import write_gt_log
     from ..batch import parse_scheduler
     from ..evaluation.records import append_record, json_safe, read_records
@@ -91,7 +97,7 @@ def run_multiway_command(scans, out, *, method: str = "fpfh-gc", scheduler=None,
         result = run_multiway(inputs, arrays, "auto", method=method, scheduler=scheduler, min_score=min_score,
                               optimizer=optimizer, progress=progress, rotation_tolerance=5.0,
                               translation_tolerance=None, max_loop_edges=None, options=pairwise, known=known,
-                              on_edge=record)
+                              on_edge=record, refine_edges=refine_edges)
         n = len(scans)
         write_gt_log(out, [(0, k, n, result.poses[k]) for k in range(n) if result.placed[k]])
         voxel = merged_voxel or pairwise.get("voxel_size") or float(
@@ -137,13 +143,17 @@ def run(args) -> int:
                    ("--plot", args.plot, PLOT_SUFFIXES, "picture")],
                   inputs=[(f"scan {k}", s) for k, s in enumerate(args.scans)])
     register_options = options.register_options(args)
+    if args.no_refine:
+        if args.refine:
+            raise ValueError("--refine and --no-refine contradict each other: give one")
+        register_options["refine"] = False
     if args.threads:
         register_options["num_threads"] = args.threads
     merged_voxel = register_options.get("voxel_size") if register_options.get("voxel_size") != "auto" else None
     result = run_multiway_command(args.scans, args.out, method=args.method, scheduler=args.scheduler,
                                   min_score=args.min_score, optimizer=args.optimizer,
                                   register_options=register_options, merged=args.merged, merged_voxel=merged_voxel,
-                                  plot=args.plot, progress=options.progress(args))
+                                  plot=args.plot, progress=options.progress(args), refine_edges=not args.no_refine)
     n = len(args.scans)
     print(f"{int(result.placed.sum())} of {n} scans placed; {len(result.used_edges)} edges used, "
           f"{len(result.rejected_edges)} rejected; poses in {args.out}, edges in {edges_file(args.out)}", file=sys.stderr)
@@ -171,6 +181,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--optimizer", default="gtsam", choices=("gtsam", "open3d"),
                    help="the pose-graph optimiser: GTSAM (the multiway extra) or Open3D's (the open3d extra)")
     options.add_method_options(p, factories=True)
+    p.add_argument("--no-refine", action="store_true",
+                   help="no point-to-plane ICP: neither each pair's polish (multiway's default is --refine) nor "
+                        "the refinement of the trusted edges from the optimised graph")
     add_scheduler(p)
     options.add_threads(p, help="threads per pair (default: in-process all cores; on Dask cores / tasks per worker)")
     options.add_quiet(p, shows="the progress bar over the edges on stderr")
