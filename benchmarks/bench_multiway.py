@@ -44,8 +44,9 @@ import numpy as np
 
 
 def chain(n: int, edges) -> np.ndarray:
-    """T_0_i from the (i, i+1) edges as they came; NaN from the first missing one on."""
-    by_pair = {(e.i, e.j): e.pose for e in edges}
+    """T_0_i from the registered (i, i+1) edges as their registrations gave them (the pairwise
+    pose, not the graph-seeded refinement's); NaN from the first missing one on."""
+    by_pair = {(e.i, e.j): e.pose if e.pairwise_pose is None else e.pairwise_pose for e in edges if not e.graph}
     poses = np.full((n, 4, 4), np.nan)
     poses[0] = np.eye(4)
     for i in range(n - 1):
@@ -100,13 +101,14 @@ def open3d_tutorial(clouds, voxel: float, seed: int) -> tuple[np.ndarray, float]
     return poses, time.perf_counter() - started
 
 
-def measure_sequence(kind: str, seed: int, scans: int) -> dict:
+def measure_sequence(kind: str, seed: int, scans: int, peer: dict | None = None) -> dict:
     import gcnet
     from gcnet.data.sequences import SEQUENCE_FUNCTIONS
     from gcnet.evaluation.trajectory import trajectory_errors
     from gcnet.methods.fpfh import auto_voxel_size
     from gcnet.multiway import solve_multiway
     from gcnet.multiway.edges import make_edge
+    from gcnet.multiway.register import refine_and_solve
 
     sequence = SEQUENCE_FUNCTIONS[kind](seed, scans)
     clouds = [c.astype(np.float64) for c in sequence.clouds]
@@ -121,19 +123,26 @@ def measure_sequence(kind: str, seed: int, scans: int) -> dict:
     wall = time.perf_counter() - started
     record["multiway"] = {**score(result.poses), "seconds": wall, "timings": result.timings,
                           "edges": len(result.edges), "rejected": len(result.rejected_edges),
-                          "rejected_disagreeing": sum("disagrees" in (e.reason or "") for e in result.rejected_edges)}
+                          "rejected_disagreeing": sum("disagrees" in (e.reason or "") for e in result.rejected_edges),
+                          "refined": result.refined, "graph_edges": result.graph_edges}
     record["chained"] = score(chain(scans, result.edges))
-    # the same registrations, solved with Open3D's optimiser (its information in frame i)
-    edges = [make_edge(e.i, e.j, e.pose, e.score, e.converged, e.registration_reason, e.voxel_size, clouds, "open3d")
-             for e in result.edges]
+    # the same registrations, solved and refined with Open3D's optimiser (its information in frame i)
+    edges = [make_edge(e.i, e.j, e.pose if e.pairwise_pose is None else e.pairwise_pose, e.score, e.converged,
+                       e.registration_reason, e.voxel_size, clouds, "open3d") for e in result.edges if not e.graph]
     started = time.perf_counter()
     other = solve_multiway(scans, edges, optimizer="open3d")
+    other = refine_and_solve(clouds, edges, other, min_score=other.min_score, optimizer="open3d",
+                             rotation_tolerance=other.tolerance[0], translation_tolerance=None, timings={},
+                             num_threads=THREADS)
     record["multiway_open3d_optimizer"] = {**score(other.poses), "optimisation_seconds": time.perf_counter() - started}
     record["multiway"]["optimisation_seconds"] = result.timings["optimisation"]
     voxel = float(np.median([e.voxel_size for e in result.edges if e.voxel_size]) if result.edges else
                   auto_voxel_size(clouds[0], clouds[1]))
-    poses, seconds = open3d_tutorial(clouds, voxel, seed)
-    record["open3d"] = {**score(poses), "seconds": seconds, "voxel": voxel}
+    if peer is not None and abs(peer["voxel"] - voxel) <= 1e-9 * voxel:
+        record["open3d"] = {**peer, "from_journal": True}  # the same scans, voxel and seed: the same pipeline
+    else:
+        poses, seconds = open3d_tutorial(clouds, voxel, seed)
+        record["open3d"] = {**score(poses), "seconds": seconds, "voxel": voxel}
     return record
 
 
@@ -163,19 +172,33 @@ def report(records: list[dict]) -> str:
     lines.append(timing.markdown_table(
         ["kind", "sequences", "method", "placed within rule", "placed at all", "ATE m (mean)", "ATE m (median)",
          "ATE m (worst)", "ATE deg (mean)", "s / sequence"], rows))
-    indoor = [r for r in records if r["kind"] == "indoor"]
-    if indoor:
-        t = [r["multiway"]["timings"] for r in indoor]
+    for kind in ("indoor", "street"):
+        group = [r for r in records if r["kind"] == kind]
+        if not group:
+            continue
+        t = [r["multiway"]["timings"] for r in group]
         total = _mean([x["total"] for x in t])
         lines.append("")
-        lines.append(f"Time of a {indoor[0]['scans']}-scan indoor multiway run (mean of {len(indoor)}): "
+        lines.append(f"Time of a {group[0]['scans']}-scan {kind} multiway run (mean of {len(group)}): "
                      f"{total:.1f} s; pairwise registration {100 * _mean([x['pairwise'] / x['total'] for x in t]):.1f} %, "
                      f"information matrices {100 * _mean([x['information'] / x['total'] for x in t]):.1f} %, "
-                     f"optimisation (GTSAM, with edge switching) {100 * _mean([x['optimisation'] / x['total'] for x in t]):.2f} %"
-                     f" ({_mean([x['optimisation'] for x in t]):.3f} s); edges per run "
-                     f"{_mean([r['multiway']['edges'] for r in indoor]):.1f}, switched off for disagreeing "
-                     f"{_mean([r['multiway']['rejected_disagreeing'] for r in indoor]):.1f}. Open3D's optimiser on the "
-                     f"same edges: {_mean([r['multiway_open3d_optimizer']['optimisation_seconds'] for r in indoor]):.3f} s.")
+                     f"graph-seeded refinement {100 * _mean([x.get('refinement', 0.0) / x['total'] for x in t]):.1f} % "
+                     f"({_mean([x.get('refinement', 0.0) for x in t]):.2f} s), "
+                     f"optimisation (GTSAM, both solves, with edge switching) "
+                     f"{100 * _mean([x['optimisation'] / x['total'] for x in t]):.2f} %"
+                     f" ({_mean([x['optimisation'] for x in t]):.3f} s, at most "
+                     f"{100 * max(x['optimisation'] / x['total'] for x in t):.2f} %); edges per run "
+                     f"{_mean([r['multiway']['edges'] for r in group]):.1f} (of them graph-seeded "
+                     f"{_mean([r['multiway'].get('graph_edges', 0) for r in group]):.1f}; registered edges refined "
+                     f"{_mean([r['multiway'].get('refined', 0) for r in group]):.1f}), switched off for disagreeing "
+                     f"{_mean([r['multiway']['rejected_disagreeing'] for r in group]):.1f}. Open3D's optimiser on the "
+                     f"same registrations (both solves and the refinement): "
+                     f"{_mean([r['multiway_open3d_optimizer']['optimisation_seconds'] for r in group]):.3f} s.")
+    peer = [r["name"] for r in records if r["open3d"].get("from_journal")]
+    if peer:
+        lines.append("")
+        lines.append(f"The Open3D tutorial's figures of {len(peer)} sequences come from the earlier journal given "
+                     "(--peer-journal: same scans, voxel and seed; its times are that run's).")
     return "\n".join(lines)
 
 
@@ -186,6 +209,9 @@ def main() -> int:
     parser.add_argument("--street", type=int, default=5, help="street sequences (default 5)")
     parser.add_argument("--scans", type=int, default=12, help="scans per sequence (default 12)")
     parser.add_argument("--seed", type=int, default=29000, help="first seed (default 29000: no test uses these)")
+    parser.add_argument("--peer-journal", type=Path, default=None,
+                        help="an earlier journal of the same seeds and scans: its Open3D tutorial records are taken "
+                             "where the voxel is the same (that pipeline does not depend on gcnet's changes)")
     args = parser.parse_args()
     if args.quick:
         args.indoor, args.street, args.scans = 1, 1, 9
@@ -198,12 +224,13 @@ def main() -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     journal = args.work / f"journal-{args.scans}.jsonl"
     done = {r["name"]: r for r in read_records(journal, repair=True)}
+    peers = {r["name"]: r["open3d"] for r in read_records(args.peer_journal)} if args.peer_journal else {}
     todo = [("indoor", args.seed + k) for k in range(args.indoor)] + \
            [("street", args.seed + 100 + k) for k in range(args.street)]
     for kind, seed in todo:
         if f"{kind}-{seed}" in done:
             continue
-        record = measure_sequence(kind, seed, args.scans)
+        record = measure_sequence(kind, seed, args.scans, peers.get(f"{kind}-{seed}"))
         append_record(journal, record)
         done[record["name"]] = record
         m, c, o = record["multiway"], record["chained"], record["open3d"]
