@@ -78,7 +78,8 @@ class MultiwayResult:
             ``rejected_edges``), each with its score, residual and reason.
         unplaced: {cloud index: why it could not be placed}.
         timings: seconds: "pairwise" (the registrations), "information" (the edges' information
-            matrices), "optimisation" (graph building, optimisation and edge switching), "total".
+            matrices), "refinement" (the graph-seeded refinement, when run), "optimisation" (graph building,
+            optimisation and edge switching; both solves), "total".
         optimizer: "gtsam" or "open3d"; min_score: the trust threshold;
         tolerance: (degrees, distance) beyond which an edge's residual switched it off.
         refined: how many edges the graph-seeded refinement replaced (0: none, or not run);
