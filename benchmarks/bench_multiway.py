@@ -163,7 +163,7 @@ def report(records: list[dict]) -> str:
                            ("chained", "gcnet chained (i, i+1)"), ("open3d", "Open3D multiway tutorial")):
             placed = sum(r[key]["within"] for r in group) / sum(r["scans"] - 1 for r in group)
             share_placed = sum(r[key]["placed"] for r in group) / sum(r["scans"] - 1 for r in group)
-            ate = [r[key]["ate_translation"] for r in group]
+            ate = [np.nan if r[key]["ate_translation"] is None else r[key]["ate_translation"] for r in group]
             worst = max((a for a in ate if np.isfinite(a)), default=float("nan"))
             rows.append([kind, str(len(group)), label, f"{100 * placed:.1f} %", f"{100 * share_placed:.1f} %",
                          f"{_mean(ate):.3f}", f"{np.nanmedian(ate):.3f}", f"{worst:.3f}",
@@ -219,7 +219,7 @@ def main() -> int:
     import open3d as o3d  # noqa: F401  (imported before the thread caps, so they apply)
 
     applied = timing.apply_threads(args.threads)
-    from gcnet.evaluation.records import append_record, read_records
+    from gcnet.evaluation.records import append_record, json_safe, read_records
 
     args.work.mkdir(parents=True, exist_ok=True)
     journal = args.work / f"journal-{args.scans}.jsonl"
@@ -231,12 +231,16 @@ def main() -> int:
         if f"{kind}-{seed}" in done:
             continue
         record = measure_sequence(kind, seed, args.scans, peers.get(f"{kind}-{seed}"))
+        record = json_safe(record)  # a NaN (an error over no placed scan) is null in the journal
         append_record(journal, record)
         done[record["name"]] = record
         m, c, o = record["multiway"], record["chained"], record["open3d"]
-        print(f"{record['name']}: multiway {m['within']}/{args.scans - 1} ATE {m['ate_translation']:.3f} m "
-              f"({m['seconds']:.1f} s) | chained {c['within']} ATE {c['ate_translation']:.3f} | open3d {o['within']} "
-              f"ATE {o['ate_translation']:.3f} ({o['seconds']:.1f} s)", flush=True)
+        def ate(part: dict) -> str:
+            return "-" if part["ate_translation"] is None else f"{part['ate_translation']:.3f}"
+
+        print(f"{record['name']}: multiway {m['within']}/{args.scans - 1} ATE {ate(m)} m "
+              f"({m['seconds']:.1f} s) | chained {c['within']} ATE {ate(c)} | open3d {o['within']} "
+              f"ATE {ate(o)} ({o['seconds']:.1f} s)", flush=True)
     records = [done[f"{k}-{s}"] for k, s in todo]
     body = (f"{timing.today()}, {timing.machine_line()}, {args.threads} threads ({'; '.join(applied)}), "
             f"a shared machine (other agents' jobs ran beside it: times are upper bounds). Fresh seeds "
