@@ -67,11 +67,12 @@ MAX_LOG_SCALE = math.log(4.0)
 # The frame origin is taken for the sensor when it lies within this many bounding-box diagonals
 # of the cloud (as gcnet.methods.fpfh.SENSOR_ORIGIN_REACH): farther, it is a map's origin.
 SENSOR_REACH = 1.0
-# The verification's searches (at most a few thousand queries of fixed-size samples) run on one
-# thread: on the 2-core AMD EPYC a second thread saved nothing on 1,000-30,000 queries against a
-# 3DMatch fragment and, with the spin import gcnet sets (GOMP_SPINCOUNT=10000) on a busy machine,
-# cost 13 ms a search (benchmarks/RESULTS.md, issue 25).
-SEARCH_THREADS = 1
+# The verification's searches run on the process's thread count (gcnet.set_num_threads), as the
+# rest of the registration: on the idle 2-core AMD EPYC that cuts a 3DMatch pair's verification
+# from 56-64 to 42-44 ms (median of 15 registrations, issue 25). On a machine busy with other
+# processes a second thread can cost more than it saves (OpenMP's spin-wait, GOMP_SPINCOUNT,
+# which import gcnet sets): there, gcnet.set_num_threads(1). The hits are the same at any count.
+SEARCH_THREADS = None
 
 
 def nearest_within(queries: np.ndarray, supports: np.ndarray, radius: float) -> np.ndarray:

@@ -70,7 +70,7 @@ flagged and 82-95 % of the right ones kept, under the 90 % targets on some seeds
 whatever the weights, where nothing can verify the pose (units, threshold, flat inliers), where
 the clouds look mirrored or scaled, and where the support is chance support.
 
-Cost: radius-capped searches on one thread (a turned pose's points lie far off the target, where
+Cost: radius-capped searches on the process's threads (a turned pose's points lie far off the target, where
 an uncapped kNN search visits most of the tree): one of 1,000 sampled points per judged pose for
 the settling (then four small ICP steps in numpy on the points within reach), a 3x3
 eigen-decomposition and sums over the nearest-neighbour distances the evaluation already
