@@ -191,10 +191,7 @@ def poses_free_space(src: np.ndarray, tgt: np.ndarray, poses: list, threshold: f
 
 def turn_about(axis: np.ndarray, degrees: float, centre: np.ndarray) -> np.ndarray:
     """4x4 rotation by ``degrees`` about the unit ``axis`` through ``centre`` (Rodrigues)."""
-    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    a = math.radians(degrees)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+    R = transforms.axis_angle(axis, math.radians(degrees))
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, centre - R @ centre
     return T

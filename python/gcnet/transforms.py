@@ -13,10 +13,13 @@ the argument at fault.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
     "RIGID_ATOL",
+    "axis_angle",
     "apply",
     "rotate",
     "invert",
@@ -213,6 +216,14 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def axis_angle(axis, angle: float) -> np.ndarray:
+    """(3, 3) float64 rotation by ``angle`` radians about ``axis`` ((3,), any non-zero length;
+    Rodrigues' formula)."""
+    x, y, z = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
 def euler_zyx(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:

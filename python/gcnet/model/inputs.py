@@ -52,7 +52,8 @@ import torch
 
 from .. import geometry
 from .._validation import as_points
-from ..transforms import apply, as_transform, compose, from_rotation_translation, invert, random_rotation, rotate
+from ..transforms import (apply, as_transform, axis_angle, compose, from_rotation_translation, invert, random_rotation,
+                          rotate)
 from .config import InputsConfig, as_config
 
 __all__ = [
@@ -94,13 +95,6 @@ def _cloud(value, name: str) -> np.ndarray:
     return pts
 
 
-def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` radians about the unit ``axis`` (Rodrigues)."""
-    x, y, z = axis
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
-
-
 def _augment_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarray:
     """A random rotation of at most ``max_degrees``: uniform over SO(3) from 180 degrees on, else
     a uniform random axis and an angle uniform in [0, max_degrees]."""
@@ -108,7 +102,7 @@ def _augment_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarra
         return random_rotation(rng)
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
-    return _axis_angle(axis, math.radians(rng.uniform(0.0, max_degrees)))
+    return axis_angle(axis, math.radians(rng.uniform(0.0, max_degrees)))
 
 
 # ------------------------------------------------------------------------------- level 0
