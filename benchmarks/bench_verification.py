@@ -22,7 +22,9 @@ Three steps, each a sub-command:
 Design seeds used while building the verification: 1000, 2000, 5000, 6000, 424242, 777001, and
 for issue 25 (free space, symmetric rivals, handedness and scale; the current model is fitted on
 them) 4242 and 4343, with seed 0 (the README's low-overlap example) looked at; fresh for its table:
-90210. Before issue 25: 1000, 2000, 5000, 6000, 424242 and 777001
+90210; then 31416 and 16180 (each fresh for its table, then looked at: the third round's 1,000
+free-space samples were chosen on 16180), and 57721 fresh for the third round's table.
+Before issue 25: 1000, 2000, 5000, 6000, 424242 and 777001
 (the current model is fitted on 777001, 60 pairs per kind and the real pairs, after the FPFH methods' normals came to
 face the sensor and fpfh-gc's radii became 8 / 5 / 3 voxels). The
 figures reported in RESULTS.md for the current model come from seeds the design never saw

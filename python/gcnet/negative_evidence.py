@@ -35,8 +35,11 @@ import numpy as np
 from . import transforms
 
 # Queries the free-space test samples, and how near a reference ray must pass a query point
-# (in inlier thresholds, at the query's depth) to count as having looked through it.
-FREE_SPACE_SAMPLES = 300
+# (in inlier thresholds, at the query's depth) to count as having looked through it. At 10-30 %
+# overlap only a few dozen of 300 samples were observed, and 2-3 violations more or less turned
+# verdicts (design seed 16180, indoor 10-30 %: with 1,000 samples 2 more wrong poses flagged and
+# 2 more right ones kept of 25 pairs); 1,000 cost 4-5 ms more per 3DMatch pair.
+FREE_SPACE_SAMPLES = 1000
 RAY_LATERAL = 0.5
 # A ray that ends this many thresholds beyond a query point looked through it. Several, because
 # a ray grazing a wall ends a little beyond a point on that wall.

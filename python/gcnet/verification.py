@@ -64,8 +64,8 @@ fitted on synthetic pairs of every band (indoor 30-100 % and 10-30 % overlap, Li
 the shared real pairs and pairs with no right pose, for both classical methods, so that among
 results with score ``s`` about a fraction ``s`` are correct (``benchmarks/bench_verification.py``
 fits it on its design seeds and measures it band by band on fresh seeds; the figures are in
-benchmarks/RESULTS.md: at 10-30 % overlap, on three fresh seeds, 71-100 % of the wrong poses are
-flagged and 82-95 % of the right ones kept, under the 90 % targets on some seeds; more elsewhere).
+benchmarks/RESULTS.md: at 10-30 % overlap, on four fresh seeds, 71-100 % of fpfh-gc's wrong poses
+are flagged and 82-100 % of the right ones kept, under the 90 % targets on some seeds; more elsewhere).
 ``converged`` is ``score >= min_score`` (default :data:`DEFAULT_MIN_SCORE`). The score is 0,
 whatever the weights, where nothing can verify the pose (units, threshold, flat inliers), where
 the clouds look mirrored or scaled, and where the support is chance support.
@@ -74,10 +74,10 @@ Cost: radius-capped searches on the process's threads (a turned pose's points li
 an uncapped kNN search visits most of the tree): one of 1,000 sampled points per judged pose for
 the settling (then four small ICP steps in numpy on the points within reach), a 3x3
 eigen-decomposition and sums over the nearest-neighbour distances the evaluation already
-computed; the free-space and chance tests searches of at most 300-400 points a pose; the
+computed; the free-space test searches of at most 1,000 points a pose and side, the chance test of 400; the
 handedness and scale fits two RANSAC runs of at most 1,000 draws; the symmetric rivals' screen
 27 turns on 100 points and the best 6 on 300; the runner-up search two RANSAC runs of at most
-3,000 draws. About 13,000 queries for a 3DMatch pair; the milliseconds and the share of the
+3,000 draws. About 17,000 queries for a 3DMatch pair; the milliseconds and the share of the
 registration time are in benchmarks/RESULTS.md (benchmarks/bench_verification.py).
 """
 
