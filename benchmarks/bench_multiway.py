@@ -124,11 +124,14 @@ def measure_sequence(kind: str, seed: int, scans: int, peer: dict | None = None)
     record["multiway"] = {**score(result.poses), "seconds": wall, "timings": result.timings,
                           "edges": len(result.edges), "rejected": len(result.rejected_edges),
                           "rejected_disagreeing": sum("disagrees" in (e.reason or "") for e in result.rejected_edges),
-                          "refined": result.refined, "graph_edges": result.graph_edges}
+                          "refined": result.refined, "graph_edges": result.graph_edges,
+                          "confirmed_candidates": [[e.i, e.j] for e in result.edges if e.candidate and e.status == "used"],
+                          "unplaced": {str(k): v for k, v in result.unplaced.items()}}
     record["chained"] = score(chain(scans, result.edges))
     # the same registrations, solved and refined with Open3D's optimiser (its information in frame i)
     edges = [make_edge(e.i, e.j, e.pose if e.pairwise_pose is None else e.pairwise_pose, e.score, e.converged,
-                       e.registration_reason, e.voxel_size, clouds, "open3d") for e in result.edges if not e.graph]
+                       e.registration_reason, e.voxel_size, clouds, "open3d", rivals=e.rivals)
+             for e in result.edges if not e.graph]
     started = time.perf_counter()
     other = solve_multiway(scans, edges, optimizer="open3d")
     other = refine_and_solve(clouds, edges, other, min_score=other.min_score, optimizer="open3d",
@@ -144,6 +147,21 @@ def measure_sequence(kind: str, seed: int, scans: int, peer: dict | None = None)
         poses, seconds = open3d_tutorial(clouds, voxel, seed)
         record["open3d"] = {**score(poses), "seconds": seconds, "voxel": voxel}
     return record
+
+
+def measure_open3d(kind: str, seed: int, scans: int) -> dict:
+    """Only Open3D's tutorial on one sequence, at the common voxel a multiway run uses: a record
+    for ``--peer-journal`` (its "open3d" part is what :func:`measure_sequence` would write)."""
+    from gcnet.data.sequences import SEQUENCE_FUNCTIONS
+    from gcnet.evaluation.trajectory import trajectory_errors
+    from gcnet.multiway.edges import common_voxel_size
+
+    sequence = SEQUENCE_FUNCTIONS[kind](seed, scans)
+    clouds = [c.astype(np.float64) for c in sequence.clouds]
+    voxel = common_voxel_size(clouds)
+    poses, seconds = open3d_tutorial(clouds, voxel, seed)
+    return {"name": f"{kind}-{seed}", "kind": kind, "seed": seed, "scans": scans,
+            "open3d": {**trajectory_errors(poses, sequence.poses, kind).to_dict(), "seconds": seconds, "voxel": voxel}}
 
 
 def _mean(values) -> float:
@@ -209,6 +227,12 @@ def main() -> int:
     parser.add_argument("--street", type=int, default=5, help="street sequences (default 5)")
     parser.add_argument("--scans", type=int, default=12, help="scans per sequence (default 12)")
     parser.add_argument("--seed", type=int, default=29000, help="first seed (default 29000: no test uses these)")
+    parser.add_argument("--street-seed", type=int, default=None,
+                        help="first street seed (default --seed + 100)")
+    parser.add_argument("--open3d-only", action="store_true",
+                        help="run only Open3D's tutorial pipeline (at gcnet's common voxel) and journal it in "
+                             "journal-open3d-SCANS.jsonl, for a later run's --peer-journal: it does not depend on "
+                             "gcnet's multiway code, so it can run before that code is final")
     parser.add_argument("--peer-journal", type=Path, default=None,
                         help="an earlier journal of the same seeds and scans: its Open3D tutorial records are taken "
                              "where the voxel is the same (that pipeline does not depend on gcnet's changes)")
@@ -222,13 +246,19 @@ def main() -> int:
     from gcnet.evaluation.records import append_record, json_safe, read_records
 
     args.work.mkdir(parents=True, exist_ok=True)
-    journal = args.work / f"journal-{args.scans}.jsonl"
+    journal = args.work / f"journal-{'open3d-' if args.open3d_only else ''}{args.scans}.jsonl"
     done = {r["name"]: r for r in read_records(journal, repair=True)}
     peers = {r["name"]: r["open3d"] for r in read_records(args.peer_journal)} if args.peer_journal else {}
+    street_seed = args.seed + 100 if args.street_seed is None else args.street_seed
     todo = [("indoor", args.seed + k) for k in range(args.indoor)] + \
-           [("street", args.seed + 100 + k) for k in range(args.street)]
+           [("street", street_seed + k) for k in range(args.street)]
     for kind, seed in todo:
         if f"{kind}-{seed}" in done:
+            continue
+        if args.open3d_only:
+            record = json_safe(measure_open3d(kind, seed, args.scans))
+            append_record(journal, record)
+            print(f"{record['name']}: open3d journalled ({record['open3d']['seconds']:.1f} s)", flush=True)
             continue
         record = measure_sequence(kind, seed, args.scans, peers.get(f"{kind}-{seed}"))
         record = json_safe(record)  # a NaN (an error over no placed scan) is null in the journal
@@ -241,10 +271,13 @@ def main() -> int:
         print(f"{record['name']}: multiway {m['within']}/{args.scans - 1} ATE {ate(m)} m "
               f"({m['seconds']:.1f} s) | chained {c['within']} ATE {ate(c)} | open3d {o['within']} "
               f"ATE {ate(o)} ({o['seconds']:.1f} s)", flush=True)
+    if args.open3d_only:
+        return 0
     records = [done[f"{k}-{s}"] for k, s in todo]
     body = (f"{timing.today()}, {timing.machine_line()}, {args.threads} threads ({'; '.join(applied)}), "
             f"a shared machine (other agents' jobs ran beside it: times are upper bounds). Fresh seeds "
-            f"{args.seed}.. (indoor) and {args.seed + 100}.. (street), {args.scans} scans each; "
+            f"{args.seed}.. (indoor) and {street_seed}.. (street), "
+            f"{args.scans} scans each; "
             f"`python benchmarks/bench_multiway.py --work DIR`.\n\n" + report(records))
     print(body)
     if not args.no_write:

@@ -35,6 +35,12 @@ def test_a_room_turned_90_degrees_is_not_converged_and_the_right_pose_is_kept():
     assert right.score > wrong.score + 0.3
     # The evidence the turn cannot fake: the furniture lands in space the target saw empty.
     assert wrong.evidence["free_space"] > 0.03 > right.evidence["free_space"]
+    # Every judged rival's pose is recorded (a pose graph settles them: gcnet.multiway.candidates),
+    # the best one's among them, and the turn back is one of them.
+    poses = wrong.evidence["symmetry_rival_poses"]
+    assert len(poses) == len(wrong.evidence["symmetry_rivals"]) >= 1
+    assert wrong.evidence["symmetry_rival"]["transformation"] in poses
+    assert min(transforms.transformation_errors(np.array(P), T_gt)[0] for P in poses) < 5.0
 
 
 def test_an_empty_square_room_is_a_coin_toss_between_its_turns():

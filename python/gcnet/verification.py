@@ -540,6 +540,9 @@ def verify_pose(
         # The one that fits best; all of them for the fit (bench_verification.py).
         evidence["symmetry_rival"] = max(candidates, key=lambda r: _geometry_logit(r["features"]))
         evidence["symmetry_rivals"] = [r["features"] for r in candidates]
+        # every judged rival's pose (unsettled), for a caller that can settle the ambiguity
+        # elsewhere (a pose graph: gcnet.multiway.candidates)
+        evidence["symmetry_rival_poses"] = [r["transformation"] for r in candidates]
     score = 0.0 if hard_rejection(evidence) else score_from_evidence(evidence)
     return _verdict(score, evidence, min_score)
 

@@ -57,7 +57,8 @@ def _known_edges(records, scans, method: str, settings: dict, path: Path, arrays
             raise ValueError(f"{path}: the record of edge ({i}, {j}) names other scans ({record.get('source')} -> "
                              f"{record.get('target')}): the scan list changed; use another --out")
         known[(i, j)] = make_edge(i, j, record["transformation"], record["score"], record["converged"],
-                                  record.get("reason"), record.get("voxel_size"), arrays, optimizer, record["seconds"])
+                                  record.get("reason"), record.get("voxel_size"), arrays, optimizer, record["seconds"],
+                                  record.get("rivals") or ())
     return known
 
 
@@ -92,7 +93,8 @@ def run_multiway_command(scans, out, *, method: str = "fpfh-gc", scheduler=None,
                                  "target": scans[edge.i], "method": method, "settings": settings,
                                  "converged": edge.converged, "score": json_safe(edge.score),
                                  "reason": edge.registration_reason, "transformation": json_safe(edge.pose),
-                                 "voxel_size": edge.voxel_size, "seconds": edge.seconds})
+                                 "voxel_size": edge.voxel_size, "seconds": edge.seconds,
+                                 "rivals": [json_safe(r) for r in edge.rivals]})
 
         result = run_multiway(inputs, arrays, "auto", method=method, scheduler=scheduler, min_score=min_score,
                               optimizer=optimizer, progress=progress, rotation_tolerance=5.0,

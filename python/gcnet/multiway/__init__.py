@@ -6,7 +6,9 @@
 * :func:`solve_multiway`: the same from edges already registered (:class:`Edge`);
 * modules: edges.py (which pairs; an edge from a pairwise result), information.py (an edge's
   information matrix), pose_graph.py (the optimisers behind one interface), solve.py (trust,
-  connect, optimise, switch off), result.py (Edge, MultiwayResult), register.py (the front door).
+  connect, optimise, switch off), candidates.py (untrusted edges into unplaced clouds that the graph
+  confirms), refine.py (the graph-seeded refinement), result.py (Edge, MultiwayResult), register.py
+  (the front door).
 """
 
 from __future__ import annotations

@@ -88,15 +88,16 @@ def loop_candidates(clouds, chained: np.ndarray, done, max_edges: int | None = N
 
 
 def make_edge(i: int, j: int, pose, score: float, converged: bool, reason, voxel_size, clouds, optimizer: str,
-              seconds: float = 0.0) -> Edge:
-    """An :class:`Edge` from a pairwise result (``pose`` = ``T_i_j``), its information matrix
+              seconds: float = 0.0, rivals=()) -> Edge:
+    """An :class:`Edge` from a pairwise result (``pose`` = ``T_i_j``; ``rivals`` the symmetric
+    rivals its verification judged, each a ``T_i_j``), its information matrix
     computed from the inliers of clouds[j] -> clouds[i] at ``INLIER_VOXELS`` voxels, in the
     frame ``optimizer`` perturbs (None, with the reason, when there are too few inliers): GTSAM's
     scaled as :mod:`.information` says, Open3D's the plain sum its tutorial uses."""
     pose = np.asarray(pose, dtype=np.float64)
     edge = Edge(int(i), int(j), pose, float(score), bool(converged), loop=abs(i - j) != 1,
                 voxel_size=float(voxel_size) if voxel_size else None, registration_reason=reason,
-                seconds=float(seconds))
+                seconds=float(seconds), rivals=[np.asarray(r, dtype=np.float64) for r in rivals or ()])
     if not (converged and np.isfinite(pose).all() and voxel_size):
         return edge
     sigma = INLIER_VOXELS * float(voxel_size)

@@ -36,7 +36,7 @@ from .information import MIN_INLIERS, inlier_points, information_matrix
 from .pose_graph import information_frame
 from .result import Edge
 
-__all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "REFINE_INLIER_VOXELS",
+__all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "edge_information", "REFINE_INLIER_VOXELS",
            "GRAPH_EDGE_MIN_FITNESS"]
 
 # Measured on design street seeds 29150-29151 (ATE after the second solve): 1.0 fine voxels gave
@@ -94,7 +94,7 @@ def _from_graph(fine: FineClouds, i: int, j: int, poses, tolerance, min_fitness:
     return None if len(in_j) < MIN_INLIERS else (T, in_j, in_i, float(icp.fitness))
 
 
-def _information(in_j, in_i, sigma: float, weight: float, optimizer: str) -> np.ndarray:
+def edge_information(in_j, in_i, sigma: float, weight: float, optimizer: str) -> np.ndarray:
     """As :func:`gcnet.multiway.edges.make_edge`: GTSAM's scaled sum in frame j, Open3D's plain sum in frame i."""
     if information_frame(optimizer) == "j":
         return information_matrix(in_j, sigma, weight=max(weight, 1e-3))
@@ -134,8 +134,9 @@ def refine_edges(clouds, edges, poses: np.ndarray, *, fine_voxel: float | FineCl
             kept += 1
             continue
         T, in_j, in_i, _ = found
-        e.pairwise_pose, e.pose = e.pose, T
-        e.information = _information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+        # the registration's pose stays the pairwise one (a confirmed candidate's is already kept)
+        e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
+        e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
         refined += 1
     return {"refined": refined, "kept": kept, "seconds": time.perf_counter() - started}
 
@@ -163,7 +164,7 @@ def graph_edges(clouds, edges, poses: np.ndarray, *, fine_voxel: float | FineClo
             if found is None:
                 continue
             T, in_j, in_i, fitness = found
-            out.append(Edge(i, j, T, fitness, True, _information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel,
+            out.append(Edge(i, j, T, fitness, True, edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel,
                                                                  1.0, optimizer),
                             loop=abs(i - j) != 1, voxel_size=voxel, graph=True))
     return out

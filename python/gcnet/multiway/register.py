@@ -17,11 +17,12 @@ import numpy as np
 from .._inputs import as_cloud
 from ..verification import DEFAULT_MIN_SCORE, check_min_score
 from .edges import ALL_PAIRS_UP_TO, VOXEL_METHODS, common_voxel_size, loop_candidates, make_edge, sequence_pairs
+from .candidates import confirm_candidates
 from .pose_graph import OPTIMIZERS
 from .refine import FineClouds, fine_voxel_size, graph_edges
 from .refine import refine_edges as refine_used_edges
 from .result import Edge, MultiwayResult
-from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway
+from .solve import DEFAULT_ROTATION_TOLERANCE, chain_poses, check_pairs, solve_multiway, trust_reason
 
 __all__ = ["register_multiway", "register_edges", "load_clouds", "run_multiway", "multiway_options", "refine_and_solve"]
 
@@ -53,8 +54,9 @@ def register_edges(inputs, arrays, pairs, *, method: str = "fpfh-gc", scheduler=
     for k, result, seconds in iter_register(tasks, method=method, scheduler=scheduler, **options):
         i, j = pairs[k]
         started = time.perf_counter()
+        rivals = (result.info.get("verification") or {}).get("symmetry_rival_poses") or ()
         edge = make_edge(i, j, result.transformation, result.score, result.converged, result.info.get("reason"),
-                         result.info.get("voxel_size"), arrays, optimizer, seconds)
+                         result.info.get("voxel_size"), arrays, optimizer, seconds, rivals)
         edge.information_seconds = time.perf_counter() - started
         edges.append(edge)
         if on_edge:
@@ -93,6 +95,9 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
             the optimised poses at the clouds' own spacing, add graph-seeded edges between the
             other placed pairs that overlap, and solve again (:mod:`gcnet.multiway.refine`); each
             refined edge keeps its pairwise pose in ``pairwise_pose``, a graph edge says ``graph``.
+            Before it, the untrusted edges into clouds left unplaced are candidates that the graph
+            may confirm (:mod:`gcnet.multiway.candidates`: two independent edges agreeing, never
+            one alone; ``Edge.candidate`` says why). False: neither (no ICP anywhere).
         **options: :func:`gcnet.register`'s options for every pair (``seed``, ``voxel_size``, ...).
             ``refine`` defaults to True here: a pose graph is only as good as its edges, and the
             point-to-plane polish halves the edges' errors on the synthetic sequences at no
@@ -177,20 +182,41 @@ def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: fl
 
 def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float, optimizer: str,
                      rotation_tolerance: float, translation_tolerance, timings: dict, num_threads=None) -> MultiwayResult:
-    """The graph-seeded refinement (:mod:`.refine`) after the first solve ``result`` of
-    ``edges`` (registered, updated in place): the trusted edges refined, graph edges added
-    between the other overlapping placed pairs, then the graph solved again on them all.
-    ``timings`` gets "refinement"; "optimisation" counts both solves."""
-    first_optimisation, started = result.timings["optimisation"], time.perf_counter()
+    """After the first solve ``result`` of ``edges`` (registered, updated in place): the
+    candidates (:mod:`.candidates`: untrusted edges into the unplaced clouds that the graph
+    confirms), solved again while they place more; then the graph-seeded refinement
+    (:mod:`.refine`: the trusted edges refined, graph edges added between the other overlapping
+    placed pairs) and the graph solved again on them all. ``timings`` gets "candidates" and
+    "refinement"; "optimisation" counts every solve."""
     fine = FineClouds(arrays, fine_voxel_size(arrays), num_threads)
+    optimisation = result.timings["optimisation"]
+    solve = dict(min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
+                 translation_tolerance=translation_tolerance)
+    started, notes, resolved = time.perf_counter(), {}, 0.0
+    while not result.placed.all():
+        confirmed, found = confirm_candidates(arrays, edges, result.poses, fine=fine, min_score=min_score,
+                                              trusted=lambda e: trust_reason(e, min_score) is None,
+                                              optimizer=optimizer, tolerance=result.tolerance)
+        notes.update(found)
+        if not confirmed:
+            break
+        placed = int(result.placed.sum())
+        result = solve_multiway(len(arrays), edges, **solve, timings={})
+        resolved += result.timings["optimisation"]
+        if int(result.placed.sum()) <= placed:
+            break
+    optimisation += resolved
+    timings = {**timings, "candidates": time.perf_counter() - started - resolved}
+    started = time.perf_counter()
     refinement = refine_used_edges(arrays, edges, result.poses, fine_voxel=fine, optimizer=optimizer,
                                    tolerance=result.tolerance)
     added = graph_edges(arrays, edges, result.poses, fine_voxel=fine, optimizer=optimizer, tolerance=result.tolerance)
-    timings = {**timings, "refinement": time.perf_counter() - started}
-    result = solve_multiway(len(arrays), list(edges) + added, min_score=min_score, optimizer=optimizer,
-                            rotation_tolerance=rotation_tolerance, translation_tolerance=translation_tolerance,
-                            timings=timings)
-    result.timings["optimisation"] += first_optimisation
-    result.timings["total"] += first_optimisation
+    timings["refinement"] = time.perf_counter() - started
+    result = solve_multiway(len(arrays), list(edges) + added, **solve, timings=timings)
+    result.timings["optimisation"] += optimisation
+    result.timings["total"] += optimisation
     result.refined, result.graph_edges = refinement["refined"], len(added)
+    for k, note in notes.items():
+        if k in result.unplaced:
+            result.unplaced[k] += f"; {note}"
     return result

@@ -32,7 +32,11 @@ class Edge:
             of its own but point-to-plane ICP from the optimised poses; its ``score`` is that ICP's
             fitness, not a verification score.
         pairwise_pose: the pairwise registration's ``T_i_j`` when the graph-seeded refinement
-            (:mod:`gcnet.multiway.refine`) replaced ``pose``; else None (``pose`` is the pairwise one).
+            (:mod:`gcnet.multiway.refine`) or a confirmed candidate (:mod:`gcnet.multiway.candidates`)
+            replaced ``pose``; else None (``pose`` is the pairwise one).
+        rivals: the symmetric rivals the pairwise verification judged (``T_i_j`` each, (4, 4)
+            float64, unsettled): what else the pair's scene could mean.
+        candidate: an untrusted edge the graph confirmed (:mod:`gcnet.multiway.candidates`): why, else None.
     """
 
     i: int
@@ -52,6 +56,8 @@ class Edge:
     information_seconds: float = 0.0
     pairwise_pose: np.ndarray | None = None
     graph: bool = False
+    rivals: list = field(default_factory=list)
+    candidate: str | None = None
 
     def to_dict(self) -> dict:
         return {"i": self.i, "j": self.j, "pose": self.pose.tolist(), "score": float(self.score),
@@ -59,7 +65,8 @@ class Edge:
                 "reason": self.reason, "registration_reason": self.registration_reason,
                 "residual_rotation": _num(self.residual_rotation),
                 "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds),
-                "graph": self.graph, "pairwise_pose": None if self.pairwise_pose is None else self.pairwise_pose.tolist()}
+                "graph": self.graph, "pairwise_pose": None if self.pairwise_pose is None else self.pairwise_pose.tolist(),
+                "rivals": [np.asarray(r).tolist() for r in self.rivals], "candidate": self.candidate}
 
 
 def _num(value: float):
@@ -78,8 +85,9 @@ class MultiwayResult:
             ``rejected_edges``), each with its score, residual and reason.
         unplaced: {cloud index: why it could not be placed}.
         timings: seconds: "pairwise" (the registrations), "information" (the edges' information
-            matrices), "refinement" (the graph-seeded refinement, when run), "optimisation" (graph building,
-            optimisation and edge switching; both solves), "total".
+            matrices), "candidates" (settling and confirming the candidate edges into unplaced clouds,
+            when the refinement runs), "refinement" (the graph-seeded refinement, when run),
+            "optimisation" (graph building, optimisation and edge switching; every solve), "total".
         optimizer: "gtsam" or "open3d"; min_score: the trust threshold;
         tolerance: (degrees, distance) beyond which an edge's residual switched it off.
         refined: how many edges the graph-seeded refinement replaced (0: none, or not run);
@@ -100,6 +108,12 @@ class MultiwayResult:
     @property
     def used_edges(self) -> list:
         return [e for e in self.edges if e.status == "used"]
+
+    @property
+    def confirmed_candidates(self) -> list:
+        """The used edges that the pairwise verification did not trust and the graph confirmed
+        (``Edge.candidate`` says why: :mod:`gcnet.multiway.candidates`)."""
+        return [e for e in self.edges if e.candidate and e.status == "used"]
 
     @property
     def rejected_edges(self) -> list:

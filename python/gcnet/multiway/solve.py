@@ -36,7 +36,7 @@ from .edges import INLIER_VOXELS, LOOP_MIN_GAP
 from .pose_graph import optimize
 from .result import Edge, MultiwayResult
 
-__all__ = ["solve_multiway", "chain_poses", "edge_residual", "DEFAULT_ROTATION_TOLERANCE"]
+__all__ = ["solve_multiway", "chain_poses", "edge_residual", "trust_reason", "DEFAULT_ROTATION_TOLERANCE"]
 
 DEFAULT_ROTATION_TOLERANCE = 5.0  # degrees
 TRANSLATION_TOLERANCE_VOXELS = 4.0  # an edge's translation residual beyond this many voxels disagrees
@@ -140,17 +140,18 @@ def _connected(edges, start: int = 0) -> set:
 
 def _weak_bridges(edges) -> Edge | None:
     """The lowest-scoring loop closure (``|i - j| >= LOOP_MIN_GAP``) scoring below
-    ``BRIDGE_MIN_SCORE`` without which some cloud loses its path to cloud 0, or None."""
+    ``BRIDGE_MIN_SCORE``, or confirmed candidate (:mod:`.candidates`: confirmed by another edge,
+    so alone it is not), without which some cloud loses its path to cloud 0, or None."""
     reached = _connected(edges)
-    weak = [e for e in edges if abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE
+    weak = [e for e in edges if (e.candidate or (abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE))
             and _connected([f for f in edges if f is not e]) != reached]
     return min(weak, key=lambda e: e.score, default=None)
 
 
-def _trust(edge: Edge, min_score: float) -> str | None:
+def trust_reason(edge: Edge, min_score: float) -> str | None:
     """Why an edge is no constraint, or None. A graph-seeded edge has no verification score: it
     was taken for agreeing with the graph (:func:`gcnet.multiway.refine.graph_edges`)."""
-    if edge.graph:
+    if edge.graph or edge.candidate:  # a candidate the graph confirmed (.candidates): its pose is the settled one
         return None if edge.information is not None else "no information matrix"
     if not edge.converged:
         return f"registration did not converge ({edge.registration_reason or 'no reason given'})"
@@ -202,7 +203,10 @@ def _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tole
         if weak is None:
             return poses, placed
         weak.status = "rejected"
-        weak.reason = (f"an unconfirmed loop closure: the only path between cloud 0 and the clouds beyond it, so "
+        weak.reason = ("a confirmed candidate left as the only path between cloud 0 and the clouds beyond it (the "
+                       "edge that confirmed it was switched off): one unconfirmed edge places nothing"
+                       if weak.candidate else
+                       f"an unconfirmed loop closure: the only path between cloud 0 and the clouds beyond it, so "
                        f"no residual can check it, and its score {weak.score:.3f} is below {BRIDGE_MIN_SCORE:g}")
 
 
@@ -240,7 +244,7 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
     started = time.perf_counter()
     trusted = {}
     for e in edges:
-        why = _trust(e, min_score)
+        why = trust_reason(e, min_score)
         trusted[id(e)] = ("used", None) if why is None else ("rejected", why)
     distance = translation_tolerance / TRANSLATION_TOLERANCE_VOXELS * INLIER_VOXELS
     attempts = []

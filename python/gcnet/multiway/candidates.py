@@ -1,0 +1,265 @@
+"""Candidate edges: what one pair cannot decide, the graph can (issue 29, round 3).
+
+A pairwise verification that finds a symmetric rival fitting as well as the pose (a room turned
+by 180 degrees), or a score just under ``min_score``, rightly refuses to trust the pair alone.
+In a pose graph that edge is a *candidate*: its pose and its symmetric rivals (the turns the
+verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm one of them.
+
+:func:`confirm_candidates` works on the clouds a solve left unplaced:
+
+1. the unplaced clouds fall into components joined by trusted edges (each component chained
+   from its lowest index, its *anchor*: the trusted edges fix it internally, only its place in
+   cloud 0's frame is missing);
+2. every edge with a pose between a placed cloud and the component is a candidate (an untrusted
+   one, or a trusted one the solve switched off); each of its hypotheses (the pose, each rival)
+   is settled on its pair by gcnet's point-to-plane ICP (at ``SETTLE_VOXELS`` working voxels,
+   then at the clouds' own spacing, as :mod:`.refine` does), says where the component's anchor
+   lies, and that placement is settled again with the whole component on all the placed clouds
+   at once (:class:`_Scene`: from ``SCENE_SETTLE_VOXELS`` working voxels down to the spacing),
+   which also measures how well it *coincides* with them (the share of points within the fine
+   distance, taken on whichever side is the one that must lie on the other's surfaces);
+3. the settled placements are grouped by agreement within the residual tolerance (distinct
+   placements, best coincidence first). The best is *confirmed* only where the hypotheses of two
+   or more independent candidate edges (different pairs) agree on it: the two edges and the
+   trusted paths on both sides close a cycle. One edge alone never places anything, however well
+   it coincides;
+4. a symmetric scene, or a street's repeating facades, can make several edges agree on a wrong
+   placement (on design street 29800 three edges agreed on one slid 11 m along the street). So the
+   confirmed best must also coincide ``DECISIVE_MARGIN`` times better than every other distinct
+   placement, confirmed or not: the whole scene breaks a symmetry one pair's overlap cannot (on
+   design room 29702 the right placement 0.50, the room turned 180 degrees 0.35). Else the
+   component stays unplaced and the note says why.
+
+The confirmed edges take their settled hypothesis as ``pose`` (the registration's in
+``pairwise_pose``), an information matrix from its inliers with the weight of ``min_score`` (the
+least a trusted edge weighs), and ``candidate`` says why; the caller solves the graph again,
+where the robust kernel and the residual switching still check them, and a confirmed candidate
+left as a cloud's only path to cloud 0 is switched off (:mod:`.solve`).
+
+Frames: clouds (N_k, 3) float arrays in their own frames; ``Edge.pose`` ``T_i_j``; ``poses``
+(n, 4, 4) float64 ``T_0_k`` with NaN rows for clouds not placed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import knn
+from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
+from .edges import INLIER_VOXELS
+from .information import MIN_INLIERS, inlier_points
+from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, edge_information
+from .result import Edge
+
+__all__ = ["confirm_candidates", "trusted_components", "SETTLE_VOXELS", "DECISIVE_MARGIN"]
+
+# The first settling step's correspondence distance, in working voxels: a global registration's
+# pose sits within its inlier distance (1.5 voxels) of the surfaces it found.
+SETTLE_VOXELS = INLIER_VOXELS
+# The scene settling's first step, in working voxels: the agreement tolerance (solve.py's
+# TRANSLATION_TOLERANCE_VOXELS), so that hypotheses that agree converge to one placement.
+SCENE_SETTLE_VOXELS = 4.0
+SCENE_ITERATIONS = 15  # per step of the scene settling (its three steps move a placement a few voxels)
+# A settled hypothesis needs this share of its source within the fine distance: a rival that
+# lands on nothing is no hypothesis.
+MIN_SETTLED_FITNESS = 0.1
+# The confirmed placement must coincide this many times better than any other distinct placement.
+DECISIVE_MARGIN = 1.1
+SCENE_SAMPLE = 1000  # points per cloud in the scene settling and its coincidence (speed: a share, not a count)
+
+
+def _placed(poses, k: int) -> bool:
+    return bool(np.isfinite(poses[k]).all())
+
+
+def trusted_components(n: int, edges, poses, trusted) -> list[tuple[list[int], dict]]:
+    """The unplaced clouds as components of trusted edges: [(members ascending, {member: T_anchor_member})],
+    the anchor the lowest member; ``trusted(edge)`` says whether an edge joins them."""
+    unplaced = [k for k in range(n) if not _placed(poses, k)]
+    links: dict[int, list[Edge]] = {}
+    for e in edges:
+        if trusted(e) and not _placed(poses, e.i) and not _placed(poses, e.j):
+            links.setdefault(e.i, []).append(e)
+            links.setdefault(e.j, []).append(e)
+    seen, out = set(), []
+    for anchor in unplaced:
+        if anchor in seen:
+            continue
+        chained, frontier = {anchor: np.eye(4)}, [anchor]
+        while frontier:
+            node = frontier.pop(0)
+            for e in sorted(links.get(node, []), key=lambda f: (abs(f.i - f.j), -f.score)):
+                other = e.j if e.i == node else e.i
+                if other not in chained:  # T_a_other = T_a_node @ T_node_other
+                    chained[other] = chained[node] @ (e.pose if node == e.i else invert(e.pose))
+                    frontier.append(other)
+        seen.update(chained)
+        out.append((sorted(chained), chained))
+    return out
+
+
+def _settle(fine: FineClouds, working_voxel: float, i: int, j: int, T: np.ndarray):
+    """T_i_j settled from ``T`` (two ICP steps, see the module): (T, fitness) or None."""
+    from ..estimation import icp_point_to_plane
+
+    (source, _), (target, normals) = fine[j], fine[i]
+    for distance in (SETTLE_VOXELS * working_voxel, REFINE_INLIER_VOXELS * fine.fine_voxel):
+        icp = icp_point_to_plane(source, target, normals, T, inlier_threshold=distance,
+                                 max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+        if not icp.converged:
+            return None
+        T = icp.transformation
+    return (T, float(icp.fitness)) if icp.fitness >= MIN_SETTLED_FITNESS else None
+
+
+def _agree(A, B, tolerance) -> tuple[bool, float, float]:
+    """Whether two anchor poses ``T_0_anchor`` agree: the motion between them, in the anchor's frame."""
+    motion = invert(A) @ B
+    rotation = float(relative_rotation_error(motion[:3, :3], np.eye(3)))
+    translation = float(relative_translation_error(motion[:3, 3], np.zeros(3)))
+    return rotation <= tolerance[0] and translation <= tolerance[1], rotation, translation
+
+
+class _Scene:
+    """The placed clouds merged in cloud 0's frame (sampled, with normals), to settle and judge a
+    component's placement on all of them at once."""
+
+    def __init__(self, fine: FineClouds, poses, working_voxel: float):
+        placed = [k for k in range(len(poses)) if _placed(poses, k)]
+        self.fine, self.working_voxel = fine, working_voxel
+        self.points = np.concatenate([apply(poses[k], _sample(fine[k][0])) for k in placed])
+        self.normals = np.concatenate([_sample(fine[k][1]) @ poses[k][:3, :3].T for k in placed])
+
+    def settle(self, members, chained, anchor_pose):
+        """(T_0_anchor settled by ICP of the whole component onto the placed clouds, the share of
+        the component's points within the fine distance there: its coincidence), or None."""
+        from ..estimation import icp_point_to_plane
+
+        component = np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members])
+        T, sigma = anchor_pose, REFINE_INLIER_VOXELS * self.fine.fine_voxel
+        for distance in (SCENE_SETTLE_VOXELS * self.working_voxel, SETTLE_VOXELS * self.working_voxel, sigma):
+            icp = icp_point_to_plane(component, self.points, self.normals, T, inlier_threshold=distance,
+                                     max_iterations=SCENE_ITERATIONS, num_threads=self.fine.num_threads)
+            if not icp.converged:
+                return None
+            T = icp.transformation
+        # both ways: a component far larger than the placed clouds (or smaller) is judged on the
+        # side that must lie on the other's surfaces
+        _, back = knn(self.points, apply(T, component), 1)
+        return T, max(float(icp.fitness), float(np.mean(back[:, 0] <= sigma)))
+
+
+def _sample(points):
+    return points[:: max(1, len(points) // SCENE_SAMPLE)]
+
+
+def _hypotheses(fine, working_voxel, e: Edge, poses, chained, scene: _Scene, members):
+    """[(edge, hypothesis index (0: its pose), T_0_anchor, coincidence)] of a candidate edge: each
+    hypothesis settled on its pair, then the component on the whole scene."""
+    out = []
+    for h, T in enumerate([e.pose, *e.rivals]):
+        settled = _settle(fine, working_voxel, e.i, e.j, np.asarray(T, dtype=np.float64))
+        if settled is None:
+            continue
+        # P_c from the placed side: P_j = P_i @ T_i_j, or P_i = P_j @ inv(T_i_j)
+        inside, P = (e.j, poses[e.i] @ settled[0]) if _placed(poses, e.i) else (e.i, poses[e.j] @ invert(settled[0]))
+        placement = scene.settle(members, chained, P @ invert(chained[inside]))
+        if placement is not None:
+            out.append((e, h, *placement))
+    return out
+
+
+def _clusters(items, tolerance) -> list[tuple[tuple, dict]]:
+    """The distinct placements, best coincidence first: [(its best item, {edge id: that edge's
+    best agreeing item})], each item in the first cluster whose best item it agrees with."""
+    clusters = []
+    for item in sorted(items, key=lambda it: -it[3]):
+        for seed, members in clusters:
+            if _agree(seed[2], item[2], tolerance)[0]:
+                members.setdefault(id(item[0]), item)
+                break
+        else:
+            clusters.append((item, {id(item[0]): item}))
+    return clusters
+
+
+def _from_placement(fine: FineClouds, e: Edge, start: np.ndarray):
+    """The edge's T_i_j by ICP at the fine distance from the placement's ``start``, its inliers."""
+    from ..estimation import icp_point_to_plane
+
+    sigma = REFINE_INLIER_VOXELS * fine.fine_voxel
+    (source, _), (target, normals) = fine[e.j], fine[e.i]
+    icp = icp_point_to_plane(source, target, normals, start, inlier_threshold=sigma,
+                             max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+    T = icp.transformation if icp.converged else start
+    return T, inlier_points(source, target, T, sigma), float(icp.fitness)
+
+
+def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, min_score: float, optimizer: str,
+                       tolerance: tuple[float, float]) -> tuple[list[Edge], dict]:
+    """Confirm candidate edges into the unplaced components (see the module).
+
+    Args:
+        clouds: the n clouds, (N_k, 3) float arrays in their own frames.
+        edges: the registered :class:`~gcnet.multiway.result.Edge` objects (graph-seeded ones are
+            ignored); the confirmed ones are updated in place.
+        poses: (n, 4, 4) float64 ``T_0_k`` of the last solve, NaN rows for clouds not placed.
+        fine: the clouds at the refinement's grid, with normals (:class:`~gcnet.multiway.refine.FineClouds`).
+        trusted: ``trusted(edge) -> bool``: whether an edge is a constraint (the solve's rule).
+        min_score: the trust threshold: a confirmed edge's information weight.
+        optimizer: whose information frame and scale ("gtsam" or "open3d").
+        tolerance: (degrees, distance): how close two hypotheses' placements must be to agree
+            (the solve's residual tolerance).
+
+    Returns:
+        (the edges confirmed, {unplaced cloud: what its candidates gave}); no edge confirmed for a
+        component that stays unplaced.
+    """
+    n = len(clouds)
+    voxels = [e.voxel_size for e in edges if e.voxel_size]
+    working_voxel = float(np.median(voxels)) if voxels else fine.fine_voxel
+    confirmed, notes = [], {}
+    scene = _Scene(fine, poses, working_voxel)
+    for members, chained in trusted_components(n, edges, poses, trusted):
+        inside = set(members)
+        crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
+                    ((e.i in inside and _placed(poses, e.j)) or (e.j in inside and _placed(poses, e.i)))]
+        items = [it for e in crossing for it in _hypotheses(fine, working_voxel, e, poses, chained, scene, members)]
+        clusters = _clusters(items, tolerance)
+        label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
+        edge_names = ", ".join(f"({e.i}, {e.j})" for e in crossing)
+        if not clusters:
+            what = (f"none of the hypotheses of its {len(crossing)} candidate edges ({edge_names}) settles"
+                    if crossing else "no candidate edge")
+            notes.update({m: f"candidates of {label}: {what}" for m in members})
+            continue
+        (seed, agreeing), runner_up = clusters[0], (clusters[1][0][3] if len(clusters) > 1 else 0.0)
+        if len(agreeing) < 2:
+            others = (f"which no other of its {len(crossing)} candidate edges confirms" if len(crossing) > 1 else
+                      "its only candidate edge: nothing confirms it")
+            notes.update({m: (f"candidates of {label}: the best placement (coincidence {seed[3]:.2f} with the placed "
+                              f"clouds) rests on one edge, ({seed[0].i}, {seed[0].j}), {others}: not placed")
+                          for m in members})
+            continue
+        if seed[3] < DECISIVE_MARGIN * runner_up:
+            notes.update({m: (f"candidates of {label}: the placement that edges "
+                              f"{', '.join(f'({it[0].i}, {it[0].j})' for it in agreeing.values())} agree on coincides "
+                              f"{seed[3]:.2f} with the placed clouds, another placement {runner_up:.2f}: the scene "
+                              f"cannot tell them apart (margin {DECISIVE_MARGIN:g}), not placed") for m in members})
+            continue
+        names = ", ".join(f"({it[0].i}, {it[0].j})" for it in agreeing.values())
+        placement = {m: seed[2] @ chained[m] for m in members}  # T_0_m at the confirmed placement
+        for e, h, _, _ in agreeing.values():
+            P = {k: placement.get(k, poses[k]) for k in (e.i, e.j)}
+            T, (in_j, in_i), fitness = _from_placement(fine, e, invert(P[e.i]) @ P[e.j])
+            if len(in_j) < MIN_INLIERS:
+                continue
+            what = "its pose" if h == 0 else f"its symmetric rival {h}"
+            e.pairwise_pose, e.pose = e.pose, T
+            e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, min_score, optimizer)
+            e.candidate = (f"confirmed candidate: {what}, settled, places {label} where the hypotheses of edges "
+                           f"{names} agree (tolerance {tolerance[0]:g} deg, {tolerance[1]:.3g}); that placement "
+                           f"coincides {seed[3]:.2f} with the placed clouds, the next distinct one {runner_up:.2f}; "
+                           f"the edge's ICP from it: fitness {fitness:.2f}")
+            confirmed.append(e)
+    return confirmed, notes
