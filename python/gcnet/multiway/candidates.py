@@ -31,8 +31,10 @@ verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm 
    component stays unplaced and the note says why.
 
 The confirmed edges take their settled hypothesis as ``pose`` (the registration's in
-``pairwise_pose``), an information matrix from its inliers with the weight of ``min_score`` (the
-least a trusted edge weighs), and ``candidate`` says why; the caller solves the graph again,
+``pairwise_pose``), an information matrix from its inliers weighted by its own score as every
+edge's is (a wall-only overlap's point-to-point information overstates how sure it is: weighted
+0.5 instead, design room 29702's loop closure (0, 11), 1 degree off, bent the trajectory from 0.027
+to 0.050 m ATE), and ``candidate`` says why; the caller solves the graph again,
 where the robust kernel and the residual switching still check them, and a confirmed candidate
 left as a cloud's only path to cloud 0 is switched off (:mod:`.solve`).
 
@@ -195,7 +197,7 @@ def _from_placement(fine: FineClouds, e: Edge, start: np.ndarray):
     return T, inlier_points(source, target, T, sigma), float(icp.fitness)
 
 
-def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, min_score: float, optimizer: str,
+def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optimizer: str,
                        tolerance: tuple[float, float]) -> tuple[list[Edge], dict]:
     """Confirm candidate edges into the unplaced components (see the module).
 
@@ -206,7 +208,6 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, min_s
         poses: (n, 4, 4) float64 ``T_0_k`` of the last solve, NaN rows for clouds not placed.
         fine: the clouds at the refinement's grid, with normals (:class:`~gcnet.multiway.refine.FineClouds`).
         trusted: ``trusted(edge) -> bool``: whether an edge is a constraint (the solve's rule).
-        min_score: the trust threshold: a confirmed edge's information weight.
         optimizer: whose information frame and scale ("gtsam" or "open3d").
         tolerance: (degrees, distance): how close two hypotheses' placements must be to agree
             (the solve's residual tolerance).
@@ -256,7 +257,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, min_s
                 continue
             what = "its pose" if h == 0 else f"its symmetric rival {h}"
             e.pairwise_pose, e.pose = e.pose, T
-            e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, min_score, optimizer)
+            e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
             e.candidate = (f"confirmed candidate: {what}, settled, places {label} where the hypotheses of edges "
                            f"{names} agree (tolerance {tolerance[0]:g} deg, {tolerance[1]:.3g}); that placement "
                            f"coincides {seed[3]:.2f} with the placed clouds, the next distinct one {runner_up:.2f}; "

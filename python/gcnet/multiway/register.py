@@ -194,7 +194,7 @@ def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float,
                  translation_tolerance=translation_tolerance)
     started, notes, resolved = time.perf_counter(), {}, 0.0
     while not result.placed.all():
-        confirmed, found = confirm_candidates(arrays, edges, result.poses, fine=fine, min_score=min_score,
+        confirmed, found = confirm_candidates(arrays, edges, result.poses, fine=fine,
                                               trusted=lambda e: trust_reason(e, min_score) is None,
                                               optimizer=optimizer, tolerance=result.tolerance)
         notes.update(found)
