@@ -264,6 +264,8 @@ def main() -> int:
             append_record(journal, record)
             print(f"{record['name']}: open3d journalled ({record['open3d']['seconds']:.1f} s)", flush=True)
             continue
+        if args.peer_journal and f"{kind}-{seed}" not in peers:  # an --open3d-only run may still be writing it
+            peers = {r["name"]: r["open3d"] for r in read_records(args.peer_journal)}
         record = measure_sequence(kind, seed, args.scans, peers.get(f"{kind}-{seed}"))
         record = json_safe(record)  # a NaN (an error over no placed scan) is null in the journal
         append_record(journal, record)
