@@ -127,6 +127,16 @@ def test_solve_multiway_trusts_by_score_and_reports_the_reason(sequence):
     assert "score 0.200 below min_score 0.5" in edges[2].reason and "(2, 3)" in result.unplaced[3]
 
 
+def test_an_unplaced_clouds_trusted_edge_to_another_unplaced_one_says_so(sequence):
+    rng = np.random.default_rng(2)
+    edges = _exact_edges(sequence, [(0, 1), (1, 2), (2, 3)], "gtsam", rng)
+    edges[1].score = 0.2  # (1, 2) below min_score: 2 and 3 are joined to each other only
+    result = solve_multiway(4, edges, min_score=0.5)
+    assert result.placed.tolist() == [True, True, False, False]
+    assert "(2, 3): trusted, but to a cloud not placed either" in result.unplaced[3]
+    assert "None" not in result.unplaced[3] and "(1, 2): score 0.200 below" in result.unplaced[2]
+
+
 def test_information_matrix_against_a_closed_form():
     # points on the three axes at distance 1: sum G^T G is diagonal-ish and known by hand
     points = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1]] * 4, dtype=float)

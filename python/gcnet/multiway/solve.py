@@ -280,7 +280,9 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
     unplaced = {}
     for k in np.flatnonzero(~placed).tolist():
         own = [e for e in edges if k in (e.i, e.j)]
-        why = "; ".join(f"({e.i}, {e.j}): {e.reason}" for e in own) or "no edge"
+        # a trusted edge here joins it only to other clouds not placed (it has no reason of its own)
+        why = "; ".join(f"({e.i}, {e.j}): {e.reason or 'trusted, but to a cloud not placed either'}"
+                        for e in own) or "no edge"
         unplaced[k] = f"no trusted edges connect it to cloud 0 (its edges: {why})"
     timings = dict(timings or {})
     timings["optimisation"] = time.perf_counter() - started
