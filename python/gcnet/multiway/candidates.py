@@ -27,7 +27,7 @@ verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm 
    placement (on design street 29800 three edges agreed on one slid 11 m along the street). So the
    confirmed best must also coincide ``DECISIVE_MARGIN`` times better than every other distinct
    placement, confirmed or not: the whole scene breaks a symmetry one pair's overlap cannot (on
-   design room 29702 the right placement 0.50, the room turned 180 degrees 0.35). Else the
+   design room 29702 the right placement 0.50, the next distinct one 0.35). Else the
    component stays unplaced and the note says why.
 
 The confirmed edges take their settled hypothesis as ``pose`` (the registration's in
