@@ -93,8 +93,17 @@ def test_a_rerun_registers_only_the_missing_edges(scans, first_run, tmp_path, mo
     assert np.allclose(result.poses, np.stack([e.T for e in read_gt_log(out)]), atol=1e-9)
     # a third run has nothing left to register
     calls.clear()
-    run_multiway_command(paths, resumed, progress=False)  # as the CLI: only options given
+    again = run_multiway_command(paths, resumed, progress=False)  # as the CLI: only options given
     assert calls == []
+    # the symmetric rivals each registration's verification judged are journalled and come back
+    # (a resumed run's candidates need them: gcnet.multiway.candidates)
+    import json
+
+    recorded = {(r["i"], r["j"]): r["rivals"] for r in map(json.loads, lines[:3])}
+    assert any(recorded.values())
+    for e in again.edges:
+        if (e.i, e.j) in recorded and not e.graph:
+            assert np.allclose(np.array(e.rivals).reshape(-1, 4, 4), np.array(recorded[(e.i, e.j)]).reshape(-1, 4, 4))
 
 
 def test_another_runs_journal_is_refused(scans, first_run, tmp_path):
