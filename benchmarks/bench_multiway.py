@@ -4,6 +4,9 @@
     python benchmarks/bench_multiway.py --work /tmp/bench-multiway                 # 10 indoor + 5 street sequences
     python benchmarks/bench_multiway.py --work /tmp/bench-multiway-q --quick --no-write   # 1 + 1: checks that it runs
     python benchmarks/bench_multiway.py --work W --indoor 20 --street 10 --scans 16 --seed 29500
+    python benchmarks/bench_multiway.py --work W --seed 29900 --street-seed 29950 --open3d-only   # the peer first,
+    python benchmarks/bench_multiway.py --work W --seed 29900 --street-seed 29950 \
+        --peer-journal W/journal-open3d-12.jsonl                                    # then gcnet on the same scans
 
 Sequences come from :mod:`gcnet.data.sequences` on fresh seeds (``--seed`` + k, never a test's
 seed): indoor loops of a depth camera through a room, and drives along a street, each of
