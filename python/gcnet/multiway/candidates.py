@@ -256,7 +256,8 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
             if len(in_j) < MIN_INLIERS:
                 continue
             what = "its pose" if h == 0 else f"its symmetric rival {h}"
-            e.pairwise_pose, e.pose = e.pose, T
+            # the registration's pose is kept (an edge confirmed before, then switched off, already has it)
+            e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
             e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
             e.candidate = (f"confirmed candidate: {what}, settled, places {label} where the hypotheses of edges "
                            f"{names} agree (tolerance {tolerance[0]:g} deg, {tolerance[1]:.3g}); that placement "
