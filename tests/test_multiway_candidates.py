@@ -17,7 +17,8 @@ from gcnet.multiway.candidates import trusted_components
 from gcnet.multiway.edges import make_edge
 from gcnet.multiway.register import refine_and_solve
 from gcnet.multiway.solve import trust_reason
-from gcnet.transforms import euler_zyx, from_rotation_translation, invert, transformation_errors
+from gcnet.transforms import euler_zyx, from_rotation_translation, transformation_errors
+from sequence_edges import jitter, truth
 
 pytest.importorskip("gtsam")
 
@@ -36,27 +37,19 @@ def clouds(sequence):
     return [c.astype(np.float64) for c in sequence.clouds]
 
 
-def _truth(sequence, i, j):
-    return invert(sequence.poses[i]) @ sequence.poses[j]
-
-
-def _jitter(rng, deg=0.5, m=0.01):
-    return from_rotation_translation(euler_zyx(*np.radians(rng.normal(0, deg, 3))), rng.normal(0, m, 3))
-
-
 def _turned(sequence, i, j):
     """T_i_j with cloud j turned 90 degrees about its camera's vertical axis (OpenCV: y down),
     through the middle of its points: what a room's symmetry offers as a rival."""
     turn = from_rotation_translation(euler_zyx(0.0, np.radians(90), 0.0), (0.0, 0.0, 0.0))
     centre = np.mean(sequence.clouds[j], axis=0)
     about = from_rotation_translation(np.eye(3), centre) @ turn @ from_rotation_translation(np.eye(3), -centre)
-    return _truth(sequence, i, j) @ about
+    return truth(sequence, i, j) @ about
 
 
 def _edges(sequence, clouds, into_last, rng):
     """Trusted (i, i+1), (i, i+2) among clouds 0..LAST-1, plus the untrusted ``into_last``
     [(i, pose T_i_LAST, rivals, score)]."""
-    edges = [make_edge(i, j, _truth(sequence, i, j) @ _jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
+    edges = [make_edge(i, j, truth(sequence, i, j) @ jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
              for d in (1, 2) for i in range(LAST - d) for j in [i + d]]
     for i, pose, rivals, score in into_last:
         edges.append(make_edge(i, LAST, pose, score, False, SYMMETRIC, 0.05, clouds, "gtsam", rivals=rivals))
@@ -73,9 +66,9 @@ def test_a_turned_edge_whose_rival_is_right_is_confirmed_by_a_cycle(sequence, cl
     rng = np.random.default_rng(0)
     # (4, 5): the registration's pose is the 90-degree turn, its symmetric rival (unsettled, off by
     # the jitter) the truth; (3, 5): the right pose, just under min_score. Each alone places nothing.
-    turned = [(LAST - 1, _turned(sequence, LAST - 1, LAST), [_truth(sequence, LAST - 1, LAST) @ _jitter(rng, 1.0, 0.02)],
+    turned = [(LAST - 1, _turned(sequence, LAST - 1, LAST), [truth(sequence, LAST - 1, LAST) @ jitter(rng, 1.0, 0.02)],
                0.45),
-              (LAST - 2, _truth(sequence, LAST - 2, LAST) @ _jitter(rng, 1.0, 0.02), [], 0.40)]
+              (LAST - 2, truth(sequence, LAST - 2, LAST) @ jitter(rng, 1.0, 0.02), [], 0.40)]
     edges = _edges(sequence, clouds, turned, rng)
     first, result = _solve(clouds, edges)
     assert not first.placed[LAST]  # the oracle can fail: without the candidates the cloud is not placed
@@ -89,8 +82,8 @@ def test_a_turned_edge_whose_rival_is_right_is_confirmed_by_a_cycle(sequence, cl
     assert f"({LAST - 2}, {LAST})" in rival.candidate and "agree" in rival.candidate
     # the edge now holds the settled rival, the registration's turned pose is kept beside it
     assert np.array_equal(rival.pairwise_pose, turned[0][1])
-    assert transformation_errors(rival.pose, _truth(sequence, LAST - 1, LAST))[0] < 1.0
-    assert transformation_errors(rival.pairwise_pose, _truth(sequence, LAST - 1, LAST))[0] > 80
+    assert transformation_errors(rival.pose, truth(sequence, LAST - 1, LAST))[0] < 1.0
+    assert transformation_errors(rival.pairwise_pose, truth(sequence, LAST - 1, LAST))[0] > 80
 
 
 def test_without_the_right_rival_one_edge_does_not_place_the_cloud(sequence, clouds):
@@ -98,7 +91,7 @@ def test_without_the_right_rival_one_edge_does_not_place_the_cloud(sequence, clo
     cloud stays unplaced, and the reason says so."""
     rng = np.random.default_rng(0)
     turned = [(LAST - 1, _turned(sequence, LAST - 1, LAST), [], 0.45),
-              (LAST - 2, _truth(sequence, LAST - 2, LAST) @ _jitter(rng, 1.0, 0.02), [], 0.40)]
+              (LAST - 2, truth(sequence, LAST - 2, LAST) @ jitter(rng, 1.0, 0.02), [], 0.40)]
     _, result = _solve(clouds, _edges(sequence, clouds, turned, rng))
     assert result.placed[:LAST].all() and not result.placed[LAST]
     assert np.isnan(result.poses[LAST]).all() and not result.confirmed_candidates
@@ -108,7 +101,7 @@ def test_without_the_right_rival_one_edge_does_not_place_the_cloud(sequence, clo
 def test_a_cloud_whose_only_edge_is_ambiguous_stays_unplaced_with_its_reason(sequence, clouds):
     # its only edge is even right (the truth, a little off): one unconfirmed edge is not enough
     rng = np.random.default_rng(1)
-    only = [(LAST - 1, _truth(sequence, LAST - 1, LAST) @ _jitter(rng, 1.0, 0.02), [_turned(sequence, LAST - 1, LAST)],
+    only = [(LAST - 1, truth(sequence, LAST - 1, LAST) @ jitter(rng, 1.0, 0.02), [_turned(sequence, LAST - 1, LAST)],
              0.45)]
     _, result = _solve(clouds, _edges(sequence, clouds, only, rng))
     assert result.placed.tolist() == [True] * LAST + [False]
@@ -120,22 +113,22 @@ def test_a_cloud_whose_only_edge_is_ambiguous_stays_unplaced_with_its_reason(seq
 
 def test_trusted_components_chain_the_unplaced_clouds_from_their_anchor(sequence, clouds):
     rng = np.random.default_rng(2)
-    edges = [make_edge(i, j, _truth(sequence, i, j), 0.9, True, None, 0.05, clouds, "gtsam")
+    edges = [make_edge(i, j, truth(sequence, i, j), 0.9, True, None, 0.05, clouds, "gtsam")
              for i, j in [(0, 1), (2, 3), (3, 4), (2, 4)]]
-    edges.append(make_edge(1, 2, _truth(sequence, 1, 2) @ _jitter(rng), 0.2, True, None, 0.05, clouds, "gtsam"))
+    edges.append(make_edge(1, 2, truth(sequence, 1, 2) @ jitter(rng), 0.2, True, None, 0.05, clouds, "gtsam"))
     poses = np.full((N, 4, 4), np.nan)
     poses[0], poses[1] = np.eye(4), sequence.poses[1]
     components = trusted_components(N, edges, poses, lambda e: trust_reason(e, 0.5) is None)
     assert [members for members, _ in components] == [[2, 3, 4], [5]]
     members, chained = components[0]
     for m in members:  # T_anchor_m = inv(P_2) @ P_m, exactly: the edges are the truth
-        assert np.allclose(chained[m], _truth(sequence, 2, m), atol=1e-9)
+        assert np.allclose(chained[m], truth(sequence, 2, m), atol=1e-9)
 
 
 def test_a_confirmed_candidate_left_alone_is_switched_off(sequence, clouds):
     """The bridge rule: a confirmed candidate whose partner is gone is one unconfirmed edge."""
     rng = np.random.default_rng(3)
-    edges = [make_edge(i, i + 1, _truth(sequence, i, i + 1) @ _jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
+    edges = [make_edge(i, i + 1, truth(sequence, i, i + 1) @ jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
              for i in range(3)]
     edges[-1].candidate = "confirmed candidate: (test)"
     edges[-1].score, edges[-1].converged = 0.3, False

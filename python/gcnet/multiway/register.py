@@ -17,6 +17,7 @@ import numpy as np
 from .._inputs import as_cloud
 from ..verification import DEFAULT_MIN_SCORE, check_min_score
 from .edges import ALL_PAIRS_UP_TO, VOXEL_METHODS, common_voxel_size, loop_candidates, make_edge, sequence_pairs
+from .ambiguity import judge_blocks
 from .candidates import confirm_candidates
 from .pose_graph import OPTIMIZERS
 from .refine import FineClouds, fine_voxel_size, graph_edges
@@ -182,7 +183,9 @@ def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: fl
 
 def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float, optimizer: str,
                      rotation_tolerance: float, translation_tolerance, timings: dict, num_threads=None) -> MultiwayResult:
-    """After the first solve ``result`` of ``edges`` (registered, updated in place): the
+    """After the first solve ``result`` of ``edges`` (registered, updated in place): the blocks
+    whose trusted edges disagree, or that rest on one edge into cloud 0, judged on the whole
+    scene (:mod:`.ambiguity`) and solved again where that changed an edge; the
     candidates (:mod:`.candidates`: untrusted edges into the unplaced clouds that the graph
     confirms), solved again while they place more; then the graph-seeded refinement
     (:mod:`.refine`: the trusted edges refined, graph edges added between the other overlapping
@@ -193,9 +196,17 @@ def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float,
     solve = dict(min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
                  translation_tolerance=translation_tolerance)
     started, notes, resolved = time.perf_counter(), {}, 0.0
+
+    def trusted(e: Edge) -> bool:
+        return trust_reason(e, min_score) is None
+
+    if judge_blocks(arrays, edges, result.poses, result.placed, fine=fine, trusted=trusted, optimizer=optimizer,
+                    tolerance=result.tolerance):
+        result = solve_multiway(len(arrays), edges, **solve, timings={})
+        resolved += result.timings["optimisation"]
     while not result.placed.all():
         confirmed, found = confirm_candidates(arrays, edges, result.poses, fine=fine,
-                                              trusted=lambda e: trust_reason(e, min_score) is None,
+                                              trusted=trusted,
                                               optimizer=optimizer, tolerance=result.tolerance)
         notes.update(found)
         if not confirmed:

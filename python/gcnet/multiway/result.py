@@ -37,6 +37,10 @@ class Edge:
         rivals: the symmetric rivals the pairwise verification judged (``T_i_j`` each, (4, 4)
             float64, unsettled): what else the pair's scene could mean.
         candidate: an untrusted edge the graph confirmed (:mod:`gcnet.multiway.candidates`): why, else None.
+        scene: the edge whose placement of a block the whole scene chose among the disagreeing
+            ones (:mod:`gcnet.multiway.ambiguity`): why, else None.
+        excluded: why the whole scene's judgement of a block took this trusted edge out of the
+            graph (it disagrees with the placement chosen, or no placement clearly won), else None.
     """
 
     i: int
@@ -58,6 +62,8 @@ class Edge:
     graph: bool = False
     rivals: list = field(default_factory=list)
     candidate: str | None = None
+    scene: str | None = None
+    excluded: str | None = None
 
     def to_dict(self) -> dict:
         return {"i": self.i, "j": self.j, "pose": self.pose.tolist(), "score": float(self.score),
@@ -66,7 +72,8 @@ class Edge:
                 "residual_rotation": _num(self.residual_rotation),
                 "residual_translation": _num(self.residual_translation), "seconds": float(self.seconds),
                 "graph": self.graph, "pairwise_pose": None if self.pairwise_pose is None else self.pairwise_pose.tolist(),
-                "rivals": [np.asarray(r).tolist() for r in self.rivals], "candidate": self.candidate}
+                "rivals": [np.asarray(r).tolist() for r in self.rivals], "candidate": self.candidate,
+                "scene": self.scene, "excluded": self.excluded}
 
 
 def _num(value: float):
@@ -85,8 +92,9 @@ class MultiwayResult:
             ``rejected_edges``), each with its score, residual and reason.
         unplaced: {cloud index: why it could not be placed}.
         timings: seconds: "pairwise" (the registrations), "information" (the edges' information
-            matrices), "candidates" (settling and confirming the candidate edges into unplaced clouds,
-            when the refinement runs), "refinement" (the graph-seeded refinement, when run),
+            matrices), "candidates" (judging ambiguous blocks on the whole scene, settling and
+            confirming the candidate edges into unplaced clouds, when the refinement runs),
+            "refinement" (the graph-seeded refinement, when run),
             "optimisation" (graph building, optimisation and edge switching; every solve), "total".
         optimizer: "gtsam" or "open3d"; min_score: the trust threshold;
         tolerance: (degrees, distance) beyond which an edge's residual switched it off.

@@ -143,7 +143,8 @@ def _weak_bridges(edges) -> Edge | None:
     ``BRIDGE_MIN_SCORE``, or confirmed candidate (:mod:`.candidates`: confirmed by another edge,
     so alone it is not), without which some cloud loses its path to cloud 0, or None."""
     reached = _connected(edges)
-    weak = [e for e in edges if (e.candidate or (abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE))
+    # an edge the whole scene chose (.ambiguity) was checked against every placed cloud: no weak bridge
+    weak = [e for e in edges if not e.scene and (e.candidate or (abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE))
             and _connected([f for f in edges if f is not e]) != reached]
     return min(weak, key=lambda e: e.score, default=None)
 
@@ -151,8 +152,10 @@ def _weak_bridges(edges) -> Edge | None:
 def trust_reason(edge: Edge, min_score: float) -> str | None:
     """Why an edge is no constraint, or None. A graph-seeded edge has no verification score: it
     was taken for agreeing with the graph (:func:`gcnet.multiway.refine.graph_edges`)."""
-    if edge.graph or edge.candidate:  # a candidate the graph confirmed (.candidates): its pose is the settled one
+    if edge.graph or edge.candidate or edge.scene:  # confirmed (.candidates) or chosen (.ambiguity): pose settled
         return None if edge.information is not None else "no information matrix"
+    if edge.excluded:  # the whole scene's judgement of its block (.ambiguity)
+        return edge.excluded
     if not edge.converged:
         return f"registration did not converge ({edge.registration_reason or 'no reason given'})"
     if not np.isfinite(edge.pose).all():

@@ -1,0 +1,185 @@
+"""Blocks whose trusted edges disagree: the whole scene decides, or nothing is placed (issue 29, round 4).
+
+A solve switches off the worst-disagreeing edge until the rest agree. Where the disagreement is
+between the trusted edges that hold a *block* of clouds to the rest (scan 0's edges into scans
+1-11, one a right pose and one turned 180 degrees by a room's symmetry), that picks one placement
+of the block by which edge is switched off first, not by which is right: on fresh rooms 29900 /
+29908 two high-scoring (0.94-1.00) turned edges won and placed scans 1-11 as one turned block.
+
+:func:`judge_blocks` looks at the clouds a solve placed:
+
+1. a block is what moves if the edges at one cloud ``k`` are wrong: for every trusted edge the
+   solve switched off (both ends placed), at each end ``k``, the placed clouds no longer
+   reached from cloud 0 without passing through ``k`` (``k`` itself, or for ``k`` = 0 every other
+   placed cloud), in components of the used edges; also, when cloud 0 holds to the rest by one
+   used edge only, the clouds beyond it (a large block resting on one edge into cloud 0);
+2. the block's competing placements are every edge's between it and the rest (its pose and its
+   recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
+   the rest of the scene as :mod:`.candidates` does (ICP on the pair where its overlap allows,
+   then the block on all the clouds outside it; its *coincidence* with them);
+3. the placements are grouped by agreement within the residual tolerance. Where the best
+   coincides ``DECISIVE_MARGIN`` (1.1) times better than every other distinct placement, it
+   wins: the solve's own placement is kept, or the winning edge takes its settled pose
+   (``Edge.scene`` says why; as checked on the whole scene it is no weak bridge) and every
+   trusted edge between the block and the rest that disagrees with it is taken out
+   (``Edge.excluded``). Else no placement clearly wins: every trusted edge between the block and
+   the rest is taken out, naming the disagreement, and the block is left unplaced (the
+   candidates may still place it, by their stricter rule of two agreeing edges).
+
+Frames: clouds (N_k, 3) in their own frames; ``Edge.pose`` ``T_i_j``; ``poses`` (n, 4, 4)
+float64 ``T_0_k``, NaN rows for clouds not placed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..transforms import invert
+from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene, _settle
+from .information import MIN_INLIERS
+from .refine import REFINE_INLIER_VOXELS, FineClouds, edge_information
+
+__all__ = ["judge_blocks", "blocks_to_judge"]
+
+
+def _hypotheses(fine, working_voxel, e, rest, chained, scene: _Scene, members):
+    """[(edge, hypothesis index (0: its pose), T_0_anchor, coincidence)] of an edge between the
+    block and the rest: each hypothesis settled on its pair where the pair's overlap allows it
+    (else taken as it is: a block's edge may hold on a small overlap), then the block settled and
+    judged on the rest of the scene."""
+    out = []
+    for h, T in enumerate([e.pose, *e.rivals]):
+        T = np.asarray(T, dtype=np.float64)
+        settled = _settle(fine, working_voxel, e.i, e.j, T)
+        T = T if settled is None else settled[0]
+        inside, P = (e.j, rest[e.i] @ T) if _placed(rest, e.i) else (e.i, rest[e.j] @ invert(T))
+        placement = scene.settle(members, chained, P @ invert(chained[inside]))
+        if placement is not None:
+            out.append((e, h, *placement))
+    return out
+
+
+def _reach(n_edges, start: int, avoid: int | None) -> set:
+    """Clouds reached from ``start`` over the (i, j) pairs, never entering ``avoid``."""
+    reached, frontier = {start}, [start]
+    while frontier:
+        node = frontier.pop()
+        for a, b in n_edges:
+            for x, y in ((a, b), (b, a)):
+                if x == node and y not in reached and y != avoid:
+                    reached.add(y)
+                    frontier.append(y)
+    return reached
+
+
+def _components(members: set, pairs) -> list[list[int]]:
+    inside = [(a, b) for a, b in pairs if a in members and b in members]
+    out, seen = [], set()
+    for m in sorted(members):
+        if m not in seen:
+            part = _reach(inside, m, None)
+            seen |= part
+            out.append(sorted(part))
+    return out
+
+
+def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
+    """[(block members ascending, why it is judged)] after a solve (see the module, step 1);
+    ``placed`` (n,) bool, ``trusted(edge)`` the solve's trust rule."""
+    used = [(e.i, e.j) for e in edges if e.status == "used" and placed[e.i] and placed[e.j]]
+    on_placed = {k for k in range(len(placed)) if placed[k]}
+    out, seen = [], set()
+
+    def add(k: int, why: str) -> None:
+        rest = {0} if k == 0 else _reach(used, 0, k)
+        for block in _components(on_placed - rest, used):
+            if tuple(block) not in seen:
+                seen.add(tuple(block))
+                out.append((block, why))
+
+    for e in edges:
+        if not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]:
+            for k in (e.i, e.j):
+                add(k, f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
+    zero = [p for p in used if 0 in p]
+    if len(zero) == 1:
+        add(0, f"it rests on one edge into cloud 0, {zero[0]}")
+    return out
+
+
+def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, optimizer: str,
+                 tolerance: tuple[float, float]) -> list[str]:
+    """Judge each block of :func:`blocks_to_judge` on the whole scene (see the module); the
+    edges are updated in place (``scene``, ``pose``, ``information`` of a winning edge,
+    ``excluded`` of the trusted edges taken out). Returns one note per block changed (empty: no
+    edge changed, a new solve is not needed)."""
+    voxels = [e.voxel_size for e in edges if e.voxel_size]
+    working_voxel = float(np.median(voxels)) if voxels else fine.fine_voxel
+    notes = []
+    for members, why in blocks_to_judge(edges, placed, trusted):
+        inside = set(members)
+        rest = np.array(poses, copy=True)
+        rest[members] = np.nan  # the scene the block is judged on: every placed cloud outside it
+        if not np.isfinite(rest).all(axis=(1, 2)).any():
+            continue
+        anchor = members[0]
+        chained = {m: invert(poses[anchor]) @ poses[m] for m in members}
+        scene = _Scene(fine, rest, working_voxel)
+        crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
+                    ((e.i in inside) != (e.j in inside)) and placed[e.i] and placed[e.j]]
+        items = [it for e in crossing for it in _hypotheses(fine, working_voxel, e, rest, chained, scene, members)]
+        own = scene.settle(members, chained, poses[anchor])
+        if own is not None:
+            items.append((None, -1, *own))  # the solve's placement competes too
+        clusters = _clusters(items, tolerance)
+        if not clusters:
+            continue
+        (seed, agreeing), runner_up = clusters[0], (clusters[1][0][3] if len(clusters) > 1 else 0.0)
+        label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
+        held = [e for e in crossing if trusted(e)]
+        wins = seed[3] >= DECISIVE_MARGIN * runner_up
+        if wins and _agree(seed[2], poses[anchor], tolerance)[0]:
+            continue  # the solve's placement is the one the scene chooses: nothing to change
+        if not wins:
+            text = (f"excluded: {label} judged on the whole scene, as {why}: its best placement coincides "
+                    f"{seed[3]:.2f} with the other placed clouds, another distinct one {runner_up:.2f} (margin "
+                    f"{DECISIVE_MARGIN:g}): no placement clearly wins, the block "
+                    f"is not placed by these edges")
+            for e in held:
+                e.excluded = text
+            notes.append(text)
+            continue
+        winner = max((it for it in agreeing.values() if it[0] is not None), key=lambda it: it[3], default=None)
+        if winner is None:
+            continue
+        placement = {m: seed[2] @ chained[m] for m in members}
+        # the pair that carries the placement into the graph: the crossing edge with the most
+        # inliers there (the winning edge's own pair may overlap too little for an information)
+        carried = []
+        for e in crossing:
+            P = {k: placement.get(k, poses[k]) for k in (e.i, e.j)}
+            T, (in_j, in_i), fitness = _from_placement(fine, e, invert(P[e.i]) @ P[e.j])
+            carried.append((len(in_j), e, T, in_j, in_i, fitness))
+        count, e, T, in_j, in_i, fitness = max(carried, key=lambda c: c[0])
+        if count < MIN_INLIERS:
+            continue
+        source, h = winner[0], winner[1]
+        what = (("its pose" if h == 0 else f"its symmetric rival {h}") if source is e else
+                f"edge ({source.i}, {source.j})'s {'pose' if h == 0 else f'symmetric rival {h}'}, carried by this pair")
+        e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
+        e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+        e.scene = (f"chosen by the whole scene: {what}, settled, places {label} (judged as {why}) where it coincides "
+                   f"{seed[3]:.2f} with the other placed clouds, the next distinct placement {runner_up:.2f}; the "
+                   f"edge's ICP from it: fitness {fitness:.2f}")
+        e.excluded = None
+        for other in held:
+            if other is e:
+                continue
+            start = poses[other.i] if other.i not in inside else placement[other.i]
+            end = poses[other.j] if other.j not in inside else placement[other.j]
+            ok, rotation, translation = _agree(start @ other.pose, end, tolerance)
+            if not ok:
+                other.excluded = (f"excluded: disagrees ({rotation:.1f} deg, {translation:.3g}) with the placement "
+                                  f"of {label} that the whole scene chose, through edge ({e.i}, {e.j})")
+        notes.append(e.scene)
+    return notes

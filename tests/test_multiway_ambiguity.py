@@ -1,0 +1,154 @@
+"""A block whose trusted edges disagree is judged on the whole scene (gcnet.multiway.ambiguity, issue 29 round 4).
+
+Oracle: the exact poses of a synthetic indoor sequence. Clouds 1..5 are held together by trusted
+edges (the exact relative poses, jittered by a known error); cloud 0's trusted edges into them
+are one right pose and two that place the block turned by 180 degrees about cloud 0's vertical
+axis (what a room's symmetry gives, the case of fresh rooms 29900 / 29908), scoring higher and
+agreeing with each other, so the plain solve places the block turned. Where the clouds land is
+checked against where they are.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcnet.data.sequences import indoor_sequence
+from gcnet.multiway import solve_multiway
+from gcnet.multiway.ambiguity import blocks_to_judge
+from gcnet.multiway.edges import make_edge
+from gcnet.multiway.register import refine_and_solve
+from gcnet.multiway.solve import trust_reason
+from gcnet.transforms import euler_zyx, from_rotation_translation, invert, transformation_errors
+from sequence_edges import jitter, truth
+
+pytest.importorskip("gtsam")
+
+N = 6
+
+
+@pytest.fixture(scope="module")
+def generated():
+    """(the sequence, T_world_0 of its scan 0, its room's interior size (W, D, H)): the room is
+    [0, W] x [0, D] x [0, H] in the world frame, z up, so its 180-degree symmetry is known."""
+    import gcnet.data._room as rooms
+    import gcnet.data.sequences as sequences
+
+    seen = {}
+    make_room, finish = rooms.make_room, sequences._finish
+
+    def spy_room(rng):
+        seen["room"] = make_room(rng)
+        return seen["room"]
+
+    def spy_finish(kind, seed, clouds, T_world, extra):
+        seen["T_world_0"] = np.asarray(T_world[0], dtype=np.float64)
+        return finish(kind, seed, clouds, T_world, extra)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(rooms, "make_room", spy_room)
+        patch.setattr(sequences, "_finish", spy_finish)
+        sequence = indoor_sequence(4, scans=N)
+    return sequence, seen["T_world_0"], np.asarray(seen["room"].size, dtype=np.float64)
+
+
+@pytest.fixture(scope="module")
+def sequence(generated):
+    return generated[0]
+
+
+@pytest.fixture(scope="module")
+def turn(generated):
+    """X (4, 4) in cloud 0's frame: the room turned 180 degrees about its vertical axis through
+    its middle (walls onto walls, the furniture elsewhere): what a room's symmetry offers."""
+    _, T_world_0, size = generated
+    centre = np.array([size[0] / 2, size[1] / 2, 0.0])
+    about = (from_rotation_translation(np.eye(3), centre)
+             @ from_rotation_translation(euler_zyx(np.radians(180), 0.0, 0.0), (0.0, 0.0, 0.0))
+             @ from_rotation_translation(np.eye(3), -centre))
+    return invert(T_world_0) @ about @ T_world_0
+
+
+@pytest.fixture(scope="module")
+def clouds(sequence):
+    return [c.astype(np.float64) for c in sequence.clouds]
+
+
+def _jitter(rng, deg=0.3, m=0.005):  # tighter than the default: the trusted edges are near the truth
+    return jitter(rng, deg, m)
+
+
+def _edges(sequence, clouds, turn, rng, right=((0, 2),), turned=((0, 4), (0, 5))):
+    """Trusted (i, i+1), (i, i+2) among clouds 1..5; cloud 0's trusted edges: ``right`` the truth
+    jittered (score 0.95), ``turned`` the block placed at ``turn`` (T_0_j = X @ P_j: scores 1.0,
+    0.99, ...), each with the information of its own inliers."""
+    edges = [make_edge(i, j, truth(sequence, i, j) @ _jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
+             for d in (1, 2) for i in range(1, N - d) for j in [i + d]]
+    for i, j in right:
+        edges.append(make_edge(i, j, truth(sequence, i, j) @ _jitter(rng), 0.95, True, None, 0.05, clouds, "gtsam"))
+    for k, (i, j) in enumerate(turned):
+        edges.append(make_edge(i, j, turn @ sequence.poses[j] @ _jitter(rng), 1.0 - 0.01 * k, True, None, 0.05,
+                               clouds, "gtsam"))
+    return edges
+
+
+def _trusted(e):
+    return trust_reason(e, 0.5) is None
+
+
+def _solve(clouds, edges):
+    first = solve_multiway(N, edges)
+    return first, refine_and_solve(clouds, edges, first, min_score=0.5, optimizer="gtsam", rotation_tolerance=5.0,
+                                   translation_tolerance=None, timings={})
+
+
+def _errors(result, sequence):
+    return [transformation_errors(result.poses[k], sequence.poses[k]) for k in range(1, N) if result.placed[k]]
+
+
+def test_the_turned_edges_are_trusted_and_the_plain_solve_places_the_block_turned(sequence, clouds, turn):
+    """The oracle can fail: every edge of the fixture is a constraint (the turned ones land walls
+    on walls: enough inliers), and without the scene's judgement the two agreeing turned edges win."""
+    edges = _edges(sequence, clouds, turn, np.random.default_rng(0))
+    assert all(_trusted(e) for e in edges), [(e.i, e.j, trust_reason(e, 0.5)) for e in edges]
+    first = solve_multiway(N, edges)
+    assert first.placed.all()
+    assert all(rre > 170 for rre, _ in _errors(first, sequence))
+    assert [1, 2, 3, 4, 5] in [members for members, _ in blocks_to_judge(edges, first.placed, _trusted)]
+
+
+def test_a_block_with_a_right_and_two_turned_edges_is_placed_right_or_not_at_all(sequence, clouds, turn):
+    edges = _edges(sequence, clouds, turn, np.random.default_rng(0))
+    _, result = _solve(clouds, edges)
+    errors = _errors(result, sequence)
+    assert all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors  # never turned
+    assert result.placed.all(), result.unplaced  # the furniture breaks the room's symmetry: placed right
+    chosen = [e for e in result.edges if e.scene]
+    assert [(e.i, e.j) for e in chosen] == [(0, 2)] and chosen[0].status == "used"
+    assert "chosen by the whole scene: its pose" in chosen[0].scene
+    assert {(e.i, e.j) for e in result.edges if e.excluded} == {(0, 4), (0, 5)}
+    for e in result.edges:
+        if e.excluded:
+            assert e.status == "rejected" and "whole scene chose" in e.reason
+
+
+def test_a_block_on_one_turned_edge_into_cloud_0_is_placed_by_its_right_rival(sequence, clouds, turn):
+    """Cloud 0's only edge is the 180-degree turn, recording the truth (a little off) as its
+    symmetric rival, as the verification does: nothing disagrees, but the whole block rests on
+    that one edge, so it is judged on the scene, and the rival places it right."""
+    rng = np.random.default_rng(1)
+    edges = _edges(sequence, clouds, turn, rng, right=(), turned=((0, 4),))
+    edges[-1].rivals = [truth(sequence, 0, 4) @ _jitter(rng, 1.0, 0.02)]
+    # (0, 1): registered, the truth turned too, untrusted (its own rival fitting as well): it
+    # overlaps cloud 0 where (0, 4) hardly does, so it carries the placement into the graph
+    edges.append(make_edge(0, 1, turn @ sequence.poses[1], 0.3, False, "symmetric", 0.05, clouds, "gtsam"))
+    first, result = _solve(clouds, edges)
+    assert first.placed.all() and all(rre > 170 for rre, _ in _errors(first, sequence))
+    assert [members for members, _ in blocks_to_judge(edges, first.placed, _trusted)] == [[1, 2, 3, 4, 5]]
+    errors = _errors(result, sequence)
+    assert result.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors
+    (chosen,) = [e for e in result.edges if e.scene]
+    assert (chosen.i, chosen.j) == (0, 1) and "edge (0, 4)'s symmetric rival 1, carried by this pair" in chosen.scene
+    assert "one edge into cloud 0" in chosen.scene and chosen.status == "used"
+    assert transformation_errors(chosen.pose, truth(sequence, 0, 1))[0] < 1.0
+    assert transformation_errors(chosen.pairwise_pose, truth(sequence, 0, 1))[0] > 170  # the registration's kept
