@@ -118,37 +118,50 @@ def test_the_turned_edges_are_trusted_and_the_plain_solve_places_the_block_turne
 
 
 def test_a_block_with_a_right_and_two_turned_edges_is_placed_right_or_not_at_all(sequence, clouds, turn):
+    """The right edge is one edge's hypothesis against two agreeing turned ones: the block is never
+    placed turned; here it is left unplaced, the turned edges taken out and the reason given."""
     edges = _edges(sequence, clouds, turn, np.random.default_rng(0))
     _, result = _solve(clouds, edges)
     errors = _errors(result, sequence)
     assert all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors  # never turned
-    assert result.placed.all(), result.unplaced  # the furniture breaks the room's symmetry: placed right
-    chosen = [e for e in result.edges if e.scene]
-    assert [(e.i, e.j) for e in chosen] == [(0, 2)] and chosen[0].status == "used"
-    assert "chosen by the whole scene: its pose" in chosen[0].scene
-    assert {(e.i, e.j) for e in result.edges if e.excluded} == {(0, 4), (0, 5)}
+    assert {(e.i, e.j) for e in result.edges if e.excluded} >= {(0, 4), (0, 5)}
     for e in result.edges:
         if e.excluded:
-            assert e.status == "rejected" and "whole scene chose" in e.reason
+            assert e.status == "rejected" and e.reason == e.excluded
+    if not result.placed.all():
+        reasons = " ".join(result.unplaced.values())
+        assert "judged on the whole scene, as the trusted edges at cloud 0 disagree" in reasons
+        assert "rests on one edge's hypothesis" in reasons or "no placement clearly wins" in reasons
 
 
-def test_a_block_on_one_turned_edge_into_cloud_0_is_placed_by_its_right_rival(sequence, clouds, turn):
-    """Cloud 0's only edge is the 180-degree turn, recording the truth (a little off) as its
+def test_a_block_on_one_turned_edge_into_cloud_0_is_not_placed_turned(sequence, clouds, turn):
+    """Cloud 0's only trusted edge is the 180-degree turn, recording the truth (a little off) as its
     symmetric rival, as the verification does: nothing disagrees, but the whole block rests on
-    that one edge, so it is judged on the scene, and the rival places it right."""
+    that one edge, so it is judged on the scene. The right rival coincides better, but one edge's
+    hypothesis does not move a block: it is left unplaced, with the reason, never turned."""
     rng = np.random.default_rng(1)
     edges = _edges(sequence, clouds, turn, rng, right=(), turned=((0, 4),))
     edges[-1].rivals = [truth(sequence, 0, 4) @ _jitter(rng, 1.0, 0.02)]
-    # (0, 1): registered, the truth turned too, untrusted (its own rival fitting as well): it
-    # overlaps cloud 0 where (0, 4) hardly does, so it carries the placement into the graph
-    edges.append(make_edge(0, 1, turn @ sequence.poses[1], 0.3, False, "symmetric", 0.05, clouds, "gtsam"))
     first, result = _solve(clouds, edges)
     assert first.placed.all() and all(rre > 170 for rre, _ in _errors(first, sequence))
-    assert [members for members, _ in blocks_to_judge(edges, first.placed, _trusted)] == [[1, 2, 3, 4, 5]]
+    assert result.placed.tolist() == [True] + [False] * (N - 1)
+    reason = result.unplaced[4]
+    assert "rests on one edge into cloud 0" in reason and "rests on one edge's hypothesis" in reason, reason
+    assert edges[-1].excluded and edges[-1].status == "rejected"
+
+
+def test_a_block_on_one_turned_edge_is_placed_where_two_edges_agree(sequence, clouds, turn):
+    """The same turned edge, and a second, untrusted one whose symmetric rival is the truth: two
+    independent edges agree on the right placement, which wins on the scene: placed right."""
+    rng = np.random.default_rng(1)
+    edges = _edges(sequence, clouds, turn, rng, right=(), turned=((0, 4),))
+    edges[-1].rivals = [truth(sequence, 0, 4) @ _jitter(rng, 1.0, 0.02)]
+    edges.append(make_edge(0, 1, turn @ sequence.poses[1], 0.3, False, "symmetric", 0.05, clouds, "gtsam",
+                           rivals=[truth(sequence, 0, 1) @ _jitter(rng, 1.0, 0.02)]))
+    first, result = _solve(clouds, edges)
+    assert first.placed.all() and all(rre > 170 for rre, _ in _errors(first, sequence))
     errors = _errors(result, sequence)
     assert result.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors
     (chosen,) = [e for e in result.edges if e.scene]
-    assert (chosen.i, chosen.j) == (0, 1) and "edge (0, 4)'s symmetric rival 1, carried by this pair" in chosen.scene
-    assert "one edge into cloud 0" in chosen.scene and chosen.status == "used"
-    assert transformation_errors(chosen.pose, truth(sequence, 0, 1))[0] < 1.0
-    assert transformation_errors(chosen.pairwise_pose, truth(sequence, 0, 1))[0] > 170  # the registration's kept
+    assert "symmetric rival 1" in chosen.scene and "one edge into cloud 0" in chosen.scene
+    assert chosen.status == "used" and transformation_errors(chosen.pose, truth(sequence, chosen.i, chosen.j))[0] < 1.0

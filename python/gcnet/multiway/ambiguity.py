@@ -15,11 +15,15 @@ of the block by which edge is switched off first, not by which is right: on fres
    used edge only, the clouds beyond it (a large block resting on one edge into cloud 0);
 2. the block's competing placements are every edge's between it and the rest (its pose and its
    recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
-   the rest of the scene as :mod:`.candidates` does (ICP on the pair where its overlap allows,
-   then the block on all the clouds outside it; its *coincidence* with them);
+   the rest of the scene as :mod:`.candidates` does (the block settled by ICP on all the clouds
+   outside it; its *coincidence* with them);
 3. the placements are grouped by agreement within the residual tolerance. Where the best
    coincides ``DECISIVE_MARGIN`` (1.1) times better than every other distinct placement, it
-   wins: the solve's own placement is kept, or the winning edge takes its settled pose
+   wins: the solve's own placement is kept; another is taken only where the hypotheses of two
+   independent edges (different pairs) agree on it, as the candidates demand (one block
+   judged against cloud 0 alone is a weak signal: on design room 29900 a 90-degree turn coincided
+   0.26, the solve's placement 0.24, and with each pair settled first the turn won). Taken, the
+   crossing edge with the most inliers there takes its settled pose
    (``Edge.scene`` says why; as checked on the whole scene it is no weak bridge) and every
    trusted edge between the block and the rest that disagrees with it is taken out
    (``Edge.excluded``). Else no placement clearly wins: every trusted edge between the block and
@@ -35,23 +39,22 @@ from __future__ import annotations
 import numpy as np
 
 from ..transforms import invert
-from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene, _settle
+from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene
 from .information import MIN_INLIERS
 from .refine import REFINE_INLIER_VOXELS, FineClouds, edge_information
 
 __all__ = ["judge_blocks", "blocks_to_judge"]
 
 
-def _hypotheses(fine, working_voxel, e, rest, chained, scene: _Scene, members):
+def _hypotheses(e, rest, chained, scene: _Scene, members):
     """[(edge, hypothesis index (0: its pose), T_0_anchor, coincidence)] of an edge between the
-    block and the rest: each hypothesis settled on its pair where the pair's overlap allows it
-    (else taken as it is: a block's edge may hold on a small overlap), then the block settled and
-    judged on the rest of the scene."""
+    block and the rest: each hypothesis (unsettled) says where the block lies, and the block is
+    settled and judged there on the rest of the scene (its first step's 4 working voxels take a
+    global registration's error; a pair's own settling, as the candidates do, cost 40 s a run on
+    a 2-core machine and a block's edge may hold on a small overlap)."""
     out = []
     for h, T in enumerate([e.pose, *e.rivals]):
         T = np.asarray(T, dtype=np.float64)
-        settled = _settle(fine, working_voxel, e.i, e.j, T)
-        T = T if settled is None else settled[0]
         inside, P = (e.j, rest[e.i] @ T) if _placed(rest, e.i) else (e.i, rest[e.j] @ invert(T))
         placement = scene.settle(members, chained, P @ invert(chained[inside]))
         if placement is not None:
@@ -127,7 +130,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         scene = _Scene(fine, rest, working_voxel)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
                     ((e.i in inside) != (e.j in inside)) and placed[e.i] and placed[e.j]]
-        items = [it for e in crossing for it in _hypotheses(fine, working_voxel, e, rest, chained, scene, members)]
+        items = [it for e in crossing for it in _hypotheses(e, rest, chained, scene, members)]
         own = scene.settle(members, chained, poses[anchor])
         if own is not None:
             items.append((None, -1, *own))  # the solve's placement competes too
@@ -140,11 +143,14 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         wins = seed[3] >= DECISIVE_MARGIN * runner_up
         if wins and _agree(seed[2], poses[anchor], tolerance)[0]:
             continue  # the solve's placement is the one the scene chooses: nothing to change
-        if not wins:
-            text = (f"excluded: {label} judged on the whole scene, as {why}: its best placement coincides "
-                    f"{seed[3]:.2f} with the other placed clouds, another distinct one {runner_up:.2f} (margin "
-                    f"{DECISIVE_MARGIN:g}): no placement clearly wins, the block "
-                    f"is not placed by these edges")
+        backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
+        if not wins or len(backers) < 2:
+            what = (f"its best placement coincides {seed[3]:.2f} with the other placed clouds, another distinct one "
+                    f"{runner_up:.2f} (margin {DECISIVE_MARGIN:g})" if not wins else
+                    f"its best placement (coincidence {seed[3]:.2f} with the other placed clouds, the next distinct "
+                    f"one {runner_up:.2f}) is not the solve's and rests on one edge's hypothesis")
+            text = (f"excluded: {label} judged on the whole scene, as {why}: {what}: no placement clearly wins, "
+                    f"the block is not placed by these edges")
             for e in held:
                 e.excluded = text
             notes.append(text)
