@@ -3,8 +3,8 @@
 A solve switches off the worst-disagreeing edge until the rest agree. Where the disagreement is
 between the trusted edges that hold a *block* of clouds to the rest (scan 0's edges into scans
 1-11, one a right pose and one turned 180 degrees by a room's symmetry), that picks one placement
-of the block by which edge is switched off first, not by which is right: on fresh rooms 29900 /
-29908 two high-scoring (0.94-1.00) turned edges won and placed scans 1-11 as one turned block.
+of the block by which edge is switched off first, not by which is right: on round 3's fresh rooms
+29900 / 29908 two high-scoring (0.94-1.00) turned edges won and placed scans 1-11 as one turned block.
 
 :func:`judge_blocks` looks at the clouds a solve placed:
 
@@ -28,7 +28,8 @@ of the block by which edge is switched off first, not by which is right: on fres
    trusted edge between the block and the rest that disagrees with it is taken out
    (``Edge.excluded``). Else no placement clearly wins: every trusted edge between the block and
    the rest is taken out, naming the disagreement, and the block is left unplaced (the
-   candidates may still place it, by their stricter rule of two agreeing edges).
+   candidates may still place it, by their rule of two agreeing edges). Cost: one scene ICP per
+   hypothesis; an eleven-scan block with 23 hypotheses took tens of seconds on 2 loaded cores.
 
 Frames: clouds (N_k, 3) in their own frames; ``Edge.pose`` ``T_i_j``; ``poses`` (n, 4, 4)
 float64 ``T_0_k``, NaN rows for clouds not placed.
