@@ -10,18 +10,6 @@ using namespace gcnet_py;
 
 namespace {
 
-// Queries plus supports one thread should at least have (gcnet::threads_for_work): a search of
-// 1,000 queries on 5,700 supports takes about 1 ms on one thread, less than what waking a
-// second costs on a busy machine.
-constexpr size_t kSearchItemsPerThread = 8192;
-
-size_t rows(const py::array& points) { return points.ndim() >= 1 ? static_cast<size_t>(points.shape(0)) : 0; }
-
-int search_threads(int requested, const py::array& queries, const py::array& supports) {
-  return gcnet::threads_for_work(gcnet::resolve_num_threads(requested), rows(queries) + rows(supports),
-                                 kSearchItemsPerThread);
-}
-
 // Queries and supports re-centred on the supports' centres.
 struct SearchInputs {
   gcnet::StackedCloud queries, supports;
@@ -58,7 +46,7 @@ py::tuple lists_to_numpy(gcnet::NeighborLists&& lists, size_t num_queries, bool 
 py::tuple radius_neighbors(const py::array& queries, const py::array& supports, double radius, int64_t max_neighbors,
                            const py::object& query_lengths, const py::object& support_lengths, bool return_distances,
                            int num_threads) {
-  const int threads = search_threads(num_threads, queries, supports);
+  const int threads = gcnet::resolve_num_threads(num_threads);
   SearchInputs in = prepare(queries, supports, query_lengths, support_lengths, threads);
   gcnet::NeighborLists lists;
   {
@@ -104,7 +92,7 @@ py::tuple kpconv_radius_neighbors(const py::array& queries, const py::array& sup
 py::tuple knn(const py::array& queries, const py::array& supports, int64_t k, const py::object& query_lengths,
               const py::object& support_lengths, int num_threads) {
   if (k < 1) throw std::invalid_argument("k must be >= 1, got " + std::to_string(k));
-  const int threads = search_threads(num_threads, queries, supports);
+  const int threads = gcnet::resolve_num_threads(num_threads);
   SearchInputs in = prepare(queries, supports, query_lengths, support_lengths, threads);
   gcnet::NeighborLists lists;
   {

@@ -17,7 +17,6 @@
 #include "gcnet/core/errors.hpp"
 #include "gcnet/core/parallel.hpp"
 #include "gcnet/core/stacked_cloud.hpp"
-#include "gcnet/core/threads.hpp"
 #include "gcnet/features/normals.hpp"
 #include "gcnet/search/neighbors.hpp"
 #include "random_data.hpp"
@@ -109,20 +108,9 @@ void coordinates_and_radii_beyond_float32_are_refused() {
                                       "radius must be at most"));
 }
 
-// Small work runs on one thread, more work on more, never above the count asked for, never none.
-void small_work_takes_one_thread() {
-  CHECK_EQ(gcnet::threads_for_work(4, 0, 8192), 1);
-  CHECK_EQ(gcnet::threads_for_work(4, 8191, 8192), 1);
-  CHECK_EQ(gcnet::threads_for_work(4, 2 * 8192, 8192), 2);
-  CHECK_EQ(gcnet::threads_for_work(4, 1000000, 8192), 4);
-  CHECK_EQ(gcnet::threads_for_work(1, 1000000, 8192), 1);
-  CHECK_EQ(gcnet::threads_for_work(3, 5, 0), 3);
-}
-
 }  // namespace
 
 int main() {
-  RUN(small_work_takes_one_thread);
   RUN(exception_in_parallel_region_is_rethrown);
   RUN(huge_cap_takes_the_whole_cloud);
   RUN(oversized_lists_are_refused);

@@ -6,9 +6,7 @@ Conventions shared by every function here:
   without a copy. Results that are points come back in the input's dtype and frame.
 * Work happens in float32 on coordinates re-centred per cloud (kilometre offsets keep their
   millimetres), with OpenMP threads: ``num_threads=None`` uses :func:`gcnet.set_num_threads`'s
-  default (all cores), a count the searches (``radius_neighbors``, ``knn``) lower to one thread
-  per 8,192 queries and supports (a small search split across threads costs more than it saves,
-  the most on a busy machine). The GIL is released while a kernel runs.
+  default (all cores). The GIL is released while a kernel runs.
 * Batches are stacked clouds described by a ``lengths`` vector (KPConv style): the points of
   cloud ``b`` are rows ``sum(lengths[:b]) : sum(lengths[:b + 1])`` and only ever meet points of
   cloud ``b``. ``lengths=None`` means a single cloud.

@@ -71,11 +71,10 @@ MAX_LOG_SCALE = math.log(4.0)
 # of the cloud (as gcnet.methods.fpfh.SENSOR_ORIGIN_REACH): farther, it is a map's origin.
 SENSOR_REACH = 1.0
 # The verification's searches run on the process's thread count (gcnet.set_num_threads), as the
-# rest of the registration. Most are small (a few hundred to a few thousand queries on clouds of
-# a few thousand points), and the native search runs those on one thread whatever the count
-# (kSearchItemsPerThread in src/bind_neighbors.cpp): split in two, they gain a fraction of a
-# millisecond on an idle machine and lost 12 ms each on a busy one, where a 3DMatch pair's
-# verification took 160 ms on 2 threads and 45 ms on one. The hits are the same at any count.
+# rest of the registration: on the idle 2-core AMD EPYC that cuts a 3DMatch pair's verification
+# from 56-64 to 42-44 ms (median of 15 registrations, issue 25). On a machine busy with other
+# processes a second thread can cost more than it saves (OpenMP's spin-wait, GOMP_SPINCOUNT,
+# which import gcnet sets): there, gcnet.set_num_threads(1). The hits are the same at any count.
 SEARCH_THREADS = None
 
 

@@ -1,6 +1,5 @@
 #include "gcnet/core/threads.hpp"
 
-#include <algorithm>
 #include <atomic>
 #include <stdexcept>
 #include <string>
@@ -29,11 +28,6 @@ int resolve_num_threads(int requested) {
     throw std::invalid_argument("num_threads must be in [1, " + std::to_string(kMaxThreads) +
                                 "] (0 or None = default), got " + std::to_string(requested));
   return requested > 0 ? requested : default_num_threads();
-}
-
-int threads_for_work(int threads, size_t items, size_t items_per_thread) {
-  const size_t useful = items_per_thread > 0 ? items / items_per_thread : items;
-  return static_cast<int>(std::max<size_t>(1, std::min(static_cast<size_t>(std::max(threads, 1)), useful)));
 }
 
 }  // namespace gcnet
