@@ -40,9 +40,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..transforms import invert
-from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene
+from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene, working_voxel_size
 from .information import MIN_INLIERS
-from .refine import REFINE_INLIER_VOXELS, FineClouds, edge_information
+from .refine import FineClouds, adopt_pose
 
 __all__ = ["judge_blocks", "blocks_to_judge"]
 
@@ -117,8 +117,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
     edges are updated in place (``scene``, ``pose``, ``information`` of a winning edge,
     ``excluded`` of the trusted edges taken out). Returns one note per block changed (empty: no
     edge changed, a new solve is not needed)."""
-    voxels = [e.voxel_size for e in edges if e.voxel_size]
-    working_voxel = float(np.median(voxels)) if voxels else fine.fine_voxel
+    working_voxel = working_voxel_size(edges, fine)
     notes = []
     for members, why in blocks_to_judge(edges, placed, trusted):
         inside = set(members)
@@ -173,8 +172,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         source, h = winner[0], winner[1]
         what = (("its pose" if h == 0 else f"its symmetric rival {h}") if source is e else
                 f"edge ({source.i}, {source.j})'s {'pose' if h == 0 else f'symmetric rival {h}'}, carried by this pair")
-        e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
-        e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+        adopt_pose(e, T, in_j, in_i, fine, optimizer)
         e.scene = (f"chosen by the whole scene: {what}, settled, places {label} (judged as {why}) where it coincides "
                    f"{seed[3]:.2f} with the other placed clouds, the next distinct placement {runner_up:.2f}; the "
                    f"edge's ICP from it: fitness {fitness:.2f}")

@@ -50,7 +50,7 @@ from ..geometry import knn
 from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
 from .edges import INLIER_VOXELS
 from .information import MIN_INLIERS, inlier_points
-from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, edge_information
+from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, adopt_pose
 from .result import Edge
 
 __all__ = ["confirm_candidates", "trusted_components", "SETTLE_VOXELS", "DECISIVE_MARGIN"]
@@ -68,6 +68,12 @@ MIN_SETTLED_FITNESS = 0.1
 # The confirmed placement must coincide this many times better than any other distinct placement.
 DECISIVE_MARGIN = 1.1
 SCENE_SAMPLE = 1000  # points per cloud in the scene settling and its coincidence (speed: a share, not a count)
+
+
+def working_voxel_size(edges, fine: FineClouds) -> float:
+    """The registrations' working voxel (the median of the edges'), or the fine one without any."""
+    voxels = [e.voxel_size for e in edges if e.voxel_size]
+    return float(np.median(voxels)) if voxels else fine.fine_voxel
 
 
 def _placed(poses, k: int) -> bool:
@@ -217,8 +223,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
         component that stays unplaced.
     """
     n = len(clouds)
-    voxels = [e.voxel_size for e in edges if e.voxel_size]
-    working_voxel = float(np.median(voxels)) if voxels else fine.fine_voxel
+    working_voxel = working_voxel_size(edges, fine)
     confirmed, notes = [], {}
     scene = _Scene(fine, poses, working_voxel)
     for members, chained in trusted_components(n, edges, poses, trusted):
@@ -256,9 +261,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
             if len(in_j) < MIN_INLIERS:
                 continue
             what = "its pose" if h == 0 else f"its symmetric rival {h}"
-            # the registration's pose is kept (an edge confirmed before, then switched off, already has it)
-            e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
-            e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+            adopt_pose(e, T, in_j, in_i, fine, optimizer)
             e.candidate = (f"confirmed candidate: {what}, settled, places {label} where the hypotheses of edges "
                            f"{names} agree (tolerance {tolerance[0]:g} deg, {tolerance[1]:.3g}); that placement "
                            f"coincides {seed[3]:.2f} with the placed clouds, the next distinct one {runner_up:.2f}; "

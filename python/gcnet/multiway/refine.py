@@ -36,8 +36,8 @@ from .information import MIN_INLIERS, inlier_points, information_matrix
 from .pose_graph import information_frame
 from .result import Edge
 
-__all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "edge_information", "REFINE_INLIER_VOXELS",
-           "GRAPH_EDGE_MIN_FITNESS"]
+__all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "adopt_pose", "edge_information",
+           "REFINE_INLIER_VOXELS", "GRAPH_EDGE_MIN_FITNESS"]
 
 # Measured on design street seeds 29150-29151 (ATE after the second solve): 1.0 fine voxels gave
 # 0.006 / 0.041 m, 1.5 gave 0.021 / 0.049 m, with the graph edges; 3.0 was worse than no refinement.
@@ -94,6 +94,14 @@ def _from_graph(fine: FineClouds, i: int, j: int, poses, tolerance, min_fitness:
     return None if len(in_j) < MIN_INLIERS else (T, in_j, in_i, float(icp.fitness))
 
 
+def adopt_pose(e: Edge, T: np.ndarray, in_j, in_i, fine: FineClouds, optimizer: str) -> None:
+    """Give edge ``e`` the settled ``T`` (its ``T_i_j``) and the information of its inliers at the
+    fine distance (``in_j``, ``in_i``: the inlier points in frames j and i), weighted by its score;
+    the registration's pose stays in ``pairwise_pose`` (an edge settled before already has it)."""
+    e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
+    e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+
+
 def edge_information(in_j, in_i, sigma: float, weight: float, optimizer: str) -> np.ndarray:
     """As :func:`gcnet.multiway.edges.make_edge`: GTSAM's scaled sum in frame j, Open3D's plain sum in frame i."""
     if information_frame(optimizer) == "j":
@@ -134,9 +142,7 @@ def refine_edges(clouds, edges, poses: np.ndarray, *, fine_voxel: float | FineCl
             kept += 1
             continue
         T, in_j, in_i, _ = found
-        # the registration's pose stays the pairwise one (a confirmed candidate's is already kept)
-        e.pairwise_pose, e.pose = e.pose if e.pairwise_pose is None else e.pairwise_pose, T
-        e.information = edge_information(in_j, in_i, REFINE_INLIER_VOXELS * fine.fine_voxel, e.score, optimizer)
+        adopt_pose(e, T, in_j, in_i, fine, optimizer)
         refined += 1
     return {"refined": refined, "kept": kept, "seconds": time.perf_counter() - started}
 
