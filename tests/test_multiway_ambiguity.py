@@ -165,3 +165,29 @@ def test_a_block_on_one_turned_edge_is_placed_where_two_edges_agree(sequence, cl
     (chosen,) = [e for e in result.edges if e.scene]
     assert "symmetric rival 1" in chosen.scene and "one edge into cloud 0" in chosen.scene
     assert chosen.status == "used" and transformation_errors(chosen.pose, truth(sequence, chosen.i, chosen.j))[0] < 1.0
+
+
+def _loop_closure(sequence, clouds, rng, motion):
+    """A trusted loop closure (1, 4) at the truth moved by ``motion`` (in cloud 4's frame), scoring 0.9."""
+    return make_edge(1, 4, truth(sequence, 1, 4) @ motion @ _jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
+
+
+@pytest.mark.parametrize("motion, judged", [
+    (from_rotation_translation(np.eye(3), (0.6, 0.0, 0.0)), False),  # slid 0.6 m: an ordinary outlier
+    (from_rotation_translation(euler_zyx(np.radians(90), 0.0, 0.0), (0.0, 0.0, 0.0)), True),  # a turn
+])
+def test_only_a_switched_off_turn_makes_a_block_to_judge(sequence, clouds, turn, motion, judged):
+    """Every other edge is right (cloud 0 holds by two): the solve switches the wrong loop closure
+    off and places every cloud right. A slid edge is left to that switching; a turned one (a
+    symmetry's signature) has its block judged on the scene, which keeps the solve's placement."""
+    rng = np.random.default_rng(2)
+    edges = _edges(sequence, clouds, turn, rng, right=((0, 1), (0, 2)), turned=())
+    edges.append(_loop_closure(sequence, clouds, rng, motion))
+    assert _trusted(edges[-1]), trust_reason(edges[-1], 0.5)
+    first, result = _solve(clouds, edges)
+    assert edges[-1].status == "rejected" and "disagrees" in edges[-1].reason
+    blocks = blocks_to_judge(edges, first.placed, _trusted)
+    assert bool(blocks) == judged, blocks
+    assert all("(1, 4) was switched off" in why for _, why in blocks)
+    errors = _errors(result, sequence)
+    assert result.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors

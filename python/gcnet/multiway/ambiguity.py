@@ -9,7 +9,11 @@ of the block by which edge is switched off first, not by which is right: on roun
 :func:`judge_blocks` looks at the clouds a solve placed:
 
 1. a block is what moves if the edges at one cloud ``k`` are wrong: for every trusted edge the
-   solve switched off (both ends placed), at each end ``k``, the placed clouds no longer
+   solve switched off (both ends placed) whose rotation disagrees with the solve by at least
+   ``TURN_DEGREES`` (a turn, a symmetry's signature: an edge slid along a street's repeating
+   facades with its rotation right is an ordinary outlier the switching handles; judged, the
+   facades could not confirm the solve by the margin and round 4's fresh street 30153 lost six right
+   scans), at each end ``k``, the placed clouds no longer
    reached from cloud 0 without passing through ``k`` (``k`` itself, or for ``k`` = 0 every other
    placed cloud), in components of the used edges; also, when cloud 0 holds to the rest by one
    used edge only, the clouds beyond it (a large block resting on one edge into cloud 0);
@@ -40,14 +44,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..transforms import invert
-from .candidates import DECISIVE_MARGIN, _agree, _clusters, _from_placement, _placed, _Scene, working_voxel_size
+from .placement import DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, working_voxel_size
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 
-__all__ = ["judge_blocks", "blocks_to_judge"]
+__all__ = ["judge_blocks", "blocks_to_judge", "TURN_DEGREES"]
+
+# A switched-off edge whose rotation residual is below this is a slide, not a turn: not judged.
+# Symmetric rivals are turns of 90 degrees or more; a near miss is within the 5-degree tolerance.
+TURN_DEGREES = 30.0
 
 
-def _hypotheses(e, rest, chained, scene: _Scene, members):
+def _hypotheses(e, rest, chained, scene: Scene, members):
     """[(edge, hypothesis index (0: its pose), T_0_anchor, coincidence)] of an edge between the
     block and the rest: each hypothesis (unsettled) says where the block lies, and the block is
     settled and judged there on the rest of the scene (its first step's 4 working voxels take a
@@ -56,7 +64,7 @@ def _hypotheses(e, rest, chained, scene: _Scene, members):
     out = []
     for h, T in enumerate([e.pose, *e.rivals]):
         T = np.asarray(T, dtype=np.float64)
-        inside, P = (e.j, rest[e.i] @ T) if _placed(rest, e.i) else (e.i, rest[e.j] @ invert(T))
+        inside, P = (e.j, rest[e.i] @ T) if is_placed(rest, e.i) else (e.i, rest[e.j] @ invert(T))
         placement = scene.settle(members, chained, P @ invert(chained[inside]))
         if placement is not None:
             out.append((e, h, *placement))
@@ -89,7 +97,8 @@ def _components(members: set, pairs) -> list[list[int]]:
 
 def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
     """[(block members ascending, why it is judged)] after a solve (see the module, step 1);
-    ``placed`` (n,) bool, ``trusted(edge)`` the solve's trust rule."""
+    ``placed`` (n,) bool, ``trusted(edge)`` the solve's trust rule; the edges' residuals those
+    the solve left against its poses (NaN: not judged)."""
     used = [(e.i, e.j) for e in edges if e.status == "used" and placed[e.i] and placed[e.j]]
     on_placed = {k for k in range(len(placed)) if placed[k]}
     out, seen = [], set()
@@ -102,7 +111,8 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
                 out.append((block, why))
 
     for e in edges:
-        if not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]:
+        if (not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]
+                and e.residual_rotation >= TURN_DEGREES):
             for k in (e.i, e.j):
                 add(k, f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
     zero = [p for p in used if 0 in p]
@@ -127,21 +137,21 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
             continue
         anchor = members[0]
         chained = {m: invert(poses[anchor]) @ poses[m] for m in members}
-        scene = _Scene(fine, rest, working_voxel)
+        scene = Scene(fine, rest, working_voxel, tolerance)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
                     ((e.i in inside) != (e.j in inside)) and placed[e.i] and placed[e.j]]
         items = [it for e in crossing for it in _hypotheses(e, rest, chained, scene, members)]
         own = scene.settle(members, chained, poses[anchor])
         if own is not None:
             items.append((None, -1, *own))  # the solve's placement competes too
-        clusters = _clusters(items, tolerance)
-        if not clusters:
+        groups = clusters(items, tolerance)
+        if not groups:
             continue
-        (seed, agreeing), runner_up = clusters[0], (clusters[1][0][3] if len(clusters) > 1 else 0.0)
+        (seed, agreeing), runner_up = groups[0], (groups[1][0][3] if len(groups) > 1 else 0.0)
         label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
         held = [e for e in crossing if trusted(e)]
         wins = seed[3] >= DECISIVE_MARGIN * runner_up
-        if wins and _agree(seed[2], poses[anchor], tolerance)[0]:
+        if wins and agree(seed[2], poses[anchor], tolerance)[0]:
             continue  # the solve's placement is the one the scene chooses: nothing to change
         backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
         if not wins or len(backers) < 2:
@@ -164,7 +174,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         carried = []
         for e in crossing:
             P = {k: placement.get(k, poses[k]) for k in (e.i, e.j)}
-            T, (in_j, in_i), fitness = _from_placement(fine, e, invert(P[e.i]) @ P[e.j])
+            T, (in_j, in_i), fitness = from_placement(fine, e, invert(P[e.i]) @ P[e.j])
             carried.append((len(in_j), e, T, in_j, in_i, fitness))
         count, e, T, in_j, in_i, fitness = max(carried, key=lambda c: c[0])
         if count < MIN_INLIERS:
@@ -182,7 +192,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
                 continue
             start = poses[other.i] if other.i not in inside else placement[other.i]
             end = poses[other.j] if other.j not in inside else placement[other.j]
-            ok, rotation, translation = _agree(start @ other.pose, end, tolerance)
+            ok, rotation, translation = agree(start @ other.pose, end, tolerance)
             if not ok:
                 other.excluded = (f"excluded: disagrees ({rotation:.1f} deg, {translation:.3g}) with the placement "
                                   f"of {label} that the whole scene chose, through edge ({e.i}, {e.j})")

@@ -15,7 +15,7 @@ verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm 
    is settled on its pair by gcnet's point-to-plane ICP (at ``SETTLE_VOXELS`` working voxels,
    then at the clouds' own spacing, as :mod:`.refine` does), says where the component's anchor
    lies, and that placement is settled again with the whole component on all the placed clouds
-   at once (:class:`_Scene`: from ``SCENE_SETTLE_VOXELS`` working voxels down to the spacing),
+   at once (:class:`Scene`: from ``SCENE_SETTLE_VOXELS`` working voxels down to the spacing),
    which also measures how well it *coincides* with them (the share of points within the fine
    distance, taken on whichever side is the one that must lie on the other's surfaces);
 3. the settled placements are grouped by agreement within the residual tolerance (distinct
@@ -46,47 +46,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import knn
-from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
-from .edges import INLIER_VOXELS
-from .information import MIN_INLIERS, inlier_points
+from ..transforms import invert
+from .information import MIN_INLIERS
+from .placement import (DECISIVE_MARGIN, SETTLE_VOXELS, Scene, clusters, from_placement, is_placed,
+                        working_voxel_size)
 from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, adopt_pose
 from .result import Edge
 
-__all__ = ["confirm_candidates", "trusted_components", "SETTLE_VOXELS", "DECISIVE_MARGIN"]
+__all__ = ["confirm_candidates", "trusted_components"]
 
-# The first settling step's correspondence distance, in working voxels: a global registration's
-# pose sits within its inlier distance (1.5 voxels) of the surfaces it found.
-SETTLE_VOXELS = INLIER_VOXELS
-# The scene settling's first step, in working voxels: the agreement tolerance (solve.py's
-# TRANSLATION_TOLERANCE_VOXELS), so that hypotheses that agree converge to one placement.
-SCENE_SETTLE_VOXELS = 4.0
-SCENE_ITERATIONS = 15  # per step of the scene settling (its three steps move a placement a few voxels)
 # A settled hypothesis needs this share of its source within the fine distance: a rival that
 # lands on nothing is no hypothesis.
 MIN_SETTLED_FITNESS = 0.1
-# The confirmed placement must coincide this many times better than any other distinct placement.
-DECISIVE_MARGIN = 1.1
-SCENE_SAMPLE = 1000  # points per cloud in the scene settling and its coincidence (speed: a share, not a count)
-
-
-def working_voxel_size(edges, fine: FineClouds) -> float:
-    """The registrations' working voxel (the median of the edges'), or the fine one without any."""
-    voxels = [e.voxel_size for e in edges if e.voxel_size]
-    return float(np.median(voxels)) if voxels else fine.fine_voxel
-
-
-def _placed(poses, k: int) -> bool:
-    return bool(np.isfinite(poses[k]).all())
 
 
 def trusted_components(n: int, edges, poses, trusted) -> list[tuple[list[int], dict]]:
     """The unplaced clouds as components of trusted edges: [(members ascending, {member: T_anchor_member})],
     the anchor the lowest member; ``trusted(edge)`` says whether an edge joins them."""
-    unplaced = [k for k in range(n) if not _placed(poses, k)]
+    unplaced = [k for k in range(n) if not is_placed(poses, k)]
     links: dict[int, list[Edge]] = {}
     for e in edges:
-        if trusted(e) and not _placed(poses, e.i) and not _placed(poses, e.j):
+        if trusted(e) and not is_placed(poses, e.i) and not is_placed(poses, e.j):
             links.setdefault(e.i, []).append(e)
             links.setdefault(e.j, []).append(e)
     seen, out = set(), []
@@ -120,48 +100,7 @@ def _settle(fine: FineClouds, working_voxel: float, i: int, j: int, T: np.ndarra
     return (T, float(icp.fitness)) if icp.fitness >= MIN_SETTLED_FITNESS else None
 
 
-def _agree(A, B, tolerance) -> tuple[bool, float, float]:
-    """Whether two anchor poses ``T_0_anchor`` agree: the motion between them, in the anchor's frame."""
-    motion = invert(A) @ B
-    rotation = float(relative_rotation_error(motion[:3, :3], np.eye(3)))
-    translation = float(relative_translation_error(motion[:3, 3], np.zeros(3)))
-    return rotation <= tolerance[0] and translation <= tolerance[1], rotation, translation
-
-
-class _Scene:
-    """The placed clouds merged in cloud 0's frame (sampled, with normals), to settle and judge a
-    component's placement on all of them at once."""
-
-    def __init__(self, fine: FineClouds, poses, working_voxel: float):
-        placed = [k for k in range(len(poses)) if _placed(poses, k)]
-        self.fine, self.working_voxel = fine, working_voxel
-        self.points = np.concatenate([apply(poses[k], _sample(fine[k][0])) for k in placed])
-        self.normals = np.concatenate([_sample(fine[k][1]) @ poses[k][:3, :3].T for k in placed])
-
-    def settle(self, members, chained, anchor_pose):
-        """(T_0_anchor settled by ICP of the whole component onto the placed clouds, the share of
-        the component's points within the fine distance there: its coincidence), or None."""
-        from ..estimation import icp_point_to_plane
-
-        component = np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members])
-        T, sigma = anchor_pose, REFINE_INLIER_VOXELS * self.fine.fine_voxel
-        for distance in (SCENE_SETTLE_VOXELS * self.working_voxel, SETTLE_VOXELS * self.working_voxel, sigma):
-            icp = icp_point_to_plane(component, self.points, self.normals, T, inlier_threshold=distance,
-                                     max_iterations=SCENE_ITERATIONS, num_threads=self.fine.num_threads)
-            if not icp.converged:
-                return None
-            T = icp.transformation
-        # both ways: a component far larger than the placed clouds (or smaller) is judged on the
-        # side that must lie on the other's surfaces
-        _, back = knn(self.points, apply(T, component), 1)
-        return T, max(float(icp.fitness), float(np.mean(back[:, 0] <= sigma)))
-
-
-def _sample(points):
-    return points[:: max(1, len(points) // SCENE_SAMPLE)]
-
-
-def _hypotheses(fine, working_voxel, e: Edge, poses, chained, scene: _Scene, members):
+def _hypotheses(fine, working_voxel, e: Edge, poses, chained, scene: Scene, members):
     """[(edge, hypothesis index (0: its pose), T_0_anchor, coincidence)] of a candidate edge: each
     hypothesis settled on its pair, then the component on the whole scene."""
     out = []
@@ -170,37 +109,11 @@ def _hypotheses(fine, working_voxel, e: Edge, poses, chained, scene: _Scene, mem
         if settled is None:
             continue
         # P_c from the placed side: P_j = P_i @ T_i_j, or P_i = P_j @ inv(T_i_j)
-        inside, P = (e.j, poses[e.i] @ settled[0]) if _placed(poses, e.i) else (e.i, poses[e.j] @ invert(settled[0]))
+        inside, P = (e.j, poses[e.i] @ settled[0]) if is_placed(poses, e.i) else (e.i, poses[e.j] @ invert(settled[0]))
         placement = scene.settle(members, chained, P @ invert(chained[inside]))
         if placement is not None:
             out.append((e, h, *placement))
     return out
-
-
-def _clusters(items, tolerance) -> list[tuple[tuple, dict]]:
-    """The distinct placements, best coincidence first: [(its best item, {edge id: that edge's
-    best agreeing item})], each item in the first cluster whose best item it agrees with."""
-    clusters = []
-    for item in sorted(items, key=lambda it: -it[3]):
-        for seed, members in clusters:
-            if _agree(seed[2], item[2], tolerance)[0]:
-                members.setdefault(id(item[0]), item)
-                break
-        else:
-            clusters.append((item, {id(item[0]): item}))
-    return clusters
-
-
-def _from_placement(fine: FineClouds, e: Edge, start: np.ndarray):
-    """The edge's T_i_j by ICP at the fine distance from the placement's ``start``, its inliers."""
-    from ..estimation import icp_point_to_plane
-
-    sigma = REFINE_INLIER_VOXELS * fine.fine_voxel
-    (source, _), (target, normals) = fine[e.j], fine[e.i]
-    icp = icp_point_to_plane(source, target, normals, start, inlier_threshold=sigma,
-                             max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
-    T = icp.transformation if icp.converged else start
-    return T, inlier_points(source, target, T, sigma), float(icp.fitness)
 
 
 def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optimizer: str,
@@ -225,21 +138,21 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
     n = len(clouds)
     working_voxel = working_voxel_size(edges, fine)
     confirmed, notes = [], {}
-    scene = _Scene(fine, poses, working_voxel)
+    scene = Scene(fine, poses, working_voxel, tolerance)
     for members, chained in trusted_components(n, edges, poses, trusted):
         inside = set(members)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
-                    ((e.i in inside and _placed(poses, e.j)) or (e.j in inside and _placed(poses, e.i)))]
+                    ((e.i in inside and is_placed(poses, e.j)) or (e.j in inside and is_placed(poses, e.i)))]
         items = [it for e in crossing for it in _hypotheses(fine, working_voxel, e, poses, chained, scene, members)]
-        clusters = _clusters(items, tolerance)
+        groups = clusters(items, tolerance)
         label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
         edge_names = ", ".join(f"({e.i}, {e.j})" for e in crossing)
-        if not clusters:
+        if not groups:
             what = (f"none of the hypotheses of its {len(crossing)} candidate edges ({edge_names}) settles"
                     if crossing else "no candidate edge")
             notes.update({m: f"candidates of {label}: {what}" for m in members})
             continue
-        (seed, agreeing), runner_up = clusters[0], (clusters[1][0][3] if len(clusters) > 1 else 0.0)
+        (seed, agreeing), runner_up = groups[0], (groups[1][0][3] if len(groups) > 1 else 0.0)
         if len(agreeing) < 2:
             others = (f"which no other of its {len(crossing)} candidate edges confirms" if len(crossing) > 1 else
                       "its only candidate edge: nothing confirms it")
@@ -257,7 +170,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
         placement = {m: seed[2] @ chained[m] for m in members}  # T_0_m at the confirmed placement
         for e, h, _, _ in agreeing.values():
             P = {k: placement.get(k, poses[k]) for k in (e.i, e.j)}
-            T, (in_j, in_i), fitness = _from_placement(fine, e, invert(P[e.i]) @ P[e.j])
+            T, (in_j, in_i), fitness = from_placement(fine, e, invert(P[e.i]) @ P[e.j])
             if len(in_j) < MIN_INLIERS:
                 continue
             what = "its pose" if h == 0 else f"its symmetric rival {h}"

@@ -37,7 +37,7 @@ from .pose_graph import information_frame
 from .result import Edge
 
 __all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "adopt_pose", "edge_information",
-           "REFINE_INLIER_VOXELS", "GRAPH_EDGE_MIN_FITNESS"]
+           "REFINE_INLIER_VOXELS", "GRAPH_EDGE_MIN_FITNESS", "is_placed"]
 
 # Measured on design street seeds 29150-29151 (ATE after the second solve): 1.0 fine voxels gave
 # 0.006 / 0.041 m, 1.5 gave 0.021 / 0.049 m, with the graph edges; 3.0 was worse than no refinement.
@@ -109,7 +109,7 @@ def edge_information(in_j, in_i, sigma: float, weight: float, optimizer: str) ->
     return information_matrix(in_i, 1.0, weight=len(in_i))
 
 
-def _placed(poses, k: int) -> bool:
+def is_placed(poses, k: int) -> bool:
     return bool(np.isfinite(poses[k]).all())
 
 
@@ -135,7 +135,7 @@ def refine_edges(clouds, edges, poses: np.ndarray, *, fine_voxel: float | FineCl
     fine = fine_voxel if isinstance(fine_voxel, FineClouds) else FineClouds(clouds, fine_voxel, num_threads)
     refined = kept = 0
     for e in edges:
-        if e.status != "used" or not (_placed(poses, e.i) and _placed(poses, e.j)):
+        if e.status != "used" or not (is_placed(poses, e.i) and is_placed(poses, e.j)):
             continue
         found = _from_graph(fine, e.i, e.j, poses, tolerance)
         if found is None:
@@ -158,7 +158,7 @@ def graph_edges(clouds, edges, poses: np.ndarray, *, fine_voxel: float | FineClo
         raise ValueError(f"min_fitness must be in [0, 1], got {min_fitness}")
     fine = fine_voxel if isinstance(fine_voxel, FineClouds) else FineClouds(clouds, fine_voxel, num_threads)
     joined = {(min(e.i, e.j), max(e.i, e.j)) for e in edges if e.status == "used"}
-    placed = [k for k in range(len(poses)) if _placed(poses, k)]
+    placed = [k for k in range(len(poses)) if is_placed(poses, k)]
     voxels = [e.voxel_size for e in edges if e.voxel_size]
     voxel = float(np.median(voxels)) if voxels else None
     out = []
