@@ -18,6 +18,7 @@ from gcnet.multiway import solve_multiway
 from gcnet.multiway.ambiguity import blocks_to_judge
 from gcnet.multiway.edges import make_edge
 from gcnet.multiway.register import refine_and_solve
+from gcnet.multiway.result import Edge
 from gcnet.multiway.solve import trust_reason
 from gcnet.transforms import euler_zyx, from_rotation_translation, invert, transformation_errors
 from sequence_edges import jitter, truth
@@ -191,3 +192,24 @@ def test_only_a_switched_off_turn_makes_a_block_to_judge(sequence, clouds, turn,
     assert all("(1, 4) was switched off" in why for _, why in blocks)
     errors = _errors(result, sequence)
     assert result.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors
+
+
+def _graph_edge(i, j, status="used", rotation=float("nan")):
+    return Edge(i, j, np.eye(4), 0.9, True, information=np.eye(6), status=status, reason=f"({i}, {j}) off",
+                residual_rotation=rotation)
+
+
+@pytest.mark.parametrize("rotation, expected", [(90.0, {(5,), (2, 3, 4, 5), (3, 4, 5), (4, 5)}), (2.0, set())])
+def test_a_block_hanging_on_a_bridge_is_judged_when_a_switched_off_turn_crosses_its_cut(rotation, expected):
+    """Graph logic, no geometry: clouds 0-1-2-3-4-5 joined by used edges in a line, cloud 0
+    also to cloud 2 (so that 2-3, 3-4 and 4-5 are the bridges), and the trusted (2, 5) switched
+    off. Its ends' rule judges cloud 5 and, around cloud 2, clouds 2-5; the clouds beyond each
+    bridge that (2, 5) crosses, (2, 3) and (3, 4), are judged too: 3-5 and 4-5, whose placement
+    rests on that bridge alone against (2, 5)'s word (round 5's fresh room 30203: scans 8-11 on
+    one turned edge). A slid (2, 5) (its rotation right) makes no block at all."""
+    edges = [_graph_edge(i, i + 1) for i in range(5)] + [_graph_edge(0, 2), _graph_edge(2, 5, "rejected", rotation)]
+    blocks = blocks_to_judge(edges, np.ones(6, dtype=bool), lambda e: True)
+    assert {tuple(members) for members, _ in blocks} == expected
+    for members, why in blocks:
+        if tuple(members) in {(3, 4, 5), (4, 5)}:
+            assert f"rests on ({members[0] - 1}, {members[0]}) alone" in why and "(2, 5)" in why, why

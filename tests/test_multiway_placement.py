@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcnet.data.sequences import indoor_sequence
-from gcnet.multiway.placement import Scene, agree, clusters
+from gcnet.multiway.placement import FREE_SPACE_WEIGHT, Scene, agree, clusters
 from gcnet.multiway.refine import FineClouds, fine_voxel_size
 from gcnet.transforms import euler_zyx, from_rotation_translation, invert, transformation_errors
 
@@ -84,3 +84,22 @@ def test_scene_settles_a_block_onto_the_truth_and_does_not_repeat_an_agreeing_st
     assert turned is None or turned[1] < coincidence
     scene.settle([BLOCK[0]], {BLOCK[0]: np.eye(4)}, _moved(truth, 2.0, 0.08))  # another block: its own
     assert scene.icp_runs == 3
+
+
+def test_free_space_is_clear_at_the_truth_and_counts_against_a_turned_placement(sequence, scene_parts):
+    """At the exact placement no point lands where another scan's sensor saw empty space; turned
+    by 90 or 180 degrees about the block's sensor, the far walls do. The support is the coincidence
+    less FREE_SPACE_WEIGHT times that share, best first."""
+    fine, placed, chained = scene_parts
+    scene = Scene(fine, placed, 0.05, TOLERANCE)
+    truth = sequence.poses[BLOCK[0]]
+    starts = [truth, _moved(truth, 90.0, 0.0), _moved(truth, 180.0, 0.0)]
+    free = scene.free_space(BLOCK, chained, starts)
+    assert free[0] < 0.01 and min(free[1:]) > free[0] + 0.02, free
+    items = [(None, h, T, 0.3) for h, T in enumerate(starts)]  # equal coincidences: free space decides
+    groups = clusters(items, TOLERANCE)
+    ranked = scene.rank(groups, BLOCK, chained)
+    assert [entry[0][1] for entry in ranked][0] == 0
+    for seed, _, coincidence, share in ranked:
+        assert seed[3] == pytest.approx(coincidence - FREE_SPACE_WEIGHT * share)
+        assert share == pytest.approx(free[seed[1]])

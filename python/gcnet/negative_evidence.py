@@ -121,7 +121,7 @@ def free_space_violation(queries: np.ndarray, reference: np.ndarray, viewpoint, 
         ends, which scatter at grazing incidence) with such a ray ending more than RAY_MARGIN
         thresholds beyond them.
     """
-    return _free_space_counts([_sample(queries, rng)], reference, viewpoint, threshold)[0]
+    return free_space_counts([_sample(queries, rng)], reference, viewpoint, threshold)[0]
 
 
 def _sample(queries: np.ndarray, rng) -> np.ndarray:
@@ -130,9 +130,11 @@ def _sample(queries: np.ndarray, rng) -> np.ndarray:
     return queries
 
 
-def _free_space_counts(query_sets: list, reference: np.ndarray, viewpoint, threshold: float) -> list:
+def free_space_counts(query_sets: list, reference: np.ndarray, viewpoint, threshold: float) -> list:
     """``(violating, observed)`` of each set of queries (see :func:`free_space_violation`),
-    searched together: the reference's trees are built once."""
+    searched together: the reference's trees are built once. ``query_sets``: (Q_i, 3) float64
+    arrays in the reference's frame, each used whole (sample them first); ``reference`` (M, 3)
+    in its frame, ``viewpoint`` (3,) its sensor there."""
     from . import geometry
 
     empty = [(0, 0)] * len(query_sets)
@@ -186,7 +188,7 @@ def poses_free_space(src: np.ndarray, tgt: np.ndarray, poses: list, threshold: f
         if viewpoint is None:
             continue
         sets = [_sample(transforms.apply(pose_of(T), moving), rng) for T, rng in zip(poses, rngs)]
-        for mine, (violating, observed) in zip(fractions, _free_space_counts(sets, reference, viewpoint, threshold)):
+        for mine, (violating, observed) in zip(fractions, free_space_counts(sets, reference, viewpoint, threshold)):
             if observed >= MIN_OBSERVED:
                 mine.append(violating / observed)
     return [max(f) if f else None for f in fractions]

@@ -1,4 +1,4 @@
-"""Blocks whose trusted edges disagree: the whole scene decides, or nothing is placed (issue 29, round 4).
+"""Blocks whose trusted edges disagree: the whole scene decides, or nothing is placed (issue 29, rounds 4-5).
 
 A solve switches off the worst-disagreeing edge until the rest agree. Where the disagreement is
 between the trusted edges that hold a *block* of clouds to the rest (scan 0's edges into scans
@@ -15,8 +15,13 @@ of the block by which edge is switched off first, not by which is right: on roun
    facades could not confirm the solve by the margin and round 4's fresh street 30153 lost six right
    scans), at each end ``k``, the placed clouds no longer
    reached from cloud 0 without passing through ``k`` (``k`` itself, or for ``k`` = 0 every other
-   placed cloud), in components of the used edges; also, when cloud 0 holds to the rest by one
-   used edge only, the clouds beyond it (a large block resting on one edge into cloud 0);
+   placed cloud), in components of the used edges; and the clouds beyond each used edge whose
+   removal cuts them off cloud 0 (a bridge) where the switched-off edge crosses the same cut: the
+   two edges disagree on where that block lies, and the solve's placement rests on the bridge
+   alone (the ends' rule sees only one cloud there: on round 5's fresh room 30203 scans 8-11 hung
+   on a 180-degree (6, 10) against a switched-off 90-degree (7, 9), each end judged alone); also,
+   when cloud 0 holds to the rest by one used edge only, the clouds beyond it (a large block
+   resting on one edge into cloud 0);
 2. the block's competing placements are every edge's between it and the rest (its pose and its
    recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
    the rest of the scene as :mod:`.candidates` does (the block settled by ICP on all the clouds
@@ -44,7 +49,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..transforms import invert
-from .placement import DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, working_voxel_size
+from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, support_text, wins,
+                        working_voxel_size)
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 
@@ -103,21 +109,37 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
     on_placed = {k for k in range(len(placed)) if placed[k]}
     out, seen = [], set()
 
-    def add(k: int, why: str) -> None:
-        rest = {0} if k == 0 else _reach(used, 0, k)
-        for block in _components(on_placed - rest, used):
+    def add(beyond: set, why: str) -> None:
+        for block in _components(beyond, used):
             if tuple(block) not in seen:
                 seen.add(tuple(block))
                 out.append((block, why))
 
+    bridges = None
     for e in edges:
         if (not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]
                 and e.residual_rotation >= TURN_DEGREES):
             for k in (e.i, e.j):
-                add(k, f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
+                add(on_placed - ({0} if k == 0 else _reach(used, 0, k)),
+                    f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
+            bridges = _bridges(used, on_placed) if bridges is None else bridges
+            for pair, beyond in bridges:
+                if (e.i in beyond) != (e.j in beyond):
+                    add(beyond, f"its trusted edges to the rest disagree: it rests on {pair} alone, and ({e.i}, "
+                                f"{e.j}), which crosses the same cut, was switched off ({e.reason})")
     zero = [p for p in used if 0 in p]
     if len(zero) == 1:
-        add(0, f"it rests on one edge into cloud 0, {zero[0]}")
+        add(on_placed - {0}, f"it rests on one edge into cloud 0, {zero[0]}")
+    return out
+
+
+def _bridges(used, on_placed: set) -> list[tuple[tuple[int, int], set]]:
+    """[(pair, the placed clouds beyond it)]: the used pairs whose removal cuts clouds off cloud 0."""
+    out = []
+    for pair in dict.fromkeys(used):
+        beyond = on_placed - _reach([p for p in used if p != pair], 0, None)
+        if beyond:
+            out.append((pair, beyond))
     return out
 
 
@@ -147,18 +169,18 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         groups = clusters(items, tolerance)
         if not groups:
             continue
-        (seed, agreeing), runner_up = groups[0], (groups[1][0][3] if len(groups) > 1 else 0.0)
+        ranked = scene.rank(groups, members, chained)
+        (seed, agreeing, _, _), (clear, runner_up) = ranked[0], wins(ranked)
         label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
         held = [e for e in crossing if trusted(e)]
-        wins = seed[3] >= DECISIVE_MARGIN * runner_up
-        if wins and agree(seed[2], poses[anchor], tolerance)[0]:
+        if clear and agree(seed[2], poses[anchor], tolerance)[0]:
             continue  # the solve's placement is the one the scene chooses: nothing to change
         backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
-        if not wins or len(backers) < 2:
-            what = (f"its best placement coincides {seed[3]:.2f} with the other placed clouds, another distinct one "
-                    f"{runner_up:.2f} (margin {DECISIVE_MARGIN:g})" if not wins else
-                    f"its best placement (coincidence {seed[3]:.2f} with the other placed clouds, the next distinct "
-                    f"one {runner_up:.2f}) is not the solve's and rests on one edge's hypothesis")
+        if not clear or len(backers) < 2:
+            what = (f"its best placement has {support_text(ranked[0])}, another distinct one {runner_up:.2f} "
+                    f"(margin {DECISIVE_MARGIN:g})" if not clear else
+                    f"its best placement ({support_text(ranked[0])}, the next distinct one {runner_up:.2f}) is not "
+                    f"the solve's and rests on one edge's hypothesis")
             text = (f"excluded: {label} judged on the whole scene, as {why}: {what}: no placement clearly wins, "
                     f"the block is not placed by these edges")
             for e in held:
@@ -183,9 +205,9 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         what = (("its pose" if h == 0 else f"its symmetric rival {h}") if source is e else
                 f"edge ({source.i}, {source.j})'s {'pose' if h == 0 else f'symmetric rival {h}'}, carried by this pair")
         adopt_pose(e, T, in_j, in_i, fine, optimizer)
-        e.scene = (f"chosen by the whole scene: {what}, settled, places {label} (judged as {why}) where it coincides "
-                   f"{seed[3]:.2f} with the other placed clouds, the next distinct placement {runner_up:.2f}; the "
-                   f"edge's ICP from it: fitness {fitness:.2f}")
+        e.scene = (f"chosen by the whole scene: {what}, settled, places {label} (judged as {why}) where it has "
+                   f"{support_text(ranked[0])}, the next distinct placement {runner_up:.2f}; the edge's ICP from it: "
+                   f"fitness {fitness:.2f}")
         e.excluded = None
         for other in held:
             if other is e:

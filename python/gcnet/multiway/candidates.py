@@ -48,8 +48,8 @@ import numpy as np
 
 from ..transforms import invert
 from .information import MIN_INLIERS
-from .placement import (DECISIVE_MARGIN, SETTLE_VOXELS, Scene, clusters, from_placement, is_placed,
-                        working_voxel_size)
+from .placement import (DECISIVE_MARGIN, SETTLE_VOXELS, Scene, clusters, from_placement, is_placed, support_text,
+                        wins, working_voxel_size)
 from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, adopt_pose
 from .result import Edge
 
@@ -152,19 +152,19 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
                     if crossing else "no candidate edge")
             notes.update({m: f"candidates of {label}: {what}" for m in members})
             continue
-        (seed, agreeing), runner_up = groups[0], (groups[1][0][3] if len(groups) > 1 else 0.0)
+        ranked = scene.rank(groups, members, chained)
+        (seed, agreeing, _, _), (clear, runner_up) = ranked[0], wins(ranked)
         if len(agreeing) < 2:
             others = (f"which no other of its {len(crossing)} candidate edges confirms" if len(crossing) > 1 else
                       "its only candidate edge: nothing confirms it")
-            notes.update({m: (f"candidates of {label}: the best placement (coincidence {seed[3]:.2f} with the placed "
-                              f"clouds) rests on one edge, ({seed[0].i}, {seed[0].j}), {others}: not placed")
-                          for m in members})
+            notes.update({m: (f"candidates of {label}: the best placement ({support_text(ranked[0])}) rests on one "
+                              f"edge, ({seed[0].i}, {seed[0].j}), {others}: not placed") for m in members})
             continue
-        if seed[3] < DECISIVE_MARGIN * runner_up:
+        if not clear:
             notes.update({m: (f"candidates of {label}: the placement that edges "
-                              f"{', '.join(f'({it[0].i}, {it[0].j})' for it in agreeing.values())} agree on coincides "
-                              f"{seed[3]:.2f} with the placed clouds, another placement {runner_up:.2f}: the scene "
-                              f"cannot tell them apart (margin {DECISIVE_MARGIN:g}), not placed") for m in members})
+                              f"{', '.join(f'({it[0].i}, {it[0].j})' for it in agreeing.values())} agree on has "
+                              f"{support_text(ranked[0])}, another placement {runner_up:.2f}: the scene cannot tell "
+                              f"them apart (margin {DECISIVE_MARGIN:g}), not placed") for m in members})
             continue
         names = ", ".join(f"({it[0].i}, {it[0].j})" for it in agreeing.values())
         placement = {m: seed[2] @ chained[m] for m in members}  # T_0_m at the confirmed placement
@@ -177,7 +177,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
             adopt_pose(e, T, in_j, in_i, fine, optimizer)
             e.candidate = (f"confirmed candidate: {what}, settled, places {label} where the hypotheses of edges "
                            f"{names} agree (tolerance {tolerance[0]:g} deg, {tolerance[1]:.3g}); that placement "
-                           f"coincides {seed[3]:.2f} with the placed clouds, the next distinct one {runner_up:.2f}; "
-                           f"the edge's ICP from it: fitness {fitness:.2f}")
+                           f"has {support_text(ranked[0])}, the next distinct one {runner_up:.2f}; the edge's ICP "
+                           f"from it: fitness {fitness:.2f}")
             confirmed.append(e)
     return confirmed, notes

@@ -5,8 +5,16 @@ trusted edges disagree) weigh *hypotheses* of where a block of clouds lies in cl
 edge's pose, its recorded symmetric rivals, the solve's own placement). Each hypothesis is settled
 by ICP of the whole block on every placed cloud outside it at once (:class:`Scene`), which also
 measures how well the block *coincides* with them; the settled placements are grouped by
-agreement within the residual tolerance (:func:`clusters`), and the best must coincide
-``DECISIVE_MARGIN`` times better than every other distinct placement to win.
+agreement within the residual tolerance (:func:`clusters`) and ranked by their *support* on the
+scene (:meth:`Scene.rank`): the coincidence less what the free space says against them, and the
+best must have ``DECISIVE_MARGIN`` times the support of every other distinct placement to win.
+
+Coincidence alone favours the wrong placement of a block that overlaps the rest a little: a
+symmetric room turned by 90 degrees lays the block's walls on the rest's well-covered walls (on
+round 5's fresh room 30203 scans 8-11 coincided 0.20 turned against 0.08 right). What the turn
+cannot fake is the free space: the sensors of the rest saw empty the space where the turned
+block's far walls land (5.1 % of the observed points there, 0 % at the right placement). The
+two are weighed as the pairwise verification weighs them (:data:`FREE_SPACE_WEIGHT`).
 
 Frames: ``poses`` (n, 4, 4) float64 ``T_0_k`` with NaN rows for clouds not placed; a block's
 ``chained`` maps each member to ``T_anchor_member`` (its anchor the lowest member); a placement
@@ -17,15 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import negative_evidence
 from ..geometry import knn
 from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
+from ..verification import SCORE_MODEL
 from .edges import INLIER_VOXELS
 from .information import inlier_points
 from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, is_placed
 from .result import Edge
 
-__all__ = ["Scene", "agree", "clusters", "from_placement", "working_voxel_size", "is_placed",
-           "SETTLE_VOXELS", "DECISIVE_MARGIN"]
+__all__ = ["Scene", "agree", "clusters", "from_placement", "working_voxel_size", "is_placed", "support_text", "wins",
+           "SETTLE_VOXELS", "DECISIVE_MARGIN", "FREE_SPACE_WEIGHT"]
 
 # The first settling step's correspondence distance, in working voxels: a global registration's
 # pose sits within its inlier distance (1.5 voxels) of the surfaces it found.
@@ -37,6 +47,12 @@ SCENE_ITERATIONS = 15  # per step of the scene settling (its three steps move a 
 # The winning placement must coincide this many times better than any other distinct placement.
 DECISIVE_MARGIN = 1.1
 SCENE_SAMPLE = 1000  # points per cloud in the scene settling and its coincidence (speed: a share, not a count)
+# A placement's support is its coincidence less this times its share of observed points in
+# seen-empty space: the verification's fitted log-odds per unit of each (SCORE_MODEL's geometry
+# factor: -59.2 / 22.0 = 2.7 when this was written), so both judge a pose alike.
+FREE_SPACE_WEIGHT = -SCORE_MODEL["geometry"]["free_space"] / SCORE_MODEL["geometry"]["settled_coincidence"]
+# The free-space test's distance, in working voxels: the pairwise verification's inlier distance.
+FREE_SPACE_VOXELS = INLIER_VOXELS
 
 
 def working_voxel_size(edges, fine: FineClouds) -> float:
@@ -71,6 +87,7 @@ class Scene:
     def __init__(self, fine: FineClouds, poses, working_voxel: float, tolerance: tuple[float, float]):
         placed = [k for k in range(len(poses)) if is_placed(poses, k)]
         self.fine, self.working_voxel, self.tolerance = fine, working_voxel, tolerance
+        self.poses, self.placed = poses, placed
         self.points = np.concatenate([apply(poses[k], _sample(fine[k][0])) for k in placed])
         self.normals = np.concatenate([_sample(fine[k][1]) @ poses[k][:3, :3].T for k in placed])
         self.settled: dict[tuple, list] = {}  # block members -> [(start, result)]
@@ -103,6 +120,55 @@ class Scene:
         # side that must lie on the other's surfaces
         _, back = knn(self.points, apply(T, block), 1)
         return T, max(float(icp.fitness), float(np.mean(back[:, 0] <= sigma)))
+
+
+    def free_space(self, members, chained, placements) -> list[float]:
+        """For each placement ``T_0_anchor`` of the block: the share of the observed points that
+        land in space a sensor saw empty, pooled over both ways (the block's points in each placed
+        cloud's seen-empty space, the placed clouds' points in each block cloud's); 0 where fewer
+        than ``negative_evidence.MIN_OBSERVED`` are observed. Each cloud's sensor is its frame's
+        origin (:func:`gcnet.negative_evidence.sensor_viewpoint`; a cloud without one is no reference)."""
+        threshold = FREE_SPACE_VOXELS * self.working_voxel
+        block = _subsample(np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members]))
+        rest = _subsample(self.points)  # cloud 0's frame
+        counts = np.zeros((len(placements), 2))
+        for k, inside in [(k, False) for k in self.placed] + [(m, True) for m in members]:
+            reference = self.fine[k][0]
+            viewpoint = negative_evidence.sensor_viewpoint(reference)
+            if viewpoint is None:
+                continue
+            if inside:  # the placed clouds into block cloud k's frame: inv(T_0_anchor @ T_anchor_k)
+                sets = [apply(invert(T @ chained[k]), rest) for T in placements]
+            else:  # the block into placed cloud k's frame: inv(T_0_k) @ T_0_anchor
+                sets = [apply(invert(self.poses[k]) @ T, block) for T in placements]
+            counts += negative_evidence.free_space_counts(sets, reference, viewpoint, threshold)
+        return [float(v / o) if o >= negative_evidence.MIN_OBSERVED else 0.0 for v, o in counts]
+
+    def rank(self, groups, members, chained) -> list[tuple[tuple, dict, float, float]]:
+        """The distinct placements of :func:`clusters`, best support first: [(seed item with its
+        support in place of its coincidence, {edge id: item}, coincidence, free-space share)]."""
+        free = self.free_space(members, chained, [seed[2] for seed, _ in groups]) if len(groups) > 1 else [0.0]
+        ranked = [((seed[0], seed[1], seed[2], seed[3] - FREE_SPACE_WEIGHT * f), agreeing, seed[3], f)
+                  for (seed, agreeing), f in zip(groups, free)]
+        return sorted(ranked, key=lambda r: -r[0][3])
+
+
+def support_text(ranked_entry) -> str:
+    """A ranked placement's support on the scene, in words."""
+    seed, _, coincidence, free = ranked_entry
+    return (f"support {seed[3]:.2f} (coincidence {coincidence:.2f} with the other placed clouds, "
+            f"{100 * free:.1f} % of the observed points in seen-empty space)")
+
+
+def wins(ranked) -> tuple[bool, float]:
+    """(whether the best placement of :meth:`Scene.rank` clearly wins, the next one's support):
+    a positive support ``DECISIVE_MARGIN`` times every other's."""
+    runner_up = ranked[1][0][3] if len(ranked) > 1 else 0.0
+    return ranked[0][0][3] > 0 and ranked[0][0][3] >= DECISIVE_MARGIN * max(runner_up, 0.0), runner_up
+
+
+def _subsample(points):
+    return points[:: max(1, len(points) // negative_evidence.FREE_SPACE_SAMPLES)]
 
 
 def clusters(items, tolerance) -> list[tuple[tuple, dict]]:
