@@ -30,8 +30,7 @@ from ..geometry import knn
 from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
 from ..verification import SCORE_MODEL
 from .edges import INLIER_VOXELS
-from .information import inlier_points
-from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, is_placed
+from .refine import REFINE_INLIER_VOXELS, FineClouds, fine_icp, fine_inliers, is_placed
 from .result import Edge
 
 __all__ = ["Scene", "agree", "clusters", "from_placement", "working_voxel_size", "is_placed", "support_text", "wins",
@@ -189,11 +188,6 @@ def clusters(items, tolerance) -> list[tuple[tuple, dict]]:
 def from_placement(fine: FineClouds, e: Edge, start: np.ndarray):
     """The edge's T_i_j by ICP at the fine distance from the placement's ``start`` (the start
     itself where ICP fails), its inliers (in_j, in_i) and the ICP's fitness."""
-    from ..estimation import icp_point_to_plane
-
-    sigma = REFINE_INLIER_VOXELS * fine.fine_voxel
-    (source, _), (target, normals) = fine[e.j], fine[e.i]
-    icp = icp_point_to_plane(source, target, normals, start, inlier_threshold=sigma,
-                             max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+    icp = fine_icp(fine, e.i, e.j, start)
     T = icp.transformation if icp.converged else start
-    return T, inlier_points(source, target, T, sigma), float(icp.fitness)
+    return T, fine_inliers(fine, e.i, e.j, T), float(icp.fitness)

@@ -37,7 +37,7 @@ from .pose_graph import information_frame
 from .result import Edge
 
 __all__ = ["refine_edges", "graph_edges", "fine_voxel_size", "FineClouds", "adopt_pose", "edge_information",
-           "REFINE_INLIER_VOXELS", "GRAPH_EDGE_MIN_FITNESS", "is_placed"]
+           "REFINE_INLIER_VOXELS", "GRAPH_EDGE_MIN_FITNESS", "is_placed", "fine_icp", "fine_inliers"]
 
 # Measured on design street seeds 29150-29151 (ATE after the second solve): 1.0 fine voxels gave
 # 0.006 / 0.041 m, 1.5 gave 0.021 / 0.049 m, with the graph edges; 3.0 was worse than no refinement.
@@ -75,22 +75,33 @@ class FineClouds:
         return self._done[k]
 
 
+def fine_icp(fine: FineClouds, i: int, j: int, start: np.ndarray):
+    """Point-to-plane ICP of cloud j onto cloud i at the fine distance from ``start`` (T_i_j):
+    gcnet.estimation's ICP result."""
+    from ..estimation import icp_point_to_plane
+
+    (source, _), (target, target_normals) = fine[j], fine[i]
+    return icp_point_to_plane(source, target, target_normals, start,
+                              inlier_threshold=REFINE_INLIER_VOXELS * fine.fine_voxel,
+                              max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+
+
+def fine_inliers(fine: FineClouds, i: int, j: int, T: np.ndarray):
+    """The inliers of cloud j at ``T`` (T_i_j) on cloud i at the fine distance: (in frame j, in frame i)."""
+    return inlier_points(fine[j][0], fine[i][0], T, REFINE_INLIER_VOXELS * fine.fine_voxel)
+
+
 def _from_graph(fine: FineClouds, i: int, j: int, poses, tolerance, min_fitness: float = 0.0):
     """ICP of cloud j onto cloud i from the graph's ``inv(P_i) @ P_j``: (T_i_j, information
     points in frame j, in frame i, fitness), or None when it is not taken (see the module)."""
-    from ..estimation import icp_point_to_plane
-
     start = invert(poses[i]) @ poses[j]
-    sigma = REFINE_INLIER_VOXELS * fine.fine_voxel
-    (source, _), (target, target_normals) = fine[j], fine[i]
-    icp = icp_point_to_plane(source, target, target_normals, start, inlier_threshold=sigma,
-                             max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+    icp = fine_icp(fine, i, j, start)
     T = icp.transformation
     if not icp.converged or icp.fitness < min_fitness or \
             relative_rotation_error(T[:3, :3], start[:3, :3]) > tolerance[0] or \
             relative_translation_error(T[:3, 3], start[:3, 3]) > tolerance[1]:
         return None
-    in_j, in_i = inlier_points(source, target, T, sigma)
+    in_j, in_i = fine_inliers(fine, i, j, T)
     return None if len(in_j) < MIN_INLIERS else (T, in_j, in_i, float(icp.fitness))
 
 
