@@ -26,10 +26,11 @@ of the block by which edge is switched off first, not by which is right: on roun
    recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
    the rest of the scene as :mod:`.candidates` does (the block settled by ICP on all the clouds
    outside it; its *coincidence* with them);
-3. the placements are grouped by agreement within the residual tolerance. Where the best
-   coincides ``DECISIVE_MARGIN`` (1.1) times better than every other distinct placement, it
-   wins: the solve's own placement is kept; another is taken only where the hypotheses of two
-   independent edges (different pairs) agree on it, as the candidates demand (one block
+3. the placements are grouped by agreement within the residual tolerance and ranked by their
+   support on the scene (the coincidence less what the free space says against it,
+   :meth:`.placement.Scene.rank`). Where the best has ``DECISIVE_MARGIN`` (1.1) times the
+   support of every other distinct placement, it wins: the solve's own placement is kept;
+   another is taken only where the hypotheses of two independent edges (different pairs) agree on it, as the candidates demand (one block
    judged against cloud 0 alone is a weak signal: on design room 29900 a 90-degree turn coincided
    0.26, the solve's placement 0.24, and with each pair settled first the turn won). Taken, the
    crossing edge with the most inliers there takes its settled pose

@@ -19,15 +19,16 @@ verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm 
    which also measures how well it *coincides* with them (the share of points within the fine
    distance, taken on whichever side is the one that must lie on the other's surfaces);
 3. the settled placements are grouped by agreement within the residual tolerance (distinct
-   placements, best coincidence first). The best is *confirmed* only where the hypotheses of two
+   placements, best *support* first: the coincidence less what the free space says against it,
+   :meth:`.placement.Scene.rank`). The best is *confirmed* only where the hypotheses of two
    or more independent candidate edges (different pairs) agree on it: the two edges and the
    trusted paths on both sides close a cycle. One edge alone never places anything, however well
    it coincides;
 4. a symmetric scene, or a street's repeating facades, can make several edges agree on a wrong
    placement (on design street 29800 three edges agreed on one slid 11 m along the street). So the
-   confirmed best must also coincide ``DECISIVE_MARGIN`` times better than every other distinct
+   confirmed best must also have ``DECISIVE_MARGIN`` times the support of every other distinct
    placement, confirmed or not: the whole scene breaks a symmetry one pair's overlap cannot (on
-   design room 29702 the right placement 0.50, the next distinct one 0.35). Else the
+   design room 29702 the right placement coincided 0.50, the next distinct one 0.35). Else the
    component stays unplaced and the note says why.
 
 The confirmed edges take their settled hypothesis as ``pose`` (the registration's in
