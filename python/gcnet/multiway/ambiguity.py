@@ -30,9 +30,10 @@ of the block by which edge is switched off first, not by which is right: on roun
    support on the scene (the coincidence less what the free space says against it,
    :meth:`.placement.Scene.rank`). Where the best has ``DECISIVE_MARGIN`` (1.1) times the
    support of every other distinct placement, it wins: the solve's own placement is kept;
-   another is taken only where the hypotheses of two independent edges (different pairs) agree on it, as the candidates demand (one block
-   judged against cloud 0 alone is a weak signal: on design room 29900 a 90-degree turn coincided
-   0.26, the solve's placement 0.24, and with each pair settled first the turn won). Taken, the
+   another is taken only where the hypotheses of two independent edges (different pairs) agree
+   on it, as the candidates demand (one block judged against cloud 0 alone is a weak signal: on
+   design room 29900 a 90-degree turn coincided 0.26, the solve's placement 0.24, and with each
+   pair settled first the turn won). Taken, the
    crossing edge with the most inliers there takes its settled pose
    (``Edge.scene`` says why; as checked on the whole scene it is no weak bridge) and every
    trusted edge between the block and the rest that disagrees with it is taken out
