@@ -135,3 +135,25 @@ def test_a_confirmed_candidate_left_alone_is_switched_off(sequence, clouds):
     result = solve_multiway(4, edges)
     assert result.placed.tolist() == [True, True, True, False]
     assert edges[-1].status == "rejected" and "one unconfirmed edge places nothing" in edges[-1].reason
+
+
+def test_trusted_components_switch_off_a_turned_edge_inside_the_component(sequence, clouds):
+    """Clouds 2-5 unplaced, joined by right edges and by a trusted (3, 5) turned 180 degrees
+    (round 6's fresh room 30303): a breadth-first chain from cloud 2 meets (3, 5) before (4, 5)
+    and folds cloud 5; the component's own solve switches the turn off and places 5 right."""
+    rng = np.random.default_rng(4)
+    edges = [make_edge(i, j, truth(sequence, i, j), 1.0, True, None, 0.05, clouds, "gtsam")
+             for i, j in [(0, 1), (2, 3), (3, 4), (2, 4), (4, 5)]]
+    turned = make_edge(3, 5, truth(sequence, 3, 5) @ from_rotation_translation(euler_zyx(np.pi, 0.0, 0.0), (0.0, 0.0, 0.0))
+                       @ jitter(rng), 0.72, True, None, 0.05, clouds, "gtsam")
+    turned.information = edges[-1].information.copy()  # trusted, as the verification trusted it
+    edges.append(turned)
+    poses = np.full((N, 4, 4), np.nan)
+    poses[0], poses[1] = np.eye(4), sequence.poses[1]
+    trusted = lambda e: trust_reason(e, 0.5) is None  # noqa: E731
+    assert all(trusted(e) for e in edges)
+    (members, chained), = trusted_components(N, edges, poses, trusted)
+    assert members == [2, 3, 4, 5]
+    for m in members:
+        rotation, translation = transformation_errors(chained[m], truth(sequence, 2, m))
+        assert rotation < 0.1 and translation < 1e-3, (m, rotation, translation)

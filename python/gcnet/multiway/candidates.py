@@ -45,6 +45,8 @@ Frames: clouds (N_k, 3) float arrays in their own frames; ``Edge.pose`` ``T_i_j`
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..transforms import invert
@@ -53,6 +55,7 @@ from .placement import (DECISIVE_MARGIN, SETTLE_VOXELS, Scene, clusters, from_pl
                         wins, working_voxel_size)
 from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, adopt_pose
 from .result import Edge
+from .solve import connected, solve_multiway
 
 __all__ = ["confirm_candidates", "trusted_components"]
 
@@ -61,30 +64,41 @@ __all__ = ["confirm_candidates", "trusted_components"]
 MIN_SETTLED_FITNESS = 0.1
 
 
-def trusted_components(n: int, edges, poses, trusted) -> list[tuple[list[int], dict]]:
-    """The unplaced clouds as components of trusted edges: [(members ascending, {member: T_anchor_member})],
-    the anchor the lowest member; ``trusted(edge)`` says whether an edge joins them."""
-    unplaced = [k for k in range(n) if not is_placed(poses, k)]
-    links: dict[int, list[Edge]] = {}
-    for e in edges:
-        if trusted(e) and not is_placed(poses, e.i) and not is_placed(poses, e.j):
-            links.setdefault(e.i, []).append(e)
-            links.setdefault(e.j, []).append(e)
-    seen, out = set(), []
-    for anchor in unplaced:
-        if anchor in seen:
-            continue
-        chained, frontier = {anchor: np.eye(4)}, [anchor]
-        while frontier:
-            node = frontier.pop(0)
-            for e in sorted(links.get(node, []), key=lambda f: (abs(f.i - f.j), -f.score)):
-                other = e.j if e.i == node else e.i
-                if other not in chained:  # T_a_other = T_a_node @ T_node_other
-                    chained[other] = chained[node] @ (e.pose if node == e.i else invert(e.pose))
-                    frontier.append(other)
-        seen.update(chained)
+def trusted_components(n: int, edges, poses, trusted, *, optimizer: str = "gtsam",
+                       tolerance: tuple[float, float] | None = None) -> list[tuple[list[int], dict]]:
+    """The unplaced clouds as components of trusted edges that agree: [(members ascending,
+    {member: T_anchor_member})], the anchor the lowest member; ``trusted(edge)`` says whether an
+    edge joins them.
+
+    Each component is placed in its anchor's frame by the solve that places the clouds in cloud
+    0's (:func:`.solve.solve_multiway`: disagreeing edges switched off; ``optimizer``,
+    ``tolerance`` (degrees, distance) its own, None its defaults). A breadth-first chain took
+    whichever edge it met first: on round 6's fresh room 30303 that was (3, 5), a trusted
+    180-degree turn, before the right (4, 5), folding scans 5-11 of the component, so that no
+    placement of it could be right. A cloud the solve does not reach starts the next component."""
+    inner = [e for e in edges if trusted(e) and not is_placed(poses, e.i) and not is_placed(poses, e.j)]
+    remaining, out = [k for k in range(n) if not is_placed(poses, k)], []
+    while remaining:
+        left = set(remaining)
+        among = [e for e in inner if e.i in left and e.j in left]
+        members = sorted(connected(among, remaining[0]))
+        chained = _solve_inside(members, [e for e in among if e.i in members and e.j in members], optimizer,
+                                tolerance)
         out.append((sorted(chained), chained))
+        remaining = [k for k in remaining if k not in chained]
     return out
+
+
+def _solve_inside(members: list[int], edges, optimizer: str, tolerance) -> dict:
+    """{member: T_anchor_member} of the members the solve of their edges (copies, renumbered in
+    ascending order so that each keeps i < j) places in the anchor's (the first member's) frame."""
+    if len(members) == 1:
+        return {members[0]: np.eye(4)}
+    index = {m: k for k, m in enumerate(members)}
+    copies = [replace(e, i=index[e.i], j=index[e.j], status="used", reason=None) for e in edges]
+    limits = {} if tolerance is None else {"rotation_tolerance": tolerance[0], "translation_tolerance": tolerance[1]}
+    inside = solve_multiway(len(members), copies, min_score=-np.inf, optimizer=optimizer, **limits)
+    return {m: inside.poses[index[m]] for m in members if inside.placed[index[m]]}
 
 
 def _settle(fine: FineClouds, working_voxel: float, i: int, j: int, T: np.ndarray):
@@ -140,7 +154,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
     working_voxel = working_voxel_size(edges, fine)
     confirmed, notes = [], {}
     scene = Scene(fine, poses, working_voxel, tolerance)
-    for members, chained in trusted_components(n, edges, poses, trusted):
+    for members, chained in trusted_components(n, edges, poses, trusted, optimizer=optimizer, tolerance=tolerance):
         inside = set(members)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
                     ((e.i in inside and is_placed(poses, e.j)) or (e.j in inside and is_placed(poses, e.i)))]

@@ -36,7 +36,7 @@ from .edges import INLIER_VOXELS, LOOP_MIN_GAP
 from .pose_graph import optimize
 from .result import Edge, MultiwayResult
 
-__all__ = ["solve_multiway", "chain_poses", "edge_residual", "trust_reason", "DEFAULT_ROTATION_TOLERANCE"]
+__all__ = ["solve_multiway", "chain_poses", "edge_residual", "trust_reason", "connected", "DEFAULT_ROTATION_TOLERANCE"]
 
 DEFAULT_ROTATION_TOLERANCE = 5.0  # degrees
 TRANSLATION_TOLERANCE_VOXELS = 4.0  # an edge's translation residual beyond this many voxels disagrees
@@ -126,7 +126,8 @@ def chain_poses(n: int, edges, order: str = "sequence", first: Edge | None = Non
     return poses
 
 
-def _connected(edges, start: int = 0) -> set:
+def connected(edges, start: int = 0) -> set:
+    """The clouds the edges (anything with ``i`` and ``j``) join to ``start``, ``start`` included."""
     reached, frontier = {start}, [start]
     while frontier:
         node = frontier.pop()
@@ -142,10 +143,10 @@ def _weak_bridges(edges) -> Edge | None:
     """The lowest-scoring loop closure (``|i - j| >= LOOP_MIN_GAP``) scoring below
     ``BRIDGE_MIN_SCORE``, or confirmed candidate (:mod:`.candidates`: confirmed by another edge,
     so alone it is not), without which some cloud loses its path to cloud 0, or None."""
-    reached = _connected(edges)
+    reached = connected(edges)
     # an edge the whole scene chose (.ambiguity) was checked against every placed cloud: no weak bridge
     weak = [e for e in edges if not e.scene and (e.candidate or (abs(e.i - e.j) >= LOOP_MIN_GAP and e.score < BRIDGE_MIN_SCORE))
-            and _connected([f for f in edges if f is not e]) != reached]
+            and connected([f for f in edges if f is not e]) != reached]
     return min(weak, key=lambda e: e.score, default=None)
 
 
