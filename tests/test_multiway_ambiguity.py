@@ -173,14 +173,14 @@ def _loop_closure(sequence, clouds, rng, motion):
     return make_edge(1, 4, truth(sequence, 1, 4) @ motion @ _jitter(rng), 0.9, True, None, 0.05, clouds, "gtsam")
 
 
-@pytest.mark.parametrize("motion, judged", [
-    (from_rotation_translation(np.eye(3), (0.6, 0.0, 0.0)), False),  # slid 0.6 m: an ordinary outlier
-    (from_rotation_translation(euler_zyx(np.radians(90), 0.0, 0.0), (0.0, 0.0, 0.0)), True),  # a turn
-])
-def test_only_a_switched_off_turn_makes_a_block_to_judge(sequence, clouds, turn, motion, judged):
+@pytest.mark.parametrize("motion", [
+    from_rotation_translation(np.eye(3), (0.6, 0.0, 0.0)),  # slid 0.6 m, as along a street's facades
+    from_rotation_translation(euler_zyx(np.radians(90), 0.0, 0.0), (0.0, 0.0, 0.0)),  # a turn
+], ids=["slid", "turned"])
+def test_a_switched_off_edge_has_its_blocks_judged_and_the_right_solve_is_kept(sequence, clouds, turn, motion):
     """Every other edge is right (cloud 0 holds by two): the solve switches the wrong loop closure
-    off and places every cloud right. A slid edge is left to that switching; a turned one (a
-    symmetry's signature) has its block judged on the scene, which keeps the solve's placement."""
+    off and places every cloud right. Slid or turned, the edge's blocks are judged on the scene,
+    which keeps the solve's placement (the judgement must not unplace a right block)."""
     rng = np.random.default_rng(2)
     edges = _edges(sequence, clouds, turn, rng, right=((0, 1), (0, 2)), turned=())
     edges.append(_loop_closure(sequence, clouds, rng, motion))
@@ -188,28 +188,26 @@ def test_only_a_switched_off_turn_makes_a_block_to_judge(sequence, clouds, turn,
     first, result = _solve(clouds, edges)
     assert edges[-1].status == "rejected" and "disagrees" in edges[-1].reason
     blocks = blocks_to_judge(edges, first.placed, _trusted)
-    assert bool(blocks) == judged, blocks
-    assert all("(1, 4) was switched off" in why for _, why in blocks)
+    assert blocks and all("(1, 4) was switched off" in why for _, why in blocks), blocks
+    assert not any(e.excluded for e in result.edges)
     errors = _errors(result, sequence)
     assert result.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors
 
 
-def _graph_edge(i, j, status="used", rotation=float("nan")):
-    return Edge(i, j, np.eye(4), 0.9, True, information=np.eye(6), status=status, reason=f"({i}, {j}) off",
-                residual_rotation=rotation)
+def _graph_edge(i, j, status="used"):
+    return Edge(i, j, np.eye(4), 0.9, True, information=np.eye(6), status=status, reason=f"({i}, {j}) off")
 
 
-@pytest.mark.parametrize("rotation, expected", [(90.0, {(5,), (2, 3, 4, 5), (3, 4, 5), (4, 5)}), (2.0, set())])
-def test_a_block_hanging_on_a_bridge_is_judged_when_a_switched_off_turn_crosses_its_cut(rotation, expected):
+def test_a_block_hanging_on_a_bridge_is_judged_when_a_switched_off_edge_crosses_its_cut():
     """Graph logic, no geometry: clouds 0-1-2-3-4-5 joined by used edges in a line, cloud 0
     also to cloud 2 (so that 2-3, 3-4 and 4-5 are the bridges), and the trusted (2, 5) switched
     off. Its ends' rule judges cloud 5 and, around cloud 2, clouds 2-5; the clouds beyond each
     bridge that (2, 5) crosses, (2, 3) and (3, 4), are judged too: 3-5 and 4-5, whose placement
     rests on that bridge alone against (2, 5)'s word (round 5's fresh room 30203: scans 8-11 on
-    one turned edge). A slid (2, 5) (its rotation right) makes no block at all."""
-    edges = [_graph_edge(i, i + 1) for i in range(5)] + [_graph_edge(0, 2), _graph_edge(2, 5, "rejected", rotation)]
+    one turned edge)."""
+    edges = [_graph_edge(i, i + 1) for i in range(5)] + [_graph_edge(0, 2), _graph_edge(2, 5, "rejected")]
     blocks = blocks_to_judge(edges, np.ones(6, dtype=bool), lambda e: True)
-    assert {tuple(members) for members, _ in blocks} == expected
+    assert {tuple(members) for members, _ in blocks} == {(5,), (2, 3, 4, 5), (3, 4, 5), (4, 5)}
     for members, why in blocks:
         if tuple(members) in {(3, 4, 5), (4, 5)}:
             assert f"rests on ({members[0] - 1}, {members[0]}) alone" in why and "(2, 5)" in why, why

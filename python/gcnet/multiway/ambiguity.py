@@ -9,11 +9,11 @@ of the block by which edge is switched off first, not by which is right: on roun
 :func:`judge_blocks` looks at the clouds a solve placed:
 
 1. a block is what moves if the edges at one cloud ``k`` are wrong: for every trusted edge the
-   solve switched off (both ends placed) whose rotation disagrees with the solve by at least
-   ``TURN_DEGREES`` (a turn, a symmetry's signature: an edge slid along a street's repeating
-   facades with its rotation right is an ordinary outlier the switching handles; judged, the
-   facades could not confirm the solve by the margin and round 4's fresh street 30153 lost six right
-   scans), at each end ``k``, the placed clouds no longer
+   solve switched off (both ends placed; turned or slid: round 5 judged only turns, as on
+   coincidence alone round 4's fresh street 30153 could not keep its right placement against
+   the repeating facades and lost six right scans; with the free-space support it keeps it, and
+   on round 7's fresh street 30453 a slid consensus left unjudged placed nine scans 15 m off),
+   at each end ``k``, the placed clouds no longer
    reached from cloud 0 without passing through ``k`` (``k`` itself, or for ``k`` = 0 every other
    placed cloud), in components of the used edges; and the clouds beyond each used edge whose
    removal cuts them off cloud 0 (a bridge) where the switched-off edge crosses the same cut: the
@@ -56,11 +56,7 @@ from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement,
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 
-__all__ = ["judge_blocks", "blocks_to_judge", "TURN_DEGREES"]
-
-# A switched-off edge whose rotation residual is below this is a slide, not a turn: not judged.
-# Symmetric rivals are turns of 90 degrees or more; a near miss is within the 5-degree tolerance.
-TURN_DEGREES = 30.0
+__all__ = ["judge_blocks", "blocks_to_judge"]
 
 
 def _hypotheses(e, rest, chained, scene: Scene, members):
@@ -105,8 +101,7 @@ def _components(members: set, pairs) -> list[list[int]]:
 
 def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
     """[(block members ascending, why it is judged)] after a solve (see the module, step 1);
-    ``placed`` (n,) bool, ``trusted(edge)`` the solve's trust rule; the edges' residuals those
-    the solve left against its poses (NaN: not judged)."""
+    ``placed`` (n,) bool, ``trusted(edge)`` the solve's trust rule."""
     used = [(e.i, e.j) for e in edges if e.status == "used" and placed[e.i] and placed[e.j]]
     on_placed = {k for k in range(len(placed)) if placed[k]}
     out, seen = [], set()
@@ -119,8 +114,7 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
 
     bridges = None
     for e in edges:
-        if (not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]
-                and e.residual_rotation >= TURN_DEGREES):
+        if not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]:
             for k in (e.i, e.j):
                 add(on_placed - ({0} if k == 0 else _reach(used, 0, k)),
                     f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
