@@ -53,7 +53,7 @@ from ..transforms import invert
 from .information import MIN_INLIERS
 from .placement import (DECISIVE_MARGIN, SETTLE_VOXELS, Scene, clusters, from_placement, is_placed, support_text,
                         wins, working_voxel_size)
-from .refine import REFINE_INLIER_VOXELS, REFINE_ITERATIONS, FineClouds, adopt_pose
+from .refine import FineClouds, adopt_pose, fine_icp
 from .result import Edge
 from .solve import connected, solve_multiway
 
@@ -103,12 +103,8 @@ def _solve_inside(members: list[int], edges, optimizer: str, tolerance) -> dict:
 
 def _settle(fine: FineClouds, working_voxel: float, i: int, j: int, T: np.ndarray):
     """T_i_j settled from ``T`` (two ICP steps, see the module): (T, fitness) or None."""
-    from ..estimation import icp_point_to_plane
-
-    (source, _), (target, normals) = fine[j], fine[i]
-    for distance in (SETTLE_VOXELS * working_voxel, REFINE_INLIER_VOXELS * fine.fine_voxel):
-        icp = icp_point_to_plane(source, target, normals, T, inlier_threshold=distance,
-                                 max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
+    for distance in (SETTLE_VOXELS * working_voxel, None):  # None: the fine distance
+        icp = fine_icp(fine, i, j, T, distance)
         if not icp.converged:
             return None
         T = icp.transformation

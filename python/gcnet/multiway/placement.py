@@ -69,8 +69,9 @@ def agree(A, B, tolerance) -> tuple[bool, float, float]:
     return rotation <= tolerance[0] and translation <= tolerance[1], rotation, translation
 
 
-def _sample(points):
-    return points[:: max(1, len(points) // SCENE_SAMPLE)]
+def _sample(points, count: int = SCENE_SAMPLE):
+    """About ``count`` of the points, evenly strided (deterministic)."""
+    return points[:: max(1, len(points) // count)]
 
 
 class Scene:
@@ -107,7 +108,7 @@ class Scene:
         from ..estimation import icp_point_to_plane
 
         self.icp_runs += 1
-        block = np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members])
+        block = self._block(members, chained)
         T, sigma = anchor_pose, REFINE_INLIER_VOXELS * self.fine.fine_voxel
         for distance in (SCENE_SETTLE_VOXELS * self.working_voxel, SETTLE_VOXELS * self.working_voxel, sigma):
             icp = icp_point_to_plane(block, self.points, self.normals, T, inlier_threshold=distance,
@@ -120,6 +121,9 @@ class Scene:
         _, back = knn(self.points, apply(T, block), 1)
         return T, max(float(icp.fitness), float(np.mean(back[:, 0] <= sigma)))
 
+    def _block(self, members, chained):
+        """The block's sampled points in its anchor's frame."""
+        return np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members])
 
     def free_space(self, members, chained, placements) -> list[float]:
         """For each placement ``T_0_anchor`` of the block: the share of the observed points that
@@ -128,8 +132,8 @@ class Scene:
         than ``negative_evidence.MIN_OBSERVED`` are observed. Each cloud's sensor is its frame's
         origin (:func:`gcnet.negative_evidence.sensor_viewpoint`; a cloud without one is no reference)."""
         threshold = FREE_SPACE_VOXELS * self.working_voxel
-        block = _subsample(np.concatenate([apply(chained[m], _sample(self.fine[m][0])) for m in members]))
-        rest = _subsample(self.points)  # cloud 0's frame
+        block = _sample(self._block(members, chained), negative_evidence.FREE_SPACE_SAMPLES)
+        rest = _sample(self.points, negative_evidence.FREE_SPACE_SAMPLES)  # cloud 0's frame
         counts = np.zeros((len(placements), 2))
         for k, inside in [(k, False) for k in self.placed] + [(m, True) for m in members]:
             reference = self.fine[k][0]
@@ -164,10 +168,6 @@ def wins(ranked) -> tuple[bool, float]:
     a positive support ``DECISIVE_MARGIN`` times every other's."""
     runner_up = ranked[1][0][3] if len(ranked) > 1 else 0.0
     return ranked[0][0][3] > 0 and ranked[0][0][3] >= DECISIVE_MARGIN * max(runner_up, 0.0), runner_up
-
-
-def _subsample(points):
-    return points[:: max(1, len(points) // negative_evidence.FREE_SPACE_SAMPLES)]
 
 
 def clusters(items, tolerance) -> list[tuple[tuple, dict]]:

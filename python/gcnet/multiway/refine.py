@@ -75,14 +75,14 @@ class FineClouds:
         return self._done[k]
 
 
-def fine_icp(fine: FineClouds, i: int, j: int, start: np.ndarray):
-    """Point-to-plane ICP of cloud j onto cloud i at the fine distance from ``start`` (T_i_j):
-    gcnet.estimation's ICP result."""
+def fine_icp(fine: FineClouds, i: int, j: int, start: np.ndarray, distance: float | None = None):
+    """Point-to-plane ICP of cloud j onto cloud i (their fine points) from ``start`` (T_i_j), at
+    correspondence ``distance`` (None: the fine distance): gcnet.estimation's ICP result."""
     from ..estimation import icp_point_to_plane
 
     (source, _), (target, target_normals) = fine[j], fine[i]
     return icp_point_to_plane(source, target, target_normals, start,
-                              inlier_threshold=REFINE_INLIER_VOXELS * fine.fine_voxel,
+                              inlier_threshold=REFINE_INLIER_VOXELS * fine.fine_voxel if distance is None else distance,
                               max_iterations=REFINE_ITERATIONS, num_threads=fine.num_threads)
 
 
