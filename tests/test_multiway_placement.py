@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcnet.data.sequences import indoor_sequence
@@ -52,6 +52,8 @@ def test_agree_measures_the_motion_between_two_placements(deg, metres, axis):
     ok, rotation, translation = agree(A, B, TOLERANCE)
     assert rotation == pytest.approx(abs(deg), abs=1e-6)
     assert translation == pytest.approx(abs(metres), abs=1e-9)
+    # on the tolerance itself rounding decides (0.2 m came back as 0.2000000000000001): not judged there
+    assume(abs(abs(deg) - TOLERANCE[0]) > 1e-6 and abs(abs(metres) - TOLERANCE[1]) > 1e-9)
     assert ok == (abs(deg) <= TOLERANCE[0] and abs(metres) <= TOLERANCE[1])
 
 

@@ -55,6 +55,7 @@ from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement,
                         working_voxel_size)
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
+from .solve import connected
 
 __all__ = ["judge_blocks", "blocks_to_judge"]
 
@@ -75,25 +76,12 @@ def _hypotheses(e, rest, chained, scene: Scene, members):
     return out
 
 
-def _reach(n_edges, start: int, avoid: int | None) -> set:
-    """Clouds reached from ``start`` over the (i, j) pairs, never entering ``avoid``."""
-    reached, frontier = {start}, [start]
-    while frontier:
-        node = frontier.pop()
-        for a, b in n_edges:
-            for x, y in ((a, b), (b, a)):
-                if x == node and y not in reached and y != avoid:
-                    reached.add(y)
-                    frontier.append(y)
-    return reached
-
-
 def _components(members: set, pairs) -> list[list[int]]:
     inside = [(a, b) for a, b in pairs if a in members and b in members]
     out, seen = [], set()
     for m in sorted(members):
         if m not in seen:
-            part = _reach(inside, m, None)
+            part = connected(inside, m)
             seen |= part
             out.append(sorted(part))
     return out
@@ -116,7 +104,7 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
     for e in edges:
         if not e.graph and e.status == "rejected" and trusted(e) and placed[e.i] and placed[e.j]:
             for k in (e.i, e.j):
-                add(on_placed - ({0} if k == 0 else _reach(used, 0, k)),
+                add(on_placed - ({0} if k == 0 else connected(used, 0, avoid=k)),
                     f"the trusted edges at cloud {k} disagree (({e.i}, {e.j}) was switched off: {e.reason})")
             bridges = _bridges(used, on_placed) if bridges is None else bridges
             for pair, beyond in bridges:
@@ -133,7 +121,7 @@ def _bridges(used, on_placed: set) -> list[tuple[tuple[int, int], set]]:
     """[(pair, the placed clouds beyond it)]: the used pairs whose removal cuts clouds off cloud 0."""
     out = []
     for pair in dict.fromkeys(used):
-        beyond = on_placed - _reach([p for p in used if p != pair], 0, None)
+        beyond = on_placed - connected([p for p in used if p != pair])
         if beyond:
             out.append((pair, beyond))
     return out

@@ -126,14 +126,16 @@ def chain_poses(n: int, edges, order: str = "sequence", first: Edge | None = Non
     return poses
 
 
-def connected(edges, start: int = 0) -> set:
-    """The clouds the edges (anything with ``i`` and ``j``) join to ``start``, ``start`` included."""
+def connected(links, start: int = 0, avoid: int | None = None) -> set:
+    """The clouds the links join to ``start``, ``start`` included, never entering ``avoid``.
+    ``links``: edges (anything with ``i`` and ``j``) or ``(i, j)`` pairs."""
+    pairs = [(link.i, link.j) if hasattr(link, "i") else tuple(link) for link in links]
     reached, frontier = {start}, [start]
     while frontier:
         node = frontier.pop()
-        for e in edges:
-            for a, b in ((e.i, e.j), (e.j, e.i)):
-                if a == node and b not in reached:
+        for i, j in pairs:
+            for a, b in ((i, j), (j, i)):
+                if a == node and b not in reached and b != avoid:
                     reached.add(b)
                     frontier.append(b)
     return reached
