@@ -195,7 +195,9 @@ def _design_matrix(records):
     features = [_features(e) for e in evidence]
     y = np.array([r["correct"] for r in rows], dtype=np.float64)
     rivals = np.array([e.get("rival_score", 0.0) for e in evidence])
-    symmetric = [e.get("symmetry_rivals") or [] for e in evidence]
+    # a rival's features fall back on the pose's (the correspondences they share), as in
+    # gcnet.verification._symmetry_rival_score: evidence collected before a feature existed
+    symmetric = [[{**f, **r} for r in (e.get("symmetry_rivals") or [])] for e, f in zip(evidence, features)]
     return features, y, rivals, symmetric
 
 

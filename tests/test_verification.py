@@ -314,3 +314,37 @@ def test_every_weight_of_the_score_model_names_a_feature_and_the_score_is_their_
         z = weights["bias"] + sum(w * features[name] for name, w in weights.items() if name != "bias")
         expected *= 1.0 / (1.0 + math.exp(-z))
     assert verification.score_from_evidence(evidence) == pytest.approx(expected, rel=1e-12)
+
+
+_SPLIT_EVIDENCE = {"log10_nfa": -30.0, "inlier_spread": 1.2, "fitness": 0.3, "coincidence": 0.7, "num_inliers": 45,
+                   "num_correspondences": 900, "settled_fitness": 0.3, "settled_coincidence": 0.75,
+                   "free_space": 0.0, "chance_coincidence": 0.15}
+
+
+@settings(max_examples=100, deadline=None)
+@given(low=st.floats(0, 1), high=st.floats(0, 1), verified=st.booleans())
+def test_correspondences_split_between_two_poses_lower_the_score_even_where_the_rival_was_verified(low, high, verified):
+    # A verified runner-up scoring 0 used to take the split out of the score altogether: of the
+    # weak band's accepted wrong poses on four design seeds, 6 of 9 had such a rival.
+    low, high = min(low, high), max(low, high)
+
+    def score(ratio):
+        evidence = dict(_SPLIT_EVIDENCE, runner_up_ratio=ratio, rival_verified=verified, rival_score=0.0)
+        assert verification._features(evidence)["inliers_split"] == ratio
+        return verification.score_from_evidence(evidence)
+
+    assert score(high) <= score(low) + 1e-15
+    if high - low > 0.1:
+        assert score(high) < score(low)
+
+
+def test_a_symmetric_rival_shares_the_pose_s_correspondence_split():
+    # the rivals' recorded features are surfaces only; what they lack they share with the pose
+    rival = {"settled_coincidence": 0.7, "settled_fitness": 0.25, "free_space": 0.0, "chance_coincidence": 0.15}
+    evidence = dict(_SPLIT_EVIDENCE, runner_up_ratio=0.9, rival_verified=True, rival_score=0.0,
+                    symmetry_rivals=[dict(rival)])
+    factors = verification._factor_scores(evidence)
+    weights = verification.SCORE_MODEL["geometry"]
+    z = weights["bias"] + sum(w * {**rival, "inliers_split": 0.9}[name] for name, w in weights.items() if name != "bias")
+    expected = factors["correspondences"] / (1.0 + math.exp(-z))
+    assert verification._symmetry_rival_score(evidence, factors) == pytest.approx(expected, rel=1e-12)

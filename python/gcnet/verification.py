@@ -32,8 +32,11 @@ matches. Whether the pose can be trusted is a separate question, judged here at 
   and as the two cannot both be right, with ``s`` this pose's score and ``r`` the rival's
   (``rival_score``), the score becomes
   ``s (1 - r) / (1 - s r)``, the chance that this pose is the right one given that at most one
-  of the two is (two poses that verify equally well are a coin toss, and say so; a runner-up
-  with as many inliers that verifies badly is no reason to doubt this pose).
+  of the two is (two poses that verify equally well are a coin toss, and say so). A runner-up
+  that verifies badly still says the correspondences split between two poses: the same ratio,
+  verified or not (``inliers_split``), weighs in the surfaces' factor, where it makes surfaces
+  that fit count for less (a wrong pose of a symmetric room whose verified runner-up scores 0
+  is as ambiguous as one whose runner-up went unverified).
 * **Units.** Two clouds whose extents differ by more than 20x are almost surely in different
   units; no rigid pose can align them.
 * **Free space** (:mod:`gcnet.negative_evidence`). A range sensor saw the space between itself
@@ -109,8 +112,9 @@ SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the 
 
 # The score is a product of two logistic factors, one per kind of evidence, fitted jointly by
 # maximum likelihood (benchmarks/bench_verification.py fit; this model on design seeds 4242 and
-# 4343: 299 poses of fpfh and fpfh-gc on indoor 30-100 % and 10-30 % overlap, LiDAR, objects, the
-# shared real pairs and pairs with no right pose, those the hard rules leave), then conditioned on
+# 4343, collected with 1,000 free-space samples: 302 poses of fpfh and fpfh-gc on indoor 30-100 %
+# and 10-30 % overlap, LiDAR, objects, the shared real pairs and pairs with no right pose, those
+# the hard rules leave; refitted on 2026-12-24 with inliers_split), then conditioned on
 # the stronger rival (a verified one's score, or the best symmetric turn's: this pose's
 # correspondence factor times the turn's surface factor):
 #   score = exclusive(sigmoid(correspondences) * sigmoid(geometry), rival),
@@ -118,16 +122,17 @@ SETTLING_CANDIDATES = 10  # nearest target points kept per sample point for the 
 #                     + runner_up_ratio * (runner-up inliers / inliers, when it was not verified),
 #   geometry = bias + settled_coincidence * coincidence + settled_fitness * fitness (both after
 #              the settling ICP) + free_space * (share of points in seen-empty space)
-#              + chance_coincidence * (coincidence at poses turned 40 degrees).
+#              + chance_coincidence * (coincidence at poses turned 40 degrees)
+#              + inliers_split * (runner-up inliers / inliers, verified or not).
 # A product, not one sum, because the two must hold together: correspondences that all agree
 # with a wrong pose (a symmetric scene, a repeated structure) are as significant as the right
 # pose's, and only the surfaces tell them apart; surfaces that coincide on a plane say nothing
 # without correspondences spread off it. (Fitness and coincidence are correlated: at a given
 # coincidence more overlap adds nothing, hence the small negative weight on fitness.)
 SCORE_MODEL = {
-    "correspondences": {"bias": 1.719, "significance": 5.307, "log_spread": 6.867, "runner_up_ratio": -4.847},
-    "geometry": {"bias": -7.258, "settled_coincidence": 21.983, "settled_fitness": 1.923, "free_space": -59.177,
-                 "chance_coincidence": -25.451},
+    "correspondences": {"bias": 0.997, "significance": 5.495, "log_spread": 6.876, "runner_up_ratio": -2.902},
+    "geometry": {"bias": -4.123, "settled_coincidence": 16.727, "settled_fitness": 0.897, "free_space": -61.084,
+                 "chance_coincidence": -14.156, "inliers_split": -2.751},
 }
 # Each factor's features, in SCORE_MODEL's order (its keys besides the bias): one list to edit.
 FACTOR_FEATURES = {factor: tuple(name for name in weights if name != "bias") for factor, weights in SCORE_MODEL.items()}
@@ -313,6 +318,11 @@ def _features(evidence: dict) -> dict:
         "settling_motion": min(evidence.get("settling_motion", 0.0), 5.0),
         # A rival that was verified is judged by its score (rival_score), not by its inlier count.
         "runner_up_ratio": 0.0 if evidence.get("rival_verified") else evidence.get("runner_up_ratio", 0.0),
+        # The same ratio whether or not the rival was verified, for the surfaces' factor: surfaces
+        # that fit tell less where the correspondences split between two poses (of the weak band's
+        # accepted poses on four design seeds, 8 of 9 wrong ones had a ratio >= 0.6, 9 of 97 right
+        # ones; a verified rival scoring 0 had taken the ratio out of the score).
+        "inliers_split": evidence.get("runner_up_ratio", 0.0),
         "log_inliers": math.log(max(evidence["num_inliers"], 1)),
         # Moved points in space the other sensor saw empty (0 where no sensor is known).
         "free_space": evidence.get("free_space") or 0.0,
@@ -338,7 +348,9 @@ def _symmetry_rival_score(evidence: dict, factors: dict, model: dict | None = No
                                                  if evidence.get("symmetry_rival") else [])
     if not rivals:
         return 0.0
-    return factors["correspondences"] * max(_sigmoid(_geometry_logit(features, model)) for features in rivals)
+    shared = _features(evidence)  # what a rival's features lack it shares with the pose (its correspondences)
+    return factors["correspondences"] * max(_sigmoid(_geometry_logit({**shared, **features}, model))
+                                            for features in rivals)
 
 
 def _strongest_rival(evidence: dict, factors: dict, model: dict | None = None) -> float:

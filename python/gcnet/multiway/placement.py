@@ -28,7 +28,6 @@ import numpy as np
 from .. import negative_evidence
 from ..geometry import knn
 from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
-from ..verification import SCORE_MODEL
 from .edges import INLIER_VOXELS
 from .refine import REFINE_INLIER_VOXELS, FineClouds, fine_icp, fine_inliers, is_placed
 from .result import Edge
@@ -47,9 +46,11 @@ SCENE_ITERATIONS = 15  # per step of the scene settling (its three steps move a 
 DECISIVE_MARGIN = 1.1
 SCENE_SAMPLE = 1000  # points per cloud in the scene settling and its coincidence (speed: a share, not a count)
 # A placement's support is its coincidence less this times its share of observed points in
-# seen-empty space: the verification's fitted log-odds per unit of each (SCORE_MODEL's geometry
-# factor: -59.2 / 22.0 = 2.7 when this was written), so both judge a pose alike.
-FREE_SPACE_WEIGHT = -SCORE_MODEL["geometry"]["free_space"] / SCORE_MODEL["geometry"]["settled_coincidence"]
+# seen-empty space: the verification's fitted log-odds per unit of each, as SCORE_MODEL's geometry
+# factor weighed them when the multiway judgement was designed and measured (issue 29 rounds 5-8:
+# -59.177 / 21.983). Fixed, not read from SCORE_MODEL: a refit of the pairwise score must not
+# silently change the scene's judgement, which its own fresh sets measured.
+FREE_SPACE_WEIGHT = 59.177 / 21.983
 # The free-space test's distance, in working voxels: the pairwise verification's inlier distance.
 FREE_SPACE_VOXELS = INLIER_VOXELS
 
