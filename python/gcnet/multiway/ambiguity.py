@@ -19,7 +19,11 @@ of the block by which edge is switched off first, not by which is right: on roun
    removal cuts them off cloud 0 (a bridge) where the switched-off edge crosses the same cut: the
    two edges disagree on where that block lies, and the solve's placement rests on the bridge
    alone (the ends' rule sees only one cloud there: on round 5's fresh room 30203 scans 8-11 hung
-   on a 180-degree (6, 10) against a switched-off 90-degree (7, 9), each end judged alone); also,
+   on a 180-degree (6, 10) against a switched-off 90-degree (7, 9), each end judged alone); the
+   clouds on the far side of the scene's sparsest cut between the switched-off edge's ends
+   (:func:`sparsest_cut_side`: a cluster held to the rest by a few edges, none of them a bridge;
+   on round 9's fresh room 30607 scans 4-8 hung on three agreeing 90-degree turns against a
+   switched-off 180-degree (2, 4) and were placed turned, judged only at its ends); also,
    when cloud 0 holds to the rest by one used edge only, the clouds beyond it (a large block
    resting on one edge into cloud 0);
 2. the block's competing placements are every edge's between it and the rest (its pose and its
@@ -57,7 +61,7 @@ from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 from .solve import connected
 
-__all__ = ["judge_blocks", "blocks_to_judge"]
+__all__ = ["judge_blocks", "blocks_to_judge", "sparsest_cut_side"]
 
 
 def _hypotheses(e, rest, chained, scene: Scene, members):
@@ -111,10 +115,52 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
                 if (e.i in beyond) != (e.j in beyond):
                     add(beyond, f"its trusted edges to the rest disagree: it rests on {pair} alone, and ({e.i}, "
                                 f"{e.j}), which crosses the same cut, was switched off ({e.reason})")
+            # what moves if the few used edges across the scene's sparsest cut between the two ends
+            # are the wrong ones: the side away from cloud 0 (round 9's fresh room 30607: scans 4-8
+            # held by three agreeing 90-degree turns, none a bridge, against a switched-off (2, 4),
+            # while the ends alone are judged on their own edges)
+            side = sparsest_cut_side(used, sorted(on_placed), e.i, e.j)
+            if side:
+                add(side if 0 not in side else on_placed - side,
+                    f"it hangs on the few used edges of the scene's sparsest cut between clouds {e.i} and {e.j}, "
+                    f"which the edge between them crosses: ({e.i}, {e.j}) was switched off ({e.reason})")
     zero = [p for p in used if 0 in p]
     if len(zero) == 1:
         add(on_placed - {0}, f"it rests on one edge into cloud 0, {zero[0]}")
     return out
+
+
+def sparsest_cut_side(pairs, nodes, a: int, b: int) -> set:
+    """Of the cuts along the spectral order of the graph of ``pairs`` over ``nodes`` (its
+    Fiedler vector: the sweep that approximates the sparsest cut), the side (the lower end of
+    the order) of the one with the least conductance, cut edges / the smaller side's volume
+    (the sum of its clouds' degrees), among those that separate ``a`` from ``b``. A dense
+    cluster held to the rest by three edges has conductance 3 / 15; a cloud of degree two, 1.
+    Empty where no such cut exists (fewer than two nodes, ``a`` or ``b`` not among them)."""
+    index = {node: k for k, node in enumerate(nodes)}
+    if len(nodes) < 2 or a not in index or b not in index:
+        return set()
+    inside = [(index[i], index[j]) for i, j in pairs if i in index and j in index and i != j]
+    laplacian = np.zeros((len(nodes), len(nodes)))
+    for i, j in inside:
+        laplacian[i, j] -= 1.0
+        laplacian[j, i] -= 1.0
+        laplacian[i, i] += 1.0
+        laplacian[j, j] += 1.0
+    degree = np.diag(laplacian).copy()
+    order = np.argsort(np.linalg.eigh(laplacian)[1][:, 1], kind="stable")
+    best, best_side = np.inf, set()
+    for k in range(1, len(nodes)):
+        member = np.zeros(len(nodes), dtype=bool)
+        member[order[:k]] = True
+        if member[index[a]] == member[index[b]]:
+            continue
+        cut = sum(1 for i, j in inside if member[i] != member[j])
+        volume = min(degree[member].sum(), degree[~member].sum())
+        conductance = cut / volume if volume > 0 else np.inf
+        if conductance < best:
+            best, best_side = conductance, {nodes[m] for m in np.flatnonzero(member)}
+    return best_side
 
 
 def _bridges(used, on_placed: set) -> list[tuple[tuple[int, int], set]]:
