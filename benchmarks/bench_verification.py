@@ -187,7 +187,7 @@ def _evidence(record: dict) -> dict:
 
 
 def _design_matrix(records):
-    from gcnet.verification import _features, hard_rejection
+    from gcnet.verification import _features, hard_rejection, symmetric_rival_features
 
     # Poses the hard rules reject score 0 whatever the weights: they say nothing about them.
     rows = [r for r in records if r["has_pose"] and r["evidence"] and not hard_rejection(_evidence(r))]
@@ -195,9 +195,7 @@ def _design_matrix(records):
     features = [_features(e) for e in evidence]
     y = np.array([r["correct"] for r in rows], dtype=np.float64)
     rivals = np.array([e.get("rival_score", 0.0) for e in evidence])
-    # a rival's features fall back on the pose's (the correspondences they share), as in
-    # gcnet.verification._symmetry_rival_score: evidence collected before a feature existed
-    symmetric = [[{**f, **r} for r in (e.get("symmetry_rivals") or [])] for e, f in zip(evidence, features)]
+    symmetric = [symmetric_rival_features(e, f) for e, f in zip(evidence, features)]
     return features, y, rivals, symmetric
 
 

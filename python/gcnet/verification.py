@@ -341,16 +341,25 @@ def score_from_evidence(evidence: dict, model: dict | None = None) -> float:
     return float(_exclusive(math.prod(factors.values()), _strongest_rival(evidence, factors, model)))
 
 
-def _symmetry_rival_score(evidence: dict, factors: dict, model: dict | None = None) -> float:
-    """The score of the best symmetric rival: this pose's correspondences (the two share them,
-    and a symmetric scene's descriptors cannot tell them apart) times the rival's surfaces."""
+def symmetric_rival_features(evidence: dict, shared: dict | None = None) -> list[dict]:
+    """The judged symmetric rivals' features, each completed by the pose's own (``shared``, else
+    ``_features(evidence)``) where it lacks one: the two share their correspondences, and
+    evidence recorded before a feature existed lacks it."""
     rivals = evidence.get("symmetry_rivals") or ([evidence["symmetry_rival"]["features"]]
                                                  if evidence.get("symmetry_rival") else [])
     if not rivals:
+        return []
+    shared = _features(evidence) if shared is None else shared
+    return [{**shared, **features} for features in rivals]
+
+
+def _symmetry_rival_score(evidence: dict, factors: dict, model: dict | None = None) -> float:
+    """The score of the best symmetric rival: this pose's correspondences (the two share them,
+    and a symmetric scene's descriptors cannot tell them apart) times the rival's surfaces."""
+    rivals = symmetric_rival_features(evidence)
+    if not rivals:
         return 0.0
-    shared = _features(evidence)  # what a rival's features lack it shares with the pose (its correspondences)
-    return factors["correspondences"] * max(_sigmoid(_geometry_logit({**shared, **features}, model))
-                                            for features in rivals)
+    return factors["correspondences"] * max(_sigmoid(_geometry_logit(features, model)) for features in rivals)
 
 
 def _strongest_rival(evidence: dict, factors: dict, model: dict | None = None) -> float:

@@ -151,12 +151,12 @@ def sparsest_cut_side(pairs, nodes, a: int, b: int) -> set:
     order = np.argsort(np.linalg.eigh(laplacian)[1][:, 1], kind="stable")
     best, best_side = np.inf, set()
     for k in range(1, len(nodes)):
-        member = np.zeros(len(nodes), dtype=bool)
-        member[order[:k]] = True
+        member = np.zeros(len(nodes))
+        member[order[:k]] = 1.0
         if member[index[a]] == member[index[b]]:
             continue
-        cut = sum(1 for i, j in inside if member[i] != member[j])
-        volume = min(degree[member].sum(), degree[~member].sum())
+        cut = member @ laplacian @ member  # an indicator's quadratic form: the edges it cuts
+        volume = min(degree @ member, degree @ (1.0 - member))
         conductance = cut / volume if volume > 0 else np.inf
         if conductance < best:
             best, best_side = conductance, {nodes[m] for m in np.flatnonzero(member)}
