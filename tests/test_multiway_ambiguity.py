@@ -6,9 +6,15 @@ are one right pose and two that place the block turned by 180 degrees about clou
 axis (what a room's symmetry gives, the case of fresh rooms 29900 / 29908), scoring higher and
 agreeing with each other, so the plain solve places the block turned. Where the clouds land is
 checked against where they are.
+
+Most tests judge on the scene alone (``ordered=False``: the sensor's path is no evidence), as the
+judgement was designed; the last ones show what the path adds (gcnet.multiway.continuity): a
+turned block breaks the sensor's path where it meets cloud 0.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
@@ -16,6 +22,7 @@ import pytest
 from gcnet.data.sequences import indoor_sequence
 from gcnet.multiway import solve_multiway
 from gcnet.multiway.ambiguity import blocks_to_judge
+from gcnet.multiway.continuity import path_jumps
 from gcnet.multiway.edges import make_edge
 from gcnet.multiway.register import refine_and_solve
 from gcnet.multiway.result import Edge
@@ -97,10 +104,10 @@ def _trusted(e):
     return trust_reason(e, 0.5) is None
 
 
-def _solve(clouds, edges):
-    first = solve_multiway(N, edges)
+def _solve(clouds, edges, ordered=False):
+    first = solve_multiway(N, edges, ordered=ordered)
     return first, refine_and_solve(clouds, edges, first, min_score=0.5, optimizer="gtsam", rotation_tolerance=5.0,
-                                   translation_tolerance=None, timings={})
+                                   translation_tolerance=None, timings={}, ordered=ordered)
 
 
 def _errors(result, sequence):
@@ -112,7 +119,7 @@ def test_the_turned_edges_are_trusted_and_the_plain_solve_places_the_block_turne
     on walls: enough inliers), and without the scene's judgement the two agreeing turned edges win."""
     edges = _edges(sequence, clouds, turn, np.random.default_rng(0))
     assert all(_trusted(e) for e in edges), [(e.i, e.j, trust_reason(e, 0.5)) for e in edges]
-    first = solve_multiway(N, edges)
+    first = solve_multiway(N, edges, ordered=False)
     assert first.placed.all()
     assert all(rre > 170 for rre, _ in _errors(first, sequence))
     assert [1, 2, 3, 4, 5] in [members for members, _ in blocks_to_judge(edges, first.placed, _trusted)]
@@ -211,3 +218,53 @@ def test_a_block_hanging_on_a_bridge_is_judged_when_a_switched_off_edge_crosses_
     for members, why in blocks:
         if tuple(members) in {(3, 4, 5), (4, 5)}:
             assert f"rests on ({members[0] - 1}, {members[0]}) alone" in why and "(2, 5)" in why, why
+
+
+def test_the_sensors_path_outvotes_two_agreeing_turned_edges(sequence, clouds, turn):
+    """The first tests' edges, the clouds in acquisition order: the starts that follow the two
+    turned edges place the block with a jump at (0, 1) (a step turned 180 degrees where the camera
+    turns about 30 between scans), and the consensus takes the start that keeps the path whole:
+    every cloud right, the turned edges switched off."""
+    edges = _edges(sequence, clouds, turn, np.random.default_rng(0))
+    plain = solve_multiway(N, copy.deepcopy(edges), ordered=False)
+    assert path_jumps(plain.poses, plain.tolerance[1]) == [(0, 1)]  # the control: turned, the path jumps
+    first, result = _solve(clouds, edges, ordered=True)
+    for solved in (first, result):
+        errors = _errors(solved, sequence)
+        assert solved.placed.all() and all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors
+    assert {(e.i, e.j) for e in result.edges if e.status == "rejected"} >= {(0, 4), (0, 5)}
+
+
+def test_the_sensors_path_is_the_second_witness_of_a_rival_against_one_turned_edge(sequence, clouds, turn):
+    """Cloud 0's only trusted edge is the turned (0, 4) recording the truth as its symmetric rival;
+    an untrusted (0, 1) is slid 3 m (its hypothesis lands elsewhere: it confirms nothing, but its
+    pair overlaps at the right placement). The rival is still one edge's hypothesis; in acquisition
+    order it alone keeps the sensor's path whole (the turned placement jumps at (0, 1), the slid one
+    too), so the path is its second witness: placed right, and the edge says why. Without the path
+    (``ordered=False``) the block stays unplaced."""
+    slid = from_rotation_translation(np.eye(3), (3.0, 0.0, 0.0))
+    for ordered in (False, True):
+        rng = np.random.default_rng(1)
+        edges = _edges(sequence, clouds, turn, rng, right=(), turned=((0, 4),))
+        edges[-1].rivals = [truth(sequence, 0, 4) @ _jitter(rng, 1.0, 0.02)]
+        edges.append(make_edge(0, 1, truth(sequence, 0, 1) @ slid, 0.3, False, "low score", 0.05, clouds, "gtsam"))
+        first, result = _solve(clouds, edges, ordered=ordered)
+        assert first.placed.all() and all(rre > 170 for rre, _ in _errors(first, sequence))  # nothing else to start
+        errors = _errors(result, sequence)
+        assert all(rre < 1.0 and rte < 0.05 for rre, rte in errors), errors  # never turned
+        assert result.placed.all() == ordered
+    (chosen,) = [e for e in result.edges if e.scene]
+    assert "edge (0, 4)'s symmetric rival 1" in chosen.scene or "its symmetric rival 1" in chosen.scene, chosen.scene
+    assert "it alone keeps the sensor path whole" in chosen.scene
+
+
+def test_a_chosen_placement_no_pair_can_carry_leaves_the_block_unplaced(sequence, clouds, turn):
+    """Cloud 0's only edge is a turned (0, 4) whose rival is the truth: in acquisition order the
+    rival wins on the scene and the path, but at the right placement clouds 0 and 4 hardly
+    overlap, so no pair carries it into the graph: the block is not placed (never left turned)."""
+    rng = np.random.default_rng(1)
+    edges = _edges(sequence, clouds, turn, rng, right=(), turned=((0, 4),))
+    edges[-1].rivals = [truth(sequence, 0, 4) @ _jitter(rng, 1.0, 0.02)]
+    _, result = _solve(clouds, edges, ordered=True)
+    assert result.placed.tolist() == [True] + [False] * (N - 1)
+    assert "no pair between the block and the rest overlaps enough there to carry it" in result.unplaced[4]

@@ -102,6 +102,6 @@ def test_free_space_is_clear_at_the_truth_and_counts_against_a_turned_placement(
     groups = clusters(items, TOLERANCE)
     ranked = scene.rank(groups, BLOCK, chained)
     assert [entry[0][1] for entry in ranked][0] == 0
-    for seed, _, coincidence, share in ranked:
+    for seed, _, coincidence, share, _ in ranked:
         assert seed[3] == pytest.approx(coincidence - FREE_SPACE_WEIGHT * share)
         assert share == pytest.approx(free[seed[1]])

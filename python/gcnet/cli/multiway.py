@@ -65,10 +65,11 @@ def _known_edges(records, scans, method: str, settings: dict, path: Path, arrays
 def run_multiway_command(scans, out, *, method: str = "fpfh-gc", scheduler=None, min_score: float = DEFAULT_MIN_SCORE,
                          optimizer: str = "gtsam", register_options: dict | None = None, merged=None,
                          merged_voxel: float | None = None, plot=None, progress: bool = True,
-                         refine_edges: bool = True):
+                         refine_edges: bool = True, ordered: bool = True):
     """The command's work (see the module); returns the MultiwayResult. ``refine_edges``: the
-    graph-seeded refinement (:mod:`gcnet.multiway.refine`); it changes no edge record, so a
-    rerun with or without it resumes the same journal."""
+    graph-seeded refinement (:mod:`gcnet.multiway.refine`); ``ordered``: the scans are one
+    sensor path in acquisition order (:func:`gcnet.register_multiway`'s). Neither changes an
+    edge record, so a rerun with or without them resumes the same journal."""
     from .._pose_files import write_gt_log
     from ..batch import parse_scheduler
     from ..evaluation.records import append_record, json_safe, read_records
@@ -99,7 +100,7 @@ def run_multiway_command(scans, out, *, method: str = "fpfh-gc", scheduler=None,
         result = run_multiway(inputs, arrays, "auto", method=method, scheduler=scheduler, min_score=min_score,
                               optimizer=optimizer, progress=progress, rotation_tolerance=5.0,
                               translation_tolerance=None, max_loop_edges=None, options=pairwise, known=known,
-                              on_edge=record, refine_edges=refine_edges)
+                              on_edge=record, refine_edges=refine_edges, ordered=ordered)
         n = len(scans)
         write_gt_log(out, [(0, k, n, result.poses[k]) for k in range(n) if result.placed[k]])
         voxel = merged_voxel or pairwise.get("voxel_size") or float(
@@ -155,7 +156,8 @@ def run(args) -> int:
     result = run_multiway_command(args.scans, args.out, method=args.method, scheduler=args.scheduler,
                                   min_score=args.min_score, optimizer=args.optimizer,
                                   register_options=register_options, merged=args.merged, merged_voxel=merged_voxel,
-                                  plot=args.plot, progress=options.progress(args), refine_edges=not args.no_refine)
+                                  plot=args.plot, progress=options.progress(args), refine_edges=not args.no_refine,
+                                  ordered=not args.unordered)
     n = len(args.scans)
     print(f"{int(result.placed.sum())} of {n} scans placed; {len(result.used_edges)} edges used, "
           f"{len(result.rejected_edges)} rejected; poses in {args.out}, edges in {edges_file(args.out)}", file=sys.stderr)
@@ -186,6 +188,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="no point-to-plane ICP: neither each pair's polish (multiway's default is --refine) nor "
                         "the refinement of the trusted edges from the optimised graph")
+    p.add_argument("--unordered", action="store_true",
+                   help="the scans are in no particular order (or their path jumps): the steps between consecutive "
+                        "scans are no evidence (default: one sensor path in acquisition order)")
     add_scheduler(p)
     options.add_threads(p, help="threads per pair (default: in-process all cores; on Dask cores / tasks per worker)")
     options.add_quiet(p, shows="the progress bar over the edges on stderr")

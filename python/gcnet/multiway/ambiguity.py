@@ -25,23 +25,31 @@ of the block by which edge is switched off first, not by which is right: on roun
    on round 9's fresh room 30607 scans 4-8 hung on three agreeing 90-degree turns against a
    switched-off 180-degree (2, 4) and were placed turned, judged only at its ends); also,
    when cloud 0 holds to the rest by one used edge only, the clouds beyond it (a large block
-   resting on one edge into cloud 0);
+   resting on one edge into cloud 0); and, for clouds in acquisition order, once the candidates
+   have run, each run of the sensor's path that ends in a jump (:func:`runs_to_judge`: a block
+   placed turned by agreeing edges, none of them switched off);
 2. the block's competing placements are every edge's between it and the rest (its pose and its
    recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
    the rest of the scene as :mod:`.candidates` does (the block settled by ICP on all the clouds
    outside it; its *coincidence* with them);
-3. the placements are grouped by agreement within the residual tolerance and ranked by their
-   support on the scene (the coincidence less what the free space says against it,
+3. the placements are grouped by agreement within the residual tolerance and ranked, those with
+   fewer jumps where the block meets its sequence neighbours first (:mod:`.continuity`), then by
+   their support on the scene (the coincidence less what the free space says against it,
    :meth:`.placement.Scene.rank`). Where the best has ``DECISIVE_MARGIN`` (1.1) times the
-   support of every other distinct placement, it wins: the solve's own placement is kept;
+   support of every other distinct placement (a placement that jumps is no rival of one that
+   keeps the path whole), it wins: the solve's own placement is kept;
    another is taken only where the hypotheses of two independent edges (different pairs) agree
    on it, as the candidates demand (one block judged against cloud 0 alone is a weak signal: on
    design room 29900 a 90-degree turn coincided 0.26, the solve's placement 0.24, and with each
-   pair settled first the turn won). Taken, the
+   pair settled first the turn won), or where one edge's hypothesis is the only placement that
+   keeps the sensor's path whole (the path is the second witness: round 10's fresh room 30701
+   had scans 3-8 right by one edge against four agreeing 180-degree turns), and never where it
+   jumps itself. Taken, the
    crossing edge with the most inliers there takes its settled pose
    (``Edge.scene`` says why; as checked on the whole scene it is no weak bridge) and every
    trusted edge between the block and the rest that disagrees with it is taken out
-   (``Edge.excluded``). Else no placement clearly wins: every trusted edge between the block and
+   (``Edge.excluded``). Else (also where no crossing pair overlaps enough at the chosen placement
+   to carry it into the graph) no placement clearly wins: every trusted edge between the block and
    the rest is taken out, naming the disagreement, and the block is left unplaced (the
    candidates may still place it, by their rule of two agreeing edges). Cost: one scene ICP per
    hypothesis; an eleven-scan block with 23 hypotheses took tens of seconds on 2 loaded cores.
@@ -55,13 +63,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..transforms import invert
-from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, support_text, wins,
-                        working_voxel_size)
+from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, path_witness, support_text,
+                        wins, working_voxel_size)
+from .continuity import MAX_GAP, path_jumps
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 from .solve import connected
 
-__all__ = ["judge_blocks", "blocks_to_judge", "sparsest_cut_side"]
+__all__ = ["judge_blocks", "blocks_to_judge", "runs_to_judge", "sparsest_cut_side"]
 
 
 def _hypotheses(e, rest, chained, scene: Scene, members):
@@ -130,6 +139,30 @@ def blocks_to_judge(edges, placed, trusted) -> list[tuple[list[int], str]]:
     return out
 
 
+def runs_to_judge(edges, poses, placed, tolerance: float) -> list[tuple[list[int], str]]:
+    """[(block members ascending, why it is judged)]: the runs of the sensor's path (placed
+    clouds joined by steps at most ``MAX_GAP`` apart that are no jumps,
+    :func:`.continuity.path_jumps`) that end in a jump and do not hold cloud 0, in components of
+    the used edges. A run placed turned or slid meets its neighbours by steps no sensor made
+    though no edge of it disagrees (round 10's fresh room 30701: scans 3-8 turned by 180
+    degrees by four agreeing loop closures)."""
+    jumps = path_jumps(poses, tolerance)
+    ends = {k for step in jumps for k in step}
+    on_placed = [k for k in range(len(placed)) if placed[k]]
+    links = [(k, l) for k, l in zip(on_placed, on_placed[1:]) if l - k <= MAX_GAP and (k, l) not in jumps]
+    used = [(e.i, e.j) for e in edges if e.status == "used" and placed[e.i] and placed[e.j]]
+    out, seen = [], set()
+    for k in sorted(ends):
+        run = connected(links, k)
+        if k in seen or 0 in run:
+            continue
+        seen |= run
+        steps = ", ".join(f"({a}, {b})" for a, b in jumps if a in run or b in run)
+        out += [(block, f"the sensor's path jumps where it meets its sequence neighbours (steps {steps})")
+                for block in _components(run, used)]
+    return out
+
+
 def sparsest_cut_side(pairs, nodes, a: int, b: int) -> set:
     """Of the cuts along the spectral order of the graph of ``pairs`` over ``nodes`` (its
     Fiedler vector: the sweep that approximates the sparsest cut), the side (the lower end of
@@ -173,15 +206,26 @@ def _bridges(used, on_placed: set) -> list[tuple[tuple[int, int], set]]:
     return out
 
 
+def _exclude(held, notes: list, label: str, why: str, what: str) -> None:
+    """Take the block's trusted crossing edges ``held`` out, saying why (no placement clearly won)."""
+    text = (f"excluded: {label} judged on the whole scene, as {why}: {what}: no placement clearly wins, "
+            f"the block is not placed by these edges")
+    for e in held:
+        e.excluded = text
+    notes.append(text)
+
+
 def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, optimizer: str,
-                 tolerance: tuple[float, float]) -> list[str]:
-    """Judge each block of :func:`blocks_to_judge` on the whole scene (see the module); the
+                 tolerance: tuple[float, float], blocks=None, ordered: bool = True) -> list[str]:
+    """Judge each block (of :func:`blocks_to_judge`, or ``blocks`` [(members, why)]) on the
+    whole scene (see the module; ``ordered``: the clouds are in acquisition order, and the
+    sensor's path counts, :mod:`.continuity`); the
     edges are updated in place (``scene``, ``pose``, ``information`` of a winning edge,
     ``excluded`` of the trusted edges taken out). Returns one note per block changed (empty: no
     edge changed, a new solve is not needed)."""
     working_voxel = working_voxel_size(edges, fine)
     notes = []
-    for members, why in blocks_to_judge(edges, placed, trusted):
+    for members, why in blocks_to_judge(edges, placed, trusted) if blocks is None else blocks:
         inside = set(members)
         rest = np.array(poses, copy=True)
         rest[members] = np.nan  # the scene the block is judged on: every placed cloud outside it
@@ -189,7 +233,7 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
             continue
         anchor = members[0]
         chained = {m: invert(poses[anchor]) @ poses[m] for m in members}
-        scene = Scene(fine, rest, working_voxel, tolerance)
+        scene = Scene(fine, rest, working_voxel, tolerance, ordered)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
                     ((e.i in inside) != (e.j in inside)) and placed[e.i] and placed[e.j]]
         items = [it for e in crossing for it in _hypotheses(e, rest, chained, scene, members)]
@@ -200,26 +244,26 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         if not groups:
             continue
         ranked = scene.rank(groups, members, chained)
-        (seed, agreeing, _, _), (clear, runner_up) = ranked[0], wins(ranked)
+        (seed, agreeing, *_), (clear, runner_up) = ranked[0], wins(ranked)
         label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
         held = [e for e in crossing if trusted(e)]
         if clear and agree(seed[2], poses[anchor], tolerance)[0]:
             continue  # the solve's placement is the one the scene chooses: nothing to change
         backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
-        if not clear or len(backers) < 2:
+        # the sensor's path is a second witness: the one placement that keeps it whole (round
+        # 10's fresh room 30701: scans 3-8 right by (8, 9) alone, turned by four agreeing edges);
+        # and a new placement that breaks it is not taken
+        path, breaks = path_witness(ranked), ranked[0][4] > 0
+        if not clear or breaks or (len(backers) < 2 and not path):
             what = (f"its best placement has {support_text(ranked[0])}, another distinct one {runner_up:.2f} "
                     f"(margin {DECISIVE_MARGIN:g})" if not clear else
+                    f"its best placement ({support_text(ranked[0])}) is not the solve's and breaks the sensor's path"
+                    if breaks else
                     f"its best placement ({support_text(ranked[0])}, the next distinct one {runner_up:.2f}) is not "
                     f"the solve's and rests on one edge's hypothesis")
-            text = (f"excluded: {label} judged on the whole scene, as {why}: {what}: no placement clearly wins, "
-                    f"the block is not placed by these edges")
-            for e in held:
-                e.excluded = text
-            notes.append(text)
+            _exclude(held, notes, label, why, what)
             continue
         winner = max((it for it in agreeing.values() if it[0] is not None), key=lambda it: it[3], default=None)
-        if winner is None:
-            continue
         placement = {m: seed[2] @ chained[m] for m in members}
         # the pair that carries the placement into the graph: the crossing edge with the most
         # inliers there (the winning edge's own pair may overlap too little for an information)
@@ -229,15 +273,20 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
             T, (in_j, in_i), fitness = from_placement(fine, e, invert(P[e.i]) @ P[e.j])
             carried.append((len(in_j), e, T, in_j, in_i, fitness))
         count, e, T, in_j, in_i, fitness = max(carried, key=lambda c: c[0])
-        if count < MIN_INLIERS:
+        if winner is None or count < MIN_INLIERS:
+            # the solve's placement is not the scene's choice, and the choice has no pair to hold it
+            _exclude(held, notes, label, why,
+                     f"its best placement ({support_text(ranked[0])}) is not the solve's, and no pair between the "
+                     f"block and the rest overlaps enough there to carry it ({count} inliers, {MIN_INLIERS} needed)")
             continue
         source, h = winner[0], winner[1]
         what = (("its pose" if h == 0 else f"its symmetric rival {h}") if source is e else
                 f"edge ({source.i}, {source.j})'s {'pose' if h == 0 else f'symmetric rival {h}'}, carried by this pair")
         adopt_pose(e, T, in_j, in_i, fine, optimizer)
         e.scene = (f"chosen by the whole scene: {what}, settled, places {label} (judged as {why}) where it has "
-                   f"{support_text(ranked[0])}, the next distinct placement {runner_up:.2f}; the edge's ICP from it: "
-                   f"fitness {fitness:.2f}")
+                   f"{support_text(ranked[0])}, the next distinct placement {runner_up:.2f}"
+                   f"{'; it alone keeps the sensor path whole, every other jumps' if path else ''}; the edge's ICP "
+                   f"from it: fitness {fitness:.2f}")
         e.excluded = None
         for other in held:
             if other is e:

@@ -28,8 +28,10 @@ verification judged, ``Edge.rivals``) are hypotheses, and the graph can confirm 
    placement (on design street 29800 three edges agreed on one slid 11 m along the street). So the
    confirmed best must also have ``DECISIVE_MARGIN`` times the support of every other distinct
    placement, confirmed or not: the whole scene breaks a symmetry one pair's overlap cannot (on
-   design room 29702 the right placement coincided 0.50, the next distinct one 0.35). Else the
-   component stays unplaced and the note says why.
+   design room 29702 the right placement coincided 0.50, the next distinct one 0.35). For clouds
+   in acquisition order the placements that keep the sensor's path whole rank first, and the
+   confirmed one must keep it whole (:mod:`.continuity`: no jump where the component meets its
+   placed sequence neighbours). Else the component stays unplaced and the note says why.
 
 The confirmed edges take their settled hypothesis as ``pose`` (the registration's in
 ``pairwise_pose``), an information matrix from its inliers weighted by its own score as every
@@ -128,8 +130,9 @@ def _hypotheses(fine, working_voxel, e: Edge, poses, chained, scene: Scene, memb
 
 
 def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optimizer: str,
-                       tolerance: tuple[float, float]) -> tuple[list[Edge], dict]:
-    """Confirm candidate edges into the unplaced components (see the module).
+                       tolerance: tuple[float, float], ordered: bool = True) -> tuple[list[Edge], dict]:
+    """Confirm candidate edges into the unplaced components (see the module; ``ordered``: the
+    clouds are in acquisition order, and the sensor's path counts, :mod:`.continuity`).
 
     Args:
         clouds: the n clouds, (N_k, 3) float arrays in their own frames.
@@ -149,7 +152,7 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
     n = len(clouds)
     working_voxel = working_voxel_size(edges, fine)
     confirmed, notes = [], {}
-    scene = Scene(fine, poses, working_voxel, tolerance)
+    scene = Scene(fine, poses, working_voxel, tolerance, ordered)
     for members, chained in trusted_components(n, edges, poses, trusted, optimizer=optimizer, tolerance=tolerance):
         inside = set(members)
         crossing = [e for e in edges if not e.graph and np.isfinite(e.pose).all() and
@@ -164,7 +167,11 @@ def confirm_candidates(clouds, edges, poses, *, fine: FineClouds, trusted, optim
             notes.update({m: f"candidates of {label}: {what}" for m in members})
             continue
         ranked = scene.rank(groups, members, chained)
-        (seed, agreeing, _, _), (clear, runner_up) = ranked[0], wins(ranked)
+        (seed, agreeing, *_), (clear, runner_up) = ranked[0], wins(ranked)
+        if ranked[0][4] > 0:
+            notes.update({m: (f"candidates of {label}: the best placement ({support_text(ranked[0])}) breaks the "
+                              f"sensor's path, as every other does: not placed") for m in members})
+            continue
         if len(agreeing) < 2:
             others = (f"which no other of its {len(crossing)} candidate edges confirms" if len(crossing) > 1 else
                       "its only candidate edge: nothing confirms it")

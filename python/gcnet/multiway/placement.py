@@ -8,6 +8,8 @@ measures how well the block *coincides* with them; the settled placements are gr
 agreement within the residual tolerance (:func:`clusters`) and ranked by their *support* on the
 scene (:meth:`Scene.rank`): the coincidence less what the free space says against them, and the
 best must have ``DECISIVE_MARGIN`` times the support of every other distinct placement to win.
+For clouds in acquisition order, the placements with fewer jumps in the sensor's path rank
+first (:mod:`.continuity`), and one that jumps is no rival of one that keeps the path whole.
 
 Coincidence alone favours the wrong placement of a block that overlaps the rest a little: a
 symmetric room turned by 90 degrees lays the block's walls on the rest's well-covered walls (on
@@ -28,11 +30,13 @@ import numpy as np
 from .. import negative_evidence
 from ..geometry import knn
 from ..transforms import apply, invert, relative_rotation_error, relative_translation_error
+from .continuity import boundary_jumps
 from .edges import INLIER_VOXELS
 from .refine import REFINE_INLIER_VOXELS, FineClouds, fine_icp, fine_inliers, is_placed
 from .result import Edge
 
 __all__ = ["Scene", "agree", "clusters", "from_placement", "working_voxel_size", "is_placed", "support_text", "wins",
+           "path_witness",
            "SETTLE_VOXELS", "DECISIVE_MARGIN", "FREE_SPACE_WEIGHT"]
 
 # The first settling step's correspondence distance, in working voxels: a global registration's
@@ -85,9 +89,10 @@ class Scene:
     few turned placements many times over: an eleven-scan block had 23 hypotheses).
     """
 
-    def __init__(self, fine: FineClouds, poses, working_voxel: float, tolerance: tuple[float, float]):
+    def __init__(self, fine: FineClouds, poses, working_voxel: float, tolerance: tuple[float, float],
+                 ordered: bool = True):
         placed = [k for k in range(len(poses)) if is_placed(poses, k)]
-        self.fine, self.working_voxel, self.tolerance = fine, working_voxel, tolerance
+        self.fine, self.working_voxel, self.tolerance, self.ordered = fine, working_voxel, tolerance, ordered
         self.poses, self.placed = poses, placed
         self.points = np.concatenate([apply(poses[k], _sample(fine[k][0])) for k in placed])
         self.normals = np.concatenate([_sample(fine[k][1]) @ poses[k][:3, :3].T for k in placed])
@@ -148,27 +153,41 @@ class Scene:
             counts += negative_evidence.free_space_counts(sets, reference, viewpoint, threshold)
         return [float(v / o) if o >= negative_evidence.MIN_OBSERVED else 0.0 for v, o in counts]
 
-    def rank(self, groups, members, chained) -> list[tuple[tuple, dict, float, float]]:
-        """The distinct placements of :func:`clusters`, best support first: [(seed item with its
-        support in place of its coincidence, {edge id: item}, coincidence, free-space share)]."""
-        free = self.free_space(members, chained, [seed[2] for seed, _ in groups]) if len(groups) > 1 else [0.0]
-        ranked = [((seed[0], seed[1], seed[2], seed[3] - FREE_SPACE_WEIGHT * f), agreeing, seed[3], f)
-                  for (seed, agreeing), f in zip(groups, free)]
-        return sorted(ranked, key=lambda r: -r[0][3])
+    def rank(self, groups, members, chained) -> list[tuple[tuple, dict, float, float, int]]:
+        """The distinct placements of :func:`clusters`, fewest jumps in the sensor's path first
+        (:mod:`.continuity`, for clouds in acquisition order), then best support: [(seed item
+        with its support in place of its coincidence, {edge id: item}, coincidence, free-space
+        share, jumps)]."""
+        placements = [seed[2] for seed, _ in groups]
+        free = self.free_space(members, chained, placements) if len(groups) > 1 else [0.0]
+        jumps = (boundary_jumps(self.poses, members, chained, placements, self.tolerance[1])
+                 if self.ordered and len(groups) > 1 else [0] * len(groups))
+        ranked = [((seed[0], seed[1], seed[2], seed[3] - FREE_SPACE_WEIGHT * f), agreeing, seed[3], f, j)
+                  for (seed, agreeing), f, j in zip(groups, free, jumps)]
+        return sorted(ranked, key=lambda r: (r[4], -r[0][3]))
 
 
 def support_text(ranked_entry) -> str:
     """A ranked placement's support on the scene, in words."""
-    seed, _, coincidence, free = ranked_entry
+    seed, _, coincidence, free, jumps = ranked_entry
+    path = f", {jumps} jump{'s' if jumps != 1 else ''} in the sensor's path" if jumps else ""
     return (f"support {seed[3]:.2f} (coincidence {coincidence:.2f} with the other placed clouds, "
-            f"{100 * free:.1f} % of the observed points in seen-empty space)")
+            f"{100 * free:.1f} % of the observed points in seen-empty space{path})")
 
 
 def wins(ranked) -> tuple[bool, float]:
     """(whether the best placement of :meth:`Scene.rank` clearly wins, the next one's support):
-    a positive support ``DECISIVE_MARGIN`` times every other's."""
-    runner_up = ranked[1][0][3] if len(ranked) > 1 else 0.0
+    a positive support ``DECISIVE_MARGIN`` times every other's; where the best keeps the
+    sensor's path whole (no jump), one that breaks it is no rival: the path says it is wrong."""
+    rivals = [r[0][3] for r in ranked[1:] if ranked[0][4] > 0 or r[4] == 0]
+    runner_up = max(rivals, default=0.0)
     return ranked[0][0][3] > 0 and ranked[0][0][3] >= DECISIVE_MARGIN * max(runner_up, 0.0), runner_up
+
+
+def path_witness(ranked) -> bool:
+    """Whether the sensor's path backs the best placement of :meth:`Scene.rank` as a second
+    witness: it alone keeps the path whole (no jump), and every other distinct one breaks it."""
+    return len(ranked) > 1 and ranked[0][4] == 0 and all(r[4] > 0 for r in ranked[1:])
 
 
 def clusters(items, tolerance) -> list[tuple[tuple, dict]]:

@@ -17,7 +17,7 @@ import numpy as np
 from .._inputs import as_cloud
 from ..verification import DEFAULT_MIN_SCORE, check_min_score
 from .edges import ALL_PAIRS_UP_TO, VOXEL_METHODS, common_voxel_size, loop_candidates, make_edge, sequence_pairs
-from .ambiguity import judge_blocks
+from .ambiguity import judge_blocks, runs_to_judge
 from .candidates import confirm_candidates
 from .pose_graph import OPTIMIZERS
 from .refine import FineClouds, fine_voxel_size, graph_edges
@@ -74,7 +74,8 @@ def _progress(enabled: bool):
 def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", scheduler=None,
                       min_score: float = DEFAULT_MIN_SCORE, optimizer: str = "gtsam", progress: bool = True,
                       rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE, translation_tolerance: float | None = None,
-                      max_loop_edges: int | None = None, refine_edges: bool = True, **options) -> MultiwayResult:
+                      max_loop_edges: int | None = None, refine_edges: bool = True, ordered: bool = True,
+                      **options) -> MultiwayResult:
     """Register many clouds into cloud 0's frame through a pose graph.
 
     Args:
@@ -99,6 +100,14 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
             Before it, the untrusted edges into clouds left unplaced are candidates that the graph
             may confirm (:mod:`gcnet.multiway.candidates`: two independent edges agreeing, never
             one alone; ``Edge.candidate`` says why). False: neither (no ICP anywhere).
+        ordered: the clouds are in acquisition order along one sensor path (a camera carried
+            through a room, a car down a street), so the step between consecutive clouds is
+            much the same all along it: a placement whose steps to its sequence neighbours are
+            unlike the path's typical step (a *jump*: 45 degrees off, or half a step's length)
+            loses to one that keeps the path whole, and a block placed with jumps is judged
+            again on the whole scene (:mod:`gcnet.multiway.continuity`). False for clouds in no
+            particular order, or a path with real jumps (several sweeps, a sensor turned
+            quickly between scans).
         **options: :func:`gcnet.register`'s options for every pair (``seed``, ``voxel_size``, ...).
             ``refine`` defaults to True here: a pose graph is only as good as its edges, and the
             point-to-plane polish halves the edges' errors on the synthetic sequences at no
@@ -120,7 +129,8 @@ def register_multiway(clouds, *, method: str = "fpfh-gc", edges="auto", schedule
     return run_multiway(inputs, arrays, pairs, method=method, scheduler=scheduler, min_score=min_score,
                         optimizer=optimizer, progress=progress, rotation_tolerance=rotation_tolerance,
                         translation_tolerance=translation_tolerance, max_loop_edges=max_loop_edges,
-                        options=multiway_options(method, arrays, options), refine_edges=refine_edges)
+                        options=multiway_options(method, arrays, options), refine_edges=refine_edges,
+                        ordered=ordered)
 
 
 def multiway_options(method: str, arrays, options: dict) -> dict:
@@ -136,7 +146,7 @@ def multiway_options(method: str, arrays, options: dict) -> dict:
 def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: float, optimizer: str, progress: bool,
                  rotation_tolerance: float, translation_tolerance, max_loop_edges, options: dict,
                  known: dict | None = None, on_edge: Callable[[Edge], None] | None = None,
-                 refine_edges: bool = True) -> MultiwayResult:
+                 refine_edges: bool = True, ordered: bool = True) -> MultiwayResult:
     """The work of :func:`register_multiway` on checked inputs: ``pairs`` "auto" or checked (i, j)
     pairs; ``known`` {(i, j): Edge} already registered (a resumed run: not registered again);
     ``on_edge`` called with each newly registered edge; ``options`` the pairwise options as they
@@ -173,16 +183,17 @@ def run_multiway(inputs, arrays, pairs, *, method: str, scheduler, min_score: fl
     timings = {"pairwise": seconds - information, "information": information}
     edges.sort(key=lambda e: (e.i, e.j))
     result = solve_multiway(n, edges, min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
-                            translation_tolerance=translation_tolerance, timings=timings)
+                            translation_tolerance=translation_tolerance, timings=timings, ordered=ordered)
     if not refine_edges:
         return result
     return refine_and_solve(arrays, edges, result, min_score=min_score, optimizer=optimizer,
                             rotation_tolerance=rotation_tolerance, translation_tolerance=translation_tolerance,
-                            timings=timings, num_threads=options.get("num_threads"))
+                            timings=timings, num_threads=options.get("num_threads"), ordered=ordered)
 
 
 def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float, optimizer: str,
-                     rotation_tolerance: float, translation_tolerance, timings: dict, num_threads=None) -> MultiwayResult:
+                     rotation_tolerance: float, translation_tolerance, timings: dict, num_threads=None,
+                     ordered: bool = True) -> MultiwayResult:
     """After the first solve ``result`` of ``edges`` (registered, updated in place): the blocks
     whose trusted edges disagree, or that rest on one edge into cloud 0, judged on the whole
     scene (:mod:`.ambiguity`) and solved again where that changed an edge; the
@@ -190,24 +201,27 @@ def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float,
     confirms), solved again while they place more; then the graph-seeded refinement
     (:mod:`.refine`: the trusted edges refined, graph edges added between the other overlapping
     placed pairs) and the graph solved again on them all. ``timings`` gets "candidates" and
-    "refinement"; "optimisation" counts every solve."""
+    "refinement"; "optimisation" counts every solve. ``ordered``: as :func:`register_multiway`'s;
+    then also, after the candidates, the runs of the sensor's path that still end in a jump are
+    judged on the whole scene (:func:`.ambiguity.runs_to_judge`) and solved again where that
+    changed an edge."""
     fine = FineClouds(arrays, fine_voxel_size(arrays), num_threads)
     optimisation = result.timings["optimisation"]
     solve = dict(min_score=min_score, optimizer=optimizer, rotation_tolerance=rotation_tolerance,
-                 translation_tolerance=translation_tolerance)
+                 translation_tolerance=translation_tolerance, ordered=ordered)
     started, notes, resolved = time.perf_counter(), {}, 0.0
 
     def trusted(e: Edge) -> bool:
         return trust_reason(e, min_score) is None
 
     if judge_blocks(arrays, edges, result.poses, result.placed, fine=fine, trusted=trusted, optimizer=optimizer,
-                    tolerance=result.tolerance):
+                    tolerance=result.tolerance, ordered=ordered):
         result = solve_multiway(len(arrays), edges, **solve, timings={})
         resolved += result.timings["optimisation"]
     while not result.placed.all():
         confirmed, found = confirm_candidates(arrays, edges, result.poses, fine=fine,
                                               trusted=trusted,
-                                              optimizer=optimizer, tolerance=result.tolerance)
+                                              optimizer=optimizer, tolerance=result.tolerance, ordered=ordered)
         notes.update(found)
         if not confirmed:
             break
@@ -216,6 +230,12 @@ def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float,
         resolved += result.timings["optimisation"]
         if int(result.placed.sum()) <= placed:
             break
+    # the sensor's path, last: a run still meeting its neighbours by jumps is judged whole
+    runs = runs_to_judge(edges, result.poses, result.placed, result.tolerance[1]) if ordered else []
+    if runs and judge_blocks(arrays, edges, result.poses, result.placed, fine=fine, trusted=trusted,
+                             optimizer=optimizer, tolerance=result.tolerance, blocks=runs, ordered=ordered):
+        result = solve_multiway(len(arrays), edges, **solve, timings={})
+        resolved += result.timings["optimisation"]
     optimisation += resolved
     timings = {**timings, "candidates": time.perf_counter() - started - resolved}
     started = time.perf_counter()

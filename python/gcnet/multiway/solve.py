@@ -19,9 +19,13 @@ included) and
 
 Steps 2-5 run from two starts (the chain along the sequence, the chain by score), then from a
 start around each of the (at most ``MAX_CHALLENGERS``) best-scoring trusted loop closures
-(``|i - j| >= LOOP_MIN_GAP``), whose rivals are switched off first; the result is the one that places more clouds, then keeps more
-score in agreeing edges: a consensus of the starts, so that neither a wrong edge in one chain,
-a broken sequence, nor a symmetric family of loop closures reached first decides alone.
+(``|i - j| >= LOOP_MIN_GAP``), whose rivals are switched off first; the result is the one that
+places more clouds, then (clouds in acquisition order) has the fewest jumps in the sensor's path
+(:mod:`.continuity`: round 7's fresh street 30453, where a consensus slid scans 3-11 along the
+facades, and design room 30102, where a wrong loop closure's start placed every scan with a
+jump), then keeps more score in agreeing edges: a consensus of the starts, so that neither a
+wrong edge in one chain, a broken sequence, nor a symmetric family of loop closures reached
+first decides alone.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import time
 import numpy as np
 
 from ..transforms import invert, relative_rotation_error, relative_translation_error
+from .continuity import path_jumps
 from .edges import INLIER_VOXELS, LOOP_MIN_GAP
 from .pose_graph import optimize
 from .result import Edge, MultiwayResult
@@ -218,7 +223,8 @@ def _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tole
 
 def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "gtsam",
                    rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE,
-                   translation_tolerance: float | None = None, timings: dict | None = None) -> MultiwayResult:
+                   translation_tolerance: float | None = None, timings: dict | None = None,
+                   ordered: bool = True) -> MultiwayResult:
     """Place ``n`` clouds from registered edges (see the module).
 
     Args:
@@ -232,6 +238,9 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
             the edges' median ``voxel_size``). An edge whose residual after optimisation
             exceeds either is switched off.
         timings: seconds already spent (pairwise, ...); "optimisation" and "total" are added.
+        ordered: the clouds are in acquisition order along one sensor path: of the starts'
+            results that place as many clouds, the one whose path has the fewest jumps wins
+            (:mod:`.continuity`). False: the order means nothing.
 
     Returns:
         :class:`~gcnet.multiway.result.MultiwayResult`.
@@ -261,8 +270,10 @@ def solve_multiway(n: int, edges, *, min_score: float = 0.5, optimizer: str = "g
             e.residual_rotation = e.residual_translation = float("nan")
         poses, placed = _switch_off(n, edges, order, optimizer, rotation_tolerance, translation_tolerance, distance,
                                     first)
-        # the consensus: most clouds placed, then the most score agreeing with the poses
-        support = (int(placed.sum()), sum(e.score for e in edges if e.status == "used"))
+        # the consensus: most clouds placed, then the fewest jumps in the sensor's path, then the
+        # most score agreeing with the poses
+        jumps = len(path_jumps(poses, translation_tolerance)) if ordered else 0
+        support = (int(placed.sum()), -jumps, sum(e.score for e in edges if e.status == "used"))
         attempts.append((support, order, poses, placed, [(e.status, e.reason, e.residual_rotation,
                                                           e.residual_translation) for e in edges]))
 
