@@ -268,3 +268,17 @@ def test_a_chosen_placement_no_pair_can_carry_leaves_the_block_unplaced(sequence
     _, result = _solve(clouds, edges, ordered=True)
     assert result.placed.tolist() == [True] + [False] * (N - 1)
     assert "no pair between the block and the rest overlaps enough there to carry it" in result.unplaced[4]
+
+
+def test_a_block_placed_turned_by_agreeing_edges_alone_breaks_the_path_and_is_not_placed(sequence, clouds, turn):
+    """Cloud 0's only edges are the two agreeing turned ones, no rival recorded: nothing disagrees,
+    so on the scene alone the block stays turned (the control). In acquisition order the turned
+    block jumps at (0, 1); judged as a run of the path, no placement keeps the path whole, and the
+    solve's own is not kept for being the scene's best: the block is not placed, with the reason."""
+    edges = _edges(sequence, clouds, turn, np.random.default_rng(3), right=())
+    _, plain = _solve(clouds, copy.deepcopy(edges), ordered=False)
+    assert plain.placed.all() and all(rre > 170 for rre, _ in _errors(plain, sequence))
+    _, result = _solve(clouds, edges, ordered=True)
+    assert result.placed.tolist() == [True] + [False] * (N - 1)
+    reason = result.unplaced[4]
+    assert "the sensor's path jumps" in reason and "breaks the sensor's path" in reason, reason

@@ -174,3 +174,32 @@ def test_no_refine_turns_every_icp_off_and_the_poses_stay_right(scans, first_run
     assert calls
     assert main(["multiway", *paths, "--out", str(tmp_path / "x.log"), "--refine", "--no-refine"]) == 2
     assert "--no-refine" in capsys.readouterr().err
+
+
+def test_unordered_scans_take_no_evidence_from_the_path_and_resume_the_same_journal(scans, first_run, tmp_path,
+                                                                                       monkeypatch):
+    """--unordered: the steps between consecutive scans are never measured (a spy on the path's
+    jumps, which the ordered default calls), the journal of an ordered run resumes as it is (no
+    edge registered again: ``ordered`` is no pairwise setting), and the poses stay right."""
+    import shutil
+
+    import gcnet.multiway.register as register
+    import gcnet.multiway.solve as solve
+
+    paths, sequence = scans
+    _, ordered_out, _, _ = first_run
+    out = tmp_path / "trajectory.log"
+    shutil.copy(edges_file(ordered_out), edges_file(out))
+    calls, registered = [], []
+    original, original_edges = solve.path_jumps, register.register_edges
+    monkeypatch.setattr(solve, "path_jumps", lambda *a, **k: calls.append(1) or original(*a, **k))
+    monkeypatch.setattr(register, "register_edges",
+                        lambda inputs, arrays, pairs, **k: registered.extend(pairs) or original_edges(inputs, arrays,
+                                                                                                   pairs, **k))
+    assert main(["multiway", *paths, "--out", str(out), "--unordered", "--quiet"]) == 0
+    assert calls == [] and registered == []
+    for e in read_gt_log(out):
+        rre, rte = transformation_errors(e.T, sequence.poses[e.j])
+        assert rre < 2.0 and rte < 0.05
+    run_multiway_command(paths, out, progress=False)  # the ordered default measures the path
+    assert calls

@@ -216,10 +216,12 @@ def _exclude(held, notes: list, label: str, why: str, what: str) -> None:
 
 
 def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, optimizer: str,
-                 tolerance: tuple[float, float], blocks=None, ordered: bool = True) -> list[str]:
+                 tolerance: tuple[float, float], blocks=None, ordered: bool = True,
+                 keep_jumps: bool = True) -> list[str]:
     """Judge each block (of :func:`blocks_to_judge`, or ``blocks`` [(members, why)]) on the
     whole scene (see the module; ``ordered``: the clouds are in acquisition order, and the
-    sensor's path counts, :mod:`.continuity`); the
+    sensor's path counts, :mod:`.continuity`; ``keep_jumps`` False: the solve's own placement is
+    not kept where it jumps, as when judging the runs of :func:`runs_to_judge`); the
     edges are updated in place (``scene``, ``pose``, ``information`` of a winning edge,
     ``excluded`` of the trusted edges taken out). Returns one note per block changed (empty: no
     edge changed, a new solve is not needed)."""
@@ -247,18 +249,19 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         (seed, agreeing, *_), (clear, runner_up) = ranked[0], wins(ranked)
         label = f"cloud{'s' if len(members) > 1 else ''} {', '.join(map(str, members))}"
         held = [e for e in crossing if trusted(e)]
-        if clear and agree(seed[2], poses[anchor], tolerance)[0]:
-            continue  # the solve's placement is the one the scene chooses: nothing to change
-        backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
         # the sensor's path is a second witness: the one placement that keeps it whole (round
         # 10's fresh room 30701: scans 3-8 right by (8, 9) alone, turned by four agreeing edges);
-        # and a new placement that breaks it is not taken
+        # and a new placement that breaks it is not taken, nor, judging a run for its jumps, the
+        # solve's own (round 11's fresh street 30853: scans 9-11 slid 15 m along the facades,
+        # the scene's best there)
         path, breaks = path_witness(ranked), ranked[0][4] > 0
+        if clear and agree(seed[2], poses[anchor], tolerance)[0] and not (breaks and not keep_jumps):
+            continue  # the solve's placement is the one the scene chooses: nothing to change
+        backers = {id(it[0]) for it in agreeing.values() if it[0] is not None}
         if not clear or breaks or (len(backers) < 2 and not path):
             what = (f"its best placement has {support_text(ranked[0])}, another distinct one {runner_up:.2f} "
                     f"(margin {DECISIVE_MARGIN:g})" if not clear else
-                    f"its best placement ({support_text(ranked[0])}) is not the solve's and breaks the sensor's path"
-                    if breaks else
+                    f"its best placement ({support_text(ranked[0])}) breaks the sensor's path" if breaks else
                     f"its best placement ({support_text(ranked[0])}, the next distinct one {runner_up:.2f}) is not "
                     f"the solve's and rests on one edge's hypothesis")
             _exclude(held, notes, label, why, what)

@@ -161,7 +161,7 @@ class Scene:
         placements = [seed[2] for seed, _ in groups]
         free = self.free_space(members, chained, placements) if len(groups) > 1 else [0.0]
         jumps = (boundary_jumps(self.poses, members, chained, placements, self.tolerance[1])
-                 if self.ordered and len(groups) > 1 else [0] * len(groups))
+                 if self.ordered else [0] * len(groups))  # one placement alone may break the path too
         ranked = [((seed[0], seed[1], seed[2], seed[3] - FREE_SPACE_WEIGHT * f), agreeing, seed[3], f, j)
                   for (seed, agreeing), f, j in zip(groups, free, jumps)]
         return sorted(ranked, key=lambda r: (r[4], -r[0][3]))

@@ -233,7 +233,8 @@ def refine_and_solve(arrays, edges, result: MultiwayResult, *, min_score: float,
     # the sensor's path, last: a run still meeting its neighbours by jumps is judged whole
     runs = runs_to_judge(edges, result.poses, result.placed, result.tolerance[1]) if ordered else []
     if runs and judge_blocks(arrays, edges, result.poses, result.placed, fine=fine, trusted=trusted,
-                             optimizer=optimizer, tolerance=result.tolerance, blocks=runs, ordered=ordered):
+                             optimizer=optimizer, tolerance=result.tolerance, blocks=runs, ordered=ordered,
+                             keep_jumps=False):
         result = solve_multiway(len(arrays), edges, **solve, timings={})
         resolved += result.timings["optimisation"]
     optimisation += resolved
