@@ -13,9 +13,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcnet.data.sequences import indoor_sequence
-from gcnet.multiway.placement import FREE_SPACE_WEIGHT, Scene, agree, clusters
-from gcnet.multiway.refine import FineClouds, fine_voxel_size
-from gcnet.transforms import euler_zyx, from_rotation_translation, invert, transformation_errors
+from gcnet.multiway.placement import FREE_SPACE_WEIGHT, SCENE_SAMPLE, Scene, agree, clusters
+from gcnet.multiway.refine import REFINE_INLIER_VOXELS, FineClouds, fine_voxel_size
+from gcnet.transforms import apply, euler_zyx, from_rotation_translation, invert, transformation_errors
 
 N = 5
 BLOCK = [3, 4]
@@ -105,3 +105,23 @@ def test_free_space_is_clear_at_the_truth_and_counts_against_a_turned_placement(
     for seed, _, coincidence, share, _ in ranked:
         assert seed[3] == pytest.approx(coincidence - FREE_SPACE_WEIGHT * share)
         assert share == pytest.approx(free[seed[1]])
+
+
+def test_the_coincidence_as_it_is_counts_the_blocks_points_near_the_placed_clouds(sequence, scene_parts):
+    """Oracle: brute force, every block point's distance to every placed sampled point, the share
+    within the fine distance taken both ways; at the truth the block lies on the placed clouds'
+    surfaces, moved 3 m away on none of them, and the settled coincidence at the truth is the same
+    measure after ICP (no worse)."""
+    fine, placed, chained = scene_parts
+    scene = Scene(fine, placed, 0.05, TOLERANCE)
+    truth = sequence.poses[BLOCK[0]]
+    sigma = REFINE_INLIER_VOXELS * fine.fine_voxel
+    block = np.concatenate([apply(truth @ chained[m], fine[m][0][:: max(1, len(fine[m][0]) // SCENE_SAMPLE)])
+                            for m in BLOCK])
+    distance = np.sqrt(((block[:, None, :] - scene.points[None, :, :]) ** 2).sum(-1))
+    at_truth = scene.coincidence(BLOCK, chained, truth)
+    assert at_truth == pytest.approx(max(np.mean(distance.min(axis=1) <= sigma), np.mean(distance.min(axis=0) <= sigma)))
+    assert at_truth > 0.05
+    assert scene.coincidence(BLOCK, chained, _moved(truth, 0.0, 3.0) @ from_rotation_translation(np.eye(3),
+                                                                                                (0, 0, 3.0))) == 0.0
+    assert scene.settle(BLOCK, chained, truth)[1] >= at_truth - 0.02

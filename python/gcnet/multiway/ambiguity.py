@@ -29,7 +29,8 @@ of the block by which edge is switched off first, not by which is right: on roun
    have run, each run of the sensor's path that ends in a jump (:func:`runs_to_judge`: a block
    placed turned by agreeing edges, none of them switched off);
 2. the block's competing placements are every edge's between it and the rest (its pose and its
-   recorded symmetric rivals, trusted or not) and the solve's own, each settled and judged on
+   recorded symmetric rivals, trusted or not) and the solve's own (in acquisition order also as
+   the solve has it: a block that overlaps the rest little slides when settled), each settled and judged on
    the rest of the scene as :mod:`.candidates` does (the block settled by ICP on all the clouds
    outside it; its *coincidence* with them);
 3. the placements are grouped by agreement within the residual tolerance and ranked, those with
@@ -242,6 +243,11 @@ def judge_blocks(clouds, edges, poses, placed, *, fine: FineClouds, trusted, opt
         own = scene.settle(members, chained, poses[anchor])
         if own is not None:
             items.append((None, -1, *own))  # the solve's placement competes too
+        if ordered:
+            # and as the solve has it: a block that overlaps the rest little slides when settled on
+            # it, and then breaks the path the solve's own placement keeps whole (round 11's fresh
+            # room 30801: scans 4-8 slid 0.53 m, every settled placement jumping)
+            items.append((None, -2, poses[anchor], scene.coincidence(members, chained, poses[anchor])))
         groups = clusters(items, tolerance)
         if not groups:
             continue

@@ -124,8 +124,18 @@ class Scene:
             T = icp.transformation
         # both ways: a block far larger than the placed clouds (or smaller) is judged on the
         # side that must lie on the other's surfaces
-        _, back = knn(self.points, apply(T, block), 1)
-        return T, max(float(icp.fitness), float(np.mean(back[:, 0] <= sigma)))
+        return T, max(float(icp.fitness), self._share_near(self.points, apply(T, block)))
+
+    def _share_near(self, points, others) -> float:
+        """The share of ``points`` within the fine distance of ``others`` (both in cloud 0's frame)."""
+        _, distance = knn(points, others, 1)
+        return float(np.mean(distance[:, 0] <= REFINE_INLIER_VOXELS * self.fine.fine_voxel))
+
+    def coincidence(self, members, chained, anchor_pose) -> float:
+        """The block's coincidence at ``anchor_pose`` as it is, not settled: as :meth:`settle`
+        measures it, both ways (the block's points near the placed clouds, theirs near it)."""
+        block = apply(anchor_pose, self._block(members, chained))
+        return max(self._share_near(block, self.points), self._share_near(self.points, block))
 
     def _block(self, members, chained):
         """The block's sampled points in its anchor's frame."""
