@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcnet.multiway.ambiguity import runs_to_judge
-from gcnet.multiway.continuity import JUMP_DEGREES, boundary_jumps, is_jump, path_jumps, typical_step
+from gcnet.multiway.continuity import (JUMP_DEGREES, JUMP_TRANSLATION_SHARE, boundary_jumps, is_jump, path_jumps,
+                                       typical_step)
 from gcnet.multiway.placement import wins
 from gcnet.multiway.result import Edge
 from gcnet.transforms import axis_angle, from_rotation_translation, invert
@@ -69,12 +70,12 @@ def test_a_step_turned_from_the_typical_one_is_a_jump_from_45_degrees(degrees, a
         assert is_jump(step, typical, TOLERANCE) == (degrees > JUMP_DEGREES)
 
 
-@given(shift=st.floats(0, 3), length=st.floats(0.1, 5))
+@given(shift=st.floats(0, 6), length=st.floats(0.1, 5))
 @settings(max_examples=60, deadline=None)
-def test_a_step_shifted_from_the_typical_one_is_a_jump_beyond_half_its_length(shift, length):
+def test_a_step_shifted_from_the_typical_one_is_a_jump_beyond_a_share_of_its_length(shift, length):
     typical = from_rotation_translation(axis_angle([0, 0, 1], 0.3), [length, 0, 0])
     step = from_rotation_translation(typical[:3, :3], [length, shift, 0])
-    limit = max(0.5 * length, TOLERANCE)
+    limit = max(JUMP_TRANSLATION_SHARE * length, TOLERANCE)
     if abs(shift - limit) > 1e-6:
         assert is_jump(step, typical, TOLERANCE) == (shift > limit)
 
