@@ -66,7 +66,7 @@ import numpy as np
 from ..transforms import invert
 from .placement import (DECISIVE_MARGIN, Scene, agree, clusters, from_placement, is_placed, path_witness, support_text,
                         wins, working_voxel_size)
-from .continuity import MAX_GAP, path_jumps
+from .continuity import neighbours, path_jumps
 from .information import MIN_INLIERS
 from .refine import FineClouds, adopt_pose
 from .solve import connected
@@ -150,7 +150,7 @@ def runs_to_judge(edges, poses, placed, tolerance: float) -> list[tuple[list[int
     jumps = path_jumps(poses, tolerance)
     ends = {k for step in jumps for k in step}
     on_placed = [k for k in range(len(placed)) if placed[k]]
-    links = [(k, l) for k, l in zip(on_placed, on_placed[1:]) if l - k <= MAX_GAP and (k, l) not in jumps]
+    links = [step for step in neighbours(on_placed) if step not in jumps]
     used = [(e.i, e.j) for e in edges if e.status == "used" and placed[e.i] and placed[e.j]]
     out, seen = [], set()
     for k in sorted(ends):

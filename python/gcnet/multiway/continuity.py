@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..transforms import invert, relative_rotation_error
+from ..transforms import invert, transformation_errors
 from .refine import is_placed
 
-__all__ = ["boundary_jumps", "path_jumps", "typical_step", "JUMP_DEGREES", "JUMP_TRANSLATION_SHARE", "MIN_STEPS", "MAX_GAP"]
+__all__ = ["boundary_jumps", "path_jumps", "typical_step", "is_jump", "neighbours", "JUMP_DEGREES", "JUMP_TRANSLATION_SHARE",
+           "MIN_STEPS", "MAX_GAP"]
 
 # A symmetric room's wrong placements are turns of 90 or 180 degrees; a sensor carried through a
 # room turns 20-50 degrees between scans, a car a few: a step 45 degrees off the typical one is
@@ -41,11 +42,6 @@ MIN_STEPS = 3
 MAX_GAP = 3
 
 
-def _difference(A, B) -> tuple[float, float]:
-    """(rotation degrees, translation distance) between two steps, in the step's start frame."""
-    return float(relative_rotation_error(A[:3, :3], B[:3, :3])), float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
-
-
 def typical_step(steps) -> np.ndarray | None:
     """The medoid of the (4, 4) steps (least summed difference from the others: rotation in
     degrees over ``JUMP_DEGREES`` plus translation over the steps' median length), or None for
@@ -54,7 +50,7 @@ def typical_step(steps) -> np.ndarray | None:
     if len(steps) < MIN_STEPS:
         return None
     length = max(float(np.median([np.linalg.norm(S[:3, 3]) for S in steps])), 1e-12)
-    cost = [sum(r / JUMP_DEGREES + t / length for r, t in (_difference(S, R) for R in steps)) for S in steps]
+    cost = [sum(r / JUMP_DEGREES + t / length for r, t in (transformation_errors(S, R) for R in steps)) for S in steps]
     return steps[int(np.argmin(cost))]
 
 
@@ -62,12 +58,12 @@ def is_jump(step, typical, translation_tolerance: float, gap: int = 1) -> bool:
     """Whether ``step``, over ``gap`` steps of the sequence (clouds k and k + gap, none placed
     between), is unlike ``gap`` typical steps (see the module)."""
     expected = np.linalg.matrix_power(typical, gap)
-    rotation, translation = _difference(step, expected)
+    rotation, translation = transformation_errors(step, expected)  # both in the step's start frame
     limit = max(JUMP_TRANSLATION_SHARE * gap * float(np.linalg.norm(typical[:3, 3])), translation_tolerance)
     return rotation >= JUMP_DEGREES or translation > limit
 
 
-def _neighbours(placed: list[int]) -> list[tuple[int, int]]:
+def neighbours(placed: list[int]) -> list[tuple[int, int]]:
     """The consecutive pairs (k, l) of the ascending ``placed`` at most ``MAX_GAP`` apart."""
     return [(k, l) for k, l in zip(placed, placed[1:]) if l - k <= MAX_GAP]
 
@@ -87,7 +83,7 @@ def boundary_jumps(poses, members, chained, placements, translation_tolerance: f
     if typical is None:
         return [0] * len(placements)
     order = sorted(inside | {k for k in range(n) if is_placed(poses, k)})
-    boundary = [(k, l) for k, l in _neighbours(order) if (k in inside) != (l in inside)]
+    boundary = [(k, l) for k, l in neighbours(order) if (k in inside) != (l in inside)]
     out = []
     for T in placements:
         P = {m: T @ chained[m] for m in members}
@@ -103,8 +99,8 @@ def path_jumps(poses, translation_tolerance: float) -> list[tuple[int, int]]:
     """The steps (k, l) between consecutive placed clouds (at most ``MAX_GAP`` apart) that are
     jumps, against the typical step of the placed neighbours (empty where there is none)."""
     placed = [k for k in range(len(poses)) if is_placed(poses, k)]
-    typical = typical_step(invert(poses[k]) @ poses[l] for k, l in _neighbours(placed) if l == k + 1)
+    typical = typical_step(invert(poses[k]) @ poses[l] for k, l in neighbours(placed) if l == k + 1)
     if typical is None:
         return []
-    return [(k, l) for k, l in _neighbours(placed)
+    return [(k, l) for k, l in neighbours(placed)
             if is_jump(invert(poses[k]) @ poses[l], typical, translation_tolerance, l - k)]
